@@ -1,0 +1,1 @@
+"""Simulated front-steer base with a pan stereo head, and its synthetic stereo camera."""

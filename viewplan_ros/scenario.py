@@ -1,0 +1,334 @@
+"""Scenario files: a known map plus a mission, loaded into typed, immutable values.
+
+The format is documented in the README ("Scenario files"). Lengths are metres; a key ending in
+``_deg`` is in degrees and is converted to radians here, once, so nothing downstream sees degrees.
+Every problem raises :class:`~viewplan_ros.errors.ScenarioError` naming the file, the key and what
+is wrong, before anything starts. Missing and unknown keys are errors.
+
+Checks that need the trajectory planner (a goal that no trajectory reaches) belong to it; this
+module checks what the file alone can tell.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from shapely.geometry import Point, Polygon
+from shapely.ops import unary_union
+
+from viewplan_ros.errors import ScenarioError
+from viewplan_ros.motion import MotionNoise
+from viewplan_ros.stereo import StereoRig
+
+
+@dataclass(frozen=True)
+class Robot:
+    """Robot geometry and limits; angles in radians."""
+
+    half_width: float
+    wheelbase: float
+    max_steering: float
+    s_max: float
+    cycle_time: float
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Stereo head; ``baseline`` is 2a [m], ``height`` above the floor [m]."""
+
+    focal_length_px: float
+    baseline: float
+    image_width: int
+    image_height: int
+    height: float
+    pan_limit: float
+
+    @property
+    def rig(self) -> StereoRig:
+        """The stereo geometry of Eq. (5) and (11)."""
+        return StereoRig(focal_length=self.focal_length_px, half_baseline=0.5 * self.baseline)
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Eq. (4) and the pixel error of Eq. (6); ``truncate_sigma`` None means untruncated."""
+
+    sigma_s: float
+    sigma_steering: float
+    sigma_pan: float
+    sigma_pixel: float
+    truncate_sigma: float | None
+
+
+@dataclass(frozen=True)
+class Pose2D:
+    """A planar pose [m, m, rad]."""
+
+    x: float
+    y: float
+    theta: float
+
+
+@dataclass(frozen=True)
+class Landmark:
+    """A known vertical segment at (x, y) spanning z_min..z_max above the floor [m]."""
+
+    id: int
+    x: float
+    y: float
+    z_min: float
+    z_max: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. ``obstacles`` are tuples of (x, y) vertices in file order."""
+
+    name: str
+    path: str
+    robot: Robot
+    camera: Camera
+    noise: Noise
+    start: Pose2D
+    goal: tuple[float, float]
+    obstacles: tuple[tuple[tuple[float, float], ...], ...]
+    landmarks: tuple[Landmark, ...]
+
+    @property
+    def motion_noise(self) -> MotionNoise:
+        """The input-noise model of Eq. (4) for this robot."""
+        return MotionNoise(
+            sigma_s=self.noise.sigma_s,
+            sigma_lambda=self.noise.sigma_steering,
+            sigma_psi=self.noise.sigma_pan,
+            s_max=self.robot.s_max,
+        )
+
+    def obstacle_polygons(self) -> list[Polygon]:
+        """The obstacles as shapely polygons."""
+        return [Polygon(p) for p in self.obstacles]
+
+    def obstacle_regions(self) -> list[Polygon]:
+        """Obstacle regions (section 3.1): each obstacle grown by the robot's half width."""
+        return [p.buffer(self.robot.half_width) for p in self.obstacle_polygons()]
+
+
+# --- validation helpers ----------------------------------------------------------------------
+
+
+class _Reader:
+    """Reads typed values from nested mappings, raising ScenarioError with dotted key paths."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def fail(self, key: str, problem: str) -> ScenarioError:
+        return ScenarioError(self.path, key, problem)
+
+    def mapping(self, value: Any, key: str, keys: set[str]) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise self.fail(
+                key, f'expected a mapping with keys {sorted(keys)}, got {_kind(value)}'
+            )
+        unknown = sorted(str(k) for k in value if k not in keys)
+        if unknown:
+            raise self.fail(_join(key, unknown[0]), f'unknown key (allowed: {sorted(keys)})')
+        missing = sorted(keys - set(value))
+        if missing:
+            raise self.fail(_join(key, missing[0]), 'missing key')
+        return value
+
+    def number(
+        self,
+        value: Any,
+        key: str,
+        check: Callable[[float], bool] | None = None,
+        requirement: str = '',
+    ) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.fail(key, f'expected a number, got {_kind(value)}')
+        v = float(value)
+        if not math.isfinite(v):
+            raise self.fail(key, f'expected a finite number, got {value!r}')
+        if check is not None and not check(v):
+            raise self.fail(key, f'must be {requirement}, got {value!r}')
+        return v
+
+    def positive(self, value: Any, key: str) -> float:
+        return self.number(value, key, lambda v: v > 0.0, '> 0')
+
+    def non_negative(self, value: Any, key: str) -> float:
+        return self.number(value, key, lambda v: v >= 0.0, '>= 0')
+
+    def integer(self, value: Any, key: str, minimum: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, f'expected an integer, got {_kind(value)}')
+        if value < minimum:
+            raise self.fail(key, f'must be >= {minimum}, got {value!r}')
+        return value
+
+    def sequence(self, value: Any, key: str, min_len: int = 0) -> list[Any]:
+        if not isinstance(value, list | tuple):
+            raise self.fail(key, f'expected a list, got {_kind(value)}')
+        if len(value) < min_len:
+            raise self.fail(key, f'expected at least {min_len} entries, got {len(value)}')
+        return list(value)
+
+
+def _kind(value: Any) -> str:
+    return 'null' if value is None else f'{type(value).__name__} {value!r}'[:80]
+
+
+def _join(key: str, sub: str) -> str:
+    return f'{key}.{sub}' if key else sub
+
+
+_TOP = {'name', 'robot', 'camera', 'noise', 'start', 'goal', 'obstacles', 'landmarks'}
+_ROBOT = {'half_width', 'wheelbase', 'max_steering_deg', 's_max', 'cycle_time'}
+_CAMERA = {'focal_length_px', 'baseline', 'image_width', 'image_height', 'height', 'pan_limit_deg'}
+_NOISE = {'sigma_s', 'sigma_steering_deg', 'sigma_pan_deg', 'sigma_pixel', 'truncate_sigma'}
+_LANDMARK = {'id', 'x', 'y', 'z_min', 'z_max'}
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario file; raise ScenarioError naming file, key and problem."""
+    p = str(path)
+    try:
+        text = Path(path).read_text(encoding='utf-8')
+    except OSError as exc:
+        raise ScenarioError(p, '(file)', f'cannot read: {exc.strerror or exc}') from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f'line {mark.line + 1}, column {mark.column + 1}' if mark else 'somewhere'
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ScenarioError(p, '(yaml)', f'not valid YAML at {where}: {problem}') from None
+    return parse_scenario(data, p)
+
+
+def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
+    """Validate an already-parsed scenario mapping (see :func:`load_scenario`)."""
+    r = _Reader(path)
+    top = r.mapping(data, '', _TOP)
+
+    name = top['name']
+    if not isinstance(name, str) or not name.strip():
+        raise r.fail('name', f'expected a non-empty string, got {_kind(name)}')
+
+    rb = r.mapping(top['robot'], 'robot', _ROBOT)
+    robot = Robot(
+        half_width=r.positive(rb['half_width'], 'robot.half_width'),
+        wheelbase=r.positive(rb['wheelbase'], 'robot.wheelbase'),
+        max_steering=math.radians(
+            r.number(
+                rb['max_steering_deg'],
+                'robot.max_steering_deg',
+                lambda v: 0 < v < 90,
+                'in (0, 90)',
+            )
+        ),
+        s_max=r.positive(rb['s_max'], 'robot.s_max'),
+        cycle_time=r.positive(rb['cycle_time'], 'robot.cycle_time'),
+    )
+
+    cm = r.mapping(top['camera'], 'camera', _CAMERA)
+    camera = Camera(
+        focal_length_px=r.positive(cm['focal_length_px'], 'camera.focal_length_px'),
+        baseline=r.positive(cm['baseline'], 'camera.baseline'),
+        image_width=r.integer(cm['image_width'], 'camera.image_width', 16),
+        image_height=r.integer(cm['image_height'], 'camera.image_height', 16),
+        height=r.positive(cm['height'], 'camera.height'),
+        pan_limit=math.radians(
+            r.number(
+                cm['pan_limit_deg'], 'camera.pan_limit_deg', lambda v: 0 <= v <= 180, 'in [0, 180]'
+            )
+        ),
+    )
+
+    nz = r.mapping(top['noise'], 'noise', _NOISE)
+    trunc = nz['truncate_sigma']
+    noise = Noise(
+        sigma_s=r.non_negative(nz['sigma_s'], 'noise.sigma_s'),
+        sigma_steering=math.radians(
+            r.non_negative(nz['sigma_steering_deg'], 'noise.sigma_steering_deg')
+        ),
+        sigma_pan=math.radians(r.non_negative(nz['sigma_pan_deg'], 'noise.sigma_pan_deg')),
+        sigma_pixel=r.non_negative(nz['sigma_pixel'], 'noise.sigma_pixel'),
+        truncate_sigma=None if trunc is None else r.positive(trunc, 'noise.truncate_sigma'),
+    )
+
+    st = r.mapping(top['start'], 'start', {'x', 'y', 'theta_deg'})
+    start = Pose2D(
+        x=r.number(st['x'], 'start.x'),
+        y=r.number(st['y'], 'start.y'),
+        theta=math.radians(r.number(st['theta_deg'], 'start.theta_deg')),
+    )
+    gl = r.mapping(top['goal'], 'goal', {'x', 'y'})
+    goal = (r.number(gl['x'], 'goal.x'), r.number(gl['y'], 'goal.y'))
+
+    obstacles: list[tuple[tuple[float, float], ...]] = []
+    for i, poly in enumerate(r.sequence(top['obstacles'], 'obstacles')):
+        key = f'obstacles[{i}]'
+        verts = r.sequence(poly, key, min_len=3)
+        pts: list[tuple[float, float]] = []
+        for j, v in enumerate(verts):
+            vk = f'{key}[{j}]'
+            pair = r.sequence(v, vk)
+            if len(pair) != 2:
+                raise r.fail(vk, f'expected a vertex [x, y], got {len(pair)} values')
+            pts.append((r.number(pair[0], vk + '[0]'), r.number(pair[1], vk + '[1]')))
+        shape = Polygon(pts)
+        if shape.area <= 0.0:
+            raise r.fail(key, 'polygon has zero area (collinear or repeated vertices)')
+        if not shape.is_valid:
+            from shapely.validation import explain_validity
+
+            raise r.fail(key, f'polygon is not simple: {explain_validity(shape)}')
+        obstacles.append(tuple(pts))
+
+    landmarks: list[Landmark] = []
+    seen: dict[int, int] = {}
+    for i, lm in enumerate(r.sequence(top['landmarks'], 'landmarks')):
+        key = f'landmarks[{i}]'
+        m = r.mapping(lm, key, _LANDMARK)
+        lid = r.integer(m['id'], key + '.id', 0)
+        if lid in seen:
+            raise r.fail(key + '.id', f'landmark id {lid} already used by landmarks[{seen[lid]}]')
+        seen[lid] = i
+        z_min = r.non_negative(m['z_min'], key + '.z_min')
+        z_max = r.number(
+            m['z_max'], key + '.z_max', lambda v, lo=z_min: v > lo, f'> z_min ({z_min})'
+        )
+        landmarks.append(
+            Landmark(lid, r.number(m['x'], key + '.x'), r.number(m['y'], key + '.y'), z_min, z_max)
+        )
+
+    scenario = Scenario(
+        name=name.strip(),
+        path=path,
+        robot=robot,
+        camera=camera,
+        noise=noise,
+        start=start,
+        goal=goal,
+        obstacles=tuple(obstacles),
+        landmarks=tuple(landmarks),
+    )
+    regions = scenario.obstacle_regions()
+    if regions:
+        grown = unary_union(regions)
+        for key, (px, py) in (('start', (start.x, start.y)), ('goal', goal)):
+            if grown.intersects(Point(px, py)):
+                idx = next(i for i, g in enumerate(regions) if g.intersects(Point(px, py)))
+                raise r.fail(
+                    key,
+                    f'({px:g}, {py:g}) lies inside the obstacle region of obstacles[{idx}] '
+                    f'(the obstacle grown by robot.half_width = {robot.half_width:g} m)',
+                )
+    return scenario
