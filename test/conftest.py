@@ -1,0 +1,34 @@
+"""Shared fixtures: an isolated DDS domain per test, and paths into the repository."""
+
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIOS = REPO / 'config' / 'scenarios'
+
+# Domain ids 0..232 are valid; spread test processes over 100..199 by pid so that concurrent test
+# runs on one machine (two CI jobs, a developer's run) rarely meet, and localhost-only discovery
+# keeps all traffic on this machine.
+_domains = itertools.count((os.getpid() % 50) * 2)
+
+
+@pytest.fixture
+def ros_env() -> dict[str, str]:
+    """Environment for a child ROS process on its own domain, discovering only localhost."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(100 + next(_domains) % 100)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+@pytest.fixture
+def repo() -> Path:
+    """The repository root."""
+    return REPO

@@ -1,0 +1,187 @@
+"""Plumbing shared by every node: typed parameters, QoS profiles, diagnostics, and ``main``.
+
+This module imports rclpy and is *not* part of the algorithm library.
+
+Parameters: each node describes its parameters once as a tuple of :class:`Param` and reads them
+with :func:`declare_parameters` into a frozen dataclass. Every parameter has a typed default, a
+description and, for numbers, a range, so ``ros2 param set`` with a bad value is refused by rclpy
+with a reason, and the node keeps its old value (:func:`refuse_changes_outside` adds the checks a
+range cannot express).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+from viewplan_ros.errors import ViewplanError
+
+# --- QoS profiles -----------------------------------------------------------------------------
+
+# Commands, poses and detections: every message matters, a short queue absorbs a slow reader.
+RELIABLE_QOS = QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+# Latched state (pose, target trajectory, markers): a late joiner (RViz, planner) gets the last.
+LATCHED_QOS = QoSProfile(
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+)
+# Images: one pair per viewpoint, reliable so no viewpoint loses its observation; depth 4 keeps a
+# pair or two while the detector is busy.
+IMAGE_QOS = QoSProfile(
+    depth=4, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+# High-rate telemetry (odom, joint states, ground truth, diagnostics): the latest is what matters.
+TELEMETRY_QOS = QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+
+
+# --- parameters -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Param:
+    """One node parameter: name, typed default, description and, for numbers, a closed range.
+
+    ``default`` fixes the type (bool, int, float, str, or a list of float). ``low``/``high`` are
+    inclusive bounds; ``step`` is 0 (any value in the range).
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = False
+
+
+T = TypeVar('T')
+
+
+def declare_parameters(node: Node, params: Sequence[Param], into: type[T]) -> T:
+    """Declare ``params`` on ``node`` and return them as an instance of the dataclass ``into``.
+
+    The dataclass's fields must be named like the parameters. rclpy enforces the ranges: a value
+    outside one, or of another type, is refused at start-up and at run time with a reason.
+    """
+    values: dict[str, Any] = {}
+    for p in params:
+        descriptor = ParameterDescriptor(description=p.description, read_only=p.read_only)
+        if isinstance(p.default, bool):
+            pass
+        elif isinstance(p.default, int):
+            if p.low is not None and p.high is not None:
+                descriptor.integer_range = [
+                    IntegerRange(from_value=int(p.low), to_value=int(p.high), step=1)
+                ]
+        elif isinstance(p.default, float):
+            if p.low is not None and p.high is not None:
+                descriptor.floating_point_range = [
+                    FloatingPointRange(from_value=float(p.low), to_value=float(p.high), step=0.0)
+                ]
+        values[p.name] = node.declare_parameter(p.name, p.default, descriptor).value
+    names = {f.name for f in dataclasses.fields(into)}  # type: ignore[arg-type]
+    return into(**{k: v for k, v in values.items() if k in names})
+
+
+def refuse_changes_outside(
+    node: Node,
+    check: Callable[[str, Any], str | None],
+    on_change: Callable[[], None] | None = None,
+) -> None:
+    """Install a run-time parameter check: ``check(name, value)`` returns a reason to refuse.
+
+    rclpy already refuses wrong types and out-of-range numbers; this adds the cross-field and
+    non-finite checks. A refused change leaves the old value in place.
+    """
+
+    def callback(changes: list[rclpy.parameter.Parameter]) -> SetParametersResult:
+        for change in changes:
+            value = change.value
+            if isinstance(value, float) and not math.isfinite(value):
+                return SetParametersResult(successful=False, reason=f'{change.name}: not finite')
+            reason = check(change.name, value)
+            if reason:
+                return SetParametersResult(successful=False, reason=f'{change.name}: {reason}')
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(callback)
+    if on_change is not None:
+        node.add_post_set_parameters_callback(lambda _changes: on_change())
+
+
+# --- diagnostics ------------------------------------------------------------------------------
+
+
+def diagnostic_array(
+    node: Node, counters: dict[str, Any], level: int = 0, message: str = 'ok'
+) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` named after the node, with ``counters`` as key/value pairs."""
+    status = DiagnosticStatus(
+        level=bytes([level]),
+        name=node.get_fully_qualified_name(),
+        message=message,
+        hardware_id='viewplan_ros',
+        values=[KeyValue(key=str(k), value=str(v)) for k, v in counters.items()],
+    )
+    return DiagnosticArray(header=_header(node), status=[status])
+
+
+def _header(node: Node) -> Any:
+    from std_msgs.msg import Header
+
+    return Header(stamp=node.get_clock().now().to_msg())
+
+
+# --- main -------------------------------------------------------------------------------------
+
+
+def run_node(factory: Callable[[], Node], args: Iterable[str] | None = None) -> int:
+    """The canonical ``main``: init, construct, spin, and shut down cleanly.
+
+    A :class:`~viewplan_ros.errors.ViewplanError` (bad scenario, bad parameter) raised while the
+    node starts is logged once, without a traceback, and the process exits with status 2.
+    Ctrl-C and an external shutdown end the process with status 0.
+    """
+    rclpy.init(args=list(args) if args is not None else None)
+    node: Node | None = None
+    status = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ViewplanError, InvalidParameterValueException, InvalidParameterTypeException) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        status = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
