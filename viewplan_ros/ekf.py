@@ -1,0 +1,170 @@
+"""Extended Kalman filter update from stereo landmark observations (section 2.3, Appendix A).
+
+The observation is the implicit constraint of Eq. (10), ``G(X, O, L) = R[rho] O + X - L = 0``.
+Linearised at the prediction (Eq. A.2) it becomes the linear observation of Eq. (A.3)::
+
+    Y = -G(X^, O^, L) + dG/dX X^,   H = dG/dX,   V = dG/dO (O - O^)
+    Sigma_V = dG/dO Sigma_O dG/dO^T                                       # Eq. (A.4)
+
+so the innovation is ``Y - H X^ = -G(X^, O^, L)`` [m]: the gap, in the map, between the known
+landmark and where the observation puts it. The update itself (Eq. A.5-A.7) is filterpy's
+:class:`~filterpy.kalman.ExtendedKalmanFilter.update` with ``z = Y``, ``Hx(x) = H x`` and the
+Joseph-form covariance update, which stays symmetric and positive definite where the paper's
+``(I - K H) Sigma`` can lose both to rounding. filterpy's *predict* is not used: it assumes
+``x' = F x + B u``, while Eq. (1) is nonlinear; :func:`viewplan_ros.motion.predict` does it.
+
+Several landmarks seen at one viewpoint are fused in one update with a stacked ``Y``, ``H`` and
+a block-diagonal ``Sigma_V``. Each landmark first passes a chi-square gate on its own innovation
+(Mahalanobis distance against ``H Sigma H^T + Sigma_V``), so a wrong association is rejected and
+counted rather than fused.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from numpy.typing import NDArray
+
+from viewplan_ros import stereo
+from viewplan_ros.stereo import StereoRig
+
+FloatArray = NDArray[np.float64]
+
+# chi-square quantile, 2 degrees of freedom, 99.9 %: a correct observation fails it 1 in 1000.
+GATE_CHI2_999 = 13.815510557964274
+
+
+@dataclass(frozen=True)
+class LandmarkObservation:
+    """One triangulated landmark: map position ``L`` [m], camera-frame ``O = [c_x, c_y]`` [m]
+    (paper axes: c_x right, c_y forward) and its covariance ``Sigma_O`` (Eq. 8) [m^2]."""
+
+    landmark: FloatArray
+    o: FloatArray
+    cov: FloatArray
+    landmark_id: int = -1
+
+    def is_finite(self) -> bool:
+        """All numbers finite and the covariance symmetric positive definite."""
+        arrays = (self.landmark, self.o, self.cov)
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            return False
+        if self.landmark.shape != (2,) or self.o.shape != (2,) or self.cov.shape != (2, 2):
+            return False
+        if not np.allclose(self.cov, self.cov.T, atol=1e-12, rtol=1e-9):
+            return False
+        return bool(np.all(np.linalg.eigvalsh(self.cov) > 0.0))
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """The posterior and which observations were fused or rejected by the gate."""
+
+    x: FloatArray
+    cov: FloatArray
+    fused: tuple[int, ...]
+    gated: tuple[int, ...]
+
+
+def linearize(
+    x: FloatArray, obs: LandmarkObservation
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Eq. (A.2)-(A.4) for one observation: ``(Y, H, Sigma_V)``."""
+    h, g_o = stereo.constraint_jacobians(x, obs.o)
+    g = stereo.constraint(x, obs.o, obs.landmark)
+    y = -g + h @ x  # Eq. (A.3)
+    sigma_v = g_o @ obs.cov @ g_o.T  # Eq. (A.4)
+    return y, h, sigma_v
+
+
+def innovation_nis(x: FloatArray, cov: FloatArray, obs: LandmarkObservation) -> float:
+    """Normalised innovation squared of one observation at the prior ``(x, cov)``."""
+    y, h, sigma_v = linearize(x, obs)
+    r = y - h @ x
+    s = h @ cov @ h.T + sigma_v
+    return float(r @ np.linalg.solve(s, r))
+
+
+def update(
+    x: FloatArray,
+    cov: FloatArray,
+    observations: Sequence[LandmarkObservation],
+    gate_chi2: float | None = GATE_CHI2_999,
+) -> UpdateResult:
+    """Eq. (A.5)-(A.7): fuse the observations made at one viewpoint into ``(x, cov)``.
+
+    Observations whose innovation fails the gate (``gate_chi2``; None disables it) are left out
+    and listed in ``gated`` by their index in ``observations``.
+    """
+    fused: list[int] = []
+    gated: list[int] = []
+    ys, hs, rs = [], [], []
+    for i, obs in enumerate(observations):
+        if gate_chi2 is not None and innovation_nis(x, cov, obs) > gate_chi2:
+            gated.append(i)
+            continue
+        y, h, sigma_v = linearize(x, obs)
+        ys.append(y)
+        hs.append(h)
+        rs.append(sigma_v)
+        fused.append(i)
+    if not fused:
+        return UpdateResult(np.array(x, dtype=float), np.array(cov, dtype=float), (), tuple(gated))
+
+    z = np.concatenate(ys)
+    h_all = np.vstack(hs)
+    r_all = np.zeros((z.size, z.size))
+    for k, r in enumerate(rs):
+        r_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = r
+
+    kf = ExtendedKalmanFilter(dim_x=x.size, dim_z=z.size)
+    kf.x = np.array(x, dtype=float)
+    kf.P = np.array(cov, dtype=float)
+    kf.update(z, HJacobian=lambda _x: h_all, Hx=lambda xx: h_all @ xx, R=r_all)  # Eq. (A.5)-(A.7)
+    p = 0.5 * (kf.P + kf.P.T)
+    return UpdateResult(np.asarray(kf.x, dtype=float), p, tuple(fused), tuple(gated))
+
+
+def pixel_sigma(sigma_pixel: float, quantize: bool) -> float:
+    """Standard deviation of a reported image column: noise plus, if quantised, rounding.
+
+    Rounding to whole pixels adds a uniform error of variance 1/12 px^2, independent of the noise.
+    """
+    return float(np.sqrt(sigma_pixel**2 + (1.0 / 12.0 if quantize else 0.0)))
+
+
+def simulate_observation(
+    x_true: FloatArray,
+    landmark: FloatArray,
+    rig: StereoRig,
+    sigma_pixel: float,
+    rng: np.random.Generator,
+    quantize: bool = True,
+    image_width: int | None = None,
+    landmark_id: int = -1,
+) -> LandmarkObservation | None:
+    """Observe a landmark from the true state: Eq. (11) columns, pixel noise, quantisation,
+    then Eq. (5) triangulation and Eq. (8) covariance (with :func:`pixel_sigma`).
+
+    Columns are rounded as image offsets from the principal point, which sits on a pixel centre
+    (``width/2`` for an even width, per this package's image convention). Returns None when the
+    landmark is behind the camera, outside an image of ``image_width`` columns, or the measured
+    disparity is not positive.
+    """
+    o_true = stereo.landmark_in_camera(x_true, landmark)
+    if o_true[1] <= 0.0:
+        return None
+    image = stereo.project_camera(o_true, rig)
+    if image_width is not None and np.any(np.abs(image) > 0.5 * image_width - 0.5):
+        return None
+    measured = image + sigma_pixel * rng.standard_normal(2)
+    if quantize:
+        measured = np.round(measured)
+    if measured[0] - measured[1] <= 0.0:
+        return None
+    o = stereo.triangulate(measured, rig)
+    cov = stereo.triangulation_covariance(measured, rig, pixel_sigma(sigma_pixel, quantize))
+    return LandmarkObservation(np.asarray(landmark, dtype=float), o, cov, landmark_id)

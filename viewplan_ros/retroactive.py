@@ -1,0 +1,215 @@
+"""Retroactive state estimation for non-stop motion (section 3.2.4, Fig. 9), generalised.
+
+The robot captures an image at viewpoint k (stamp ``t_k``) and immediately starts executing
+``U_k``; the detections of that image arrive during the motion, or later. Fig. 9 folds the
+observation in at k (e3) and re-predicts through ``U_k`` (e4). This module keeps a bounded
+history of viewpoints, each with its prior (the prediction, e2), its posterior, the
+observations fused there and the command executed from it, so that an observation arriving one
+or more cycles late is fused *at its own viewpoint* and the state re-predicted through every
+command executed since. Delivering an observation late gives the same state and covariance as
+delivering it on time (the same arithmetic, in the same order).
+
+Matching observations to viewpoints: an observation stamped ``t`` belongs to the viewpoint whose
+capture stamp is within ``stamp_tolerance`` of ``t`` (default a quarter cycle). The capture stamp
+of viewpoint k+1 is the stamp of the command that left viewpoint k plus the cycle time T: the
+base arrives there after T and the camera captures on arrival; while the base waits for a late
+command it does not move, so the state at arrival is the state for the whole wait.
+
+What is counted and ignored, never fused (:class:`Counters`):
+
+* ``too_late``: the observation's viewpoint has already left the bounded history;
+* ``duplicate``: the viewpoint already has an observation batch (one batch per image pair);
+* ``out_of_order``: a later viewpoint already has observations fused; fusing an older batch
+  after a newer one is still exact here (the history is replayed), but it means the detector's
+  output stream is disordered, which the policy of this package treats as a fault to surface,
+  not to paper over (``accept_out_of_order=True`` fuses them instead);
+* ``non_finite``: a NaN or infinite number, or a covariance that is not positive definite;
+* ``unmatched``: the stamp matches no viewpoint in the history (between viewpoints, or newer
+  than the newest);
+* ``gated``: single landmarks rejected by the EKF's chi-square gate (the rest of the batch is
+  fused).
+
+Commands: a command stamped before the newest viewpoint's capture (minus the tolerance) is a
+duplicate or out-of-order command and is ignored (``stale_commands``), as is a non-finite one
+(``bad_commands``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from viewplan_ros import ekf, motion
+from viewplan_ros.ekf import LandmarkObservation
+from viewplan_ros.motion import MotionNoise
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class Viewpoint:
+    """One viewpoint of the history: prior (e2), posterior, observations, outgoing command."""
+
+    index: int
+    stamp: float
+    prior_x: FloatArray
+    prior_cov: FloatArray
+    x: FloatArray
+    cov: FloatArray
+    observations: tuple[LandmarkObservation, ...] | None = None
+    command: FloatArray | None = None
+    command_stamp: float | None = None
+
+
+@dataclass
+class Counters:
+    """How many observation batches and commands were fused, folded in late, or ignored."""
+
+    fused: int = 0
+    fused_late: int = 0
+    empty: int = 0
+    too_late: int = 0
+    duplicate: int = 0
+    out_of_order: int = 0
+    non_finite: int = 0
+    unmatched: int = 0
+    gated: int = 0
+    commands: int = 0
+    stale_commands: int = 0
+    bad_commands: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class RetroactiveEstimator:
+    """EKF over a bounded history of viewpoints with retroactive fusion of late observations.
+
+    ``x0``/``cov0`` is the state at the first viewpoint (``stamp0``). ``history`` bounds how many
+    viewpoints are kept (how late, in cycles, an observation may arrive and still be fused).
+    """
+
+    x0: FloatArray
+    cov0: FloatArray
+    stamp0: float
+    wheelbase: float
+    noise: MotionNoise
+    cycle_time: float
+    history: int = 8
+    stamp_tolerance: float | None = None
+    gate_chi2: float | None = ekf.GATE_CHI2_999
+    accept_out_of_order: bool = False
+    counters: Counters = field(default_factory=Counters)
+
+    def __post_init__(self) -> None:
+        if self.history < 2:
+            raise ValueError('history must keep at least 2 viewpoints')
+        x = np.array(self.x0, dtype=float)
+        cov = np.array(self.cov0, dtype=float)
+        first = Viewpoint(0, float(self.stamp0), x, cov, x.copy(), cov.copy())
+        self._views: deque[Viewpoint] = deque([first], maxlen=self.history)
+        if self.stamp_tolerance is None:
+            self.stamp_tolerance = 0.25 * self.cycle_time
+
+    # --- queries -----------------------------------------------------------------------------
+
+    @property
+    def latest(self) -> Viewpoint:
+        """The newest viewpoint: its posterior is the current estimate (Fig. 9's e4)."""
+        return self._views[-1]
+
+    @property
+    def viewpoints(self) -> tuple[Viewpoint, ...]:
+        """The history, oldest first."""
+        return tuple(self._views)
+
+    def find(self, stamp: float) -> Viewpoint | None:
+        """The viewpoint captured within the tolerance of ``stamp``, if it is in the history."""
+        best = min(self._views, key=lambda v: abs(v.stamp - stamp))
+        return best if abs(best.stamp - stamp) <= self.stamp_tolerance else None
+
+    # --- inputs ------------------------------------------------------------------------------
+
+    def apply_command(self, stamp: float, u: FloatArray) -> bool:
+        """Record the command ``u`` leaving the newest viewpoint at ``stamp``; predict the next.
+
+        Returns False (and counts it) for a stale or non-finite command.
+        """
+        u = np.asarray(u, dtype=float)
+        if u.shape != (motion.INPUT_DIM,) or not np.all(np.isfinite(u)) or not np.isfinite(stamp):
+            self.counters.bad_commands += 1
+            return False
+        last = self.latest
+        if stamp < last.stamp - self.stamp_tolerance:
+            self.counters.stale_commands += 1
+            return False
+        last.command = u
+        last.command_stamp = float(stamp)
+        x, cov = motion.predict(last.x, last.cov, u, self.wheelbase, self.noise)  # Eq. (1), (3)
+        arrival = max(float(stamp), last.stamp) + self.cycle_time
+        self._views.append(Viewpoint(last.index + 1, arrival, x, cov, x.copy(), cov.copy()))
+        self.counters.commands += 1
+        return True
+
+    def apply_observations(self, stamp: float, observations: Sequence[LandmarkObservation]) -> str:
+        """Fuse the batch observed at the viewpoint captured at ``stamp``.
+
+        Returns what happened: ``'fused'``, ``'fused_late'``, ``'empty'`` or the name of the
+        counter that recorded why the batch was ignored.
+        """
+        if not np.isfinite(stamp) or not all(o.is_finite() for o in observations):
+            return self._count('non_finite')
+        if stamp < self._views[0].stamp - self.stamp_tolerance:
+            return self._count('too_late')
+        view = self.find(stamp)
+        if view is None:
+            return self._count('unmatched')
+        if view.observations is not None:
+            return self._count('duplicate')
+        position = view.index - self._views[0].index
+        newer = list(self._views)[position + 1 :]
+        if not self.accept_out_of_order and any(v.observations for v in newer):
+            return self._count('out_of_order')
+
+        view.observations = tuple(observations)
+        if not observations:
+            return self._count('empty')
+        self._replay(position)
+        return self._count('fused_late' if newer else 'fused')
+
+    # --- internals ---------------------------------------------------------------------------
+
+    def _fuse(self, view: Viewpoint) -> None:
+        """Posterior of ``view`` from its prior and its observations (Eq. A.5-A.7)."""
+        if view.observations:
+            result = ekf.update(view.prior_x, view.prior_cov, view.observations, self.gate_chi2)
+            view.x, view.cov = result.x, result.cov
+            self.counters.gated += len(result.gated)
+        else:
+            view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
+
+    def _replay(self, position: int) -> None:
+        """Re-fuse the viewpoint at ``position`` and re-predict every later one (Fig. 9, e4)."""
+        views = list(self._views)
+        self._fuse(views[position])
+        for prev, view in zip(views[position:], views[position + 1 :], strict=False):
+            assert prev.command is not None  # every viewpoint but the newest has left by command
+            view.prior_x, view.prior_cov = motion.predict(
+                prev.x, prev.cov, prev.command, self.wheelbase, self.noise
+            )
+            if view.observations:
+                # only reached with accept_out_of_order; gate counts are not double-counted
+                gated = self.counters.gated
+                self._fuse(view)
+                self.counters.gated = gated
+            else:
+                view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
+
+    def _count(self, name: str) -> str:
+        setattr(self.counters, name, getattr(self.counters, name) + 1)
+        return name
