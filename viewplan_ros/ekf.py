@@ -7,7 +7,9 @@ Linearised at the prediction (Eq. A.2) it becomes the linear observation of Eq. 
     Sigma_V = dG/dO Sigma_O dG/dO^T                                       # Eq. (A.4)
 
 so the innovation is ``Y - H X^ = -G(X^, O^, L)`` [m]: the gap, in the map, between the known
-landmark and where the observation puts it. The update itself (Eq. A.5-A.7) is filterpy's
+landmark and where the observation puts it. Beyond the paper, the update is iterated (see
+:data:`DEFAULT_ITERATIONS`): ``dG/dX`` is re-evaluated at the updated state and the update
+recomputed from the same prior. The update itself (Eq. A.5-A.7) is filterpy's
 :class:`~filterpy.kalman.ExtendedKalmanFilter.update` with ``z = Y``, ``Hx(x) = H x`` and the
 Joseph-form covariance update, which stays symmetric and positive definite where the paper's
 ``(I - K H) Sigma`` can lose both to rounding. filterpy's *predict* is not used: it assumes
@@ -35,6 +37,14 @@ FloatArray = NDArray[np.float64]
 
 # chi-square quantile, 2 degrees of freedom, 99.9 %: a correct observation fails it 1 in 1000.
 GATE_CHI2_999 = 13.815510557964274
+
+# Linearisations per update. The paper linearises once, at the prediction. With its own noise
+# figures (3 deg of steering error per step) the predicted heading is uncertain by ~5 deg, and a
+# landmark 3-5 m away then moves by ~0.3 m across the prior: the single linearisation is
+# overconfident (mean NEES 4.2 for 3 states in test_ekf's single-update check, 1.4x too
+# small a covariance). Re-linearising at the updated state (the iterated EKF, Gauss-Newton on
+# the same cost) brings it back to 3; three passes converge to well under 1e-6 m here.
+DEFAULT_ITERATIONS = 3
 
 
 @dataclass(frozen=True)
@@ -93,39 +103,45 @@ def update(
     cov: FloatArray,
     observations: Sequence[LandmarkObservation],
     gate_chi2: float | None = GATE_CHI2_999,
+    iterations: int = DEFAULT_ITERATIONS,
 ) -> UpdateResult:
     """Eq. (A.5)-(A.7): fuse the observations made at one viewpoint into ``(x, cov)``.
 
     Observations whose innovation fails the gate (``gate_chi2``; None disables it) are left out
-    and listed in ``gated`` by their index in ``observations``.
+    and listed in ``gated`` by their index in ``observations``. ``iterations`` > 1 re-linearises
+    Eq. (A.2) at the updated state (the iterated EKF); 1 is the paper's single linearisation at
+    the prediction. See :data:`DEFAULT_ITERATIONS` for why the default iterates.
     """
-    fused: list[int] = []
-    gated: list[int] = []
-    ys, hs, rs = [], [], []
+    prior = np.array(x, dtype=float)
+    fused = []
+    gated = []
     for i, obs in enumerate(observations):
-        if gate_chi2 is not None and innovation_nis(x, cov, obs) > gate_chi2:
+        if gate_chi2 is not None and innovation_nis(prior, cov, obs) > gate_chi2:
             gated.append(i)
-            continue
-        y, h, sigma_v = linearize(x, obs)
-        ys.append(y)
-        hs.append(h)
-        rs.append(sigma_v)
-        fused.append(i)
+        else:
+            fused.append(i)
     if not fused:
-        return UpdateResult(np.array(x, dtype=float), np.array(cov, dtype=float), (), tuple(gated))
+        return UpdateResult(prior, np.array(cov, dtype=float), (), tuple(gated))
 
-    z = np.concatenate(ys)
-    h_all = np.vstack(hs)
-    r_all = np.zeros((z.size, z.size))
-    for k, r in enumerate(rs):
-        r_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = r
-
-    kf = ExtendedKalmanFilter(dim_x=x.size, dim_z=z.size)
-    kf.x = np.array(x, dtype=float)
-    kf.P = np.array(cov, dtype=float)
-    kf.update(z, HJacobian=lambda _x: h_all, Hx=lambda xx: h_all @ xx, R=r_all)  # Eq. (A.5)-(A.7)
+    kept = [observations[i] for i in fused]
+    n = 2 * len(kept)
+    point = prior
+    for _ in range(max(1, iterations)):
+        z = np.empty(n)
+        h_all = np.empty((n, prior.size))
+        r_all = np.zeros((n, n))
+        for k, obs in enumerate(kept):
+            y, h, sigma_v = linearize(point, obs)  # Eq. (A.2)-(A.4) at the current iterate
+            z[2 * k : 2 * k + 2] = y
+            h_all[2 * k : 2 * k + 2] = h
+            r_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = sigma_v
+        kf = ExtendedKalmanFilter(dim_x=prior.size, dim_z=n)
+        kf.x = prior.copy()
+        kf.P = np.array(cov, dtype=float)
+        kf.update(z, HJacobian=lambda _x, h=h_all: h, Hx=lambda xx, h=h_all: h @ xx, R=r_all)
+        point = np.asarray(kf.x, dtype=float)  # Eq. (A.5); Eq. (A.6), (A.7) in Joseph form
     p = 0.5 * (kf.P + kf.P.T)
-    return UpdateResult(np.asarray(kf.x, dtype=float), p, tuple(fused), tuple(gated))
+    return UpdateResult(point, p, tuple(fused), tuple(gated))
 
 
 def pixel_sigma(sigma_pixel: float, quantize: bool) -> float:

@@ -136,13 +136,59 @@ def jacobians(x: FloatArray, u: FloatArray, wheelbase: float) -> tuple[FloatArra
     return fx, fu
 
 
+def input_hessians(x: FloatArray, u: FloatArray, wheelbase: float) -> FloatArray:
+    """Second derivatives ``d2 F_i / dU_k dU_j`` (shape 4x3x3) at ``(x, u)``.
+
+    Central differences of the analytic ``dF/dU`` (step 1e-5): the error is O(1e-10), far below
+    the terms this is used for, and it keeps one analytic derivation (:func:`jacobians`) to check.
+    """
+    eps = 1e-5
+    cols = []
+    for j in range(INPUT_DIM):
+        du = np.zeros(INPUT_DIM)
+        du[j] = eps
+        hi = jacobians(x, u + du, wheelbase)[1]
+        lo = jacobians(x, u - du, wheelbase)[1]
+        cols.append((hi - lo) / (2.0 * eps))
+    return np.stack(cols, axis=2)
+
+
+def second_order_covariance(
+    x: FloatArray, u: FloatArray, wheelbase: float, noise: MotionNoise
+) -> FloatArray:
+    """Covariance of the second-order terms of Eq. (1) in the input error (Gaussian inputs).
+
+    With ``q_i = 1/2 e^T H_i e`` for ``e ~ N(0, Sigma_U)``, ``Cov(q_i, q_j) = 1/2 tr(H_i Sigma_U
+    H_j Sigma_U)``. Eq. (3) drops it. It matters when the state is known far better than one
+    step's input noise: the 3-deg steering error turns the body by ~5 deg a step, whose
+    second-order effect on position (~3 mm) lies in a direction where Eq. (3)'s rank-2 input
+    noise (sigma_psi = 0) puts almost no variance, so a filter using Eq. (3) alone becomes
+    overconfident after precise observations (test_ekf: mean NEES 10.4 instead of 3).
+    """
+    h = input_hessians(x, u, wheelbase)
+    sigma_u = noise.input_covariance(float(u[0]))
+    hs = h @ sigma_u  # (4, 3, 3): H_i Sigma_U
+    return 0.5 * np.einsum('ikj,ljk->il', hs, hs)
+
+
 def predict(
-    x: FloatArray, cov: FloatArray, u: FloatArray, wheelbase: float, noise: MotionNoise
+    x: FloatArray,
+    cov: FloatArray,
+    u: FloatArray,
+    wheelbase: float,
+    noise: MotionNoise,
+    second_order: bool = False,
 ) -> tuple[FloatArray, FloatArray]:
-    """Predict mean (Eq. 1) and covariance (Eq. 3 with Eq. 4) through one command."""
+    """Predict mean (Eq. 1) and covariance (Eq. 3 with Eq. 4) through one command.
+
+    ``second_order`` adds :func:`second_order_covariance` to Eq. (3) (the localizer does; the
+    planner's safety predictions use Eq. (3) as the paper does, which differs by millimetres).
+    """
     fx, fu = jacobians(x, u, wheelbase)
     sigma_u = noise.input_covariance(float(u[0]))
     cov_next = fx @ cov @ fx.T + fu @ sigma_u @ fu.T  # Eq. (3)
+    if second_order:
+        cov_next = cov_next + second_order_covariance(x, u, wheelbase, noise)
     return motion_model(x, u, wheelbase), 0.5 * (cov_next + cov_next.T)
 
 

@@ -92,6 +92,8 @@ class RetroactiveEstimator:
 
     ``x0``/``cov0`` is the state at the first viewpoint (``stamp0``). ``history`` bounds how many
     viewpoints are kept (how late, in cycles, an observation may arrive and still be fused).
+    ``second_order`` adds the second-order input-noise term to Eq. (3) (see
+    :func:`viewplan_ros.motion.second_order_covariance`: without it the filter is overconfident).
     """
 
     x0: FloatArray
@@ -104,6 +106,7 @@ class RetroactiveEstimator:
     stamp_tolerance: float | None = None
     gate_chi2: float | None = ekf.GATE_CHI2_999
     accept_out_of_order: bool = False
+    second_order: bool = True
     counters: Counters = field(default_factory=Counters)
 
     def __post_init__(self) -> None:
@@ -150,7 +153,7 @@ class RetroactiveEstimator:
             return False
         last.command = u
         last.command_stamp = float(stamp)
-        x, cov = motion.predict(last.x, last.cov, u, self.wheelbase, self.noise)  # Eq. (1), (3)
+        x, cov = self._predict(last.x, last.cov, u)  # Eq. (1), (3)
         arrival = max(float(stamp), last.stamp) + self.cycle_time
         self._views.append(Viewpoint(last.index + 1, arrival, x, cov, x.copy(), cov.copy()))
         self.counters.commands += 1
@@ -184,6 +187,11 @@ class RetroactiveEstimator:
 
     # --- internals ---------------------------------------------------------------------------
 
+    def _predict(
+        self, x: FloatArray, cov: FloatArray, u: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        return motion.predict(x, cov, u, self.wheelbase, self.noise, self.second_order)
+
     def _fuse(self, view: Viewpoint) -> None:
         """Posterior of ``view`` from its prior and its observations (Eq. A.5-A.7)."""
         if view.observations:
@@ -199,9 +207,7 @@ class RetroactiveEstimator:
         self._fuse(views[position])
         for prev, view in zip(views[position:], views[position + 1 :], strict=False):
             assert prev.command is not None  # every viewpoint but the newest has left by command
-            view.prior_x, view.prior_cov = motion.predict(
-                prev.x, prev.cov, prev.command, self.wheelbase, self.noise
-            )
+            view.prior_x, view.prior_cov = self._predict(prev.x, prev.cov, prev.command)
             if view.observations:
                 # only reached with accept_out_of_order; gate counts are not double-counted
                 gated = self.counters.gated

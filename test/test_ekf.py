@@ -1,0 +1,129 @@
+"""EKF of Appendix A: consistency over a long run, gating, simulated observations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from viewplan_ros import ekf, motion, stereo
+
+D = 0.5
+RIG = stereo.StereoRig(focal_length=400.0, half_baseline=0.15)
+NOISE = motion.MotionNoise(sigma_s=0.1, sigma_lambda=np.radians(3.0), sigma_psi=0.0, s_max=1.0)
+# landmarks along both walls of a long corridor, every 1.5 m
+LANDMARKS = [np.array([x, side]) for x in np.arange(1.0, 400.0, 1.5) for side in (0.9, -0.9)]
+
+
+def visible(x: np.ndarray) -> list[np.ndarray]:
+    """Landmarks in front of the camera and inside a 640 px wide image, nearest first."""
+    out = []
+    for lm in LANDMARKS:
+        o = stereo.landmark_in_camera(x, lm)
+        if 0.5 < o[1] < 6.0 and np.all(np.abs(stereo.project_camera(o, RIG)) < 319.5):
+            out.append((o[1], lm))
+    return [lm for _, lm in sorted(out, key=lambda t: t[0])]
+
+
+def run_filter(steps: int, seed: int, second_order: bool = True) -> np.ndarray:
+    """A long closed-loop run with known truth; returns the NEES (x, y, theta) of each step."""
+    rng = np.random.default_rng(seed)
+    x_true = np.array([0.0, 0.0, 0.0, 0.0])
+    cov = np.diag([0.01**2, 0.01**2, np.radians(0.5) ** 2, 0.0])
+    x_est = x_true + rng.multivariate_normal(np.zeros(4), cov)
+    x_est[3] = 0.0
+    nees = []
+    for _ in range(steps):
+        # keep to the corridor centre line with a proportional steering law on the estimate
+        lam = float(np.clip(-1.5 * x_est[1] - 1.0 * x_est[2], -0.4, 0.4))
+        pan = float(np.clip(0.6 * np.sin(len(nees)) - x_est[3], -0.5, 0.5))
+        u = np.array([0.8, lam, pan])
+        x_true = motion.motion_model(x_true, motion.sample_input(u, NOISE, rng, None), D)
+        x_est, cov = motion.predict(x_est, cov, u, D, NOISE, second_order)
+        obs = [
+            o
+            for lm in visible(x_true)[:2]
+            if (o := ekf.simulate_observation(x_true, lm, RIG, 1.0, rng, image_width=640))
+        ]
+        result = ekf.update(x_est, cov, obs, gate_chi2=None)
+        x_est, cov = result.x, result.cov
+        e = (x_true - x_est)[:3]
+        nees.append(float(e @ np.linalg.solve(cov[:3, :3], e)))
+    return np.array(nees)
+
+
+def test_ekf_is_consistent_over_a_long_run() -> None:
+    """NEES stays inside its chi-square 95 % band for at least 90 % of 400 steps (x, y, theta)."""
+    nees = run_filter(400, seed=2)
+    lo, hi = chi2.ppf([0.025, 0.975], df=3)
+    inside = np.mean((nees >= lo) & (nees <= hi))
+    assert inside >= 0.90, f'only {inside:.1%} of steps inside [{lo:.2f}, {hi:.2f}]'
+    assert 2.0 < nees.mean() < 4.0  # the mean NEES of a consistent filter is the dimension, 3
+
+
+def test_eq3_alone_is_overconfident_once_observations_are_precise() -> None:
+    """Why the localizer adds the second-order input term: without it the same run's NEES grows.
+
+    This pins the reason for the choice documented in motion.second_order_covariance; if it ever
+    stops failing, the extra term is no longer needed.
+    """
+    assert run_filter(300, seed=2, second_order=False).mean() > 6.0
+
+
+def test_single_update_consistency_needs_iteration() -> None:
+    """Monte Carlo of one update from a wide prior: iterated EKF consistent, single pass not."""
+    x = np.array([0.0, 0.0, 0.0, 0.0])
+    cov = np.diag([0.05**2, 0.05**2, np.radians(2) ** 2, 0.0])
+    means = {}
+    for iterations in (1, ekf.DEFAULT_ITERATIONS):
+        rng = np.random.default_rng(0)
+        nees = []
+        for _ in range(2000):
+            xt = x + rng.multivariate_normal(np.zeros(4), cov)
+            obs = [
+                o
+                for lm in (np.array([2.5, 0.9]), np.array([4.0, -0.9]))
+                if (o := ekf.simulate_observation(xt, lm, RIG, 1.0, rng))
+            ]
+            r = ekf.update(x, cov, obs, gate_chi2=None, iterations=iterations)
+            e = (xt - r.x)[:3]
+            nees.append(e @ np.linalg.solve(r.cov[:3, :3], e))
+        means[iterations] = float(np.mean(nees))
+    assert 2.8 < means[ekf.DEFAULT_ITERATIONS] < 3.25  # 2000 draws: standard error ~0.06
+    assert means[1] > 3.6
+
+
+def test_update_reduces_uncertainty_and_gate_rejects_outlier() -> None:
+    """A correct observation shrinks the covariance; a 1 m wrong one is gated out."""
+    rng = np.random.default_rng(0)
+    x = np.array([0.0, 0.0, 0.0, 0.0])
+    cov = np.diag([0.05**2, 0.05**2, np.radians(2) ** 2, 1e-8])
+    good = ekf.simulate_observation(x, np.array([2.5, 0.9]), RIG, 1.0, rng, image_width=640)
+    assert good is not None
+    wrong = ekf.LandmarkObservation(np.array([3.5, -0.9]), good.o, good.cov)
+    result = ekf.update(x, cov, [good, wrong])
+    assert result.fused == (0,) and result.gated == (1,)
+    assert np.trace(result.cov[:2, :2]) < np.trace(cov[:2, :2])
+    assert np.all(np.linalg.eigvalsh(result.cov) > 0)
+    empty = ekf.update(x, cov, [])
+    np.testing.assert_array_equal(empty.cov, cov)
+
+
+def test_simulated_observation_statistics() -> None:
+    """Simulated observations are unbiased and their spread matches Eq. (8) (with rounding)."""
+    rng = np.random.default_rng(4)
+    x = np.array([0.0, 0.0, 0.0, 0.0])
+    lm = np.array([3.0, 0.5])
+    obs = [ekf.simulate_observation(x, lm, RIG, 1.0, rng) for _ in range(5000)]
+    world = np.array([stereo.landmark_in_world(x, o.o) for o in obs])
+    np.testing.assert_allclose(world.mean(axis=0), lm, atol=0.01)
+    o_true = stereo.landmark_in_camera(x, lm)
+    expected = stereo.triangulation_covariance(
+        stereo.project_camera(o_true, RIG), RIG, ekf.pixel_sigma(1.0, True)
+    )
+    sample = np.cov(np.array([o.o for o in obs]), rowvar=False)
+    assert np.diag(sample) == pytest.approx(np.diag(expected), rel=0.12)
+    assert ekf.simulate_observation(x, np.array([-1.0, 0.0]), RIG, 1.0, rng) is None
+    assert (
+        ekf.simulate_observation(x, np.array([0.5, 3.0]), RIG, 1.0, rng, image_width=640) is None
+    )
