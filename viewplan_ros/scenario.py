@@ -184,6 +184,15 @@ def _kind(value: Any) -> str:
     return 'null' if value is None else f'{type(value).__name__} {value!r}'[:80]
 
 
+def _collinear(pts: list[tuple[float, float]]) -> bool:
+    """All vertices on one line (a degenerate polygon rather than a crossing one)."""
+    x0, y0 = pts[0]
+    return all(
+        abs((x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)) < 1e-12
+        for (x1, y1), (x2, y2) in zip(pts[1:], pts[2:], strict=False)
+    )
+
+
 def _join(key: str, sub: str) -> str:
     return f'{key}.{sub}' if key else sub
 
@@ -284,7 +293,7 @@ def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
                 raise r.fail(vk, f'expected a vertex [x, y], got {len(pair)} values')
             pts.append((r.number(pair[0], vk + '[0]'), r.number(pair[1], vk + '[1]')))
         shape = Polygon(pts)
-        if shape.area <= 0.0:
+        if abs(shape.area) <= 0.0 and _collinear(pts):
             raise r.fail(key, 'polygon has zero area (collinear or repeated vertices)')
         if not shape.is_valid:
             from shapely.validation import explain_validity

@@ -1,0 +1,109 @@
+"""Package hygiene: the library imports no rclpy; installed executables start and stop cleanly."""
+
+from __future__ import annotations
+
+import pkgutil
+import signal
+import subprocess
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+
+import sim_nodes
+import viewplan_ros
+
+REPO = Path(__file__).resolve().parents[1]
+# Modules allowed to import rclpy: the nodes, the node plumbing, the bringup script, and the
+# message conversions at the node boundary (ros_*.py).
+ROS_MODULES = ('_node', 'node_common', 'bringup', 'ros_')
+
+
+def library_modules() -> list[str]:
+    """Every module of the two packages that is not a node or a ROS boundary module."""
+    out = []
+    for pkg in (viewplan_ros, sim_nodes):
+        for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.'):
+            leaf = info.name.rsplit('.', 1)[-1]
+            if not any(leaf.endswith(m) or leaf.startswith(m) for m in ROS_MODULES):
+                out.append(info.name)
+    return sorted(out)
+
+
+def test_library_imports_without_rclpy() -> None:
+    """Importing every library module leaves rclpy out of sys.modules."""
+    modules = library_modules()
+    assert 'viewplan_ros.motion' in modules and 'viewplan_ros.retroactive' in modules
+    code = (
+        'import importlib, sys\n'
+        f'for m in {modules!r}:\n'
+        '    importlib.import_module(m)\n'
+        "bad = sorted(k for k in sys.modules if k == 'rclpy' or k.startswith('rclpy.'))\n"
+        'print(bad)\n'
+        'sys.exit(1 if bad else 0)\n'
+    )
+    result = subprocess.run(
+        [sys.executable, '-c', code], capture_output=True, text=True, cwd=REPO, timeout=120
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def installed_entry_points() -> dict[str, str]:
+    """console_scripts of the installed viewplan_ros distribution, name -> module:function."""
+    dist = metadata.distribution('viewplan_ros')
+    return {ep.name: ep.value for ep in dist.entry_points if ep.group == 'console_scripts'}
+
+
+def node_modules() -> list[str]:
+    """The node executables installed from this checkout (module paths)."""
+    return sorted(v for v in installed_entry_points().values() if v.endswith('_node:main'))
+
+
+def test_every_existing_executable_is_installed() -> None:
+    """Each executable of setup.py whose module exists is installed, and no other."""
+    eps = installed_entry_points()
+    for name, target in eps.items():
+        module = target.split(':')[0]
+        assert (REPO / (module.replace('.', '/') + '.py')).is_file(), (name, target)
+    assert eps.get('viewplan-bench') == 'viewplan_ros.bench:main'
+
+
+@pytest.mark.parametrize('target', node_modules() or ['(none yet)'])
+def test_node_executable_starts_takes_ros_args_and_exits_cleanly(target, ros_env) -> None:
+    """Each node starts with --ros-args (namespace and the scenario), and SIGINT ends it with 0."""
+    if target == '(none yet)':
+        pytest.skip('no node implemented yet')
+    module = target.split(':')[0]
+    scenario = REPO / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            module,
+            '--ros-args',
+            '-r',
+            '__ns:=/smoke',
+            '-p',
+            f'scenario:={scenario}',
+            '--params-file',
+            str(REPO / 'config' / 'viewplan.yaml'),
+        ],
+        env=ros_env,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        time.sleep(3.0)
+        assert proc.poll() is None, f'{module} exited early:\n{proc.stdout.read()}'
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, f'{module} exited {proc.returncode}:\n{out}'
+        assert 'Traceback' not in out, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -1,0 +1,144 @@
+"""Retroactive fusion of delayed observations (Fig. 9) over a bounded history."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from viewplan_ros import ekf, motion, stereo
+from viewplan_ros.ekf import LandmarkObservation
+from viewplan_ros.retroactive import RetroactiveEstimator
+
+D = 0.5
+T = 3.0
+RIG = stereo.StereoRig(focal_length=400.0, half_baseline=0.15)
+NOISE = motion.MotionNoise(sigma_s=0.1, sigma_lambda=np.radians(3.0), sigma_psi=0.0, s_max=1.0)
+X0 = np.zeros(4)
+P0 = np.diag([1e-4, 1e-4, 1e-4, 0.0])
+LANDMARKS = [np.array([x, s]) for x in np.arange(1.0, 30.0, 1.0) for s in (0.9, -0.9)]
+
+
+def scripted_run(
+    steps: int, seed: int
+) -> tuple[list[np.ndarray], list[list[LandmarkObservation]]]:
+    """Commands and per-viewpoint observation batches of a simulated straight run."""
+    rng = np.random.default_rng(seed)
+    x = X0.copy()
+    commands, batches = [], []
+    for _ in range(steps):
+        near = sorted(LANDMARKS, key=lambda lm: np.linalg.norm(lm - x[:2] - [2.0, 0.0]))[:2]
+        batch = [o for lm in near if (o := ekf.simulate_observation(x, lm, RIG, 1.0, rng))]
+        batches.append(batch)
+        u = np.array([0.9, float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-0.1, 0.1))])
+        commands.append(u)
+        x = motion.motion_model(x, motion.sample_input(u, NOISE, rng), D)
+    return commands, batches
+
+
+def estimator(**kwargs) -> RetroactiveEstimator:
+    return RetroactiveEstimator(X0, P0, 0.0, D, NOISE, T, **kwargs)
+
+
+def on_time(commands, batches) -> RetroactiveEstimator:
+    est = estimator(history=16)
+    for k, (u, batch) in enumerate(zip(commands, batches, strict=True)):
+        assert est.apply_observations(k * T, batch) in ('fused', 'empty')
+        est.apply_command(k * T, u)
+    return est
+
+
+@settings(max_examples=25, deadline=None)
+@given(delays=st.lists(st.integers(0, 3), min_size=8, max_size=8), seed=st.integers(0, 1000))
+def test_late_delivery_equals_on_time_delivery(delays, seed) -> None:
+    """Batches delivered 0-3 cycles late give the on-time state and covariance to 1e-9."""
+    commands, batches = scripted_run(8, seed)
+    reference = on_time(commands, batches)
+    # delivery cycle of each batch: at least its own cycle plus its delay, and never before an
+    # older batch (the detector's output is in stamp order; reordering is another test)
+    due = np.maximum.accumulate([k + d for k, d in enumerate(delays)])
+    est = estimator(history=16)
+    for k in range(8):
+        for v in np.flatnonzero(due == k):
+            est.apply_observations(v * T, batches[v])
+        est.apply_command(k * T, commands[k])
+    for v in np.flatnonzero(due >= 8):
+        est.apply_observations(v * T, batches[v])
+    c = est.counters
+    assert c.fused + c.fused_late + c.empty == 8
+    assert c.fused_late == sum(1 for v in range(8) if due[v] > v and batches[v])
+    np.testing.assert_allclose(est.latest.x, reference.latest.x, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(est.latest.cov, reference.latest.cov, atol=1e-9, rtol=0)
+
+
+def test_one_cycle_late_is_fig9() -> None:
+    """Fig. 9: the batch of t-1 arrives after U_{t-1} started; e4 equals the on-time estimate,
+    and the prediction without it (e2) is strictly less certain."""
+    commands, batches = scripted_run(2, seed=3)
+    ref = on_time(commands[:1], batches[:1])
+    est = estimator()
+    est.apply_command(0.0, commands[0])
+    e2 = est.latest.cov.copy()
+    assert est.apply_observations(0.0, batches[0]) == 'fused_late'
+    np.testing.assert_allclose(est.latest.x, ref.latest.x, atol=1e-12)
+    np.testing.assert_allclose(est.latest.cov, ref.latest.cov, atol=1e-12)
+    assert np.trace(e2[:2, :2]) > np.trace(est.latest.cov[:2, :2])
+    np.testing.assert_array_equal(est.latest.prior_cov, est.latest.cov)  # no obs at t yet
+
+
+def test_faults_are_counted_and_ignored() -> None:
+    """Too late, duplicate, out-of-order, non-finite, unmatched and stale inputs change nothing."""
+    commands, batches = scripted_run(6, seed=5)
+    est = estimator(history=3)
+    for k in range(5):
+        est.apply_command(k * T, commands[k])
+    assert est.apply_observations(4 * T, batches[4]) == 'fused_late'
+    snapshot = (est.latest.x.copy(), est.latest.cov.copy())
+    assert est.apply_observations(0.0, batches[0]) == 'too_late'  # left the 3-viewpoint history
+    assert est.apply_observations(4 * T, batches[4]) == 'duplicate'
+    assert est.apply_observations(3 * T, batches[3]) == 'out_of_order'
+    assert est.apply_observations(4.5 * T, batches[4]) == 'unmatched'
+    assert est.apply_observations(9 * T, batches[4]) == 'unmatched'
+    bad = LandmarkObservation(np.array([1.0, np.nan]), np.array([0.0, 1.0]), np.eye(2))
+    assert est.apply_observations(5 * T, [bad]) == 'non_finite'
+    not_pd = LandmarkObservation(np.array([1.0, 0.0]), np.array([0.0, 1.0]), -np.eye(2))
+    assert est.apply_observations(5 * T, [not_pd]) == 'non_finite'
+    assert est.apply_observations(float('nan'), batches[5]) == 'non_finite'
+    assert not est.apply_command(2 * T, commands[5])  # older than the newest viewpoint
+    assert not est.apply_command(5 * T, np.array([np.inf, 0.0, 0.0]))
+    c = est.counters
+    assert (c.too_late, c.duplicate, c.out_of_order, c.unmatched, c.non_finite) == (1, 1, 1, 2, 3)
+    assert (c.stale_commands, c.bad_commands, c.commands) == (1, 1, 5)
+    np.testing.assert_array_equal(est.latest.x, snapshot[0])
+    np.testing.assert_array_equal(est.latest.cov, snapshot[1])
+
+
+def test_out_of_order_can_be_accepted_and_is_exact() -> None:
+    """With accept_out_of_order, an older batch after a newer one still gives the on-time state."""
+    commands, batches = scripted_run(4, seed=8)
+    ref = on_time(commands, batches)
+    est = estimator(accept_out_of_order=True)
+    for k in range(4):
+        est.apply_command(k * T, commands[k])
+    for v in (3, 1, 2, 0):
+        assert est.apply_observations(v * T, batches[v]) == 'fused_late'
+    np.testing.assert_allclose(est.latest.x, ref.latest.x, atol=1e-9)
+    np.testing.assert_allclose(est.latest.cov, ref.latest.cov, atol=1e-9)
+
+
+def test_waiting_at_a_viewpoint_keeps_stamps_matched() -> None:
+    """A late command (the base waited) shifts later capture stamps, and matching follows."""
+    commands, batches = scripted_run(2, seed=1)
+    est = estimator()
+    est.apply_command(0.0, commands[0])
+    est.apply_command(T + 1.7, commands[1])  # the base waited 1.7 s at viewpoint 1
+    assert [v.stamp for v in est.viewpoints] == pytest.approx([0.0, T, 2 * T + 1.7])
+    assert est.apply_observations(T, batches[1]) == 'fused_late'
+    assert est.find(2 * T + 1.7) is est.latest
+
+
+def test_history_must_hold_two() -> None:
+    """A history shorter than two viewpoints could not fold anything in."""
+    with pytest.raises(ValueError, match='history'):
+        estimator(history=1)
