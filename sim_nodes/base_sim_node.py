@@ -1,0 +1,305 @@
+"""``base_sim``: the simulated front-steer base with a pan head, and the owner of simulated time.
+
+A thin layer over :class:`sim_nodes.base_core.BaseCore`. A steady (real-time) timer ticks at
+``publish_rate`` Hz; every tick advances simulated time by ``rate_factor / publish_rate`` seconds,
+then publishes ``/clock``, the events of that interval (viewpoint triggers, collisions, the goal)
+and the telemetry (``ground_truth``, ``odom``, ``joint_states``). If the process falls behind,
+ticks are skipped and simulated time runs slower, never jumps: every node sees one consistent
+clock. This node runs with ``use_sim_time: false`` (it *is* the clock) and refuses ``true``.
+
+Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global):
+
+* sub ``command`` (sensor_msgs/JointState): ``name [travel, steering, pan]``,
+  ``position [s m, lambda rad, psi rad]``, header stamp = the viewpoint the command starts from;
+* pub ``camera_trigger`` (geometry_msgs/PoseStamped, transient local): one per viewpoint, stamped
+  with the capture instant t_k; the pose is the *true* stereo head pose (pan axis at the camera
+  height, yaw = theta + phi). It stands for the hardware trigger line of a real robot; only the
+  camera simulator may read the pose;
+* pub ``ground_truth`` (PoseStamped, map), ``odom`` (nav_msgs/Odometry, odom -> base_link),
+  ``joint_states`` (steering, pan: the commanded / dead-reckoned joint values), ``/clock``,
+  ``diagnostics``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+
+from sim_nodes import ros_messages as rm
+from sim_nodes.base_core import (
+    BaseCore,
+    Collision,
+    CycleStart,
+    Event,
+    GoalReached,
+    Mode,
+    Refusal,
+    Viewpoint,
+)
+from viewplan_ros.errors import ParameterError
+from viewplan_ros.node_common import (
+    RELIABLE_QOS,
+    TELEMETRY_QOS,
+    Param,
+    declare_parameters,
+    diagnostic_array,
+    refuse_changes_outside,
+    run_node,
+)
+from viewplan_ros.scenario import load_scenario
+
+# /clock: only the newest time matters; reliable so that a reliable subscriber also matches
+# (rclpy's own time source subscribes best effort, which a reliable publisher serves).
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+# Viewpoint triggers: every one matters, and a camera that starts late still gets the last one.
+TRIGGER_QOS = QoSProfile(
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+)
+
+PARAMS = (
+    Param('scenario', '', 'path of the scenario YAML (map and mission); required', read_only=True),
+    Param('rate_factor', 20.0, 'simulated seconds per real second', 0.01, 1000.0),
+    Param(
+        'publish_rate',
+        100.0,
+        'real-time tick rate [Hz]: /clock, ground_truth, odom and joint_states once per tick',
+        1.0,
+        1000.0,
+        read_only=True,
+    ),
+    Param('seed', 0, 'seed of the control-noise generator (Eq. 4)', 0, 2**31 - 1, read_only=True),
+    Param('start_time', 0.0, 'simulated time at start-up [s]', 0.0, 1.0e9, read_only=True),
+    Param(
+        'trigger_delay',
+        1.0,
+        'real seconds after start-up before the start-up viewpoint is triggered (DDS discovery)',
+        0.0,
+        60.0,
+        read_only=True,
+    ),
+    Param(
+        'collision_step',
+        0.02,
+        'arc length between collision checks [m] (the entry point is then bisected)',
+        1.0e-4,
+        0.5,
+        read_only=True,
+    ),
+    Param(
+        'goal_tolerance',
+        0.3,
+        'true distance from the goal that counts as reached [m]',
+        0.0,
+        100.0,
+        read_only=True,
+    ),
+    Param('diagnostic_period', 1.0, 'real seconds between periodic diagnostics', 0.05, 60.0),
+)
+
+
+@dataclass(frozen=True)
+class BaseSimParams:
+    """The parameters of :data:`PARAMS`, read once."""
+
+    scenario: str
+    rate_factor: float
+    publish_rate: float
+    seed: int
+    start_time: float
+    trigger_delay: float
+    collision_step: float
+    goal_tolerance: float
+    diagnostic_period: float
+
+
+class BaseSimNode(Node):
+    """Executes commands on the simulated base, publishes time, truth, odometry and triggers."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('base_sim', **kwargs)
+        self.params = declare_parameters(self, PARAMS, BaseSimParams)
+        if self.get_parameter('use_sim_time').value:
+            raise ParameterError(
+                'base_sim: use_sim_time must be false (base_sim publishes /clock itself)'
+            )
+        if not self.params.scenario:
+            raise ParameterError('base_sim: parameter scenario (a scenario YAML path) is required')
+        self.scenario = load_scenario(self.params.scenario)
+        self.core = BaseCore(
+            self.scenario,
+            np.random.default_rng(self.params.seed),
+            start_time=self.params.start_time,
+            collision_step=self.params.collision_step,
+            goal_tolerance=self.params.goal_tolerance,
+        )
+        self._rate_factor = self.params.rate_factor
+        self._diag_period = self.params.diagnostic_period
+        self._ticks = 0
+        self._last_diag_tick = 0
+        self._last_collision: Collision | None = None
+        self._last_refusal = ''
+
+        self.clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+        self.trigger_pub = self.create_publisher(PoseStamped, 'camera_trigger', TRIGGER_QOS)
+        self.truth_pub = self.create_publisher(PoseStamped, 'ground_truth', TELEMETRY_QOS)
+        self.odom_pub = self.create_publisher(Odometry, 'odom', TELEMETRY_QOS)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', TELEMETRY_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+        self.create_subscription(JointState, 'command', self._on_command, RELIABLE_QOS)
+        refuse_changes_outside(self, lambda _n, _v: None, self._reread)
+        # A steady clock: the tick must not depend on /clock, which this node itself publishes.
+        self._timer = self.create_timer(
+            1.0 / self.params.publish_rate,
+            self._tick,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
+        self.clock_pub.publish(rm.clock(self.core.time))
+        self.get_logger().info(
+            f"scenario '{self.scenario.name}' ({self.params.scenario}); "
+            f'{self._rate_factor:g}x real time, cycle T = {self.core.cycle_time:g} s, '
+            f'seed {self.params.seed}'
+        )
+
+    # --- callbacks ----------------------------------------------------------------------------
+
+    def _reread(self) -> None:
+        self._rate_factor = float(self.get_parameter('rate_factor').value)
+        self._diag_period = float(self.get_parameter('diagnostic_period').value)
+
+    def _tick(self) -> None:
+        self._ticks += 1
+        events = self.core.advance(self._rate_factor / self.params.publish_rate)
+        t = self.core.time
+        self.clock_pub.publish(rm.clock(t))
+        if not self.core.started and self._ticks >= self.params.trigger_delay * (
+            self.params.publish_rate
+        ):
+            events.extend(self.core.start())
+        self._handle(events)
+        self._publish_telemetry(t)
+        if (self._ticks - self._last_diag_tick) >= self._diag_period * self.params.publish_rate:
+            self._publish_diagnostics()
+
+    def _on_command(self, msg: JointState) -> None:
+        stamp = rm.from_time(msg.header.stamp)
+        outcome = self.core.submit(list(msg.name), list(msg.position), stamp)
+        log = self.get_logger()
+        if outcome.status == 'stale':
+            log.warning(f'ignored a stale command: {outcome.reason}')
+        elif outcome.status == 'refused' and not outcome.events:
+            log.error(f'command refused: {outcome.reason}')
+            self._publish_diagnostics()
+        elif outcome.status == 'pending':
+            log.debug(f'command stamped {stamp:.3f} s pending for the next viewpoint')
+        self._handle(list(outcome.events))
+
+    # --- output -------------------------------------------------------------------------------
+
+    def _handle(self, events: Sequence[Event]) -> None:
+        log = self.get_logger()
+        urgent = False
+        for ev in events:
+            if isinstance(ev, Viewpoint):
+                x = ev.true_state
+                self.trigger_pub.publish(
+                    rm.pose_stamped(
+                        ev.time, x[0], x[1], float(x[2] + x[3]), self.scenario.camera.height
+                    )
+                )
+                log.debug(f'viewpoint {ev.index} at t = {ev.time:.3f} s')
+                urgent = True
+            elif isinstance(ev, CycleStart):
+                log.info(
+                    f'cycle {ev.index} at t = {ev.time:.3f} s: s = {ev.commanded[0]:.3f} m, '
+                    f'steering = {math.degrees(ev.commanded[1]):.2f} deg, '
+                    f'pan += {math.degrees(ev.commanded[2]):.2f} deg'
+                )
+            elif isinstance(ev, Collision):
+                self._last_collision = ev
+                log.error(
+                    f'COLLISION at t = {ev.time:.3f} s at ({ev.x:.3f}, {ev.y:.3f}) m with '
+                    f'obstacle region {ev.region}; the base stops'
+                )
+                urgent = True
+            elif isinstance(ev, Refusal):
+                self._last_refusal = ev.reason
+                log.error(
+                    f'command refused at t = {ev.time:.3f} s: {ev.reason}; the base stops at '
+                    f'({ev.x:.3f}, {ev.y:.3f}) m'
+                )
+                urgent = True
+            elif isinstance(ev, GoalReached):
+                log.info(f'goal reached at t = {ev.time:.3f} s (distance {ev.distance:.3f} m)')
+                urgent = True
+        if urgent:
+            self._publish_diagnostics()
+
+    def _publish_telemetry(self, t: float) -> None:
+        x = self.core.true_state
+        self.truth_pub.publish(rm.pose_stamped(t, x[0], x[1], float(x[2])))
+        odom, cov = self.core.odometry()
+        self.odom_pub.publish(
+            rm.odometry(t, odom, cov, self.core.speed, self.core.steering, self.core.wheelbase)
+        )
+        self.joint_pub.publish(
+            rm.joint_state(t, self.core.steering, float(odom[3]), self.core.pan_rate)
+        )
+
+    def _publish_diagnostics(self) -> None:
+        self._last_diag_tick = self._ticks
+        core, c = self.core, self.core.counters
+        values: dict[str, Any] = {
+            'mode': core.mode.value,
+            'sim_time': f'{core.time:.6f}',
+            'rate_factor': self._rate_factor,
+            'viewpoints': c.viewpoints,
+            'cycles': c.cycles,
+            'commands': c.commands,
+            'started': c.started,
+            'pending': core.pending,
+            'replaced': c.replaced,
+            'stale': c.stale,
+            'refused': c.refused,
+            'last_refusal': self._last_refusal,
+            'collisions': c.collisions,
+            'collision': ''
+            if self._last_collision is None
+            else (
+                f't={self._last_collision.time:.6f} x={self._last_collision.x:.4f} '
+                f'y={self._last_collision.y:.4f} region={self._last_collision.region}'
+            ),
+            'goal_reached': core.goal_reached_at is not None,
+            'goal_time': '' if core.goal_reached_at is None else f'{core.goal_reached_at:.6f}',
+            'goal_distance': f'{core.goal_distance():.4f}',
+            'path_length': f'{c.path_length:.4f}',
+            'min_clearance': f'{c.min_clearance:.4f}',
+        }
+        level = DiagnosticStatus.ERROR[0] if core.mode is Mode.STOPPED else DiagnosticStatus.OK[0]
+        message = core.fault if core.mode is Mode.STOPPED else core.mode.value
+        arr = diagnostic_array(self, values, level=level, message=message)
+        arr.header.stamp = rm.to_time(core.time)  # simulated time, not this node's wall clock
+        self.diag_pub.publish(arr)
+
+
+def main(args: list[str] | None = None) -> int:
+    """``ros2 run viewplan_ros base_sim --ros-args -p scenario:=FILE``."""
+    return run_node(BaseSimNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
