@@ -132,7 +132,10 @@ class PlanningMap:
                         if inter.area > 1e-9:
                             overlaps.append(inter)
         narrow = unary_union(overlaps) if overlaps else Polygon()
-        narrow = unary_union(_polygons(narrow)) if not narrow.is_empty else Polygon()
+        if not narrow.is_empty:
+            # overlaps of enlarged regions include parts of the obstacle regions themselves;
+            # narrow space is free space only
+            narrow = unary_union(_polygons(narrow.difference(union)))
         forbidden = enlarged_union.difference(narrow) if not narrow.is_empty else enlarged_union
         for g in (union, enlarged_union, narrow, forbidden):
             shapely.prepare(g)
@@ -152,6 +155,19 @@ class PlanningMap:
     def collides(self, geom: BaseGeometry) -> bool:
         """True if ``geom`` (a point, a line, a polygon) touches any obstacle region."""
         return bool(self.obstacle_regions.intersects(geom))
+
+    def collides_xy(self, p: FloatArray | tuple[float, float]) -> bool:
+        """True if the point ``p`` lies in (or on) an obstacle region."""
+        if self.obstacle_regions.is_empty:
+            return False
+        return bool(shapely.intersects_xy(self.obstacle_regions, float(p[0]), float(p[1])))
+
+    def collides_xy_many(self, pts: FloatArray) -> NDArray[np.bool_]:
+        """Vectorised :meth:`collides_xy` for an (n, 2) array of points."""
+        pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+        if self.obstacle_regions.is_empty:
+            return np.zeros(len(pts), dtype=bool)
+        return shapely.intersects_xy(self.obstacle_regions, pts[:, 0], pts[:, 1])
 
     def clearance(self, p: FloatArray | tuple[float, float]) -> float:
         """Distance [m] from point ``p`` to the nearest obstacle region; 0 inside one."""

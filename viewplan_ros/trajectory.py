@@ -17,9 +17,17 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import QhullError, Voronoi
+from shapely.geometry import LineString, Point, Polygon
+from shapely.ops import unary_union
 
-from viewplan_ros.regions import PlanningMap, safety_margin, turning_radius
+from viewplan_ros.errors import PlanningError, ScenarioError
+from viewplan_ros.regions import PlanningMap, _polygons, safety_margin, turning_radius
+from viewplan_ros.scenario import Scenario
 
 __all__ = [
     'Arc',
@@ -274,18 +282,581 @@ class TargetTrajectory:
         )
 
 
+# --- planning (section 3.1) ------------------------------------------------------------------
+
+# Extra clearance [m] of the visibility graph beyond the enlarged regions, so that straight lines
+# between its vertices do not graze the enlarged regions, and the slack [m] of the graph's
+# collision test (lines that end on an obstacle's boundary are allowed to touch it).
+VISIBILITY_CLEARANCE = 0.03
+_TOUCH = 1e-3
+# Spacing [m] of the boundary samples whose Voronoi diagram approximates the medial axis.
+MEDIAL_SPACING = 0.05
+# Tolerance [m] of the Douglas-Peucker simplification of the medial-axis polyline: the trajectory
+# stays within this of equidistant in a straight narrow space.
+MEDIAL_TOLERANCE = 0.02
+# Sampling step [m] of the final checks, and how deep [m] a fillet may graze an enlarged region.
+CHECK_STEP = 0.02
+INTRUSION_TOLERANCE = 0.01
+# A fillet that passes within this distance [m] of a narrow space counts as inside it: where a
+# narrow space tapers off at its ends the medial axis and its fillets leave it gradually.
+NARROW_TOLERANCE = 0.05
+_MAX_REPAIRS = 40
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+@dataclass
+class _Graph:
+    nodes: list[tuple[float, float]]
+    edges: list[tuple[int, int, float]]
+
+    def add(self, p: tuple[float, float]) -> int:
+        self.nodes.append((float(p[0]), float(p[1])))
+        return len(self.nodes) - 1
+
+
+def _ring_vertices(geom: object) -> FloatArray:
+    """Vertices of every ring of a (multi)polygon that are convex toward the free space."""
+
+    out: list[FloatArray] = []
+    for poly in _polygons(geom):  # type: ignore[arg-type]
+        poly = shapely.geometry.polygon.orient(poly, 1.0)
+        assert isinstance(poly, Polygon)
+        # exterior is counter-clockwise: its convex corners bulge into free space; holes are
+        # clockwise, and their corners that bulge into the (free) hole are the reflex ones
+        for ring, sign in [(poly.exterior, 1.0)] + [(r, 1.0) for r in poly.interiors]:
+            c = np.asarray(ring.coords)[:-1]
+            if len(c) < 3:
+                continue
+            prev = np.roll(c, 1, axis=0)
+            nxt = np.roll(c, -1, axis=0)
+            a, b = c - prev, nxt - c
+            cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+            out.append(c[sign * cross > 1e-12])
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _medial_axis(pm: PlanningMap, reach: float) -> tuple[FloatArray, list[tuple[int, int]]]:
+    """Approximate generalised Voronoi edges between distinct obstacle regions, within ``reach``.
+
+    Samples every component's boundary every :data:`MEDIAL_SPACING` and keeps the Voronoi ridges
+    whose two generating samples belong to different components and whose ends lie within
+    ``reach`` of them: the set of points equidistant from the obstacles on both sides (section
+    3.1's narrow-space rule). Returns vertices (m, 2) and ridges as index pairs.
+    """
+
+    if len(pm.components) < 2:
+        return np.zeros((0, 2)), []
+    pts: list[FloatArray] = []
+    owner: list[FloatArray] = []
+    grown = [c.buffer(2.0 * reach, quad_segs=4) for c in pm.components]
+    for k, comp in enumerate(pm.components):
+        # only the boundary near some other obstacle can generate a narrow-space ridge
+        others = [g for j, g in enumerate(grown) if j != k]
+
+        near = comp.boundary.intersection(unary_union(others))
+        if near.is_empty:
+            continue
+        for line in getattr(near, 'geoms', [near]):
+            if line.length <= 0.0:
+                continue
+            n = max(2, math.ceil(line.length / MEDIAL_SPACING) + 1)
+            d = np.linspace(0.0, line.length, n)
+            xy = np.array([line.interpolate(v).coords[0] for v in d])
+            pts.append(xy)
+            owner.append(np.full(len(xy), k))
+    if len(pts) < 2:
+        return np.zeros((0, 2)), []
+    allp = np.concatenate(pts)
+    own = np.concatenate(owner)
+    allp, idx = np.unique(np.round(allp, 9), axis=0, return_index=True)
+    own = own[idx]
+    if len(allp) < 4 or len(set(own.tolist())) < 2:
+        return np.zeros((0, 2)), []
+    try:
+        vor = Voronoi(allp)
+    except QhullError:
+        return np.zeros((0, 2)), []
+    rp = vor.ridge_points
+    rv = np.array([r if len(r) == 2 else (-1, -1) for r in vor.ridge_vertices])
+    keep = (own[rp[:, 0]] != own[rp[:, 1]]) & (rv[:, 0] >= 0) & (rv[:, 1] >= 0)
+    rp, rv = rp[keep], rv[keep]
+    if len(rv) == 0:
+        return np.zeros((0, 2)), []
+    va, vb = vor.vertices[rv[:, 0]], vor.vertices[rv[:, 1]]
+    gen = allp[rp[:, 0]]
+    ok = (np.hypot(*(va - gen).T) < reach) & (np.hypot(*(vb - gen).T) < reach)
+    rv = rv[ok]
+    used = np.unique(rv)
+    remap = {int(v): i for i, v in enumerate(used)}
+    verts = vor.vertices[used]
+    ridges = [(remap[int(a)], remap[int(b)]) for a, b in rv]
+    # drop vertices inside obstacle regions (sampling artefacts at corners)
+    inside = np.array([pm.collides_xy(v) for v in verts]) if len(verts) else np.zeros(0, bool)
+    ridges = [(a, b) for a, b in ridges if not inside[a] and not inside[b]]
+    return verts, ridges
+
+
 def plan_target_trajectory(
     scenario: object, planning_map: PlanningMap | None = None
 ) -> TargetTrajectory:
-    """Plan the target trajectory of section 3.1 (provisional: straight line if it is clear)."""
-    from shapely.geometry import LineString
+    """Plan the off-line target trajectory of section 3.1.
 
-    from viewplan_ros.errors import PlanningError
+    Construction:
 
-    pm = planning_map if planning_map is not None else PlanningMap.from_scenario(scenario)  # type: ignore[arg-type]
+    1. Regions (:class:`~viewplan_ros.regions.PlanningMap`): obstacle regions, enlarged regions
+       (grown by the safety margin derived from Eq. 3-4), narrow space (overlaps of two enlarged
+       regions of distinct obstacles).
+    2. A roadmap with two kinds of edges. *Open space*: a visibility graph over the convex
+       corners of the enlarged regions grown by :data:`VISIBILITY_CLEARANCE`; its straight edges
+       enter no enlarged region, and its shortest paths are the shortest paths of open space.
+       *Narrow space*: the generalised Voronoi edges between distinct obstacles (a medial axis,
+       from :class:`scipy.spatial.Voronoi` over boundary samples), i.e. the points equidistant
+       from the obstacles on both sides; they end where they leave the enlarged regions, and those
+       ends join the visibility graph. Dijkstra over the roadmap gives a polyline.
+    3. The polyline (the medial part simplified to :data:`MEDIAL_TOLERANCE`) becomes lines and
+       circular arcs: every corner is replaced by a tangent fillet of the turning radius
+       ``d / sin(lambda_max)``. Corners too close for two fillets are merged (same turn direction)
+       or replaced by one corner (S-bend); a fillet that still grazes an enlarged region outside
+       narrow space pushes its corner outward, and the fillets are rebuilt.
+
+    The start heading is not imposed: the trajectory starts along the first roadmap edge and the
+    on-line planner steers onto it. Raises :class:`~viewplan_ros.errors.ScenarioError` when the
+    start or goal is inside an obstacle region, and :class:`~viewplan_ros.errors.PlanningError`
+    when no trajectory exists (naming a passage narrower than the robot when there is one).
+    """
+
+    if planning_map is None:
+        if not isinstance(scenario, Scenario):
+            raise TypeError('scenario must be a viewplan_ros.scenario.Scenario')
+        planning_map = PlanningMap.from_scenario(scenario)
+    pm = planning_map
     sc = pm.scenario
     start = (sc.start.x, sc.start.y)
-    line = LineString([start, sc.goal])
-    if pm.collides(line):
-        raise PlanningError(f'{sc.path}: no trajectory from start to goal (planner incomplete)')
-    return TargetTrajectory.straight(start, sc.goal)
+    goal = (float(sc.goal[0]), float(sc.goal[1]))
+    _check_endpoints(pm, start, goal)
+    polyline = _roadmap_path(pm, start, goal)
+    traj = _smooth(pm, polyline)
+    return traj.with_narrow_spans(_narrow_spans(pm, traj))
+
+
+def _check_endpoints(
+    pm: PlanningMap, start: tuple[float, float], goal: tuple[float, float]
+) -> None:
+
+    sc = pm.scenario
+    for key, p in (('start', start), ('goal', goal)):
+        if pm.collides_xy(p):
+            raise ScenarioError(
+                sc.path,
+                key,
+                f'({p[0]:g}, {p[1]:g}) lies inside an obstacle region (an obstacle grown by '
+                f'robot.half_width = {sc.robot.half_width:g} m)',
+            )
+    if math.hypot(goal[0] - start[0], goal[1] - start[1]) < 1e-6:
+        raise ScenarioError(sc.path, 'goal', 'coincides with the start')
+
+
+def _no_path_error(pm: PlanningMap, start: tuple[float, float], goal: tuple[float, float]):
+    """The error for an unreachable goal, naming a passage narrower than the robot if any."""
+
+    sc = pm.scenario
+    width = 2.0 * sc.robot.half_width
+    polys = sc.obstacle_polygons()
+    direct = LineString([start, goal])
+    best: tuple[float, int, int, float] | None = None
+    for i in range(len(polys)):
+        for j in range(i + 1, len(polys)):
+            gap = polys[i].distance(polys[j])
+            if 0.0 < gap < width:
+                mid = polys[i].union(polys[j]).centroid
+                key = direct.distance(mid)
+                if best is None or key < best[0]:
+                    best = (key, i, j, gap)
+    if best is not None:
+        _, i, j, gap = best
+        return ScenarioError(
+            sc.path,
+            'goal',
+            f'no trajectory from start to goal: the passage between obstacles[{i}] and '
+            f'obstacles[{j}] is {gap:.3f} m wide, narrower than the robot '
+            f'(2 * robot.half_width = {width:g} m)',
+        )
+    return ScenarioError(
+        sc.path,
+        'goal',
+        f'no trajectory from start ({start[0]:g}, {start[1]:g}) to goal '
+        f'({goal[0]:g}, {goal[1]:g}): the obstacle regions separate them',
+    )
+
+
+def _roadmap(
+    pm: PlanningMap, start: tuple[float, float], goal: tuple[float, float]
+) -> tuple[_Graph, int, int]:
+    """The roadmap of :func:`plan_target_trajectory`: visibility graph plus medial axis."""
+
+    reach = pm.safety_margin + VISIBILITY_CLEARANCE
+    obst = pm.obstacle_regions
+    if pm.enlarged_regions.is_empty:
+        vis = pm.enlarged_regions
+        corners = np.zeros((0, 2))
+    else:
+        vis = pm.enlarged_regions.buffer(VISIBILITY_CLEARANCE, quad_segs=2)
+        vis = vis.simplify(0.5 * VISIBILITY_CLEARANCE)
+        corners = _ring_vertices(vis)
+    vis_test = vis.buffer(-_TOUCH) if not vis.is_empty else vis
+    shapely.prepare(vis_test)
+
+    med_v, med_r = _medial_axis(pm, reach)
+    deg = np.zeros(len(med_v), dtype=int)
+    for a, b in med_r:
+        deg[a] += 1
+        deg[b] += 1
+
+    g = _Graph([], [])
+    i_start, i_goal = g.add(start), g.add(goal)
+    corner_ids = [g.add(tuple(c)) for c in corners]
+    med_ids = [g.add(tuple(v)) for v in med_v]
+    for a, b in med_r:
+        g.edges.append((med_ids[a], med_ids[b], float(np.hypot(*(med_v[a] - med_v[b])))))
+
+    # visibility candidates; "special" ones lie inside the grown regions and get an exemption
+    # disc around themselves so that their edges can leave the region they sit in
+    ends = [med_ids[k] for k in np.flatnonzero(deg == 1)]
+    # a medial axis ends where it leaves the enlarged regions, still inside the visibility
+    # graph's grown regions: continue it straight out into open space
+    nbr = {a: b for a, b in med_r if deg[a] == 1} | {b: a for a, b in med_r if deg[b] == 1}
+    for k in np.flatnonzero(deg == 1):
+        tip = med_v[k]
+        d = tip - med_v[nbr[int(k)]]
+        d = d / max(float(np.hypot(*d)), 1e-12)
+        for step in np.arange(0.02, 1.0, 0.02):
+            q = tip + step * d
+            if pm.collides_xy(q):
+                break
+            if vis_test.is_empty or not shapely.intersects_xy(vis_test, q[0], q[1]):
+                q = q + 0.02 * d
+                nid = g.add((q[0], q[1]))
+                g.edges.append((med_ids[int(k)], nid, float(step + 0.02)))
+                ends.append(nid)
+                break
+    cand = [i_start, i_goal] + corner_ids + ends
+    special: dict[int, object] = {}
+    for nid in [i_start, i_goal] + ends:
+        p = g.nodes[nid]
+        if not vis_test.is_empty and shapely.intersects_xy(vis_test, p[0], p[1]):
+            r = float(vis.boundary.distance(Point(p))) + 2.0 * MEDIAL_SPACING
+            special[nid] = vis_test.difference(Point(p).buffer(r, quad_segs=4))
+    xy = np.array([g.nodes[c] for c in cand])
+    ii, jj = np.triu_indices(len(cand), k=1)
+    if len(ii):
+        lines = shapely.linestrings(np.stack([xy[ii], xy[jj]], axis=1))
+        blocked = np.zeros(len(ii), dtype=bool)
+        if not obst.is_empty:
+            blocked |= shapely.intersects(obst, lines)
+        plain = np.array(
+            [
+                cand[a] not in special and cand[b] not in special
+                for a, b in zip(ii, jj, strict=True)
+            ]
+        )
+        if not vis_test.is_empty:
+            sel = plain & ~blocked
+            blocked[sel] = shapely.intersects(vis_test, lines[sel])
+            for k in np.flatnonzero(~plain & ~blocked):
+                geoms = [special[c] for c in (cand[ii[k]], cand[jj[k]]) if c in special]
+                test = geoms[0] if len(geoms) == 1 else geoms[0].intersection(geoms[1])
+                blocked[k] = bool(test.intersects(lines[k]))  # type: ignore[attr-defined]
+        length = np.hypot(*(xy[ii] - xy[jj]).T)
+        for k in np.flatnonzero(~blocked):
+            g.edges.append((cand[ii[k]], cand[jj[k]], float(length[k])))
+
+    # a start or goal in narrow space joins the medial axis directly
+    if len(med_v):
+        for nid in (i_start, i_goal):
+            p = np.array(g.nodes[nid])
+            if pm.in_narrow(p)[0] or nid in special:
+                dist = np.hypot(*(med_v - p).T)
+                for k in np.argsort(dist)[:8]:
+                    seg = shapely.linestrings([p, med_v[k]])
+                    if obst.is_empty or not obst.intersects(seg):
+                        g.edges.append((nid, med_ids[k], float(dist[k])))
+
+    return g, i_start, i_goal
+
+
+def _roadmap_path(
+    pm: PlanningMap, start: tuple[float, float], goal: tuple[float, float]
+) -> FloatArray:
+    """Shortest roadmap polyline from start to goal (see :func:`plan_target_trajectory`)."""
+    g, i_start, i_goal = _roadmap(pm, start, goal)
+    n = len(g.nodes)
+    if not g.edges:
+        raise _no_path_error(pm, start, goal)
+    e = np.array(g.edges)
+    rows = np.concatenate([e[:, 0], e[:, 1]]).astype(int)
+    cols = np.concatenate([e[:, 1], e[:, 0]]).astype(int)
+    w = np.concatenate([e[:, 2], e[:, 2]]) + 1e-12
+    mat = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
+    dist, pred = dijkstra(mat, indices=i_start, return_predecessors=True)
+    if not math.isfinite(dist[i_goal]):
+        raise _no_path_error(pm, start, goal)
+    path = [i_goal]
+    while path[-1] != i_start:
+        path.append(int(pred[path[-1]]))
+    pts = np.array([g.nodes[k] for k in reversed(path)])
+    simplified = shapely.linestrings(pts).simplify(MEDIAL_TOLERANCE, preserve_topology=False)
+    return np.asarray(simplified.coords)
+
+
+def _clean(pts: list[FloatArray]) -> list[FloatArray]:
+    """Drop repeated points and interior vertices where the polyline does not turn."""
+    out = [pts[0]]
+    for p in pts[1:]:
+        if np.hypot(*(p - out[-1])) > 1e-9:
+            out.append(p)
+    if len(out) < 2:
+        return out
+    k = 1
+    while k < len(out) - 1:
+        a, b = out[k] - out[k - 1], out[k + 1] - out[k]
+        cross = a[0] * b[1] - a[1] * b[0]
+        if abs(cross) <= 1e-12 * np.hypot(*a) * np.hypot(*b) and a @ b > 0:
+            del out[k]
+        else:
+            k += 1
+    return out
+
+
+def _line_intersection(p1: FloatArray, d1: FloatArray, p2: FloatArray, d2: FloatArray):
+    den = d1[0] * d2[1] - d1[1] * d2[0]
+    if abs(den) < 1e-12:
+        return None
+    t = ((p2[0] - p1[0]) * d2[1] - (p2[1] - p1[1]) * d2[0]) / den
+    return p1 + t * d1
+
+
+def _fit_fillets(pts: list[FloatArray], radius: float) -> list[FloatArray]:
+    """Edit the corners until a fillet of ``radius`` fits at every one of them.
+
+    A corner of deflection ``delta`` needs ``radius * tan(|delta| / 2)`` of straight line on both
+    sides. Where two corners ask for more than the line between them, two corners turning the
+    same way are merged into the intersection of their outer lines (the shortest curvature-
+    bounded path wraps them with one arc), and an S-bend's two corners are replaced by the
+    middle of the line between them. At the ends (fixed start and goal) the corner slides along
+    its outgoing line until its fillet fits.
+    """
+    pts = _clean([np.asarray(p, dtype=float) for p in pts])
+    for _ in range(10 * len(pts) + 10):
+        n = len(pts) - 1
+        if n <= 1:
+            return pts
+        d = [pts[k + 1] - pts[k] for k in range(n)]
+        seg_len = np.array([np.hypot(*v) for v in d])
+        h = [math.atan2(v[1], v[0]) for v in d]
+        delta = np.zeros(n + 1)
+        for k in range(1, n):
+            delta[k] = _wrap(h[k] - h[k - 1])
+        t = radius * np.tan(0.5 * np.abs(delta))
+        need = t[:-1] + t[1:]
+        ratio = need / seg_len
+        j = int(np.argmax(ratio))
+        if ratio[j] <= 1.0 + 1e-9:
+            return pts
+        if j == 0 or j == n - 1:
+            # the corner next to a fixed end slides away from it along its outer line
+            k, outer = (1, 2) if j == 0 else (n - 1, n - 2)
+            end = pts[0] if j == 0 else pts[n]
+            a, b = pts[k], pts[outer]
+            moved = None
+            for f in np.linspace(0.05, 0.95, 19):
+                q = a + f * (b - a)
+                v1, v2 = q - end, b - q
+                dl = abs(_wrap(math.atan2(v2[1], v2[0]) - math.atan2(v1[1], v1[0])))
+                tq = radius * math.tan(0.5 * dl)
+                t_far = t[outer] if 0 < outer < n else 0.0
+                if tq <= np.hypot(*v1) and tq + t_far <= np.hypot(*v2):
+                    moved = q
+                    break
+            if moved is None:
+                del pts[k]
+            else:
+                pts[k] = moved
+        else:
+            a, b = j, j + 1
+            same = np.sign(delta[a]) == np.sign(delta[b])
+            x = None
+            if same and abs(delta[a]) + abs(delta[b]) < math.pi - 0.05:
+                x = _line_intersection(pts[a - 1], d[a - 1], pts[b], d[b])
+            if x is None:
+                x = 0.5 * (pts[a] + pts[b])
+            pts[a : b + 1] = [x]
+        pts = _clean(pts)
+    return pts
+
+
+def _build(pts: list[FloatArray], radius: float) -> tuple[TargetTrajectory, list[tuple[str, int]]]:
+    """Lines and fillet arcs through the corners ``pts`` (fillets must fit, see above).
+
+    Returns the trajectory and, per segment, where it came from: ``('line', j)`` for the line of
+    polyline edge j, ``('arc', k)`` for the fillet at corner k.
+    """
+    n = len(pts) - 1
+    d = [pts[k + 1] - pts[k] for k in range(n)]
+    seg_len = [float(np.hypot(*v)) for v in d]
+    u = [v / max(seg_len[k], 1e-300) for k, v in enumerate(d)]
+    heading = [math.atan2(d[0][1], d[0][0])]
+    delta = [0.0]
+    for k in range(1, n):
+        dl = _wrap(math.atan2(d[k][1], d[k][0]) - math.atan2(d[k - 1][1], d[k - 1][0]))
+        delta.append(dl)
+        heading.append(heading[-1] + dl)
+    delta.append(0.0)
+    t = [radius * math.tan(0.5 * abs(dl)) for dl in delta]
+    segs: list[Segment] = []
+    origin: list[tuple[str, int]] = []
+    for k in range(n):
+        if k > 0 and abs(delta[k]) > 0.0:
+            p0 = pts[k] - t[k] * u[k - 1]
+            turn = 1 if delta[k] > 0 else -1
+            segs.append(
+                Arc(
+                    (float(p0[0]), float(p0[1])),
+                    heading[k - 1],
+                    radius,
+                    turn,
+                    radius * abs(delta[k]),
+                )
+            )
+            origin.append(('arc', k))
+        length = seg_len[k] - t[k] - t[k + 1]
+        if length > 1e-9:
+            p0 = pts[k] + t[k] * u[k]
+            segs.append(Line((float(p0[0]), float(p0[1])), heading[k], length))
+            origin.append(('line', k))
+    return TargetTrajectory(segs), origin
+
+
+def _smooth(pm: PlanningMap, polyline: FloatArray) -> TargetTrajectory:
+    """Lines and arcs of radius >= the turning radius, repaired against the enlarged regions."""
+
+    radius = pm.turning_radius
+    sc = pm.scenario
+    start = np.asarray(polyline[0], dtype=float)
+    goal = np.asarray(polyline[-1], dtype=float)
+    forbidden = pm.forbidden
+    if not pm.narrow_space.is_empty:
+        forbidden = pm.enlarged_regions.difference(pm.narrow_space.buffer(NARROW_TOLERANCE))
+    test = forbidden.buffer(-INTRUSION_TOLERANCE) if not forbidden.is_empty else forbidden
+    shapely.prepare(test)
+    boundary = forbidden.boundary
+    # a start or goal inside an enlarged region may leave it; exempt the way out
+    exempt: list[tuple[FloatArray, float]] = []
+    for p in (start, goal):
+        if not forbidden.is_empty and shapely.intersects_xy(forbidden, p[0], p[1]):
+            exempt.append((p, pm.safety_margin + sc.robot.half_width))
+
+    has_narrow = not pm.narrow_space.is_empty
+
+    def evaluate(corners: list[FloatArray]):
+        corners = _fit_fillets(corners, radius)
+        traj, origin = _build(corners, radius)
+        s, xy = traj.sample(CHECK_STEP)
+        bad = np.zeros(len(s), dtype=bool)
+        if not test.is_empty:
+            bad = shapely.intersects_xy(test, xy[:, 0], xy[:, 1])
+        hit = pm.collides_xy_many(xy)
+        bad |= hit
+        for p, r in exempt:
+            bad &= ~((np.hypot(*(xy - p).T) < r) & ~hit)
+        k_bad = np.flatnonzero(bad)
+        depth = shapely.distance(boundary, shapely.points(xy[k_bad])) if len(k_bad) else None
+        score = (int(hit.sum()), int(len(k_bad)), 0.0 if depth is None else float(depth.max()))
+        return score, corners, traj, origin, s, xy, k_bad, depth
+
+    def moves(state) -> list[list[FloatArray]]:
+        """Candidate edits of the corners near the deepest intrusion."""
+        _, corners, traj, origin, s, xy, k_bad, depth = state
+        w = int(np.argmax(depth))
+        _q, dep = xy[k_bad[w]], float(depth[w]) + INTRUSION_TOLERANCE + 0.005
+        idx, _, _ = traj.segment_at(float(s[k_bad[w]]))
+        kind, k = origin[idx]
+        n = len(corners) - 1
+        out: list[list[FloatArray]] = []
+        if kind == 'arc':
+            seg = traj.segments[idx]
+            assert isinstance(seg, Arc)
+            v = corners[k] - seg.center
+            d_in = corners[k] - corners[k - 1]
+            d_out = corners[k + 1] - corners[k]
+            options = [
+                (d_in, 2.0 * dep + 0.02),  # later: turn after the obstacle
+                (-d_out, 2.0 * dep + 0.02),  # earlier: turn before it
+            ]
+            # a corner at the mouth of a narrow space slides along the medial axis only, so the
+            # trajectory inside stays equidistant; elsewhere it may also move outward
+            near = pm.narrow_space.distance(Point(corners[k])) if has_narrow else math.inf
+            if near > NARROW_TOLERANCE + pm.safety_margin:
+                options.insert(0, (v, dep))  # outward along the bisector
+            for direction, step in options:
+                c = list(corners)
+                c[k] = c[k] + step * direction / max(float(np.hypot(*direction)), 1e-12)
+                out.append(c)
+        else:
+            hd = traj.tangent(float(s[k_bad[w]]))
+            nrm = np.array([-math.sin(hd), math.cos(hd)])
+            for away in (nrm, -nrm):
+                c = list(corners)
+                moved = False
+                for m in (k, k + 1):
+                    if 0 < m < n:
+                        c[m] = c[m] + dep * away
+                        moved = True
+                if moved:
+                    out.append(c)
+        return out
+
+    state = evaluate([np.asarray(p, dtype=float) for p in polyline])
+    best = state
+    for _ in range(_MAX_REPAIRS):
+        if state[0][:2] == (0, 0):
+            return state[2]
+        cands = [evaluate(c) for c in moves(state)]
+        if not cands:
+            break
+        state = min(cands, key=lambda st: st[0])
+        if state[0] < best[0]:
+            best = state
+    if best[0][:2] == (0, 0):
+        return best[2]
+    best = best[2]
+    assert best is not None
+    s, xy = best.sample(CHECK_STEP)
+    hit = pm.collides_xy_many(xy)
+    if hit.any():
+        q = xy[int(np.flatnonzero(hit)[0])]
+        raise PlanningError(
+            f'{sc.path}: cannot fit lines and arcs of radius >= {radius:.3f} m (the turning '
+            f'radius) through the free space near ({q[0]:.2f}, {q[1]:.2f})'
+        )
+    return best
+
+
+def _narrow_spans(pm: PlanningMap, traj: TargetTrajectory) -> tuple[tuple[float, float], ...]:
+    """Arc-length intervals of ``traj`` that lie in narrow space (sampled every CHECK_STEP)."""
+    s, xy = traj.sample(CHECK_STEP)
+    inside = pm.in_narrow(xy)
+    spans: list[tuple[float, float]] = []
+    k = 0
+    while k < len(s):
+        if inside[k]:
+            j = k
+            while j + 1 < len(s) and inside[j + 1]:
+                j += 1
+            spans.append((float(s[k]), float(s[j])))
+            k = j + 1
+        else:
+            k += 1
+    return tuple(spans)
