@@ -29,7 +29,8 @@ Appearance:
   face: a rectangle from ``z_min`` to ``z_max`` whose grey level differs by +-45 from the face, and
   that extends along the face to the next landmark on that face or to the face's end. So the
   landmark is a vertical intensity edge spanning exactly ``z_min..z_max``; consecutive panels on
-  one face alternate brighter / darker so that every landmark keeps its edge;
+  one face alternate brighter / darker so that every landmark keeps its edge (where one panel
+  meets the next, the edge spans the union of the two landmarks' z ranges);
 * a landmark in free space (farther than :data:`ON_FACE_TOLERANCE` from every face) is a thin
   dark pole of radius :data:`POLE_RADIUS` from ``z_min`` to ``z_max``; its centre is the landmark
   (its two silhouette edges are at +-radius);
