@@ -1,0 +1,213 @@
+"""Landmark planning (section 3.3): which known landmarks to look at from the next viewpoint.
+
+From the landmark candidates the planner selects the *nearest pair* that is *visible* from the
+predicted viewpoint, else the *nearest single* landmark; the head is panned to the centre of the
+pair (the mean of the two bearings) or to the landmark. With nothing visible the step is planned
+with motion-only uncertainty (the viewpoint planner never relies on an observation anyway).
+
+Visible means, for the predicted state ``X`` with predicted covariance ``Sigma`` (e2 of Fig. 9):
+
+* the pan that centres the landmark (or the pair) is clipped to ``+-pan_limit``;
+* the landmark is in front of the camera (``c_y > 0``, Eq. 12) and both image columns of
+  Eq. (11) lie inside both images *together with their whole 3-sigma projected uncertainty*:
+  ``|x_l| + 3 sigma_xl <= W/2 - 1/2`` and likewise for ``x_r``, where ``sigma_xl^2`` and
+  ``sigma_xr^2`` are the diagonal of Eq. (14), ``Sigma_I = dJ/dX Sigma dJ/dX^T``;
+* beyond the paper, the line of sight from the pan axis to the landmark crosses no obstacle. A
+  landmark lies *on* an obstacle's face, so the sight line is cut ``OCCLUSION_EPS`` short of the
+  landmark: the face it lies on does not hide it, but an obstacle seen from behind does.
+
+"Nearest pair" is the pair with the smallest sum of distances from the viewpoint; ties keep the
+nearer first landmark. Only the ``max_candidates`` nearest landmarks are considered (a k-d tree
+query), so the cost does not grow with the size of the map.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+from shapely.strtree import STRtree
+
+from viewplan_ros.scenario import Scenario
+from viewplan_ros.stereo import StereoRig
+
+FloatArray = NDArray[np.float64]
+
+# [m] the sight line stops this short of the landmark so that the face it lies on does not hide it
+OCCLUSION_EPS = 1e-3
+
+
+@dataclass(frozen=True)
+class LandmarkChoice:
+    """Landmarks to observe from a viewpoint and the pan that centres them.
+
+    ``pan`` is the absolute viewing direction relative to the body (the state's ``phi``) [rad];
+    ``ids`` and ``positions`` (n, 2) are empty when nothing is visible (then ``pan`` is None and
+    the head keeps its direction).
+    """
+
+    ids: tuple[int, ...]
+    positions: FloatArray
+    pan: float | None
+    reason: str
+
+
+def _wrap(a: FloatArray | float) -> FloatArray | float:
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def image_columns_and_sigma(
+    x: FloatArray,
+    cov: FloatArray,
+    landmarks: FloatArray,
+    pans: FloatArray,
+    rig: StereoRig,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Vectorised Eq. (11)-(14) for n landmarks, each seen with its own pan ``phi``.
+
+    Returns ``(c_y, x_l, x_r, sigma_xl, sigma_xr)``: depth [m], image columns [px] and the
+    standard deviations [px] of Eq. (14)'s ``Sigma_I`` diagonal, for the state ``x`` with the
+    pan replaced by ``pans`` and covariance ``cov`` (4x4). Equal to
+    :func:`viewplan_ros.stereo.project` and :func:`viewplan_ros.stereo.projection_covariance`
+    (checked in the tests), but for many landmarks in one call.
+    """
+    lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
+    rho = x[2] + np.asarray(pans, dtype=float) - 0.5 * np.pi  # Eq. (9)
+    c, s = np.cos(rho), np.sin(rho)
+    rx = lm[:, 0] - x[0]
+    ry = lm[:, 1] - x[1]
+    cx = c * rx + s * ry  # Eq. (12): O = R^T[rho] (L - X)
+    cy = -s * rx + c * ry
+    a, f = rig.half_baseline, rig.focal_length
+    safe_cy = np.where(np.abs(cy) > 1e-9, cy, 1e-9)
+    xl = f * (cx + a) / safe_cy  # Eq. (11)
+    xr = f * (cx - a) / safe_cy
+    # dO/dX: dO/dp = -R^T, dO/dtheta = dO/dphi = R'^T (L - p)
+    dcx = np.stack([-c, -s, -s * rx + c * ry, -s * rx + c * ry], axis=1)
+    dcy = np.stack([s, -c, -c * rx - s * ry, -c * rx - s * ry], axis=1)
+    k = f / safe_cy**2
+    jl = k[:, None] * (safe_cy[:, None] * dcx - (cx + a)[:, None] * dcy)  # dI/dO dO/dX, row x_l
+    jr = k[:, None] * (safe_cy[:, None] * dcx - (cx - a)[:, None] * dcy)
+    var_l = np.einsum('ni,ij,nj->n', jl, cov, jl)  # Eq. (14), diagonal
+    var_r = np.einsum('ni,ij,nj->n', jr, cov, jr)
+    return cy, xl, xr, np.sqrt(np.clip(var_l, 0.0, None)), np.sqrt(np.clip(var_r, 0.0, None))
+
+
+class LandmarkPlanner:
+    """Section 3.3 for one scenario: nearest visible pair, else nearest visible landmark."""
+
+    def __init__(self, scenario: Scenario, max_candidates: int = 12, k_sigma: float = 3.0) -> None:
+        self.rig = scenario.camera.rig
+        self.half_width_px = 0.5 * scenario.camera.image_width - 0.5
+        self.pan_limit = float(scenario.camera.pan_limit)
+        self.k_sigma = float(k_sigma)
+        self.ids = np.array([lm.id for lm in scenario.landmarks], dtype=int)
+        self.xy = np.array([[lm.x, lm.y] for lm in scenario.landmarks], dtype=float).reshape(-1, 2)
+        self.max_candidates = int(max_candidates)
+        self._kd = cKDTree(self.xy) if len(self.xy) else None
+        self._obstacles = scenario.obstacle_polygons()
+        self._tree = STRtree(self._obstacles) if self._obstacles else None
+
+    # --- geometry ---------------------------------------------------------------------------
+
+    def occluded(self, p: FloatArray, landmarks: FloatArray) -> NDArray[np.bool_]:
+        """Which of the (n, 2) landmarks an obstacle hides from the point ``p`` (the pan axis)."""
+        lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
+        out = np.zeros(len(lm), dtype=bool)
+        if self._tree is None or not len(lm):
+            return out
+        d = lm - np.asarray(p[:2], dtype=float)
+        dist = np.hypot(d[:, 0], d[:, 1])
+        scale = np.where(dist > OCCLUSION_EPS, (dist - OCCLUSION_EPS) / np.maximum(dist, 1e-12), 0)
+        ends = p[:2] + d * scale[:, None]
+        coords = np.stack([np.broadcast_to(p[:2], ends.shape), ends], axis=1)
+        lines = shapely.linestrings(coords)
+        hit = self._tree.query(lines, predicate='intersects')
+        out[np.unique(hit[0])] = True
+        return out
+
+    def visible(
+        self, x: FloatArray, cov: FloatArray, landmarks: FloatArray, pans: FloatArray
+    ) -> NDArray[np.bool_]:
+        """In front, inside both images with the whole k-sigma interval (Eq. 14); no occlusion
+        test (see :meth:`occluded`)."""
+        cy, xl, xr, sl, sr = image_columns_and_sigma(x, cov, landmarks, pans, self.rig)
+        k, w = self.k_sigma, self.half_width_px
+        return (cy > 0.0) & (np.abs(xl) + k * sl <= w) & (np.abs(xr) + k * sr <= w)
+
+    # --- selection --------------------------------------------------------------------------
+
+    def select(self, x: FloatArray, cov: FloatArray) -> LandmarkChoice:
+        """Landmarks for an observation from the predicted state ``x`` (4,) with ``cov`` (4x4)."""
+        empty = np.zeros((0, 2))
+        if self._kd is None:
+            return LandmarkChoice((), empty, None, 'no landmarks in the map')
+        k = min(self.max_candidates, len(self.xy))
+        dist, idx = self._kd.query(np.asarray(x[:2], dtype=float), k=k)
+        dist = np.atleast_1d(dist)
+        idx = np.atleast_1d(idx)
+        keep = ~self.occluded(x, self.xy[idx])
+        idx, dist = idx[keep], dist[keep]
+        if not len(idx):
+            return LandmarkChoice((), empty, None, 'every nearby landmark is occluded')
+        pts = self.xy[idx]
+        bearing = np.arctan2(pts[:, 1] - x[1], pts[:, 0] - x[0])  # world bearing of each
+        rel = np.asarray(_wrap(bearing - x[2]))  # relative to the body
+        # pairs, nearest (smallest distance sum) first
+        n = len(idx)
+        if n >= 2:
+            ii, jj = np.triu_indices(n, 1)
+            order = np.lexsort((dist[ii], dist[ii] + dist[jj]))
+            ii, jj = ii[order], jj[order]
+            centre = rel[ii] + 0.5 * np.asarray(_wrap(rel[jj] - rel[ii]))  # mean of the bearings
+            pan = np.clip(centre, -self.pan_limit, self.pan_limit)
+            both = np.concatenate([ii, jj])
+            vis = self.visible(x, cov, pts[both], np.concatenate([pan, pan]))
+            ok = vis[: len(ii)] & vis[len(ii) :]
+            if ok.any():
+                m = int(np.argmax(ok))
+                a, b = int(ii[m]), int(jj[m])
+                return LandmarkChoice(
+                    (int(self.ids[idx[a]]), int(self.ids[idx[b]])),
+                    pts[[a, b]],
+                    float(pan[m]),
+                    'nearest visible pair',
+                )
+        pan1 = np.clip(rel, -self.pan_limit, self.pan_limit)
+        vis1 = self.visible(x, cov, pts, pan1)
+        if vis1.any():
+            m = int(np.argmax(vis1))  # idx is sorted by distance
+            return LandmarkChoice(
+                (int(self.ids[idx[m]]),), pts[[m]], float(pan1[m]), 'nearest visible landmark'
+            )
+        return LandmarkChoice((), empty, None, 'no landmark visible with its 3-sigma area')
+
+    def positions_of(self, ids: Sequence[int]) -> FloatArray:
+        """Map positions (n, 2) of the landmarks with these ids."""
+        lookup = {int(i): k for k, i in enumerate(self.ids)}
+        return self.xy[[lookup[int(i)] for i in ids]].reshape(-1, 2)
+
+
+def centre_pan(x: FloatArray, positions: FloatArray, pan_limit: float) -> float | None:
+    """Pan (relative to the body) that centres these landmarks as seen from ``x``, clipped."""
+    pts = np.asarray(positions, dtype=float).reshape(-1, 2)
+    if not len(pts):
+        return None
+    rel = np.asarray(_wrap(np.arctan2(pts[:, 1] - x[1], pts[:, 0] - x[0]) - x[2]))
+    centre = (
+        float(rel[0] + 0.5 * float(_wrap(rel[-1] - rel[0]))) if len(rel) > 1 else float(rel[0])
+    )
+    return float(min(max(centre, -pan_limit), pan_limit))
+
+
+__all__ = [
+    'LandmarkChoice',
+    'LandmarkPlanner',
+    'OCCLUSION_EPS',
+    'centre_pan',
+    'image_columns_and_sigma',
+]

@@ -1,0 +1,735 @@
+"""On-line viewpoint and motion planning (section 3.2) with landmark planning (section 3.3).
+
+Every cycle, from the current estimate ``X^_t, Sigma_t`` (e4 of Fig. 9),
+:meth:`ViewpointPlanner.plan` chooses the farthest *safe* viewpoint on the target trajectory and
+the input ``U = [s, lambda, psi]`` that reaches it (3.2.2):
+
+1. Candidate travels ``s_k = s_max, s_max - s_step, ...`` down to ``s_min`` (the paper's
+   "decrease s_t by a certain value"). For each, the *viewpoint* is the point of the target
+   trajectory reached from ``X^_t`` by one constant-steering arc of length ``s_k``: among the
+   trajectory points ahead of the robot's projection whose single arc needs ``|lambda| <=
+   max_steering``, the one farthest along the trajectory with arc length ``<= s_k`` (the arc
+   length grows with the distance along the trajectory, so this is where it equals ``s_k``, or
+   the goal when the goal is nearer). The trajectory is tabulated every ``table_step`` [m] and
+   the crossing is interpolated linearly; ``(s, lambda)`` are then recomputed exactly for that
+   point with the closed form of :func:`viewplan_ros.motion.steering_for_chord`.
+2. ``Sigma_{t+1}`` is predicted with Eq. (3) through that input *without* the pending
+   observation (e2 of Fig. 9). The two *worst positions* (3.2.1) are the extreme points of its
+   3-sigma ellipse along the trajectory normal at the viewpoint
+   (:func:`viewplan_ros.motion.worst_positions`). Reject if either lies in an obstacle region.
+3. Beyond the paper, the *swept* region is checked too: the mean arc and, on each side, the
+   polyline through the worst positions at ``0, 1/3, 2/3, 1`` of the step (each predicted with
+   Eq. 3 for that fraction of the travel) must not touch an obstacle region.
+4. The *recovery trajectory* (3.2.2 step 3) from each worst position ``P``: the robot is put at
+   ``P`` with the *outmost 3-sigma heading* and must get back to the target trajectory by one
+   constant-steering arc of length ``s_max`` within the steering limit, without touching an
+   obstacle region. The outmost heading is ``theta^_{t+1} + 3 sigma_theta`` when ``P`` lies left
+   of the trajectory and ``theta^_{t+1} - 3 sigma_theta`` when it lies right, ``sigma_theta^2 =
+   Sigma_{t+1}[theta, theta]``: the heading of the 3-sigma range that points most *away* from
+   the trajectory. Pairing the extreme position with the extreme heading is a corner of the
+   bounding box of the 3-sigma ellipsoid, so it is at least as hard as any single state inside
+   the ellipsoid. The recovery arc ends at the trajectory point reached with travel ``s_max``
+   (found as in step 1), or at the goal if that is nearer. If no arc within the steering limit
+   reaches the trajectory, the position cannot recover: reject.
+5. The first candidate that passes is the step. If none does down to ``s_min`` the plan is a
+   *stop* (``s = 0``) with the reason; it never returns an unsafe step. A stop costs one cycle:
+   the robot observes again where it stands, which shrinks ``Sigma``, and re-plans.
+
+The goal is the last viewpoint: the step that reaches it ends exactly on it; the plan reports
+``status == 'goal'`` once the estimate lies within ``goal_tolerance`` of the goal.
+
+Search. :meth:`ViewpointPlanner.plan` evaluates the same predicate on the same grid as the
+linear scan :meth:`ViewpointPlanner.plan_linear_scan` and returns its first passing candidate, so
+the answers are identical by construction (a test compares them): it first tries ``s_max`` alone
+(open space: one evaluation), then evaluates the remaining candidates in growing chunks with
+every step vectorised (arc solution, Eq. 3, worst positions, shapely STRtree queries), stopping
+at the first chunk that holds a safe candidate. Bisection would be faster still, but safety is not
+monotone in ``s`` near curves and corners, and a bisection could return a different answer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+from shapely.geometry import LineString, Point
+
+from viewplan_ros.landmarks import LandmarkChoice, LandmarkPlanner
+from viewplan_ros.motion import MotionNoise, predict, worst_positions
+from viewplan_ros.regions import PlanningMap
+from viewplan_ros.scenario import Scenario
+from viewplan_ros.trajectory import TargetTrajectory
+
+FloatArray = NDArray[np.float64]
+
+# Failure codes of one candidate step, in the order the checks run.
+OK = 0
+UNREACHABLE = 1  # no trajectory point reachable by one arc within the steering limit
+WORST_IN_REGION = 2  # a worst position lies in an obstacle region (3.2.2 step 2)
+SWEPT_COLLIDES = 3  # the swept region of the step touches an obstacle region
+RECOVERY_INFEASIBLE = 4  # a worst position cannot get back to the trajectory within s_max
+RECOVERY_COLLIDES = 5  # a recovery trajectory touches an obstacle region (3.2.2 step 3)
+UNKNOWN = -1  # not evaluated (a larger candidate already passed)
+
+# survivors of the cheap checks whose swept region and recovery are checked together
+SURVIVOR_BATCH = 6
+
+FAILURE_TEXT = {
+    UNREACHABLE: 'no point of the target trajectory is reachable within the steering limit',
+    WORST_IN_REGION: 'a worst position lies in an obstacle region',
+    SWEPT_COLLIDES: 'the swept 3-sigma region of the step touches an obstacle region',
+    RECOVERY_INFEASIBLE: 'a worst position cannot recover to the trajectory within s_max',
+    RECOVERY_COLLIDES: 'a recovery trajectory touches an obstacle region',
+}
+
+_SERIES = 1e-3
+
+# Recovery arcs scan every RS-th table point (4 cm with the default table) and interpolate: the
+# recovery end point moves by under 0.2 mm on a 1 m radius arc, and the scan costs a quarter.
+RS = 4
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Tuning of the viewpoint search; lengths in metres.
+
+    ``s_min``: the shortest step worth commanding; below it the plan is a stop.
+    ``s_step``: the decrement of 3.2.2 step (2); also the resolution of the answer.
+    ``goal_tolerance``: the goal counts as reached when the estimate is this close to it.
+    ``table_step``: spacing of the tabulated trajectory (the chord error of a 1 m radius arc
+    sampled every 1 cm is 12 um).
+    ``sweep_fractions``: fractions of the step at which the swept region is checked.
+    ``arc_samples``: points per arc polyline in the collision checks.
+    """
+
+    s_min: float = 0.05
+    s_step: float = 0.01
+    k_sigma: float = 3.0
+    goal_tolerance: float = 0.25
+    table_step: float = 0.01
+    sweep_fractions: tuple[float, ...] = (0.0, 1.0 / 3.0, 2.0 / 3.0)
+    arc_samples: int = 12
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One planning cycle's answer.
+
+    ``status`` is ``'step'`` (move), ``'goal'`` (the estimate is at the goal: stop) or ``'stop'``
+    (no safe step: stop and observe again; ``reason`` says why). ``s`` [m], ``steering`` [rad]
+    and ``pan_increment`` [rad] are the command ``U = [s, lambda, psi]``; ``viewpoint`` (4,) and
+    ``predicted_cov`` (4x4) the predicted state and its Eq. (3) covariance at the next viewpoint
+    without its observation (e2); ``worst_positions`` (2, 2) the left and right worst positions
+    there; ``landmarks`` the ids to observe from it; ``u`` the viewpoint's arc length on the
+    target trajectory.
+    """
+
+    status: str
+    s: float
+    steering: float
+    pan_increment: float
+    viewpoint: FloatArray
+    predicted_cov: FloatArray
+    worst_positions: FloatArray
+    landmarks: tuple[int, ...]
+    reason: str
+    u: float
+    landmark_choice: LandmarkChoice | None = field(default=None, repr=False)
+
+    @property
+    def command(self) -> FloatArray:
+        """``U = [s, lambda, psi]``."""
+        return np.array([self.s, self.steering, self.pan_increment])
+
+
+# --- vectorised motion model (Eq. 1-4) ------------------------------------------------------
+
+
+def _sinc(u: FloatArray) -> FloatArray:
+    return np.sinc(u / np.pi)
+
+
+def _dsinc(u: FloatArray) -> FloatArray:
+    u = np.asarray(u, dtype=float)
+    small = np.abs(u) < _SERIES
+    us = np.where(small, 1.0, u)
+    out = (us * np.cos(us) - np.sin(us)) / (us * us)
+    return np.where(small, -u / 3.0 + u**3 / 30.0, out)
+
+
+def arc_points(
+    starts: FloatArray, steering: FloatArray, s: FloatArray, fractions: FloatArray, d: float
+) -> FloatArray:
+    """Front-wheel positions (m, n, 2) after ``fractions * s`` of travel on each constant-steering
+    arc (Eq. 1, chord form) from the poses ``starts`` (m, 3) = ``[x, y, theta]``."""
+    st = np.asarray(starts, dtype=float).reshape(-1, 3)
+    travel = np.asarray(s, dtype=float)[:, None] * np.asarray(fractions, dtype=float)[None, :]
+    lam = np.asarray(steering, dtype=float)[:, None]
+    z = travel * np.sin(lam) / d
+    chord = travel * _sinc(0.5 * z)
+    alpha = st[:, 2:3] + lam + 0.5 * z
+    return np.stack(
+        [st[:, 0:1] + chord * np.cos(alpha), st[:, 1:2] + chord * np.sin(alpha)], axis=-1
+    )
+
+
+def predict_many(
+    x: FloatArray,
+    cov: FloatArray,
+    s: FloatArray,
+    steering: FloatArray,
+    d: float,
+    noise: MotionNoise,
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`viewplan_ros.motion.predict` (Eq. 1, 3, 4) for n inputs ``[s_i, lambda_i, 0]`` from
+    one state: means (n, 4) and covariances (n, 4, 4)."""
+    s = np.asarray(s, dtype=float)
+    lam = np.asarray(steering, dtype=float)
+    z = s * np.sin(lam) / d  # zeta
+    half = 0.5 * z
+    g = _sinc(half)
+    dg = _dsinc(half)
+    chord = s * g
+    alpha = x[2] + lam + half
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    dz_ds = np.sin(lam) / d
+    dz_dlam = s * np.cos(lam) / d
+    dc_ds = g + s * dg * 0.5 * dz_ds
+    dc_dlam = s * dg * 0.5 * dz_dlam
+    da_ds = 0.5 * dz_ds
+    da_dlam = 1.0 + 0.5 * dz_dlam
+    n = s.size
+    fx = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    fx[:, 0, 2] = -chord * sa
+    fx[:, 1, 2] = chord * ca
+    fu = np.zeros((n, 4, 3))
+    fu[:, 0, 0] = dc_ds * ca - chord * sa * da_ds
+    fu[:, 1, 0] = dc_ds * sa + chord * ca * da_ds
+    fu[:, 0, 1] = dc_dlam * ca - chord * sa * da_dlam
+    fu[:, 1, 1] = dc_dlam * sa + chord * ca * da_dlam
+    fu[:, 2, 0] = dz_ds
+    fu[:, 2, 1] = dz_dlam
+    fu[:, 3, 2] = 1.0
+    var = np.array([0.0, noise.sigma_lambda**2, noise.sigma_psi**2])
+    sig_u = np.broadcast_to(np.diag(var), (n, 3, 3)).copy()
+    sig_u[:, 0, 0] = noise.sigma_s**2 * np.abs(s) / noise.s_max  # Eq. (4)
+    out = np.einsum('kij,jl,kml->kim', fx, cov, fx) + np.einsum('kij,kjl,kml->kim', fu, sig_u, fu)
+    out = 0.5 * (out + np.transpose(out, (0, 2, 1)))  # Eq. (3)
+    mean = np.empty((n, 4))
+    mean[:, 0] = x[0] + chord * ca
+    mean[:, 1] = x[1] + chord * sa
+    mean[:, 2] = x[2] + z
+    mean[:, 3] = x[3]
+    return mean, out
+
+
+def worst_positions_many(
+    mean_xy: FloatArray, cov_xy: FloatArray, direction: FloatArray, k: float = 3.0
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`viewplan_ros.motion.worst_positions` (3.2.1) for n ellipses: (left, right) (n, 2)."""
+    nrm = np.stack([-np.sin(direction), np.cos(direction)], axis=-1)
+    sn = np.einsum('...ij,...j->...i', cov_xy, nrm)
+    spread = np.sqrt(np.clip(np.einsum('...i,...i->...', nrm, sn), 0.0, None))
+    off = k * sn / np.where(spread > 0.0, spread, 1.0)[..., None]
+    off = np.where((spread > 0.0)[..., None], off, 0.0)
+    return mean_xy + off, mean_xy - off
+
+
+# --- the trajectory as a table ----------------------------------------------------------------
+
+
+class _Table:
+    """The target trajectory sampled every ``step`` [m]: arc lengths, points, tangents.
+
+    The table runs ``extension`` [m] past the goal along the final tangent: a recovery
+    trajectory from a worst position near the goal returns to that straight continuation (the
+    robot must be able to stop there safely, so obstacles beyond the goal still count). Steps
+    never go past the goal (index ``n_goal``).
+    """
+
+    def __init__(self, trajectory: TargetTrajectory, step: float, extension: float) -> None:
+        n = max(2, math.ceil(trajectory.length / step) + 1)
+        u = np.linspace(0.0, trajectory.length, n)
+        du = float(u[1] - u[0])
+        pts = np.array([trajectory.point(v) for v in u], dtype=float)
+        tan = np.array([trajectory.tangent(v) for v in u], dtype=float)
+        m = max(1, math.ceil(extension / du))
+        ext = du * np.arange(1, m + 1)
+        h = float(tan[-1])
+        self.u = np.concatenate([u, u[-1] + ext])
+        self.pts = np.concatenate(
+            [pts, pts[-1] + ext[:, None] * np.array([math.cos(h), math.sin(h)])]
+        )
+        self.tan = np.concatenate([tan, np.full(m, h)])
+        self.du = du
+        self.n_goal = n
+        self.n = n + m
+        self.length = float(trajectory.length)
+        self.kd = cKDTree(self.pts)
+
+    def nearest(self, p: FloatArray) -> NDArray[np.int_]:
+        """Index of the nearest table point for each of the (m, 2) points."""
+        _, i = self.kd.query(np.asarray(p, dtype=float).reshape(-1, 2))
+        return np.asarray(i, dtype=int)
+
+    def tangent_at(self, u: FloatArray) -> FloatArray:
+        return np.interp(u, self.u, self.tan)
+
+    def lateral(self, p: FloatArray, idx: NDArray[np.int_]) -> FloatArray:
+        """Signed offset (+ left) of the points p (m, 2) from the table points idx."""
+        t = self.tan[idx]
+        rel = np.asarray(p, dtype=float).reshape(-1, 2) - self.pts[idx]
+        return -np.sin(t) * rel[:, 0] + np.cos(t) * rel[:, 1]
+
+
+@dataclass(frozen=True)
+class _Reach:
+    """Arcs from m start poses to the trajectory (see :meth:`ViewpointPlanner._reach`)."""
+
+    ok: NDArray[np.bool_]
+    u: FloatArray
+    point: FloatArray
+    s: FloatArray
+    steering: FloatArray
+
+
+class ViewpointPlanner:
+    """Sections 3.2 and 3.3 for one scenario and target trajectory (no ROS)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        trajectory: TargetTrajectory,
+        config: PlannerConfig | None = None,
+        planning_map: PlanningMap | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.trajectory = trajectory
+        self.config = config or PlannerConfig()
+        self.map = planning_map or PlanningMap.from_scenario(scenario)
+        self.noise = scenario.motion_noise
+        self.d = float(scenario.robot.wheelbase)
+        self.s_max = float(scenario.robot.s_max)
+        self.lam_max = float(scenario.robot.max_steering)
+        self.goal = np.array(scenario.goal, dtype=float)
+        self.landmarks = LandmarkPlanner(scenario, k_sigma=self.config.k_sigma)
+        self.table = _Table(trajectory, self.config.table_step, 2.0 * self.s_max)
+        cfg = self.config
+        n = int(math.floor((self.s_max - cfg.s_min) / cfg.s_step + 1e-9)) + 1
+        self.candidates = self.s_max - cfg.s_step * np.arange(n)
+        # table points within reach of one step: the arc is at most s_max long, and the
+        # trajectory between two points s_max apart is at most ~s_max * pi / 2 long
+        self._window = int(math.ceil(2.0 * self.s_max / self.table.du)) + 2
+        self._tree = self.map.tree
+        self._regions = self.map.obstacle_regions
+
+    # --- geometry helpers ---------------------------------------------------------------------
+
+    def _points_collide(self, pts: FloatArray) -> NDArray[np.bool_]:
+        pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+        out = np.zeros(len(pts), dtype=bool)
+        if not len(self.map.components):
+            return out
+        hit = self._tree.query(shapely.points(pts), predicate='intersects')
+        out[hit[0]] = True
+        return out
+
+    def _lines_collide(self, *polylines: FloatArray) -> NDArray[np.bool_]:
+        """Which polylines touch an obstacle region; each argument is an (m, n, 2) batch, the
+        result is their concatenation."""
+        geoms = [shapely.linestrings(p) for p in polylines if len(p)]
+        total = sum(len(p) for p in polylines)
+        out = np.zeros(total, dtype=bool)
+        if not geoms or not len(self.map.components):
+            return out
+        hit = self._tree.query(np.concatenate(geoms), predicate='intersects')
+        out[hit[0]] = True
+        return out
+
+    def _reach(
+        self,
+        starts: FloatArray,
+        s_target: FloatArray,
+        i0: NDArray[np.int_] | None = None,
+        stride: int = 1,
+        past_goal: float = 0.0,
+    ) -> _Reach:
+        """For each start pose (m, 3) ``[x, y, theta]``: the trajectory point farthest along the
+        trajectory, ahead of the start's projection, that one arc of length ``<= s_target[i]``
+        within the steering limit reaches (step 1 of the module docstring).
+
+        One start pose with many targets is solved once (the arc length along the trajectory is
+        tabulated once and each target interpolated). ``i0`` are the starts' nearest table
+        indices if known; ``stride`` > 1 scans every stride-th table point (recovery arcs);
+        ``past_goal`` [m] lets the arc end that far on the straight continuation past the goal
+        (``inf`` for recovery arcs; the goal tolerance for the final approach, see :meth:`plan`).
+        """
+        st = np.asarray(starts, dtype=float).reshape(-1, 3)
+        targets = np.atleast_1d(np.asarray(s_target, dtype=float))
+        m = max(len(st), len(targets))
+        row_of = np.zeros(m, dtype=int) if len(st) == 1 else np.arange(m)
+        targets = np.broadcast_to(targets, (m,))
+        tb = self.table
+        if i0 is None:
+            i0 = tb.nearest(st[:, :2])
+        w = self._window // stride + 2
+        n_end = min(tb.n, tb.n_goal + int(math.floor(min(past_goal, 1e6) / tb.du + 1e-9)))
+        idx = np.asarray(i0)[:, None] + stride * np.arange(w)[None, :]
+        inside = idx < n_end
+        idx = np.minimum(idx, n_end - 1)
+        # the last point of the trajectory (the goal) is always in reach of the scan
+        last = np.argmax(~inside, axis=1)
+        has_end = ~inside[:, -1] | (idx[:, -1] == n_end - 1)
+        rr = np.flatnonzero(has_end & (last > 0))
+        inside[rr, last[rr]] = True
+        q = tb.pts[idx]  # (r, w, 2)
+        rx = q[..., 0] - st[:, 0:1]
+        ry = q[..., 1] - st[:, 1:2]
+        chord = np.hypot(rx, ry)
+        beta = np.arctan2(ry, rx) - st[:, 2:3]
+        beta = (beta + np.pi) % (2.0 * np.pi) - np.pi
+        d = self.d
+        # steering_for_chord: tan(lambda) = 2 d sin(beta) / (c + 2 d cos(beta))
+        lam = np.arctan2(2.0 * d * np.sin(beta), chord + 2.0 * d * np.cos(beta))
+        half = beta - lam  # zeta / 2
+        valid = inside & (np.abs(lam) <= self.lam_max) & (np.abs(half) < 0.45 * np.pi)
+        valid &= chord > 1e-9
+        s = np.where(valid, chord / _sinc(half), np.inf)
+        sufmin = np.minimum.accumulate(s[:, ::-1], axis=1)[:, ::-1]
+        # largest j with sufmin[j] <= target (sufmin is non-decreasing along each row)
+        j = np.sum(sufmin[row_of] <= targets[:, None], axis=1) - 1
+        ok = j >= 0
+        j = np.maximum(j, 0)
+        j1 = np.minimum(j + 1, w - 1)
+        s0, s1 = s[row_of, j], s[row_of, j1]
+        step_ok = np.isfinite(s1) & (s1 > s0) & (j1 > j)
+        gap = np.where(step_ok, s1, 1.0) - np.where(step_ok, s0, 0.0)
+        frac = np.where(step_ok, (targets - s0) / gap, 0.0)
+        frac = np.clip(frac, 0.0, 1.0)
+        ia, ib = idx[row_of, j], idx[row_of, j1]
+        point = tb.pts[ia] + frac[:, None] * (tb.pts[ib] - tb.pts[ia])
+        u = tb.u[ia] + frac * (tb.u[ib] - tb.u[ia])
+        # exact (s, lambda) for the interpolated point
+        sx = st[row_of]
+        rx = point[:, 0] - sx[:, 0]
+        ry = point[:, 1] - sx[:, 1]
+        c = np.hypot(rx, ry)
+        b = (np.arctan2(ry, rx) - sx[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+        lam_e = np.arctan2(2.0 * d * np.sin(b), c + 2.0 * d * np.cos(b))
+        s_e = c / _sinc(b - lam_e)
+        lam_e = np.clip(lam_e, -self.lam_max, self.lam_max)
+        return _Reach(ok, u, point, np.where(ok, s_e, 0.0), np.where(ok, lam_e, 0.0))
+
+    # --- the safety predicate -----------------------------------------------------------------
+
+    def _evaluate(
+        self,
+        x: FloatArray,
+        cov: FloatArray,
+        s_cand: FloatArray,
+        first_only: bool = True,
+        past_goal: float = 0.0,
+    ) -> dict[str, object]:
+        """Steps 1-4 of the module docstring for the candidate travels ``s_cand`` (k,), largest
+        first: failure code per candidate (``OK`` = safe) and what the plan needs.
+
+        Steps 1-2 (arc, Eq. 3, worst positions) run on all candidates at once; steps 3-4 (swept
+        region, recovery) on the survivors in order, ``SURVIVOR_BATCH`` at a time. With
+        ``first_only`` the evaluation ends at the first batch holding a safe candidate, and the
+        candidates after it are left at ``UNKNOWN``: the first safe candidate is the same.
+        """
+        cfg = self.config
+        k = len(s_cand)
+        i_x = self.table.nearest(x[:2])
+        reach = self._reach(np.asarray(x[:3])[None], s_cand, i0=i_x, past_goal=past_goal)
+        code = np.where(reach.ok, OK, UNREACHABLE)
+        s, lam = reach.s, reach.steering
+        u0 = float(self.table.u[i_x[0]])
+        # step 2 on every candidate: Eq. (3) at the viewpoint, the worst positions
+        mean_v, cov_v = predict_many(x, cov, s, lam, self.d, self.noise)
+        tan_v = self.table.tangent_at(reach.u)
+        wl, wr = worst_positions_many(mean_v[:, :2], cov_v[:, :2, :2], tan_v, cfg.k_sigma)
+        bad = self._points_collide(np.concatenate([wl, wr]))
+        code = np.where((code == OK) & (bad[:k] | bad[k:]), WORST_IN_REGION, code)
+        # identical steps (several candidates that all reach the goal) are checked once
+        same = np.zeros(k, dtype=bool)
+        same[1:] = np.abs(np.diff(s)) < 1e-12
+        survivors = np.flatnonzero((code == OK) & ~same)
+        fr = np.asarray(cfg.sweep_fractions, dtype=float)
+        nf = len(fr)
+        line_fr = np.linspace(0.0, 1.0, cfg.arc_samples)
+        pose = np.asarray(x[:3], dtype=float)[None]
+        batch = SURVIVOR_BATCH if first_only else max(1, len(survivors))
+        for a in range(0, len(survivors), batch):
+            live = survivors[a : a + batch]
+            n = len(live)
+            # step 3: swept region, Eq. (3) at each fraction of the step
+            s_f = np.outer(fr, s[live]).ravel()
+            mean_f, cov_f = predict_many(x, cov, s_f, np.tile(lam[live], nf), self.d, self.noise)
+            tan_f = self.table.tangent_at((u0 + np.outer(fr, reach.u[live] - u0)).ravel())
+            lf, rf = worst_positions_many(mean_f[:, :2], cov_f[:, :2, :2], tan_f, cfg.k_sigma)
+            lf = np.concatenate([lf.reshape(nf, n, 2), wl[live][None]]).transpose(1, 0, 2)
+            rf = np.concatenate([rf.reshape(nf, n, 2), wr[live][None]]).transpose(1, 0, 2)
+            arcs = arc_points(np.broadcast_to(pose, (n, 3)), lam[live], s[live], line_fr, self.d)
+            hit = self._lines_collide(lf, rf, arcs)
+            swept = hit[:n] | hit[n : 2 * n] | hit[2 * n :]
+            code[live[swept]] = SWEPT_COLLIDES
+            # step 4: recovery trajectories from both worst positions
+            live = live[~swept]
+            n = len(live)
+            if n:
+                wp = np.concatenate([wl[live], wr[live]])
+                sig_th = np.sqrt(np.clip(cov_v[live, 2, 2], 0.0, None))
+                th = np.concatenate([mean_v[live, 2], mean_v[live, 2]])
+                i_wp = self.table.nearest(wp)
+                side = np.sign(self.table.lateral(wp, i_wp))
+                side = np.where(side == 0.0, np.repeat([1.0, -1.0], n), side)
+                heading = th + side * cfg.k_sigma * np.concatenate([sig_th, sig_th])  # outmost
+                starts = np.column_stack([wp, heading])
+                rec = self._reach(
+                    starts, np.full(2 * n, self.s_max), i0=i_wp, stride=RS, past_goal=math.inf
+                )
+                rec_lines = arc_points(starts, rec.steering, rec.s, line_fr, self.d)
+                hit = self._lines_collide(rec_lines) & rec.ok
+                code[live[hit[:n] | hit[n:]]] = RECOVERY_COLLIDES
+                code[live[~(rec.ok[:n] & rec.ok[n:])]] = RECOVERY_INFEASIBLE
+            passed = live[code[live] == OK]
+            if first_only and len(passed):
+                code[survivors[a + batch :]] = UNKNOWN
+                break
+        # duplicates share the verdict of the step they repeat
+        for i in np.flatnonzero(same):
+            code[i] = code[i - 1]
+        return {
+            'code': code,
+            'reach': reach,
+            'mean': mean_v,
+            'cov': cov_v,
+            'left': wl,
+            'right': wr,
+        }
+
+    # --- planning -----------------------------------------------------------------------------
+
+    def at_goal(self, x: FloatArray) -> bool:
+        """The estimate is within ``goal_tolerance`` of the goal."""
+        return float(np.hypot(*(np.asarray(x[:2]) - self.goal))) <= self.config.goal_tolerance
+
+    def _near_goal(self, x: FloatArray) -> bool:
+        """The goal disc is within one step: the final approach may end anywhere on the
+        trajectory's continuation inside the goal tolerance when the goal itself is not safely
+        reachable (a single arc cannot always end exactly on the goal from an offset pose)."""
+        gap = float(np.hypot(*(np.asarray(x[:2]) - self.goal)))
+        return gap <= self.s_max + self.config.goal_tolerance
+
+    def plan(self, x: FloatArray, cov: FloatArray) -> Plan:
+        """The farthest safe step from the estimate ``(x, cov)`` and the landmarks to observe."""
+        x = np.asarray(x, dtype=float)
+        cov = np.asarray(cov, dtype=float)
+        if self.at_goal(x):
+            return self._stop(x, cov, 'goal', 'the estimate is within the goal tolerance')
+        cand = self.candidates
+        # open space: s_max alone is usually safe (one evaluation)
+        res = self._evaluate(x, cov, cand[:1])
+        if res['code'][0] != OK and len(cand) > 1:  # type: ignore[index]
+            res = self._evaluate(x, cov, cand)
+        code = np.asarray(res['code'])
+        safe = np.flatnonzero(code == OK)
+        if not len(safe) and self._near_goal(x):
+            res = self._evaluate(x, cov, cand, past_goal=self.config.goal_tolerance)
+            code = np.asarray(res['code'])
+            safe = np.flatnonzero(code == OK)
+        if len(safe):
+            return self._step(x, res, int(safe[0]))
+        return self._stop(x, cov, 'stop', self._stop_reason(code))
+
+    def plan_linear_scan(self, x: FloatArray, cov: FloatArray) -> Plan:
+        """Reference: the paper's loop taken literally, one candidate at a time from ``s_max``
+        down, with the scalar library functions (:func:`~viewplan_ros.motion.predict`,
+        :func:`~viewplan_ros.motion.worst_positions`) and shapely geometry objects.
+
+        Slow; used to check :meth:`plan`.
+        """
+        x = np.asarray(x, dtype=float)
+        cov = np.asarray(cov, dtype=float)
+        if self.at_goal(x):
+            return self._stop(x, cov, 'goal', 'the estimate is within the goal tolerance')
+        codes = []
+        passes = (0.0, self.config.goal_tolerance) if self._near_goal(x) else (0.0,)
+        for past_goal, s_k in ((p, s) for p in passes for s in self.candidates):
+            code, info = self.check_step(x, cov, float(s_k), past_goal)
+            codes.append(code)
+            if code == OK:
+                res = {
+                    'code': np.array([OK]),
+                    'reach': info['reach'],
+                    'mean': info['mean'][None],
+                    'cov': info['cov'][None],
+                    'left': info['left'][None],
+                    'right': info['right'][None],
+                }
+                return self._step(x, res, 0)
+        return self._stop(x, cov, 'stop', self._stop_reason(codes))
+
+    def check_step(
+        self, x: FloatArray, cov: FloatArray, s_k: float, past_goal: float = 0.0
+    ) -> tuple[int, dict[str, object]]:
+        """The safety predicate for one candidate travel, scalar code path (see
+        :meth:`plan_linear_scan`): ``(failure code, details)``."""
+        cfg = self.config
+        reach = self._reach(np.asarray(x[:3])[None], np.array([s_k]), past_goal=past_goal)
+        info: dict[str, object] = {'reach': reach}
+        if not reach.ok[0]:
+            return UNREACHABLE, info
+        s, lam = float(reach.s[0]), float(reach.steering[0])
+        u0 = float(self.table.u[self.table.nearest(x[:2])[0]])
+        mean, cov_v = predict(x, cov, np.array([s, lam, 0.0]), self.d, self.noise)  # Eq. (3)
+        tan = float(np.interp(reach.u[0], self.table.u, self.table.tan))
+        wl, wr = worst_positions(mean[:2], cov_v[:2, :2], tan, cfg.k_sigma)
+        info.update(mean=mean, cov=cov_v, left=wl, right=wr)
+        regions = self._regions
+        if regions.intersects(Point(wl)) or regions.intersects(Point(wr)):
+            return WORST_IN_REGION, info
+        left_line, right_line = [], []
+        for f in cfg.sweep_fractions:
+            m_f, c_f = predict(x, cov, np.array([f * s, lam, 0.0]), self.d, self.noise)
+            u_f = u0 + f * (float(reach.u[0]) - u0)
+            t_f = float(np.interp(u_f, self.table.u, self.table.tan))
+            a, b = worst_positions(m_f[:2], c_f[:2, :2], t_f, cfg.k_sigma)
+            left_line.append(a)
+            right_line.append(b)
+        left_line.append(wl)
+        right_line.append(wr)
+        arc = arc_points(
+            np.asarray(x[:3])[None],
+            np.array([lam]),
+            np.array([s]),
+            np.linspace(0, 1, cfg.arc_samples),
+            self.d,
+        )[0]
+        for line in (left_line, right_line, arc):
+            if regions.intersects(LineString(line)):
+                return SWEPT_COLLIDES, info
+        sig_th = math.sqrt(max(float(cov_v[2, 2]), 0.0))
+        recoveries = []
+        for p in (wl, wr):
+            i = self.table.nearest(p)
+            side = float(np.sign(self.table.lateral(p, i)[0])) or (1.0 if p is wl else -1.0)
+            start = np.array([p[0], p[1], mean[2] + side * cfg.k_sigma * sig_th])
+            rec = self._reach(
+                start[None], np.array([self.s_max]), i0=i, stride=RS, past_goal=math.inf
+            )
+            if not rec.ok[0]:
+                return RECOVERY_INFEASIBLE, info
+            recoveries.append((start, rec))
+        for start, rec in recoveries:
+            line = arc_points(
+                start[None], rec.steering, rec.s, np.linspace(0, 1, cfg.arc_samples), self.d
+            )[0]
+            if regions.intersects(LineString(line)):
+                return RECOVERY_COLLIDES, info
+        info['recoveries'] = recoveries
+        return OK, info
+
+    def recovery_arcs(
+        self, x_view: FloatArray, cov_view: FloatArray, u_view: float
+    ) -> list[FloatArray]:
+        """The two recovery trajectories (polylines (n, 2)) from the worst positions of the
+        predicted state ``x_view`` with ``cov_view`` at trajectory arc length ``u_view``."""
+        cfg = self.config
+        tan = float(np.interp(u_view, self.table.u, self.table.tan))
+        wl, wr = worst_positions(x_view[:2], cov_view[:2, :2], tan, cfg.k_sigma)
+        sig_th = math.sqrt(max(float(cov_view[2, 2]), 0.0))
+        out = []
+        for p, default in ((wl, 1.0), (wr, -1.0)):
+            side = float(np.sign(self.table.lateral(p, self.table.nearest(p))[0])) or default
+            start = np.array([p[0], p[1], x_view[2] + side * cfg.k_sigma * sig_th])
+            rec = self._reach(start[None], np.array([self.s_max]), stride=RS, past_goal=math.inf)
+            if rec.ok[0]:
+                out.append(
+                    arc_points(
+                        start[None],
+                        rec.steering,
+                        rec.s,
+                        np.linspace(0, 1, cfg.arc_samples),
+                        self.d,
+                    )[0]
+                )
+        return out
+
+    # --- building plans -----------------------------------------------------------------------
+
+    def _stop_reason(self, code: NDArray[np.int_] | int) -> str:
+        codes = np.atleast_1d(np.asarray(code))
+        first, last = FAILURE_TEXT.get(int(codes[0]), '?'), FAILURE_TEXT.get(int(codes[-1]), '?')
+        return (
+            f'no safe step between s_min = {self.config.s_min:g} m and s_max = {self.s_max:g} m '
+            f'(at s_max: {first}; at s_min: {last})'
+        )
+
+    def _step(self, x: FloatArray, res: dict[str, object], i: int) -> Plan:
+        reach: _Reach = res['reach']  # type: ignore[assignment]
+        mean = np.array(res['mean'][i], dtype=float)  # type: ignore[index]
+        cov_v = np.array(res['cov'][i], dtype=float)  # type: ignore[index]
+        choice = self.landmarks.select(mean, cov_v)
+        psi = 0.0 if choice.pan is None else choice.pan - float(x[3])
+        mean[3] = float(x[3]) + psi
+        worst = np.array([res['left'][i], res['right'][i]], dtype=float)  # type: ignore[index]
+        s = float(reach.s[i])
+        goal = bool(reach.u[i] >= self.table.length - 1e-9)  # on the goal or past it, in tolerance
+        reason = 'safe step to the goal' if goal else 'farthest safe step'
+        if s < self.s_max - 1e-9 and not goal:
+            reason = 'farthest safe step (shortened by uncertainty)'
+        return Plan(
+            status='step',
+            s=s,
+            steering=float(reach.steering[i]),
+            pan_increment=float(psi),
+            viewpoint=mean,
+            predicted_cov=cov_v,
+            worst_positions=worst,
+            landmarks=choice.ids,
+            reason=f'{reason}; landmarks: {choice.reason}',
+            u=float(reach.u[i]),
+            landmark_choice=choice,
+        )
+
+    def _stop(self, x: FloatArray, cov: FloatArray, status: str, reason: str) -> Plan:
+        choice = self.landmarks.select(x, cov)
+        psi = 0.0 if choice.pan is None else choice.pan - float(x[3])
+        view = np.array(x, dtype=float)
+        view[3] += psi
+        u = float(self.table.u[self.table.nearest(x[:2])[0]])
+        tan = float(np.interp(u, self.table.u, self.table.tan))
+        wl, wr = worst_positions(view[:2], cov[:2, :2], tan, self.config.k_sigma)
+        return Plan(
+            status=status,
+            s=0.0,
+            steering=0.0,
+            pan_increment=float(psi),
+            viewpoint=view,
+            predicted_cov=np.array(cov, dtype=float),
+            worst_positions=np.array([wl, wr]),
+            landmarks=choice.ids,
+            reason=reason,
+            u=u,
+            landmark_choice=choice,
+        )
+
+    # --- helpers for the baselines (same arc solution, no safety check) ---------------------
+
+    def reach(self, x: FloatArray, s: float) -> tuple[float, float, float] | None:
+        """``(s, lambda, u)`` of the arc from ``x`` to the farthest trajectory point reachable with
+        travel ``<= s`` (step 1), or None if nothing is reachable."""
+        r = self._reach(np.asarray(x[:3], dtype=float)[None], np.array([s]))
+        if not r.ok[0]:
+            return None
+        return float(r.s[0]), float(r.steering[0]), float(r.u[0])
+
+    def project(self, p: FloatArray) -> float:
+        """Arc length of the table point nearest to ``p`` [m]."""
+        return float(self.table.u[self.table.nearest(p[:2])[0]])
