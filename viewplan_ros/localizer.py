@@ -1,0 +1,174 @@
+"""The localizer's cycle logic (section 3.2.4, Fig. 9) without ROS: when to publish which estimate.
+
+:class:`LocalizerCore` wraps :class:`~viewplan_ros.retroactive.RetroactiveEstimator` and decides
+what the ``localizer`` node publishes on ``pose``:
+
+* Before the first command, the estimate for viewpoint 0 (the start pose, or its posterior once
+  the start image's detections are fused).
+* After command ``U_k`` left viewpoint k, the estimate for viewpoint k+1 (e4) as soon as the
+  detections of viewpoint k are fused, or, if they have not arrived ``detection_timeout`` seconds
+  after ``t_k``, the prediction without them, so the planner can plan ``U_{k+1}`` in time and the
+  robot never stops for vision. A batch that arrives after that is still folded in at k and the
+  estimate for the newest viewpoint is published again with the same stamp.
+
+Detections arrive in the ROS ``stereo_camera`` frame (x forward, y left) and are converted here,
+once, to the paper's camera axes. Detections with ``landmark_id < 0`` (unassociated) and ids not in
+the map are counted and left out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from viewplan_ros import stereo
+from viewplan_ros.ekf import LandmarkObservation
+from viewplan_ros.retroactive import RetroactiveEstimator
+from viewplan_ros.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RosDetection:
+    """One detection as carried on ``detections``: ROS camera frame position and covariance."""
+
+    landmark_id: int
+    xy: FloatArray  # [x forward, y left] [m]
+    cov: FloatArray  # 2x2 [m^2]
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What to publish on ``pose``: the estimate at a viewpoint and its capture stamp."""
+
+    index: int
+    stamp: float
+    x: FloatArray
+    cov: FloatArray
+    prior_cov: FloatArray
+    fused: bool  # the detections of the previous viewpoint (or of this one, at 0) are in
+
+
+@dataclass
+class LocalizerConfig:
+    """Localizer settings (the node's parameters)."""
+
+    history: int = 8
+    detection_timeout: float = 1.5
+    stamp_tolerance: float = 0.75
+    initial_sigma_xy: float = 0.01
+    initial_sigma_theta: float = 0.0087
+    gate_chi2: float | None = 13.815510557964274
+    accept_out_of_order: bool = False
+    second_order: bool = True
+
+
+@dataclass
+class LocalizerCore:
+    """Retroactive EKF plus the publishing rule of the module docstring."""
+
+    scenario: Scenario
+    config: LocalizerConfig = field(default_factory=LocalizerConfig)
+    unknown_landmarks: int = 0
+    unassociated: int = 0
+
+    def __post_init__(self) -> None:
+        st = self.scenario.start
+        self.x0 = np.array([st.x, st.y, st.theta, 0.0])
+        c = self.config
+        self.cov0 = np.diag(
+            [c.initial_sigma_xy**2, c.initial_sigma_xy**2, c.initial_sigma_theta**2, 0.0]
+        )
+        self.landmarks = {lm.id: np.array([lm.x, lm.y]) for lm in self.scenario.landmarks}
+        self.estimator: RetroactiveEstimator | None = None
+        self._published: dict[int, tuple[float, bool]] = {}
+
+    # --- inputs ------------------------------------------------------------------------------
+
+    def _ensure(self, stamp: float) -> RetroactiveEstimator:
+        """Anchor viewpoint 0 at the first stamp seen (the start image or the first command)."""
+        if self.estimator is None:
+            r = self.scenario.robot
+            self.estimator = RetroactiveEstimator(
+                self.x0,
+                self.cov0,
+                stamp,
+                r.wheelbase,
+                self.scenario.motion_noise,
+                r.cycle_time,
+                history=self.config.history,
+                stamp_tolerance=self.config.stamp_tolerance,
+                gate_chi2=self.config.gate_chi2,
+                accept_out_of_order=self.config.accept_out_of_order,
+                second_order=self.config.second_order,
+            )
+        return self.estimator
+
+    def on_command(self, stamp: float, u: FloatArray) -> bool:
+        """A command left the newest viewpoint at ``stamp``; False if it was refused."""
+        return self._ensure(stamp).apply_command(stamp, u)
+
+    def on_detections(self, stamp: float, detections: Sequence[RosDetection]) -> str:
+        """Fuse a batch of detections captured at ``stamp``; returns the estimator's outcome."""
+        est = self._ensure(stamp)
+        observations = []
+        for d in detections:
+            if d.landmark_id < 0:
+                self.unassociated += 1
+                continue
+            landmark = self.landmarks.get(d.landmark_id)
+            if landmark is None:
+                self.unknown_landmarks += 1
+                continue
+            o = stereo.ros_to_camera(np.asarray(d.xy, dtype=float))
+            cov = stereo.covariance_ros_to_camera(np.asarray(d.cov, dtype=float))
+            observations.append(LandmarkObservation(landmark, o, cov, d.landmark_id))
+        return est.apply_observations(stamp, observations)
+
+    # --- output ------------------------------------------------------------------------------
+
+    def initial(self, now: float) -> Estimate:
+        """The start pose and its covariance, before anything has arrived (viewpoint 0)."""
+        return Estimate(0, now, self.x0.copy(), self.cov0.copy(), self.cov0.copy(), False)
+
+    def due(self, now: float) -> Estimate | None:
+        """The estimate to publish now, or None if nothing new is due."""
+        if self.estimator is None:
+            return None
+        latest = self.estimator.latest
+        views = self.estimator.viewpoints
+        if latest.index == 0:
+            source = latest
+        elif len(views) >= 2:
+            source = views[-2]
+        else:
+            return None
+        fused = source.observations is not None
+        timed_out = now >= source.stamp + self.config.detection_timeout
+        if not (fused or timed_out or latest.index == 0):
+            return None
+        key = (round(float(latest.cov.trace()), 15), fused)
+        if self._published.get(latest.index) == key:
+            return None
+        self._published = {latest.index: key}
+        return Estimate(
+            latest.index,
+            latest.stamp,
+            latest.x.copy(),
+            latest.cov.copy(),
+            latest.prior_cov.copy(),
+            fused,
+        )
+
+    def counters(self) -> dict[str, int]:
+        """Every counter, for diagnostics."""
+        base = self.estimator.counters.as_dict() if self.estimator else {}
+        return {
+            **base,
+            'unassociated': self.unassociated,
+            'unknown_landmarks': self.unknown_landmarks,
+        }

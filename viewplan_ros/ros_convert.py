@@ -1,0 +1,123 @@
+"""Conversions between ROS messages and the library's numpy values, shared by every node.
+
+This is the node boundary: it imports message types and is not part of the algorithm library.
+
+The ``command`` contract (DESIGN.md, README "Topics"): ``sensor_msgs/JointState`` with
+``name = [travel, steering, pan]``, ``position = [s (m), lambda (rad), psi (rad)]``,
+``velocity = [s/T, 0, psi/T]``, header stamp = the cycle's start (viewpoint) time.
+
+``pose``: ``geometry_msgs/PoseWithCovarianceStamped`` in ``map``; the 6x6 covariance is
+(x, y, z, roll, pitch, yaw) and carries the x, y, theta block of the 4x4 state covariance. The
+pan angle phi is not part of a base pose; nodes that need it read the ``pan`` joint of
+``joint_states``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseWithCovarianceStamped, Quaternion
+from numpy.typing import NDArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+FloatArray = NDArray[np.float64]
+
+MAP_FRAME = 'map'
+BASE_FRAME = 'base_link'
+CAMERA_FRAME = 'stereo_camera'
+COMMAND_JOINTS = ('travel', 'steering', 'pan')
+
+
+def to_time(t: float) -> Time:
+    """Seconds to ``builtin_interfaces/Time``."""
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def from_time(stamp: Time) -> float:
+    """``builtin_interfaces/Time`` to seconds."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def header(t: float, frame: str) -> Header:
+    """A header stamped ``t`` [s] in ``frame``."""
+    return Header(stamp=to_time(t), frame_id=frame)
+
+
+def yaw_quaternion(yaw: float) -> Quaternion:
+    """Rotation about z by ``yaw`` [rad]."""
+    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+
+
+def quaternion_yaw(q: Quaternion) -> float:
+    """Yaw [rad] of a rotation (its planar part)."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+# --- command ----------------------------------------------------------------------------------
+
+
+def command_message(stamp: float, u: FloatArray, cycle_time: float) -> JointState:
+    """The ``command`` for input ``u = [s, lambda, psi]`` starting at ``stamp``."""
+    s, lam, psi = (float(v) for v in u)
+    return JointState(
+        header=header(stamp, BASE_FRAME),
+        name=list(COMMAND_JOINTS),
+        position=[s, lam, psi],
+        velocity=[s / cycle_time, 0.0, psi / cycle_time],
+        effort=[],
+    )
+
+
+def parse_command(msg: JointState) -> tuple[float, FloatArray] | str:
+    """``(stamp, u)`` from a ``command``, or the reason it is malformed.
+
+    The joints are looked up by name, so their order does not matter; a missing joint, a
+    repeated one, or a non-finite value is malformed.
+    """
+    names = list(msg.name)
+    if len(set(names)) != len(names):
+        return f'repeated joint names {names}'
+    if len(msg.position) != len(names):
+        return f'{len(names)} names but {len(msg.position)} positions'
+    missing = [j for j in COMMAND_JOINTS if j not in names]
+    if missing:
+        return f'missing joints {missing} (got {names})'
+    u = np.array([msg.position[names.index(j)] for j in COMMAND_JOINTS], dtype=float)
+    if not np.all(np.isfinite(u)):
+        return f'non-finite position {u.tolist()}'
+    return from_time(msg.header.stamp), u
+
+
+# --- pose with covariance ---------------------------------------------------------------------
+
+
+def pose_message(stamp: float, x: FloatArray, cov: FloatArray) -> PoseWithCovarianceStamped:
+    """``pose`` from a state ``[x, y, theta, phi]`` and its 4x4 covariance."""
+    msg = PoseWithCovarianceStamped(header=header(stamp, MAP_FRAME))
+    msg.pose.pose.position.x = float(x[0])
+    msg.pose.pose.position.y = float(x[1])
+    msg.pose.pose.orientation = yaw_quaternion(float(x[2]))
+    c6 = np.zeros((6, 6))
+    idx = [0, 1, 5]  # x, y, yaw
+    c6[np.ix_(idx, idx)] = np.asarray(cov)[:3, :3]
+    msg.pose.covariance = [float(v) for v in c6.ravel()]
+    return msg
+
+
+def parse_pose(msg: PoseWithCovarianceStamped) -> tuple[float, FloatArray, FloatArray] | str:
+    """``(stamp, [x, y, theta], 3x3 covariance)`` from a ``pose``, or why it is malformed."""
+    p = msg.pose.pose
+    xyt = np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation)])
+    c6 = np.asarray(msg.pose.covariance, dtype=float)
+    if c6.size != 36:
+        return f'covariance has {c6.size} entries, not 36'
+    c6 = c6.reshape(6, 6)
+    idx = [0, 1, 5]
+    cov = c6[np.ix_(idx, idx)]
+    if not (np.all(np.isfinite(xyt)) and np.all(np.isfinite(cov))):
+        return 'non-finite pose or covariance'
+    return from_time(msg.header.stamp), xyt, cov
