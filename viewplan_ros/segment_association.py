@@ -1,0 +1,617 @@
+"""The landmark detector of section 4: search, match, triangulate, associate.
+
+For one rectified stereo pair, the predicted pose ``X = [x, y, theta, phi]`` with its 4x4
+covariance and the map, :meth:`SegmentDetector.detect`
+
+1. computes the search region of every landmark that can be in both images and is not hidden
+   behind an obstacle at the predicted pose (Eq. 13, 14; :func:`segments.search_region`);
+2. applies the horizontal differential operator to both images and extracts vertical segments
+   inside each region (:func:`segments.extract_segments`);
+3. matches left and right segments by dynamic programming over the similarity of section 4
+   (:func:`segment_matching.match_segments`), inside the region's 3-sigma disparity interval;
+4. triangulates each pair, Eq. (5), with covariance Eq. (8);
+5. keeps as *candidates* of a landmark the pairs whose position is within the landmark's
+   predicted position (chi-square gate on ``O - O_hat`` with covariance
+   ``dO/dX Sigma_X dO/dX^T + Sigma_O``) and whose top and bottom rows agree with the landmark's
+   ``z_max`` and ``z_min`` at the measured depth (the landmark's length is a known attribute);
+6. associates (section 4, last paragraphs): every pair of candidates of two different landmarks
+   implies a robot pose; among the implied poses inside the predicted uncertainty, the one
+   closest to the prediction wins. The paper checks the implied *position* against the 3-sigma
+   ellipse; we check position and camera heading jointly (a wrong pair can imply the right
+   position with the wrong heading) against the predicted covariance plus the implied pose's own
+   covariance from the two observations, and "closest" is that Mahalanobis distance. The other
+   visible landmarks then take their nearest candidate as predicted from the implied pose. If
+   only one landmark has candidates (or no pair passes), the best single candidate is taken: the
+   segment nearest (Mahalanobis) to the predicted landmark position.
+
+Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
+
+This module imports no rclpy and no message types.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from shapely.geometry import LineString, Polygon
+from shapely.prepared import prep
+
+from viewplan_ros import stereo
+from viewplan_ros.segment_matching import MatchParams, SegmentPair, match_segments
+from viewplan_ros.segments import (
+    ExtractionParams,
+    ImageGeometry,
+    SearchRegion,
+    Segment,
+    extract_segments,
+    horizontal_gradient,
+    row_of,
+    search_region,
+)
+from viewplan_ros.stereo import FloatArray, StereoRig
+
+# chi-square quantiles at the 3-sigma probability 0.9973 for 2 and 3 degrees of freedom.
+CHI2_3SIGMA_2DOF = 11.829
+CHI2_3SIGMA_3DOF = 14.156
+
+
+@dataclass(frozen=True)
+class MapLandmark:
+    """A landmark of the map: id, position [m] and vertical extent [m]."""
+
+    id: int
+    xy: FloatArray
+    z_min: float
+    z_max: float
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One triangulated segment pair.
+
+    ``o`` is the position in the paper's camera coordinates ``[c_x (right), c_y (forward)]`` [m]
+    (Eq. 5), ``cov`` its covariance (Eq. 8) [m^2], ``xl``/``xr`` the image offsets from the
+    principal points [px], ``top``/``bottom`` the rows of the left segment [px],
+    ``landmark_id`` the associated map landmark or -1.
+    """
+
+    landmark_id: int
+    o: FloatArray
+    cov: FloatArray
+    xl: float
+    xr: float
+    top: float
+    bottom: float
+    polarity: int
+    similarity: float
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Everything :class:`SegmentDetector` can be tuned with.
+
+    ``region_sigma``: half width of the search interval in standard deviations (3, the paper's);
+    ``sigma_pixel``: the pixel error of Eq. (6) [px]; ``gate_chi2``: candidate gate on a
+    landmark's 2-D position; ``pair_gate_chi2``: the implied-pose check (x, y, heading);
+    ``extent_tolerance_px`` and ``extent_tolerance_ratio``: how far a segment's ends may be from
+    the landmark's predicted top and bottom rows (px plus a fraction of the predicted length);
+    ``min_coverage``: the fraction of the predicted length a segment must cover;
+    ``check_occlusion``: skip landmarks hidden behind an obstacle at the predicted pose;
+    ``min_pair_separation``: landmarks closer than this do not form a pair [m];
+    ``pair_landmarks``: how many of the nearest landmarks with candidates form pairs;
+    ``single_fallback``: with two or more landmarks in view and no pair passing the check, still
+    take the best single candidate (off by default: that is where false associations come from).
+    """
+
+    extraction: ExtractionParams = field(default_factory=ExtractionParams)
+    matching: MatchParams = field(default_factory=MatchParams)
+    region_sigma: float = 3.0
+    sigma_pixel: float = 1.0
+    gate_chi2: float = CHI2_3SIGMA_2DOF
+    pair_gate_chi2: float = CHI2_3SIGMA_3DOF
+    extent_tolerance_px: float = 4.0
+    extent_tolerance_ratio: float = 0.1
+    min_coverage: float = 0.6
+    check_occlusion: bool = True
+    min_pair_separation: float = 0.2
+    pair_landmarks: int = 8
+    single_fallback: bool = False
+
+
+@dataclass
+class DetectionResult:
+    """Detections of one stereo pair and what it took to find them."""
+
+    detections: list[Detection]
+    regions: list[SearchRegion]
+    segments_left: int = 0
+    segments_right: int = 0
+    pairs: int = 0
+    candidates: int = 0
+    rejected_gate: int = 0
+    rejected_extent: int = 0
+    rejected_pairs: int = 0
+    mode: str = 'none'
+    implied_pose: FloatArray | None = None
+
+    @property
+    def associated(self) -> list[Detection]:
+        """The detections associated with a map landmark."""
+        return [d for d in self.detections if d.landmark_id >= 0]
+
+
+# --- geometry helpers ---------------------------------------------------------------------------
+
+
+def heading_state(x: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``[x, y, rho]`` with ``rho = theta + phi - pi/2`` (Eq. 9) and its 3x3 covariance."""
+    t = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
+    return np.array([x[0], x[1], stereo.camera_angle(x)]), t @ cov @ t.T
+
+
+def camera_jacobian(p: FloatArray, landmark: FloatArray) -> FloatArray:
+    """``dO/d[x, y, rho]`` of Eq. (12), ``O = R^T[rho] (L - p)``::
+
+    dO/dp = -R^T[rho],   dO/drho = dR^T[rho]/drho (L - p)    [1, m/rad]
+    """
+    c, s = math.cos(p[2]), math.sin(p[2])
+    rel = np.asarray(landmark) - p[:2]
+    out = np.empty((2, 3))
+    out[:, :2] = -np.array([[c, s], [-s, c]])
+    out[:, 2] = np.array([[-s, c], [-c, -s]]) @ rel
+    return out
+
+
+def implied_pose(
+    o_a: FloatArray, o_b: FloatArray, l_a: FloatArray, l_b: FloatArray
+) -> FloatArray | None:
+    """The camera pose ``[x, y, rho]`` that maps observations ``O_a, O_b`` onto ``L_a, L_b``.
+
+    From Eq. (9), ``L_b - L_a = R[rho] (O_b - O_a)`` fixes ``rho``; the position is the mean of
+    ``L - R[rho] O`` over the two landmarks. None if the observations coincide.
+    """
+    do = o_b - o_a
+    dl = l_b - l_a
+    if float(do @ do) < 1e-12:
+        return None
+    rho = math.atan2(dl[1], dl[0]) - math.atan2(do[1], do[0])
+    r = stereo.rotation(rho)
+    p = 0.5 * ((l_a - r @ o_a) + (l_b - r @ o_b))
+    return np.array([p[0], p[1], rho])
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _implied_cov(
+    o_a: FloatArray,
+    o_b: FloatArray,
+    cov_a: FloatArray,
+    cov_b: FloatArray,
+    pose: FloatArray,
+) -> FloatArray:
+    """Covariance of :func:`implied_pose` from the observations' (first order, analytic).
+
+    With ``D = O_b - O_a`` and ``r^2 = |D|^2``: ``drho/dO_b = [D_y, -D_x] / r^2 = -drho/dO_a``;
+    ``p = (L_a + L_b)/2 - R[rho] (O_a + O_b)/2`` gives
+    ``dp/dO_a = -R/2 - R'[rho] (O_a + O_b)/2 drho/dO_a`` and the same with ``b``.
+    """
+    d = o_b - o_a
+    r2 = float(d @ d)
+    g_b = np.array([d[1], -d[0]]) / r2
+    rho = float(pose[2])
+    r = stereo.rotation(rho)
+    c, s_ = math.cos(rho), math.sin(rho)
+    dr_m = np.array([-s_, -c, c, -s_]).reshape(2, 2) @ (0.5 * (o_a + o_b))
+    jac = np.empty((3, 4))
+    jac[2, :2] = -g_b
+    jac[2, 2:] = g_b
+    jac[:2, :2] = -0.5 * r - np.outer(dr_m, -g_b)
+    jac[:2, 2:] = -0.5 * r - np.outer(dr_m, g_b)
+    cz = np.zeros((4, 4))
+    cz[:2, :2] = cov_a
+    cz[2:, 2:] = cov_b
+    return jac @ cz @ jac.T
+
+
+def _mahalanobis2(innov: FloatArray, cov: FloatArray) -> FloatArray:
+    """``e^T S^-1 e`` for stacks of 2-vectors ``(n, 2)`` and 2x2 covariances ``(n, 2, 2)``."""
+    a, b, d = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    det = a * d - b * b
+    ex, ey = innov[:, 0], innov[:, 1]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        out = (d * ex * ex - 2.0 * b * ex * ey + a * ey * ey) / det
+    return np.where(det > 0.0, out, np.inf)
+
+
+def _inside(
+    segments: list[Segment], columns: tuple[int, int], rows: tuple[int, int]
+) -> list[Segment]:
+    """The segments whose line crosses ``columns`` within ``rows`` (overlapping them)."""
+    out = []
+    for seg in segments:
+        top, bottom = max(seg.top, rows[0]), min(seg.bottom, rows[1])
+        if bottom < top:
+            continue
+        if columns[0] <= seg.column_at(0.5 * (top + bottom)) <= columns[1]:
+            out.append(seg)
+    return out
+
+
+# --- the detector -------------------------------------------------------------------------------
+
+
+@dataclass
+class _Pair:
+    pair: SegmentPair
+    o: FloatArray
+    cov: FloatArray
+    xl: float
+    xr: float
+
+
+class SegmentDetector:
+    """Section 4's landmark detector for one map and one stereo rig (see the module docstring)."""
+
+    def __init__(
+        self,
+        landmarks: Sequence[MapLandmark],
+        obstacles: Sequence[Sequence[tuple[float, float]]],
+        rig: StereoRig,
+        camera_height: float,
+        config: DetectorConfig | None = None,
+    ) -> None:
+        self.landmarks = list(landmarks)
+        self.rig = rig
+        self.camera_height = camera_height
+        self.config = config or DetectorConfig()
+        self._obstacles = [prep(Polygon(p)) for p in obstacles]
+
+    @classmethod
+    def from_scenario(
+        cls, scenario: object, config: DetectorConfig | None = None
+    ) -> SegmentDetector:
+        """A detector for a :class:`viewplan_ros.scenario.Scenario`."""
+        lms = [
+            MapLandmark(lm.id, np.array([lm.x, lm.y]), lm.z_min, lm.z_max)
+            for lm in scenario.landmarks  # type: ignore[attr-defined]
+        ]
+        cam = scenario.camera  # type: ignore[attr-defined]
+        return cls(lms, scenario.obstacles, cam.rig, cam.height, config)  # type: ignore[attr-defined]
+
+    # -- regions --
+
+    def occluded(self, x: FloatArray, landmark: MapLandmark) -> bool:
+        """Whether an obstacle hides ``landmark`` from the camera at ``x`` (line of sight)."""
+        if not self._obstacles:
+            return False
+        p = np.asarray(x[:2], dtype=float)
+        rel = landmark.xy - p
+        dist = float(np.hypot(*rel))
+        if dist < 0.05:
+            return False
+        end = landmark.xy - rel * (0.02 / dist)  # stop 2 cm short: the landmark is on a face
+        line = LineString([tuple(p), tuple(end)])
+        return any(ob.intersects(line) for ob in self._obstacles)
+
+    def regions(
+        self, x: FloatArray, cov: FloatArray, geometry: ImageGeometry
+    ) -> list[tuple[MapLandmark, SearchRegion]]:
+        """Search regions of the landmarks that can be seen from the predicted pose."""
+        cfg = self.config
+        out: list[tuple[MapLandmark, SearchRegion]] = []
+        for lm in self.landmarks:
+            region = search_region(
+                x,
+                cov,
+                lm.xy,
+                (lm.z_min, lm.z_max),
+                lm.id,
+                self.rig,
+                geometry,
+                cfg.sigma_pixel,
+                k=cfg.region_sigma,
+            )
+            if region is None:
+                continue
+            if cfg.check_occlusion and self.occluded(x, lm):
+                continue
+            # Extra rows above and below, so that an edge longer than the landmark (a corner of
+            # the room) shows that it overshoots the landmark's ends.
+            f = self.rig.focal_length
+            length = (lm.z_max - lm.z_min) * f / region.depth_range[0]
+            margin = int(math.ceil(2.0 * self._extent_tolerance(length))) + 2
+            rows = (
+                max(0, region.rows[0] - margin),
+                min(geometry.height - 1, region.rows[1] + margin),
+            )
+            out.append((lm, dataclasses.replace(region, rows=rows)))
+        return out
+
+    def _extent_tolerance(self, length_px: float) -> float:
+        cfg = self.config
+        return cfg.extent_tolerance_px + cfg.extent_tolerance_ratio * length_px
+
+    # -- the whole pipeline --
+
+    def detect(
+        self,
+        left: NDArray[np.uint8],
+        right: NDArray[np.uint8],
+        x: FloatArray,
+        cov: FloatArray,
+        geometry: ImageGeometry | None = None,
+    ) -> DetectionResult:
+        """Detections in one rectified pair, given the predicted pose ``x`` and its ``cov``."""
+        if left.shape != right.shape or left.ndim != 2:
+            raise ValueError(f'expected two equal 2-D images, got {left.shape} and {right.shape}')
+        x = np.asarray(x, dtype=float)
+        cov = np.asarray(cov, dtype=float)
+        if geometry is None:
+            geometry = ImageGeometry.centred(left.shape[1], left.shape[0], self.camera_height)
+        cfg = self.config
+        regions = self.regions(x, cov, geometry)
+        result = DetectionResult(detections=[], regions=[r for _, r in regions])
+        if not regions:
+            return result
+        g_left = horizontal_gradient(left)
+        g_right = horizontal_gradient(right)
+        # One extraction per image over the union of the windows; each region then takes the
+        # segments inside its columns that overlap its rows.
+        rows = (min(r.rows[0] for _, r in regions), max(r.rows[1] for _, r in regions))
+        all_l = extract_segments(
+            g_left,
+            (min(r.u_left[0] for _, r in regions), max(r.u_left[1] for _, r in regions)),
+            rows,
+            cfg.extraction,
+            left,
+        )
+        all_r = extract_segments(
+            g_right,
+            (min(r.u_right[0] for _, r in regions), max(r.u_right[1] for _, r in regions)),
+            rows,
+            cfg.extraction,
+            right,
+        )
+        result.segments_left = len(all_l)
+        result.segments_right = len(all_r)
+
+        pairs: list[_Pair] = []
+        seen: dict[tuple[int, int], int] = {}
+        cands: dict[int, list[int]] = {}
+        for lm, region in regions:
+            segs_l = _inside(all_l, region.u_left, region.rows)
+            segs_r = _inside(all_r, region.u_right, region.rows)
+            sd = math.sqrt(max(region.cov[0, 0] + region.cov[1, 1] - 2.0 * region.cov[0, 1], 0.0))
+            disparity = region.image[0] - region.image[1]
+            # In columns: u_l - u_r = x_l - x_r + (cx_l - cx_r).
+            shift = geometry.cx_left - geometry.cx_right
+            d_range = (
+                max(disparity - cfg.region_sigma * sd, 0.5) + shift,
+                disparity + cfg.region_sigma * sd + shift,
+            )
+            matched = match_segments(segs_l, segs_r, d_range, cfg.matching)
+            ids: list[int] = []
+            for sp in matched:
+                key = (id(sp.left), id(sp.right))
+                idx = seen.get(key)
+                if idx is None:
+                    new_pair = self._triangulated(
+                        sp, sp.u_left - geometry.cx_left, sp.u_right - geometry.cx_right
+                    )
+                    if new_pair is None:
+                        continue
+                    pairs.append(new_pair)
+                    idx = seen[key] = len(pairs) - 1
+                if idx not in ids:
+                    ids.append(idx)
+            cands[lm.id] = ids
+        result.pairs = len(pairs)
+
+        # Step 5: candidates per landmark, gated in the image against Eq. (13), (14).
+        p_hat, cov3 = heading_state(x, cov)
+        gated: dict[int, list[tuple[int, float]]] = {}
+        by_id = {lm.id: lm for lm, _ in regions}
+        for lm, region in regions:
+            keep: list[tuple[int, float]] = []
+            inv = np.linalg.inv(region.cov)
+            for idx in cands[lm.id]:
+                pr = pairs[idx]
+                innov = np.array([pr.xl, pr.xr]) - region.image
+                d2 = float(innov @ inv @ innov)
+                if not d2 <= cfg.gate_chi2:
+                    result.rejected_gate += 1
+                    continue
+                if not self._extent_ok(pr, lm, geometry):
+                    result.rejected_extent += 1
+                    continue
+                keep.append((idx, d2))
+            if keep:
+                gated[lm.id] = keep
+        result.candidates = sum(len(v) for v in gated.values())
+
+        assignment = self._associate(pairs, gated, by_id, p_hat, cov3, result)
+        for idx, pr in enumerate(pairs):
+            result.detections.append(
+                Detection(
+                    landmark_id=assignment.get(idx, -1),
+                    o=pr.o,
+                    cov=pr.cov,
+                    xl=pr.xl,
+                    xr=pr.xr,
+                    top=pr.pair.left.top,
+                    bottom=pr.pair.left.bottom,
+                    polarity=pr.pair.left.polarity,
+                    similarity=pr.pair.similarity,
+                )
+            )
+        return result
+
+    def _triangulated(self, sp: SegmentPair, xl: float, xr: float) -> _Pair | None:
+        image = np.array([xl, xr])
+        if not xl - xr > 0.0:
+            return None
+        o = stereo.triangulate(image, self.rig)  # Eq. (5)
+        cov = stereo.triangulation_covariance(image, self.rig, self.config.sigma_pixel)  # Eq. (8)
+        return _Pair(sp, o, cov, xl, xr)
+
+    def _extent_ok(self, pr: _Pair, lm: MapLandmark, geometry: ImageGeometry) -> bool:
+        """Do the segment's ends agree with ``z_max`` / ``z_min`` at the measured depth?"""
+        depth = float(pr.o[1])
+        f = self.rig.focal_length
+        v_top = row_of(lm.z_max, depth, geometry, f)
+        v_bot = row_of(lm.z_min, depth, geometry, f)
+        lo, hi = 0.0, float(geometry.height - 1)
+        p_top, p_bot = min(max(v_top, lo), hi), min(max(v_bot, lo), hi)
+        predicted = p_bot - p_top + 1.0
+        if predicted < 2.0:
+            return False
+        tol = self._extent_tolerance(v_bot - v_top + 1.0)
+        top = 0.5 * (pr.pair.left.top + pr.pair.right.top)
+        bottom = 0.5 * (pr.pair.left.bottom + pr.pair.right.bottom)
+        if top < p_top - tol or bottom > p_bot + tol:
+            return False
+        covered = min(bottom, p_bot) - max(top, p_top) + 1.0
+        return covered >= self.config.min_coverage * predicted
+
+    def _associate(
+        self,
+        pairs: list[_Pair],
+        gated: dict[int, list[tuple[int, float]]],
+        by_id: dict[int, MapLandmark],
+        p_hat: FloatArray,
+        cov3: FloatArray,
+        result: DetectionResult,
+    ) -> dict[int, int]:
+        """Step 6: the pair of landmarks that explains the image best, then the others.
+
+        Every two candidates of two different landmarks imply a pose (:func:`implied_pose`);
+        those outside the predicted uncertainty (chi-square on ``[x, y, rho]`` with the
+        predicted plus the implied covariance) are rejected. The paper then takes the implied
+        pose closest to the prediction; with more than two landmarks in view (a corridor of
+        evenly spaced landmarks) a wrong pair can be closer, so we add what the other landmarks
+        say. Each hypothesis is fused with the prediction (information form); its *support* is
+        the number of other landmarks with a candidate inside the gate where the fused pose
+        puts them (in the image, Eq. 11 and 14). Hypotheses are ranked by support, then by
+        cost = the paper's distance (Mahalanobis, implied vs predicted) plus each other
+        landmark's best squared image distance capped at the gate.
+        """
+        cfg = self.config
+        ids = sorted(gated, key=lambda lid: float(np.hypot(*(by_id[lid].xy - p_hat[:2]))))
+        if not ids:
+            return {}
+        # Flat arrays of every candidate for the vectorised support count.
+        c_lid = np.array([lid for lid in ids for _ in gated[lid]])
+        c_idx = np.array([idx for lid in ids for idx, _ in gated[lid]])
+        c_i = np.array([[pairs[i].xl, pairs[i].xr] for i in c_idx])
+        c_l = np.array([by_id[int(lid)].xy for lid in c_lid])
+        ids_arr = np.array(ids)
+        starts = np.concatenate([[0], np.cumsum([len(gated[lid]) for lid in ids])[:-1]])
+        pair_ids = ids[: cfg.pair_landmarks]
+        best: tuple[tuple[int, float], int, int, int, int, FloatArray, FloatArray] | None = None
+        for ai, la in enumerate(pair_ids):
+            for lb in pair_ids[ai + 1 :]:
+                l_a, l_b = by_id[la].xy, by_id[lb].xy
+                if float(np.hypot(*(l_b - l_a))) < cfg.min_pair_separation:
+                    continue
+                for ia, _ in gated[la]:
+                    for ib, _ in gated[lb]:
+                        if ia == ib:
+                            continue
+                        pa, pb = pairs[ia], pairs[ib]
+                        pose = implied_pose(pa.o, pb.o, l_a, l_b)
+                        if pose is None:
+                            continue
+                        c_imp = _implied_cov(pa.o, pb.o, pa.cov, pb.cov, pose)
+                        diff = pose - p_hat
+                        diff[2] = _wrap(float(diff[2]))
+                        d2 = float(diff @ np.linalg.solve(cov3 + c_imp, diff))
+                        if not d2 <= cfg.pair_gate_chi2:
+                            result.rejected_pairs += 1
+                            continue
+                        # Fuse with the prediction: the support check then uses the pose
+                        # both agree on, so a loose far pair cannot explain everything.
+                        info = np.linalg.inv(cov3 + 1e-12 * np.eye(3))
+                        c_f = np.linalg.inv(info + np.linalg.inv(c_imp + 1e-12 * np.eye(3)))
+                        pose_f = p_hat + c_f @ (np.linalg.solve(c_imp + 1e-12 * np.eye(3), diff))
+                        d2_all = self._support(pose_f, c_f, c_i, c_l, return_d2=True)
+                        d2_all[(c_idx == ia) | (c_idx == ib)] = np.inf
+                        per_lm = np.minimum.reduceat(d2_all, starts)
+                        mask = (ids_arr != la) & (ids_arr != lb)
+                        support = int(np.count_nonzero(per_lm[mask] <= cfg.gate_chi2))
+                        cost = d2 + float(np.minimum(per_lm[mask], cfg.gate_chi2).sum())
+                        key = (-support, cost)
+                        if best is None or key < best[0]:
+                            best = (key, la, lb, ia, ib, pose_f, c_f)
+        assignment: dict[int, int] = {}
+        if best is not None:
+            _, la, lb, ia, ib, pose, c_imp = best
+            assignment[ia] = la
+            assignment[ib] = lb
+            result.mode = 'pair'
+            result.implied_pose = pose
+            # The other landmarks: their nearest candidate as seen from the implied pose.
+            d2 = self._support(pose, c_imp, c_i, c_l, return_d2=True)
+            used_lm = {la, lb}
+            for k in np.argsort(d2):
+                if not d2[k] <= cfg.gate_chi2:
+                    break
+                lid, idx = int(c_lid[k]), int(c_idx[k])
+                if lid in used_lm or idx in assignment:
+                    continue
+                assignment[idx] = lid
+                used_lm.add(lid)
+            return assignment
+        # A single landmark (or no pair passes): the candidate nearest its prediction.
+        singles = [(d2, lid, idx) for lid in ids for idx, d2 in gated[lid]]
+        if singles and (len(ids) == 1 or cfg.single_fallback):
+            _, lid, idx = min(singles)
+            assignment[idx] = lid
+            result.mode = 'single'
+        return assignment
+
+    def _support(
+        self,
+        pose: FloatArray,
+        c_imp: FloatArray,
+        c_i: FloatArray,
+        c_l: FloatArray,
+        return_d2: bool = False,
+    ) -> FloatArray:
+        """Which candidates are seen where ``pose`` puts their landmark (or the distances).
+
+        In the image: the measured ``[x_l, x_r]`` against Eq. (11) from ``pose``, with the
+        implied pose's covariance through Eq. (14) plus the pixel noise of Eq. (6).
+        """
+        c, s_ = math.cos(pose[2]), math.sin(pose[2])
+        rel = c_l - pose[:2]
+        ox = c * rel[:, 0] + s_ * rel[:, 1]  # Eq. (12)
+        oy = -s_ * rel[:, 0] + c * rel[:, 1]
+        a, f = self.rig.half_baseline, self.rig.focal_length
+        with np.errstate(divide='ignore', invalid='ignore'):
+            i_pred = np.stack([f * (ox + a) / oy, f * (ox - a) / oy], 1)  # Eq. (11)
+        # dO/d[x, y, rho] (see camera_jacobian) and dI/dO, per candidate.
+        h = np.empty((len(c_l), 2, 3))
+        h[:, 0, 0], h[:, 0, 1] = -c, -s_
+        h[:, 1, 0], h[:, 1, 1] = s_, -c
+        h[:, 0, 2] = oy
+        h[:, 1, 2] = -ox
+        di = np.empty((len(c_l), 2, 2))
+        di[:, 0, 0] = di[:, 1, 0] = f / oy
+        di[:, 0, 1] = -f * (ox + a) / oy**2
+        di[:, 1, 1] = -f * (ox - a) / oy**2
+        j = np.einsum('nij,njk->nik', di, h)
+        s_mat = np.einsum('nij,jk,nlk->nil', j, c_imp, j)
+        s_mat[:, 0, 0] += self.config.sigma_pixel**2
+        s_mat[:, 1, 1] += self.config.sigma_pixel**2
+        d2 = _mahalanobis2(c_i - i_pred, s_mat)
+        d2 = np.where(oy > 0.0, d2, np.inf)
+        if return_d2:
+            return d2
+        return d2 <= self.config.gate_chi2

@@ -1,0 +1,212 @@
+"""Measure the detector on rendered stereo pairs (used by the tests and ``viewplan-bench``).
+
+For a scenario, :func:`evaluate` draws predicted viewpoints in free space, a predicted covariance
+from one motion step (Eq. 3) of a well-localized robot, and the *true* pose from that Gaussian
+(untruncated, so the tails are exercised). It renders the pair the true pose sees
+(``sim_nodes.render``), runs :class:`~viewplan_ros.segment_association.SegmentDetector` with the
+predicted pose and covariance, and scores each associated detection against the renderer's
+ground truth (``landmark_views``):
+
+* *correct*: the landmark it was associated with is visible in both images and the detection's
+  columns are within ``match_tolerance_px`` of that landmark's true columns;
+* *false*: anything else (a wrong landmark, a distractor edge, an invisible landmark);
+* *in region*: the detected columns lie inside the landmark's predicted 3-sigma interval in both
+  images, recomputed here from Eq. (13), (14) independently of the detector's own window;
+* *truth in region*: for every visible landmark the detector searched, whether its true columns
+  lie inside that interval (the check that Eq. 14's covariance is right);
+* *recall*: correct associations / landmarks visible in both images whose whole extent is in the
+  image and that the detector searched (predicted in view at the predicted pose).
+
+No rclpy here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from shapely.geometry import Point
+from shapely.ops import unary_union
+
+from viewplan_ros import motion, stereo
+from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
+from viewplan_ros.segments import ImageGeometry
+
+FloatArray = np.ndarray
+
+
+@dataclass
+class EvaluationReport:
+    """Counts and rates of one :func:`evaluate` run."""
+
+    scenario: str
+    pairs: int = 0
+    associated: int = 0
+    correct: int = 0
+    false: int = 0
+    in_region: int = 0
+    visible: int = 0
+    found: int = 0
+    truth_checked: int = 0
+    truth_in_region: int = 0
+    times: list[float] = field(default_factory=list)
+    false_examples: list[str] = field(default_factory=list)
+
+    @property
+    def in_region_rate(self) -> float:
+        """Fraction of associated detections inside their predicted 3-sigma region."""
+        return self.in_region / self.associated if self.associated else float('nan')
+
+    @property
+    def false_rate(self) -> float:
+        """Fraction of associated detections that are false."""
+        return self.false / self.associated if self.associated else float('nan')
+
+    @property
+    def recall(self) -> float:
+        """Fraction of visible, searched landmarks that were correctly associated."""
+        return self.found / self.visible if self.visible else float('nan')
+
+    @property
+    def truth_in_region_rate(self) -> float:
+        """Fraction of visible landmarks whose true columns are inside the predicted region."""
+        return self.truth_in_region / self.truth_checked if self.truth_checked else float('nan')
+
+    def summary(self) -> str:
+        """One line with the figures."""
+        t = np.array(self.times) * 1e3 if self.times else np.array([np.nan])
+        return (
+            f'{self.scenario}: pairs={self.pairs} associated={self.associated} '
+            f'in3sigma={self.in_region_rate:.4f} false={self.false_rate:.4f} '
+            f'recall={self.recall:.3f} ({self.found}/{self.visible}) '
+            f'truth_in_region={self.truth_in_region_rate:.4f} '
+            f'detect_ms median={np.median(t):.2f} p95={np.percentile(t, 95):.2f}'
+        )
+
+
+def predicted_covariance(rng: np.random.Generator, scenario: object) -> FloatArray:
+    """A covariance predicted through one step (Eq. 3) from a small post-update covariance."""
+    s = float(rng.uniform(0.3, scenario.robot.s_max))  # type: ignore[attr-defined]
+    lam = float(rng.uniform(-0.15, 0.15))
+    cov0 = np.diag([0.03**2, 0.03**2, math.radians(1.5) ** 2, scenario.noise.sigma_pan**2])  # type: ignore[attr-defined]
+    x0 = np.zeros(4)
+    _, cov = motion.predict(
+        x0,
+        cov0,
+        np.array([s, lam, 0.0]),
+        scenario.robot.wheelbase,  # type: ignore[attr-defined]
+        scenario.motion_noise,  # type: ignore[attr-defined]
+    )
+    return cov
+
+
+def sample_viewpoints(
+    scenario: object, n: int, rng: np.random.Generator
+) -> list[tuple[FloatArray, FloatArray]]:
+    """``n`` predicted viewpoints ``(x_hat, cov)`` in free space, looking at a landmark.
+
+    The position is uniform in free space (clear of the obstacle regions by 0.1 m) within the
+    bounding box of the start, the goal and the landmarks; the viewing direction points at a
+    random landmark within 6 m, within the pan limit of a random heading, like the planner's pan
+    toward its chosen landmarks (section 3.3).
+    """
+    regions = unary_union(scenario.obstacle_regions()).buffer(0.1)  # type: ignore[attr-defined]
+    lms = np.array([[lm.x, lm.y] for lm in scenario.landmarks])  # type: ignore[attr-defined]
+    pts = np.vstack([lms, [[scenario.start.x, scenario.start.y]], [scenario.goal]])  # type: ignore[attr-defined]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pan_limit = float(scenario.camera.pan_limit)  # type: ignore[attr-defined]
+    out: list[tuple[FloatArray, FloatArray]] = []
+    while len(out) < n:
+        p = rng.uniform(lo, hi)
+        if regions.contains(Point(*p)):
+            continue
+        rel = lms - p
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        near = np.flatnonzero((dist > 0.8) & (dist < 6.0))
+        if near.size == 0:
+            continue
+        k = int(rng.choice(near))
+        view = math.atan2(rel[k, 1], rel[k, 0]) + float(rng.normal(0.0, 0.15))
+        phi = float(rng.uniform(-min(pan_limit, 0.8), min(pan_limit, 0.8)))
+        theta = view - phi
+        cov = predicted_covariance(rng, scenario)
+        out.append((np.array([p[0], p[1], theta, phi]), cov))
+    return out
+
+
+def evaluate(
+    scenario: object,
+    n: int,
+    seed: int = 0,
+    config: DetectorConfig | None = None,
+    match_tolerance_px: float = 3.0,
+) -> EvaluationReport:
+    """Run the detector on ``n`` rendered pairs and score it (see the module docstring)."""
+    from sim_nodes import render  # the simulator's renderer: same geometry as the camera node
+
+    rng = np.random.default_rng(seed)
+    cam = scenario.camera  # type: ignore[attr-defined]
+    if config is None:
+        config = DetectorConfig(sigma_pixel=float(scenario.noise.sigma_pixel))  # type: ignore[attr-defined]
+    detector = SegmentDetector.from_scenario(scenario, config)
+    geometry = ImageGeometry.centred(cam.image_width, cam.image_height, cam.height)
+    rig = cam.rig
+    report = EvaluationReport(scenario=scenario.name)  # type: ignore[attr-defined]
+    by_id = {lm.id: lm for lm in scenario.landmarks}  # type: ignore[attr-defined]
+    for x_hat, cov in sample_viewpoints(scenario, n, rng):
+        x_true = rng.multivariate_normal(x_hat, cov + 1e-12 * np.eye(4))
+        left, right = render.render_pair(scenario, x_true, rng)
+        views = {v.id: v for v in render.landmark_views(scenario, x_true)}
+        t0 = time.perf_counter()
+        result = detector.detect(left, right, x_hat, cov, geometry)
+        report.times.append(time.perf_counter() - t0)
+        report.pairs += 1
+        searched = {r.landmark_id for r in result.regions}
+        correct_ids: set[int] = set()
+        for d in result.associated:
+            report.associated += 1
+            lm = by_id[d.landmark_id]
+            xy = np.array([lm.x, lm.y])
+            image = stereo.project(x_hat, xy, rig)  # Eq. (13)
+            cov_i = stereo.projection_covariance(x_hat, cov, xy, rig)  # Eq. (14)
+            sig = np.sqrt(np.diag(cov_i) + config.sigma_pixel**2)
+            if np.all(np.abs(np.array([d.xl, d.xr]) - image) <= config.region_sigma * sig):
+                report.in_region += 1
+            v = views[d.landmark_id]
+            u_l, u_r = d.xl + geometry.cx_left, d.xr + geometry.cx_right
+            ok = (
+                v.visible
+                and abs(u_l - v.u_left) <= match_tolerance_px
+                and abs(u_r - v.u_right) <= match_tolerance_px
+            )
+            if ok:
+                report.correct += 1
+                correct_ids.add(d.landmark_id)
+            else:
+                report.false += 1
+                if len(report.false_examples) < 20:
+                    report.false_examples.append(
+                        f'id={d.landmark_id} det=({u_l:.1f},{u_r:.1f}) '
+                        f'true=({v.u_left:.1f},{v.u_right:.1f}) vis={v.visible} '
+                        f'x_hat={np.round(x_hat, 3).tolist()} x={np.round(x_true, 3).tolist()}'
+                    )
+        for lid in searched:
+            v = views[lid]
+            whole = v.visible and v.v_top >= 0.0 and v.v_bottom <= cam.image_height - 1
+            if not whole:
+                continue
+            lm = by_id[lid]
+            xy = np.array([lm.x, lm.y])
+            image = stereo.project(x_hat, xy, rig)
+            cov_i = stereo.projection_covariance(x_hat, cov, xy, rig)
+            sig = np.sqrt(np.diag(cov_i) + config.sigma_pixel**2)
+            true_i = np.array([v.u_left - geometry.cx_left, v.u_right - geometry.cx_right])
+            report.truth_checked += 1
+            if np.all(np.abs(true_i - image) <= config.region_sigma * sig):
+                report.truth_in_region += 1
+            report.visible += 1
+            if lid in correct_ids:
+                report.found += 1
+    return report

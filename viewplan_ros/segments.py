@@ -1,0 +1,357 @@
+"""Where to look and what is there: search regions (Eq. 13, 14) and vertical segments (section 4).
+
+Image convention (the renderer follows it too): the principal point ``(cx, cy)`` is
+``(width/2, height/2)`` unless the camera info says otherwise, pixel *centres* sit at integer
+coordinates, the column of a point is ``u = cx + x_l`` with ``x_l`` Eq. (11)'s horizontal offset
+(positive to the right), and a point at height ``z`` [m] and depth ``c_y`` [m] is on row
+``v = cy - f (z - h) / c_y`` for a camera ``h`` [m] above the floor. The camera has no roll or
+tilt, so a vertical edge of the world is a vertical line of the image: the segments extracted
+here are near-vertical chains of horizontal-gradient maxima.
+
+This module imports no rclpy and no message types.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from viewplan_ros import stereo
+from viewplan_ros.stereo import FloatArray, StereoRig
+
+# Sobel's 3x3 x-kernel answers 4 * (step height) to an ideal step edge; dividing by this makes the
+# gradient read in grey levels of contrast, so ``edge_threshold`` means what it says.
+_SOBEL_GAIN = 4.0
+
+
+@dataclass(frozen=True)
+class ImageGeometry:
+    """Principal points of the rectified pair and the camera height above the floor."""
+
+    cx_left: float
+    cx_right: float
+    cy: float
+    width: int
+    height: int
+    camera_height: float
+
+    @classmethod
+    def centred(cls, width: int, height: int, camera_height: float) -> ImageGeometry:
+        """The default convention: principal point at ``(width/2, height/2)`` in both images."""
+        return cls(0.5 * width, 0.5 * width, 0.5 * height, width, height, camera_height)
+
+
+@dataclass(frozen=True)
+class SearchRegion:
+    """The predicted 3-sigma window of one landmark in both images (Eq. 13, 14).
+
+    ``image`` is the predicted ``I = [x_l, x_r]`` [px], ``cov`` its covariance ``Sigma_I`` [px^2]
+    (pose uncertainty through Eq. 14 plus the pixel noise of Eq. 6), columns ``u_*`` and rows
+    ``v_*`` are integer pixel bounds (inclusive, clipped to the image), ``depth`` the predicted
+    ``c_y`` [m] and ``depth_range`` its 3-sigma interval from the disparity's.
+    """
+
+    landmark_id: int
+    image: FloatArray
+    cov: FloatArray
+    u_left: tuple[int, int]
+    u_right: tuple[int, int]
+    rows: tuple[int, int]
+    depth: float
+    depth_range: tuple[float, float]
+
+    def contains(self, xl: float, xr: float, geometry: ImageGeometry, k: float = 3.0) -> bool:
+        """Whether ``(x_l, x_r)`` lies inside the ``k``-sigma interval of each image."""
+        sl, sr = np.sqrt(np.diag(self.cov))
+        return bool(abs(xl - self.image[0]) <= k * sl and abs(xr - self.image[1]) <= k * sr)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A near-vertical line segment in one image.
+
+    ``u`` is the sub-pixel column at row ``v_mid`` [px]; ``slope`` is ``du/dv`` so the column at
+    row ``v`` is ``u + slope (v - v_mid)``; ``top`` < ``bottom`` are rows [px]; ``orientation`` is
+    the angle from the image vertical [rad]; ``polarity`` is +1 for dark-to-bright left to right,
+    -1 for bright-to-dark; ``strength`` the mean gradient magnitude [grey levels].
+    """
+
+    u: float
+    v_mid: float
+    slope: float
+    top: float
+    bottom: float
+    polarity: int
+    strength: float
+
+    @property
+    def length(self) -> float:
+        """Length along the image column [px] (rows covered)."""
+        return self.bottom - self.top + 1.0
+
+    @property
+    def orientation(self) -> float:
+        """Angle from the image vertical [rad], positive when the top leans left."""
+        return float(np.arctan(self.slope))
+
+    def column_at(self, v: float) -> float:
+        """Sub-pixel column of the segment's line at row ``v`` [px]."""
+        return self.u + self.slope * (v - self.v_mid)
+
+
+# --- depth and rows -------------------------------------------------------------------------
+
+
+def row_of(z: float, depth: float, geometry: ImageGeometry, focal_length: float) -> float:
+    """Image row of height ``z`` [m] at depth ``c_y`` [m]: ``v = cy - f (z - h) / c_y``."""
+    return geometry.cy - focal_length * (z - geometry.camera_height) / depth
+
+
+def search_region(
+    x: FloatArray,
+    cov: FloatArray,
+    landmark_xy: FloatArray,
+    z_range: tuple[float, float],
+    landmark_id: int,
+    rig: StereoRig,
+    geometry: ImageGeometry,
+    sigma_pixel: float,
+    k: float = 3.0,
+    row_margin: int = 0,
+    min_depth: float = 0.2,
+) -> SearchRegion | None:
+    """The ``k``-sigma search window of one landmark, or None if it cannot be in both images.
+
+    Eq. (13) gives the predicted columns, Eq. (14) their covariance from the pose covariance
+    ``cov`` (4x4, ``[x, y, theta, phi]``); the pixel noise of Eq. (6) is added because the
+    measured column scatters around the true one by that much. The rows span ``z_min..z_max``
+    projected over the 3-sigma depth interval (from the disparity's), widened by ``row_margin``.
+    """
+    o = stereo.landmark_in_camera(x, landmark_xy)
+    if not o[1] > min_depth:
+        return None
+    image = stereo.project_camera(o, rig)  # Eq. (13)
+    cov_i = stereo.projection_covariance(x, cov, landmark_xy, rig)  # Eq. (14)
+    cov_i = cov_i + (sigma_pixel**2) * np.eye(2)  # Eq. (6)
+    sl, sr = np.sqrt(np.maximum(np.diag(cov_i), 0.0))
+    ul = (geometry.cx_left + image[0] - k * sl, geometry.cx_left + image[0] + k * sl)
+    ur = (geometry.cx_right + image[1] - k * sr, geometry.cx_right + image[1] + k * sr)
+    w = geometry.width
+    u_left = (max(0, int(np.floor(ul[0]))), min(w - 1, int(np.ceil(ul[1]))))
+    u_right = (max(0, int(np.floor(ur[0]))), min(w - 1, int(np.ceil(ur[1]))))
+    if u_left[0] > u_left[1] or u_right[0] > u_right[1]:
+        return None
+    # Depth interval from the disparity D = x_l - x_r (Eq. 5: c_y = 2 a f / D).
+    disparity = image[0] - image[1]
+    sd = float(np.sqrt(max(cov_i[0, 0] + cov_i[1, 1] - 2.0 * cov_i[0, 1], 0.0)))
+    two_af = 2.0 * rig.half_baseline * rig.focal_length
+    d_hi = disparity + k * sd
+    d_lo = max(disparity - k * sd, two_af / 1e3)  # at most 1 km away
+    depths = (two_af / d_hi, two_af / d_lo)
+    f = rig.focal_length
+    vs = [row_of(z, c, geometry, f) for z in z_range for c in depths]
+    h = geometry.height
+    rows = (
+        max(0, int(np.floor(min(vs))) - row_margin),
+        min(h - 1, int(np.ceil(max(vs))) + row_margin),
+    )
+    if rows[0] >= rows[1]:
+        return None
+    return SearchRegion(
+        landmark_id=landmark_id,
+        image=image,
+        cov=cov_i,
+        u_left=u_left,
+        u_right=u_right,
+        rows=rows,
+        depth=float(o[1]),
+        depth_range=(float(depths[0]), float(depths[1])),
+    )
+
+
+# --- the horizontal differential operator -----------------------------------------------------
+
+
+def horizontal_gradient(image: NDArray[np.uint8]) -> NDArray[np.float32]:
+    """``dI/du`` by the 3x3 Sobel operator, in grey levels of step contrast (float32)."""
+    g = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    return g * np.float32(1.0 / _SOBEL_GAIN)
+
+
+# --- segment extraction --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ExtractionParams:
+    """Thresholds of :func:`extract_segments`.
+
+    ``edge_threshold``: smallest gradient magnitude of an edge point [grey levels];
+    ``min_length``: shortest segment kept [px]; ``max_gap``: rows a segment may miss and still be
+    one segment [px]; ``max_column_jump``: largest column change between consecutive rows [px];
+    ``max_vertical_ratio``: largest ``|dI/dv| / |dI/du|`` of an edge point; ``max_slope``: largest
+    ``|du/dv|`` of a segment (the camera has no roll: a vertical edge is a vertical line).
+    """
+
+    edge_threshold: float = 20.0
+    min_length: int = 12
+    max_gap: int = 8
+    max_column_jump: float = 1.0
+    max_vertical_ratio: float = 0.5
+    max_slope: float = 0.1
+
+
+def extract_segments(
+    gradient: NDArray[np.float32],
+    columns: tuple[int, int],
+    rows: tuple[int, int],
+    params: ExtractionParams,
+    image: NDArray[np.uint8] | None = None,
+) -> list[Segment]:
+    """Vertical segments inside ``columns`` x ``rows`` (inclusive bounds) of a gradient image.
+
+    1. Edge points: per row, local maxima of ``|dI/du|`` along the row (a 1x3 dilation) above
+       ``edge_threshold``. If the ``image`` is given, points whose vertical derivative exceeds
+       ``max_vertical_ratio`` times the horizontal one are dropped: they belong to slanted edges
+       (the floor line, the wall tops), which would otherwise join a vertical edge where they
+       meet it.
+    2. Chains: 8-connected components of the edge points of one polarity (a vertical edge gives
+       one maximum per row; in the next row it is at most one column away). Components shorter
+       than half of ``min_length`` rows are dropped from their statistics alone.
+    3. Each remaining chain becomes a line ``u = u_mid + slope (v - v_mid)`` by least squares over
+       its points, each at the sub-pixel column of the parabola through the maximum and its two
+       neighbours; collinear chains of the same polarity separated by at most ``max_gap`` rows
+       are merged; chains shorter than ``min_length`` rows or steeper than ``max_slope`` are
+       dropped.
+    """
+    h, w = gradient.shape
+    u0, u1 = max(columns[0], 0), min(columns[1], w - 1)
+    v0, v1 = max(rows[0], 0), min(rows[1], h - 1)
+    if u1 - u0 < 2 or v1 < v0:
+        return []
+    # One column of context each side for the maxima test and the parabola.
+    a0, a1 = max(u0 - 1, 0), min(u1 + 1, w - 1)
+    roi = gradient[v0 : v1 + 1, a0 : a1 + 1]
+    mag = np.abs(roi)
+    local_max = cv2.dilate(mag, np.ones((1, 3), np.uint8))
+    peak = (mag >= local_max) & (mag >= params.edge_threshold)
+    peak[:, : u0 - a0] = False
+    peak[:, u1 - a0 + 1 :] = False
+    peak[:, 0] = False
+    peak[:, -1] = False
+    if image is not None:
+        b0, b1 = max(v0 - 1, 0), min(v1 + 1, h - 1)
+        patch = image[b0 : b1 + 1, a0 : a1 + 1]
+        gy = cv2.Sobel(patch, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+        gy = gy[v0 - b0 : v0 - b0 + (v1 - v0 + 1)]
+        peak &= np.abs(gy) <= (params.max_vertical_ratio * _SOBEL_GAIN) * mag
+    if not peak.any():
+        return []
+    positive = roi > 0
+    segments: list[Segment] = []
+    for polarity, mask in ((1, peak & positive), (-1, peak & ~positive)):
+        segments.extend(_chains(mask, mag, polarity, a0, v0, params))
+    return _merge(segments, params)
+
+
+def _chains(
+    mask: NDArray[np.bool_],
+    mag: NDArray[np.float32],
+    polarity: int,
+    u_offset: int,
+    v_offset: int,
+    params: ExtractionParams,
+) -> list[Segment]:
+    """Line fits of the connected components of one polarity's edge points (vectorised)."""
+    m8 = mask.view(np.uint8)
+    n, labels = cv2.connectedComponents(m8, connectivity=8, ltype=cv2.CV_32S)
+    if n <= 1:
+        return []
+    points = cv2.findNonZero(m8).reshape(-1, 2)  # (column, row), far faster than np.nonzero
+    cc, rr = points[:, 0], points[:, 1]
+    lab = labels[rr, cc]
+    order = np.argsort(lab, kind='stable')
+    rr, cc, lab = rr[order], cc[order], lab[order]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(lab)) + 1])
+    top = np.minimum.reduceat(rr, starts)
+    bottom = np.maximum.reduceat(rr, starts)
+    tall = (bottom - top + 1) >= max(2, params.min_length // 2)
+    if not tall.any():
+        return []
+    # Sub-pixel column: vertex of the parabola through (c-1, c, c+1) of |g|.
+    gl = mag[rr, cc - 1]
+    gc = mag[rr, cc]
+    gr = mag[rr, cc + 1]
+    den = gl - 2.0 * gc + gr
+    with np.errstate(divide='ignore', invalid='ignore'):
+        delta = np.where(den < 0.0, 0.5 * (gl - gr) / den, 0.0)
+    u = cc + u_offset + np.clip(delta, -0.5, 0.5)
+    v = (rr + v_offset).astype(np.float64)
+    # Least squares u = u_mean + slope (v - v_mean) per component, from reduced sums.
+    count = np.diff(np.concatenate([starts, [len(rr)]])).astype(np.float64)
+    su = np.add.reduceat(u, starts)
+    sv = np.add.reduceat(v, starts)
+    svv = np.add.reduceat(v * v, starts)
+    suv = np.add.reduceat(u * v, starts)
+    sg = np.add.reduceat(gc.astype(np.float64), starts)
+    u_mean, v_mean = su / count, sv / count
+    var_v = svv / count - v_mean * v_mean
+    cov_uv = suv / count - u_mean * v_mean
+    with np.errstate(divide='ignore', invalid='ignore'):
+        slope = np.where(var_v > 1e-9, cov_uv / var_v, 0.0)
+    out: list[Segment] = []
+    for k in np.flatnonzero(tall & (count >= 2)):
+        out.append(
+            Segment(
+                u=float(u_mean[k]),
+                v_mid=float(v_mean[k]),
+                slope=float(slope[k]),
+                top=float(top[k] + v_offset),
+                bottom=float(bottom[k] + v_offset),
+                polarity=polarity,
+                strength=float(sg[k] / count[k]),
+            )
+        )
+    return out
+
+
+def _merge(segments: list[Segment], params: ExtractionParams) -> list[Segment]:
+    """Join collinear same-polarity pieces split by a short gap; drop the short ones."""
+    segments = sorted(segments, key=lambda s: (s.polarity, s.top))
+    merged: list[Segment] = []
+    for s in segments:
+        for i, m in enumerate(merged):
+            if m.polarity != s.polarity:
+                continue
+            gap = s.top - m.bottom
+            if -1.0 <= gap <= params.max_gap + 1.0:
+                v_join = 0.5 * (m.bottom + s.top)
+                if abs(m.column_at(v_join) - s.column_at(v_join)) <= params.max_column_jump:
+                    merged[i] = _join(m, s)
+                    break
+        else:
+            merged.append(s)
+    keep = [
+        s for s in merged if s.length >= params.min_length and abs(s.slope) <= params.max_slope
+    ]
+    return sorted(keep, key=lambda s: (s.u, s.top))
+
+
+def _join(a: Segment, b: Segment) -> Segment:
+    """One segment through two collinear pieces, weighted by their lengths."""
+    la, lb = a.length, b.length
+    top, bottom = min(a.top, b.top), max(a.bottom, b.bottom)
+    v_mid = 0.5 * (top + bottom)
+    ua, ub = a.column_at(v_mid), b.column_at(v_mid)
+    slope = (a.slope * la + b.slope * lb) / (la + lb)
+    return Segment(
+        u=(ua * la + ub * lb) / (la + lb),
+        v_mid=v_mid,
+        slope=slope,
+        top=top,
+        bottom=bottom,
+        polarity=a.polarity,
+        strength=(a.strength * la + b.strength * lb) / (la + lb),
+    )
