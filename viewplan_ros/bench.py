@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 from viewplan_ros import benchmarks
 from viewplan_ros.benchmarks import Row
+from viewplan_ros.cli import run_cli
 
 
 def sections() -> list[str]:
@@ -54,6 +55,10 @@ def format_table(rows: Sequence[Row]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the benchmark table; ``--json FILE`` also writes the rows as JSON."""
+    return run_cli(_main, argv)
+
+
+def _main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog='viewplan-bench', description=__doc__)
     parser.add_argument('--json', metavar='FILE', help='also write the rows to FILE as JSON')
     parser.add_argument('--only', nargs='*', choices=sections(), help='run only these sections')
