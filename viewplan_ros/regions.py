@@ -7,11 +7,13 @@
 * An *enlarged obstacle region* is an obstacle region grown further by the safety margin.
 * A *narrow space* is where two enlarged obstacle regions overlap; everything else is *open*.
 
-"Two regions" means two *distinct* obstacles. Obstacles whose obstacle regions touch or overlap
-(two wall pieces meeting at a corner, say) are merged first into one obstacle: otherwise every
-corner of a wall drawn as several rectangles would count as a narrow space. A single concave
-obstacle folded back on itself (a U drawn as one polygon) therefore yields no narrow space inside
-the U; draw its arms as separate polygons when that matters.
+"Two regions" means the regions of two obstacles *as drawn in the scenario* that do not touch
+each other: every polygon is one obstacle, and the overlap of the enlarged regions of two
+touching polygons (two wall pieces meeting at a corner, a fence standing on a wall) is not a
+narrow space, or every joint of a wall drawn as several rectangles would be one. Separate
+polygons that merely come close (a door between two wall pieces, a gap in a fence) do make a
+narrow space. A single concave polygon folded back on itself (a U drawn as one polygon) yields
+no narrow space inside the U; draw its arms as separate polygons when that matters.
 """
 
 from __future__ import annotations
@@ -86,10 +88,13 @@ class PlanningMap:
 
     Attributes:
         obstacle_regions: union of all obstacle regions (shapely geometry).
-        components: the obstacle regions merged into distinct obstacles (touching ones joined).
+        pieces: the obstacle region of each scenario obstacle, in file order.
+        touching: index pairs (i < j) of obstacles whose polygons touch or overlap.
+        components: the connected parts of ``obstacle_regions``.
         enlarged: one enlarged obstacle region per component.
         enlarged_regions: union of the enlarged obstacle regions.
-        narrow_space: union of the pairwise overlaps of enlarged regions of distinct obstacles.
+        narrow_space: union of the pairwise overlaps of the enlarged regions of obstacles that do
+            not touch, minus the obstacle regions.
         forbidden: enlarged regions outside narrow space: where an open-space trajectory must
             not go.
         safety_margin: [m], see :func:`safety_margin`.
@@ -101,6 +106,8 @@ class PlanningMap:
     safety_margin: float
     turning_radius: float
     obstacle_regions: BaseGeometry
+    pieces: tuple[Polygon, ...]
+    touching: frozenset[tuple[int, int]]
     components: tuple[Polygon, ...]
     enlarged: tuple[Polygon, ...]
     enlarged_regions: BaseGeometry
@@ -114,21 +121,26 @@ class PlanningMap:
         robot = scenario.robot
         if margin is None:
             margin = safety_margin(scenario.motion_noise, robot.wheelbase)
-        regions = [
-            p.buffer(robot.half_width, quad_segs=BUFFER_QUAD_SEGS)
-            for p in scenario.obstacle_polygons()
-        ]
+        raw = scenario.obstacle_polygons()
+        regions = [p.buffer(robot.half_width, quad_segs=BUFFER_QUAD_SEGS) for p in raw]
         union = unary_union(regions) if regions else Polygon()
         components = tuple(_polygons(union))
         enlarged = tuple(c.buffer(margin, quad_segs=BUFFER_QUAD_SEGS) for c in components)
         enlarged_union = unary_union(enlarged) if enlarged else Polygon()
+        piece_enlarged = [r.buffer(margin, quad_segs=BUFFER_QUAD_SEGS) for r in regions]
+        touching: set[tuple[int, int]] = set()
         overlaps: list[BaseGeometry] = []
-        if len(enlarged) > 1:
-            etree = STRtree(list(enlarged))
-            for i, e in enumerate(enlarged):
+        if len(raw) > 1:
+            rtree = STRtree(raw)
+            for i, j in zip(*rtree.query(raw, predicate='intersects'), strict=True):
+                if i < j:
+                    touching.add((int(i), int(j)))
+            etree = STRtree(piece_enlarged)
+            for i, e in enumerate(piece_enlarged):
                 for j in etree.query(e, predicate='intersects'):
-                    if j > i:
-                        inter = e.intersection(enlarged[int(j)])
+                    j = int(j)
+                    if j > i and (i, j) not in touching:
+                        inter = e.intersection(piece_enlarged[j])
                         if inter.area > 1e-9:
                             overlaps.append(inter)
         narrow = unary_union(overlaps) if overlaps else Polygon()
@@ -144,6 +156,8 @@ class PlanningMap:
             safety_margin=float(margin),
             turning_radius=turning_radius(robot.wheelbase, robot.max_steering),
             obstacle_regions=union,
+            pieces=tuple(regions),
+            touching=frozenset(touching),
             components=components,
             enlarged=enlarged,
             enlarged_regions=enlarged_union,
@@ -189,9 +203,28 @@ class PlanningMap:
             return np.zeros(len(pts), dtype=bool)
         return shapely.contains_xy(self.narrow_space, pts[:, 0], pts[:, 1])
 
-    def component_distances(self, pts: FloatArray) -> FloatArray:
-        """(n, m) distances from each of n points to each of the m distinct obstacle regions."""
+    def piece_distances(self, pts: FloatArray) -> FloatArray:
+        """(n, m) distances from each of n points to each of the m obstacles' regions."""
         pts = shapely.points(np.asarray(pts, dtype=float).reshape(-1, 2))
-        if not self.components:
+        if not self.pieces:
             return np.zeros((len(pts), 0))
-        return np.stack([shapely.distance(c, pts) for c in self.components], axis=1)
+        return np.stack([shapely.distance(c, pts) for c in self.pieces], axis=1)
+
+    def sides(self, pts: FloatArray) -> FloatArray:
+        """(n, 2) distances to the nearest obstacle region and to the nearest one that does not
+        touch it: the two sides of a narrow space (equal on its medial axis)."""
+        d = self.piece_distances(pts)
+        out = np.full((len(d), 2), math.inf)
+        for k, row in enumerate(d):
+            if len(row) == 0:
+                continue
+            i = int(np.argmin(row))
+            out[k, 0] = row[i]
+            others = [
+                row[j]
+                for j in range(len(row))
+                if j != i and (min(i, j), max(i, j)) not in self.touching
+            ]
+            if others:
+                out[k, 1] = min(others)
+        return out

@@ -342,29 +342,36 @@ def _medial_axis(pm: PlanningMap, reach: float) -> tuple[FloatArray, list[tuple[
     """Approximate generalised Voronoi edges between distinct obstacle regions, within ``reach``.
 
     Samples every component's boundary every :data:`MEDIAL_SPACING` and keeps the Voronoi ridges
-    whose two generating samples belong to different components and whose ends lie within
+    whose two generating samples belong to obstacles that do not touch and whose ends lie within
     ``reach`` of them: the set of points equidistant from the obstacles on both sides (section
     3.1's narrow-space rule). Returns vertices (m, 2) and ridges as index pairs.
     """
 
-    if len(pm.components) < 2:
+    if len(pm.pieces) < 2:
         return np.zeros((0, 2)), []
     pts: list[FloatArray] = []
     owner: list[FloatArray] = []
-    grown = [c.buffer(2.0 * reach, quad_segs=4) for c in pm.components]
-    for k, comp in enumerate(pm.components):
-        # only the boundary near some other obstacle can generate a narrow-space ridge
-        others = [g for j, g in enumerate(grown) if j != k]
-
-        near = comp.boundary.intersection(unary_union(others))
+    outline = shapely.union_all(
+        [c.exterior for c in pm.components] + [r for c in pm.components for r in c.interiors]
+    )
+    grown = [c.buffer(2.0 * reach, quad_segs=4) for c in pm.pieces]
+    for k, piece in enumerate(pm.pieces):
+        # only the part of this obstacle's outline that is free (on the union's boundary) and
+        # near some obstacle it does not touch can generate a narrow-space ridge
+        others = [
+            g for j, g in enumerate(grown) if j != k and (min(j, k), max(j, k)) not in pm.touching
+        ]
+        if not others:
+            continue
+        near = piece.boundary.intersection(outline.buffer(1e-6)).intersection(unary_union(others))
         if near.is_empty:
             continue
         for line in getattr(near, 'geoms', [near]):
-            if line.length <= 0.0:
+            if line.geom_type != 'LineString' or line.length <= 0.0:
                 continue
             n = max(2, math.ceil(line.length / MEDIAL_SPACING) + 1)
-            d = np.linspace(0.0, line.length, n)
-            xy = np.array([line.interpolate(v).coords[0] for v in d])
+            xy = np.asarray(shapely.line_interpolate_point(line, np.linspace(0.0, line.length, n)))
+            xy = shapely.get_coordinates(xy)
             pts.append(xy)
             owner.append(np.full(len(xy), k))
     if len(pts) < 2:
@@ -381,7 +388,12 @@ def _medial_axis(pm: PlanningMap, reach: float) -> tuple[FloatArray, list[tuple[
         return np.zeros((0, 2)), []
     rp = vor.ridge_points
     rv = np.array([r if len(r) == 2 else (-1, -1) for r in vor.ridge_vertices])
-    keep = (own[rp[:, 0]] != own[rp[:, 1]]) & (rv[:, 0] >= 0) & (rv[:, 1] >= 0)
+    oa, ob = own[rp[:, 0]], own[rp[:, 1]]
+    lo, hi = np.minimum(oa, ob), np.maximum(oa, ob)
+    distinct = np.array(
+        [a != b and (int(a), int(b)) not in pm.touching for a, b in zip(lo, hi, strict=True)]
+    )
+    keep = distinct & (rv[:, 0] >= 0) & (rv[:, 1] >= 0)
     rp, rv = rp[keep], rv[keep]
     if len(rv) == 0:
         return np.zeros((0, 2)), []

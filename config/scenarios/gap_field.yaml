@@ -1,7 +1,8 @@
 # An obstacle field: crates on both sides of a fence across the hall, and one 0.6 m gap in the fence,
 # barely wider than the 0.5 m robot (0.05 m to spare each side, far less than the 0.314 m safety
-# margin). The gap is the only way through: the trajectory follows its medial axis, and the
-# on-line planner must creep through it. Landmarks are crate and fence corners and wall faces.
+# margin). The hall is closed, so the gap is the only way through: the trajectory follows its
+# medial axis there, and the on-line planner must creep through it. Landmarks are crate and fence
+# corners and wall faces.
 name: gap_field
 robot:
   half_width: 0.25
@@ -41,6 +42,10 @@ obstacles:
   - [[6.6, 3.2], [7.2, 3.2], [7.2, 3.8], [6.6, 3.8]]
   # crate
   - [[7, 0.8], [7.8, 0.8], [7.8, 1.6], [7, 1.6]]
+  # west wall, closing the hall
+  - [[-0.8, -0.3], [-0.5, -0.3], [-0.5, 5.3], [-0.8, 5.3]]
+  # east wall, closing the hall
+  - [[10, -0.3], [10.3, -0.3], [10.3, 5.3], [10, 5.3]]
 landmarks:
   - {id: 1, x: 1, y: 0, z_min: 0.2, z_max: 1.8}
   - {id: 2, x: 2.5, y: 0, z_min: 0.2, z_max: 1.8}
@@ -72,3 +77,5 @@ landmarks:
   - {id: 28, x: 8, y: 5, z_min: 0.2, z_max: 1.8}
   - {id: 29, x: 9.5, y: 0, z_min: 0.2, z_max: 1.8}
   - {id: 30, x: 9.5, y: 5, z_min: 0.2, z_max: 1.8}
+  - {id: 31, x: 10, y: 2.5, z_min: 0.2, z_max: 1.8}
+  - {id: 32, x: -0.5, y: 2.5, z_min: 0.2, z_max: 1.8}

@@ -23,8 +23,8 @@ noise:
   sigma_pan_deg: 0
   sigma_pixel: 1
   truncate_sigma: 3
-start: {x: 0.5, y: -1.3, theta_deg: 0}
-goal: {x: 10.3, y: 3.8}
+start: {x: 0.7, y: -1.3, theta_deg: 0}
+goal: {x: 11, y: 4}
 obstacles:
   # room A, north wall
   - [[0, 2], [5, 2], [5, 2.3], [0, 2.3]]
@@ -34,9 +34,9 @@ obstacles:
   - [[-0.3, 0.6], [0, 0.6], [0, 2.3], [-0.3, 2.3]]
   # room A, west wall south of the door
   - [[-0.3, -2.3], [0, -2.3], [0, -0.6], [-0.3, -0.6]]
-  # corridor block, north (face at y = 0.5)
+  # corridor block, north, face at y = 0.5
   - [[5, 0.5], [8, 0.5], [8, 2.3], [5, 2.3]]
-  # corridor block, south (face at y = -0.5)
+  # corridor block, south, face at y = -0.5
   - [[5, -2.3], [8, -2.3], [8, -0.5], [5, -0.5]]
   # room B, west wall
   - [[7.7, 2.3], [8, 2.3], [8, 5.3], [7.7, 5.3]]
@@ -47,14 +47,14 @@ obstacles:
   # room B, east wall
   - [[12, -2], [12.3, -2], [12.3, 3.8], [12, 3.8]]
   # room A, cabinet
-  - [[2.2, -0.9], [3, -0.9], [3, -0.3], [2.2, -0.3]]
+  - [[2.2, 0.5], [3, 0.5], [3, 1.1], [2.2, 1.1]]
 landmarks:
   - {id: 1, x: 1, y: 2, z_min: 0.2, z_max: 1.8}
   - {id: 2, x: 2, y: -2, z_min: 0.2, z_max: 1.8}
-  - {id: 3, x: 2.2, y: -0.3, z_min: 0.2, z_max: 1.8}
-  - {id: 4, x: 3, y: -0.3, z_min: 0.2, z_max: 1.8}
-  - {id: 5, x: 2.2, y: -0.9, z_min: 0.2, z_max: 1.8}
-  - {id: 6, x: 3, y: -0.9, z_min: 0.2, z_max: 1.8}
+  - {id: 3, x: 2.2, y: 0.5, z_min: 0.2, z_max: 1.8}
+  - {id: 4, x: 3, y: 0.5, z_min: 0.2, z_max: 1.8}
+  - {id: 5, x: 2.2, y: 1.1, z_min: 0.2, z_max: 1.8}
+  - {id: 6, x: 3, y: 1.1, z_min: 0.2, z_max: 1.8}
   - {id: 7, x: 3, y: 2, z_min: 0.2, z_max: 1.8}
   - {id: 8, x: 4, y: -2, z_min: 0.2, z_max: 1.8}
   - {id: 9, x: 4.5, y: 2, z_min: 0.2, z_max: 1.8}
