@@ -1,0 +1,387 @@
+"""base_sim and stereo_camera_sim as real processes over DDS, checked from a test-side node."""
+
+from __future__ import annotations
+
+import copy
+import math
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+
+from sim_nodes.base_sim_node import TRIGGER_QOS
+from sim_nodes.render import StereoRenderer
+from sim_nodes.ros_messages import from_time, quaternion_yaw, to_time
+from viewplan_ros.node_common import IMAGE_QOS, RELIABLE_QOS, TELEMETRY_QOS
+from viewplan_ros.scenario import load_scenario
+
+SCENARIO: dict[str, Any] = {
+    'name': 'sim_nodes_test',
+    'robot': {
+        'half_width': 0.25,
+        'wheelbase': 0.5,
+        'max_steering_deg': 30,
+        's_max': 1.0,
+        'cycle_time': 3.0,
+    },
+    'camera': {
+        'focal_length_px': 400,
+        'baseline': 0.3,
+        'image_width': 640,
+        'image_height': 480,
+        'height': 1.0,
+        'pan_limit_deg': 90,
+    },
+    'noise': {
+        'sigma_s': 0.1,
+        'sigma_steering_deg': 3,
+        'sigma_pan_deg': 0,
+        'sigma_pixel': 1,
+        'truncate_sigma': 3,
+    },
+    'start': {'x': 0.0, 'y': 0.0, 'theta_deg': 0},
+    'goal': {'x': 8.0, 'y': 0.0},
+    'obstacles': [
+        [[-1.0, 0.6], [9.0, 0.6], [9.0, 0.9], [-1.0, 0.9]],
+        [[-1.0, -0.9], [9.0, -0.9], [9.0, -0.6], [-1.0, -0.6]],
+    ],
+    'landmarks': [
+        {'id': 1, 'x': 2.0, 'y': 0.6, 'z_min': 0.2, 'z_max': 1.8},
+        {'id': 2, 'x': 3.0, 'y': -0.6, 'z_min': 0.2, 'z_max': 1.8},
+    ],
+}
+NAMES = ['travel', 'steering', 'pan']
+TIMEOUT = 20.0  # s real, for anything that needs process start-up and discovery
+
+
+@pytest.fixture
+def scenario_file(tmp_path: Path) -> Path:
+    """The test scenario as a file."""
+    path = tmp_path / 'sim_nodes_test.yaml'
+    path.write_text(yaml.safe_dump(SCENARIO), encoding='utf-8')
+    return path
+
+
+@pytest.fixture
+def test_node(ros_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> Iterator[Node]:
+    """A test-side node on the children's isolated domain, in a private rclpy context."""
+    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION'):
+        monkeypatch.setenv(key, ros_env[key])
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('sim_nodes_test', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    node.executor_for_test = executor  # type: ignore[attr-defined]
+    try:
+        yield node
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+class Children:
+    """Child node processes, always killed at the end."""
+
+    def __init__(self, env: dict[str, str], logdir: Path) -> None:
+        self.env = env
+        self.logdir = logdir
+        self.procs: list[tuple[str, subprocess.Popen[bytes], Path]] = []
+
+    def start(self, module: str, *ros_args: str) -> subprocess.Popen[bytes]:
+        log = self.logdir / f'{module.rsplit(".", 1)[-1]}_{len(self.procs)}.log'
+        with log.open('wb') as out:
+            proc = subprocess.Popen(
+                [sys.executable, '-m', module, '--ros-args', *ros_args],
+                env=self.env,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
+        self.procs.append((module, proc, log))
+        return proc
+
+    def logs(self) -> str:
+        return '\n'.join(f'--- {m}\n{p.read_text(errors="replace")}' for m, _, p in self.procs)
+
+    def stop(self) -> None:
+        for _, proc, _ in self.procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for _, proc, _ in self.procs:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+
+
+@pytest.fixture
+def children(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Children]:
+    """Start node processes; they are killed in the finally of the fixture."""
+    kids = Children(ros_env, tmp_path)
+    try:
+        yield kids
+    finally:
+        kids.stop()
+
+
+def spin_until(node: Node, done: Callable[[], bool], timeout: float, what: str, kids: Any) -> None:
+    """Spin the test node until ``done()`` or fail after ``timeout`` real seconds."""
+    executor = node.executor_for_test  # type: ignore[attr-defined]
+    end = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > end:
+            pytest.fail(f'timed out after {timeout} s waiting for {what}\n{kids.logs()}')
+        executor.spin_once(timeout_sec=0.05)
+
+
+def spin_for(node: Node, seconds: float) -> None:
+    """Spin the test node for ``seconds`` real seconds."""
+    executor = node.executor_for_test  # type: ignore[attr-defined]
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
+
+
+class Recorder:
+    """Keeps every message of a topic with its wall arrival time."""
+
+    def __init__(self, node: Node, kind: type, topic: str, qos: Any) -> None:
+        self.msgs: list[Any] = []
+        self.wall: list[float] = []
+        node.create_subscription(kind, topic, self._cb, qos)
+
+    def _cb(self, msg: Any) -> None:
+        self.msgs.append(msg)
+        self.wall.append(time.monotonic())
+
+
+def diag_values(msg: DiagnosticArray) -> dict[str, str]:
+    """The key/value pairs of the first status."""
+    return {kv.key: kv.value for kv in msg.status[0].values}
+
+
+def command(s: float, steering: float, pan: float, stamp: float) -> JointState:
+    """A command message."""
+    msg = JointState(name=list(NAMES), position=[s, steering, pan], velocity=[s / 3, 0.0, pan / 3])
+    msg.header.stamp = to_time(stamp)
+    return msg
+
+
+def test_base_and_camera_over_dds(
+    test_node: Node, children: Children, scenario_file: Path
+) -> None:
+    """Namespaced base and camera: the start-up pair, one commanded cycle, waiting, a refused
+    command that stops the base, and simulated time at the rate factor."""
+    ns = '/robot1'
+    rate = 10.0
+    common = ['-r', f'__ns:={ns}', '-p', f'scenario:={scenario_file}']
+    children.start('sim_nodes.stereo_camera_sim_node', *common, '-p', 'seed:=3')
+    n = test_node
+    trig = Recorder(n, PoseStamped, f'{ns}/camera_trigger', TRIGGER_QOS)
+    left = Recorder(n, Image, f'{ns}/stereo/left/image_raw', IMAGE_QOS)
+    right = Recorder(n, Image, f'{ns}/stereo/right/image_raw', IMAGE_QOS)
+    linfo = Recorder(n, CameraInfo, f'{ns}/stereo/left/camera_info', IMAGE_QOS)
+    rinfo = Recorder(n, CameraInfo, f'{ns}/stereo/right/camera_info', IMAGE_QOS)
+    truth = Recorder(n, PoseStamped, f'{ns}/ground_truth', TELEMETRY_QOS)
+    odom = Recorder(n, Odometry, f'{ns}/odom', TELEMETRY_QOS)
+    joints = Recorder(n, JointState, f'{ns}/joint_states', TELEMETRY_QOS)
+    diags = Recorder(n, DiagnosticArray, f'{ns}/diagnostics', TELEMETRY_QOS)
+    clock = Recorder(n, Clock, '/clock', TELEMETRY_QOS)
+    cmd_pub = n.create_publisher(JointState, f'{ns}/command', RELIABLE_QOS)
+    # images are volatile: let the camera discover this node before the base triggers
+    spin_until(
+        n,
+        lambda: all(
+            n.count_publishers(f'{ns}/stereo/{side}/{topic}') == 1
+            for side in ('left', 'right')
+            for topic in ('image_raw', 'camera_info')
+        ),
+        TIMEOUT,
+        'the camera',
+        children,
+    )
+    spin_for(n, 0.5)
+    children.start(
+        'sim_nodes.base_sim_node',
+        *common,
+        '-p',
+        f'rate_factor:={rate}',
+        '-p',
+        'trigger_delay:=0.5',
+        '-p',
+        'seed:=4',
+    )
+
+    # --- the start-up viewpoint: one pair, stamped with the trigger
+    spin_until(
+        n,
+        lambda: all(len(r.msgs) >= 1 for r in (left, right, linfo, rinfo)),
+        TIMEOUT,
+        'pair',
+        children,
+    )
+    t0 = from_time(trig.msgs[0].header.stamp)
+    for rec in (left, right, linfo, rinfo):
+        assert from_time(rec.msgs[0].header.stamp) == t0
+    img = left.msgs[0]
+    assert (img.width, img.height, img.encoding, img.step) == (640, 480, 'mono8', 640)
+    assert rinfo.msgs[0].p[3] == pytest.approx(-400 * 0.3)
+    assert linfo.msgs[0].p[3] == 0.0 and linfo.msgs[0].k[2] == 320.0
+
+    sc = load_scenario(scenario_file)
+    p = trig.msgs[0].pose
+    state = np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation), 0.0])
+    np.testing.assert_allclose(state[:3], [0.0, 0.0, 0.0], atol=1e-12)
+    clean_l, clean_r = StereoRenderer(sc).render(state)
+    got_l = np.frombuffer(bytes(left.msgs[0].data), np.uint8).reshape(480, 640)
+    got_r = np.frombuffer(bytes(right.msgs[0].data), np.uint8).reshape(480, 640)
+    for got, clean in ((got_l, clean_l), (got_r, clean_r)):
+        residual = got.astype(float) - clean
+        assert abs(residual.mean()) < 0.05 and 0.9 < residual.std() < 1.2  # sigma_pixel = 1
+
+    # --- one commanded cycle
+    cmd_pub.publish(command(0.5, 0.0, 0.0, t0))
+    spin_until(
+        n, lambda: len(left.msgs) >= 2 and len(right.msgs) >= 2, TIMEOUT, 'second pair', children
+    )
+    assert len(trig.msgs) == 2
+    t1 = from_time(trig.msgs[1].header.stamp)
+    assert t1 - t0 >= sc.robot.cycle_time - 1e-6
+    assert from_time(left.msgs[1].header.stamp) == t1
+    x1 = trig.msgs[1].pose.position
+    assert x1.x == pytest.approx(0.5, abs=3 * 0.1 * math.sqrt(0.5) + 1e-6)  # 3 sigma of Eq. (4)
+    spin_for(n, 0.3)
+    o = odom.msgs[-1]
+    assert o.header.frame_id == 'odom' and o.child_frame_id == 'base_link'
+    assert o.pose.pose.position.x == pytest.approx(0.5, abs=1e-9)  # dead reckoning: commanded
+    assert o.pose.covariance[0] == pytest.approx(0.1**2 * 0.5 / 1.0)  # Eq. (4), sigma_s^2 s/s_max
+    assert list(joints.msgs[-1].name) == ['steering', 'pan']
+
+    # --- no next command: the base waits at the viewpoint (never extrapolates)
+    k = len(truth.msgs)
+    spin_for(n, 0.6)
+    poses = {(m.pose.position.x, m.pose.position.y) for m in truth.msgs[k:]}
+    assert len(truth.msgs) - k >= 10 and poses == {(x1.x, x1.y)}
+
+    # --- a refused command: diagnostics say so and the base stays put
+    cmd_pub.publish(command(2.0, 0.0, 0.0, t1))  # s > s_max
+    spin_until(
+        n,
+        lambda: any(diag_values(m).get('refused') == '1' for m in diags.msgs),
+        TIMEOUT,
+        'refusal diagnostics',
+        children,
+    )
+    d = next(m for m in diags.msgs if diag_values(m).get('refused') == '1')
+    assert diag_values(d)['mode'] == 'stopped' and d.status[0].level == bytes([2])
+    assert 's_max' in d.status[0].message
+    cmd_pub.publish(command(0.5, 0.0, 0.0, t1 + 10.0))
+    k = len(truth.msgs)
+    spin_for(n, 0.6)
+    assert {(m.pose.position.x, m.pose.position.y) for m in truth.msgs[k:]} == {(x1.x, x1.y)}
+
+    # --- simulated time advanced at the rate factor
+    sim = np.array([from_time(m.clock) for m in clock.msgs])
+    wall = np.array(clock.wall)
+    keep = wall > wall[0] + 0.5  # skip discovery
+    slope = np.polyfit(wall[keep], sim[keep], 1)[0]
+    assert slope == pytest.approx(rate, rel=0.1), slope
+
+
+def test_collision_over_dds(test_node: Node, children: Children, scenario_file: Path) -> None:
+    """Steering into a wall: diagnostics report the collision with time and place; the base
+    stops there."""
+    children.start(
+        'sim_nodes.base_sim_node',
+        '-p',
+        f'scenario:={scenario_file}',
+        '-p',
+        'rate_factor:=20.0',
+        '-p',
+        'trigger_delay:=0.2',
+    )
+    n = test_node
+    trig = Recorder(n, PoseStamped, 'camera_trigger', TRIGGER_QOS)
+    truth = Recorder(n, PoseStamped, 'ground_truth', TELEMETRY_QOS)
+    diags = Recorder(n, DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+    cmd_pub = n.create_publisher(JointState, 'command', RELIABLE_QOS)
+    spin_until(n, lambda: len(trig.msgs) >= 1, TIMEOUT, 'start-up trigger', children)
+    t0 = from_time(trig.msgs[0].header.stamp)
+    cmd_pub.publish(command(1.0, math.radians(30), 0.0, t0))
+    spin_until(
+        n,
+        lambda: any(diag_values(m).get('collisions') == '1' for m in diags.msgs),
+        TIMEOUT,
+        'collision diagnostics',
+        children,
+    )
+    d = diag_values(next(m for m in diags.msgs if diag_values(m).get('collisions') == '1'))
+    fields = dict(item.split('=') for item in d['collision'].split())
+    assert float(fields['t']) > t0
+    assert float(fields['y']) == pytest.approx(0.35, abs=1e-4)  # the region's boundary
+    assert d['mode'] == 'stopped'
+    k = len(truth.msgs)
+    spin_for(n, 0.5)
+    stopped = truth.msgs[k:]
+    assert len(stopped) > 5
+    assert len({(m.pose.position.x, m.pose.position.y) for m in stopped}) == 1
+    assert stopped[0].pose.position.x == pytest.approx(float(fields['x']), abs=1e-3)
+    assert stopped[0].pose.position.y == pytest.approx(0.35, abs=1e-3)
+
+
+@pytest.mark.parametrize('module', ['sim_nodes.base_sim_node', 'sim_nodes.stereo_camera_sim_node'])
+def test_bad_scenario_exits_with_one_clear_error(
+    module: str, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """A broken scenario file: one message naming file and key, non-zero exit, no traceback."""
+    bad = copy.deepcopy(SCENARIO)
+    bad['robot']['wheelbase'] = -1.0
+    path = tmp_path / 'bad.yaml'
+    path.write_text(yaml.safe_dump(bad), encoding='utf-8')
+    res = subprocess.run(
+        [sys.executable, '-m', module, '--ros-args', '-p', f'scenario:={path}'],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+    )
+    assert res.returncode != 0
+    assert 'robot.wheelbase' in res.stderr and str(path) in res.stderr
+    assert 'Traceback' not in res.stderr
+
+
+def test_out_of_range_parameter_is_refused(ros_env: dict[str, str], scenario_file: Path) -> None:
+    """A parameter outside its declared range stops the node with a reason."""
+    res = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'sim_nodes.base_sim_node',
+            '--ros-args',
+            '-p',
+            f'scenario:={scenario_file}',
+            '-p',
+            'rate_factor:=0.0',
+        ],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+    )
+    assert res.returncode != 0 and 'rate_factor' in res.stderr
