@@ -109,7 +109,7 @@ class PlannerConfig:
     s_min: float = 0.05
     s_step: float = 0.01
     k_sigma: float = 3.0
-    goal_tolerance: float = 0.25
+    goal_tolerance: float = 0.3
     table_step: float = 0.01
     sweep_fractions: tuple[float, ...] = (0.0, 1.0 / 3.0, 2.0 / 3.0)
     arc_samples: int = 12
@@ -540,9 +540,15 @@ class ViewpointPlanner:
         code = np.asarray(res['code'])
         safe = np.flatnonzero(code == OK)
         if not len(safe) and self._near_goal(x):
-            res = self._evaluate(x, cov, cand, past_goal=self.config.goal_tolerance)
+            # final approach: the goal is not safely reachable by one arc; end on the trajectory's
+            # continuation inside the goal tolerance, as close to the goal as is safe
+            res = self._evaluate(
+                x, cov, cand, first_only=False, past_goal=self.config.goal_tolerance
+            )
             code = np.asarray(res['code'])
-            safe = np.flatnonzero(code == OK)
+            reach_u = res['reach'].u  # type: ignore[attr-defined]
+            ok = np.flatnonzero((code == OK) & (reach_u >= self.table.length - 1e-9))
+            safe = ok[np.argsort(reach_u[ok], kind='stable')]
         if len(safe):
             return self._step(x, res, int(safe[0]))
         return self._stop(x, cov, 'stop', self._stop_reason(code))
@@ -559,21 +565,33 @@ class ViewpointPlanner:
         if self.at_goal(x):
             return self._stop(x, cov, 'goal', 'the estimate is within the goal tolerance')
         codes = []
-        passes = (0.0, self.config.goal_tolerance) if self._near_goal(x) else (0.0,)
-        for past_goal, s_k in ((p, s) for p in passes for s in self.candidates):
-            code, info = self.check_step(x, cov, float(s_k), past_goal)
+        for s_k in self.candidates:
+            code, info = self.check_step(x, cov, float(s_k))
             codes.append(code)
             if code == OK:
-                res = {
-                    'code': np.array([OK]),
-                    'reach': info['reach'],
-                    'mean': info['mean'][None],
-                    'cov': info['cov'][None],
-                    'left': info['left'][None],
-                    'right': info['right'][None],
-                }
-                return self._step(x, res, 0)
-        return self._stop(x, cov, 'stop', self._stop_reason(codes))
+                return self._step(x, self._single(info), 0)
+        if self._near_goal(x):
+            best: tuple[float, dict[str, object]] | None = None
+            for s_k in self.candidates:
+                tol = self.config.goal_tolerance
+                code, info = self.check_step(x, cov, float(s_k), tol)
+                u = float(info['reach'].u[0])  # type: ignore[attr-defined]
+                if code == OK and u >= self.table.length - 1e-9 and (best is None or u < best[0]):
+                    best = (u, info)
+            if best is not None:
+                return self._step(x, self._single(best[1]), 0)
+        return self._stop(x, cov, 'stop', self._stop_reason(np.array(codes)))
+
+    @staticmethod
+    def _single(info: dict[str, object]) -> dict[str, object]:
+        return {
+            'code': np.array([OK]),
+            'reach': info['reach'],
+            'mean': info['mean'][None],  # type: ignore[index]
+            'cov': info['cov'][None],  # type: ignore[index]
+            'left': info['left'][None],  # type: ignore[index]
+            'right': info['right'][None],  # type: ignore[index]
+        }
 
     def check_step(
         self, x: FloatArray, cov: FloatArray, s_k: float, past_goal: float = 0.0
