@@ -1,0 +1,368 @@
+"""What a run over DDS produced, as numbers and a picture: the summary JSON, progress, the plot.
+
+No rclpy here: :mod:`viewplan_ros.bringup` fills a :class:`RunLog` from the topics it watches
+(``ground_truth``, ``pose``, ``command``, ``camera_trigger``, ``target_trajectory``, and
+``base_sim``'s diagnostics), and this module turns it into
+
+* the summary of DESIGN.md (:func:`run_entry`, :func:`summarize`: the same fields and the same
+  means as ``viewplan-evaluate``'s, so the two can be compared line by line);
+* the one-line progress status (:func:`status_line`);
+* the plot (:func:`plot_run`): the run like the paper's Fig. 11 and a time chart like Fig. 12.
+
+Definitions (per run):
+
+``viewpoints``
+    image captures (``camera_trigger`` messages; ``base_sim``'s own counter if it saw more).
+``time_to_goal_s``
+    simulated seconds from the first viewpoint to ``base_sim``'s goal event; ``None`` when the
+    goal was not reached.
+``path_length_m``
+    length of the *true* path, the polyline through the ``ground_truth`` samples.
+``min_clearance_m``
+    smallest true distance from that polyline to the obstacle regions (the obstacles grown by
+    the robot's half width, :meth:`Scenario.obstacle_regions`); 0 after a collision, ``None`` in a
+    map without obstacles.
+
+Ellipses in the plot, at each viewpoint k+1 (the ``pose`` the localizer publishes for k+1 is its
+e4 of Fig. 9, with the observation of k fused):
+
+* *predicted* (outer, red): the ``pose`` of viewpoint k carried through the command U_k with
+  Eq. (3), i.e. without the observation made at k; where the localizer published a prediction
+  for k+1 first and a fused estimate later (a late detection), the first one is used;
+* *estimated* (inner, blue): the last ``pose`` published for viewpoint k+1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from shapely.geometry import LineString, Point
+from shapely.ops import unary_union
+
+from viewplan_ros import motion
+from viewplan_ros.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+
+RUN_FIELDS = (
+    'reached_goal',
+    'collisions',
+    'viewpoints',
+    'time_to_goal_s',
+    'path_length_m',
+    'min_clearance_m',
+)
+SUMMARY_FIELDS = ('scenario', 'planner', 'runs', *RUN_FIELDS, 'per_run')
+
+
+@dataclass(frozen=True)
+class PoseSample:
+    """A ``pose``: stamp [s], ``[x, y, theta]`` and the 3x3 covariance of (x, y, theta)."""
+
+    stamp: float
+    xyt: FloatArray
+    cov: FloatArray
+
+
+@dataclass(frozen=True)
+class CommandSample:
+    """A ``command``: stamp [s] (the viewpoint it leaves), ``[s, lambda, psi]``, speed s/T."""
+
+    stamp: float
+    u: FloatArray
+    speed: float
+
+
+@dataclass
+class RunLog:
+    """Everything a run published that the summary and the plot need (times are simulated)."""
+
+    scenario: Scenario
+    truth: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, x, y, yaw
+    poses: list[PoseSample] = field(default_factory=list)  # in arrival order
+    commands: list[CommandSample] = field(default_factory=list)
+    triggers: list[tuple[float, float, float]] = field(default_factory=list)  # t, x, y
+    trajectory: FloatArray | None = None  # (N, 2) target trajectory
+    reached_goal: bool = False
+    goal_time: float | None = None
+    collisions: int = 0
+    viewpoint_counter: int = 0  # base_sim's own count, if it reported one
+    outcome: str = 'running'
+
+    @property
+    def viewpoints(self) -> int:
+        """Image captures so far."""
+        return max(len(self.triggers), self.viewpoint_counter)
+
+    @property
+    def start_time(self) -> float | None:
+        """Simulated time of the first viewpoint (else of the first truth sample)."""
+        if self.triggers:
+            return self.triggers[0][0]
+        return self.truth[0][0] if self.truth else None
+
+
+# --- summary -----------------------------------------------------------------------------------
+
+
+def path_length(xy: FloatArray) -> float:
+    """Length of the polyline through the points ``xy`` (N, 2) [m]."""
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    if len(xy) < 2:
+        return 0.0
+    return float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+
+
+def min_clearance(scenario: Scenario, xy: FloatArray) -> float | None:
+    """Smallest distance from the polyline ``xy`` to the obstacle regions [m].
+
+    0 when the path touches or enters a region; ``None`` when the map has no obstacles.
+    """
+    regions = scenario.obstacle_regions()
+    if not regions:
+        return None
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    if len(xy) == 0:
+        return None
+    geom = Point(xy[0]) if len(xy) == 1 else LineString(xy)
+    return float(unary_union(regions).distance(geom))
+
+
+def run_entry(log: RunLog) -> dict[str, object]:
+    """The ``per_run`` entry of one run (DESIGN.md summary fields)."""
+    xy = np.array([(x, y) for _t, x, y, _yaw in log.truth], dtype=float).reshape(-1, 2)
+    start = log.start_time
+    reached = bool(log.reached_goal) and log.collisions == 0
+    time_to_goal = (
+        float(log.goal_time - start)
+        if reached and log.goal_time is not None and start is not None
+        else None
+    )
+    clearance = min_clearance(log.scenario, xy)
+    if log.collisions and clearance is not None:
+        clearance = 0.0
+    return {
+        'reached_goal': reached,
+        'collisions': int(log.collisions),
+        'viewpoints': int(log.viewpoints),
+        'time_to_goal_s': time_to_goal,
+        'path_length_m': path_length(xy),
+        'min_clearance_m': clearance,
+    }
+
+
+def summarize(
+    scenario: str, runs: Sequence[dict[str, object]], planner: str = 'online'
+) -> dict[str, object]:
+    """The summary JSON of DESIGN.md over ``per_run`` entries (means as ``viewplan-evaluate``)."""
+    n = len(runs)
+    times = [float(r['time_to_goal_s']) for r in runs if r['time_to_goal_s'] is not None]
+    clearances = [float(r['min_clearance_m']) for r in runs if r['min_clearance_m'] is not None]
+    return {
+        'scenario': scenario,
+        'planner': planner,
+        'runs': n,
+        'reached_goal': int(sum(bool(r['reached_goal']) for r in runs)),
+        'collisions': int(sum(int(r['collisions']) for r in runs)),
+        'viewpoints': float(np.mean([int(r['viewpoints']) for r in runs])) if n else 0.0,
+        'time_to_goal_s': float(np.mean(times)) if times else None,
+        'path_length_m': float(np.mean([float(r['path_length_m']) for r in runs])) if n else 0.0,
+        'min_clearance_m': float(min(clearances)) if clearances else None,
+        'per_run': [dict(r) for r in runs],
+    }
+
+
+# --- progress ----------------------------------------------------------------------------------
+
+
+def along_trajectory(trajectory: FloatArray, p: Sequence[float]) -> tuple[float, float]:
+    """``(arc length of p's projection, total length)`` on the polyline ``trajectory`` [m]."""
+    pts = np.asarray(trajectory, dtype=float).reshape(-1, 2)
+    if len(pts) < 2:
+        return 0.0, 0.0
+    line = LineString(pts)
+    return float(line.project(Point(float(p[0]), float(p[1])))), float(line.length)
+
+
+def sigma3(cov_xy: FloatArray) -> float:
+    """Semi-major axis of the 3-sigma ellipse of an (x, y) covariance [m]."""
+    return motion.ellipse_axes(np.asarray(cov_xy, dtype=float)[:2, :2])[0]
+
+
+def status_line(log: RunLog, elapsed_s: float) -> str:
+    """One line of progress: viewpoints, distance along the trajectory (or to the goal), speed,
+    3-sigma size, simulated and wall time."""
+    parts = [f'viewpoints {log.viewpoints:3d}']
+    here: Sequence[float] | None = None
+    if log.poses:
+        here = log.poses[-1].xyt[:2]
+    elif log.truth:
+        here = log.truth[-1][1:3]
+    if here is not None:
+        if log.trajectory is not None and len(log.trajectory) >= 2:
+            s, total = along_trajectory(log.trajectory, here)
+            parts.append(f'along {s:5.2f}/{total:.2f} m')
+        gx, gy = log.scenario.goal
+        parts.append(f'to goal {math.hypot(gx - here[0], gy - here[1]):5.2f} m')
+    if log.commands:
+        parts.append(f'speed {log.commands[-1].speed:4.2f} m/s')
+    if log.poses:
+        parts.append(f'3σ {sigma3(log.poses[-1].cov):5.3f} m')
+    if log.truth:
+        parts.append(f't {log.truth[-1][0]:6.1f} s sim')
+    parts.append(f'{elapsed_s:5.1f} s wall')
+    if log.collisions:
+        parts.append('COLLISION')
+    return ' | '.join(parts)
+
+
+# --- ellipses and plot -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ViewpointEllipses:
+    """At one viewpoint: estimate mean/cov (x, y, theta) and the prediction without the last
+    observation (``None`` at the first viewpoint)."""
+
+    stamp: float
+    estimate: FloatArray
+    estimate_cov: FloatArray
+    predicted: FloatArray | None
+    predicted_cov: FloatArray | None
+
+
+def _pad4(xyt: FloatArray, cov3: FloatArray) -> tuple[FloatArray, FloatArray]:
+    x = np.zeros(motion.STATE_DIM)
+    x[:3] = xyt
+    cov = np.zeros((motion.STATE_DIM, motion.STATE_DIM))
+    cov[:3, :3] = cov3
+    return x, cov
+
+
+def viewpoint_ellipses(
+    scenario: Scenario, poses: Sequence[PoseSample], commands: Sequence[CommandSample]
+) -> list[ViewpointEllipses]:
+    """Per viewpoint stamp, the estimated and predicted ellipses described in the module text."""
+    first: dict[float, PoseSample] = {}
+    last: dict[float, PoseSample] = {}
+    for p in poses:
+        key = round(p.stamp, 6)
+        first.setdefault(key, p)
+        last[key] = p
+    tol = 0.25 * scenario.robot.cycle_time
+    out: list[ViewpointEllipses] = []
+    prev: PoseSample | None = None
+    for key in sorted(last):
+        est = last[key]
+        pred_x: FloatArray | None = None
+        pred_cov: FloatArray | None = None
+        if first[key] is not est:
+            pred_x, pred_cov = first[key].xyt, first[key].cov
+        elif prev is not None:
+            cmd = next((c for c in commands if abs(c.stamp - prev.stamp) <= tol), None)
+            if cmd is not None:
+                x4, c4 = _pad4(prev.xyt, prev.cov)
+                x4, c4 = motion.predict(
+                    x4, c4, cmd.u, scenario.robot.wheelbase, scenario.motion_noise
+                )  # Eq. (1), (3): no observation
+                pred_x, pred_cov = x4[:3], c4[:3, :3]
+        out.append(ViewpointEllipses(est.stamp, est.xyt, est.cov, pred_x, pred_cov))
+        prev = est
+    return out
+
+
+def plot_run(log: RunLog, path: str | Path, title: str = '') -> None:
+    """Write a PNG: the run like Fig. 11 (map, obstacle regions, target trajectory, viewpoints,
+    predicted and estimated 3-sigma ellipses, true path) above a time chart like Fig. 12 (speed
+    s/T and step length s per cycle, over simulated time)."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Ellipse
+    from matplotlib.patches import Polygon as MplPolygon
+
+    sc = log.scenario
+    fig, (ax, tx) = plt.subplots(2, 1, figsize=(11, 9), gridspec_kw={'height_ratios': [2.2, 1.0]})
+
+    for region in sc.obstacle_regions():
+        for g in getattr(region, 'geoms', [region]):
+            ax.add_patch(
+                MplPolygon(np.asarray(g.exterior.coords), facecolor='#f4b6b6', edgecolor='none')
+            )
+    for poly in sc.obstacle_polygons():
+        ax.add_patch(
+            MplPolygon(np.asarray(poly.exterior.coords), facecolor='#555555', edgecolor='k')
+        )
+    ax.plot([], [], color='#f4b6b6', lw=6, label='obstacle region')
+    if sc.landmarks:
+        ax.plot(
+            [lm.x for lm in sc.landmarks], [lm.y for lm in sc.landmarks], 'k^', ms=5,
+            label='landmarks',
+        )  # fmt: skip
+    if log.trajectory is not None and len(log.trajectory):
+        tr = np.asarray(log.trajectory)
+        ax.plot(tr[:, 0], tr[:, 1], 'b--', lw=1, label='target trajectory')
+    if log.truth:
+        tp = np.array([(x, y) for _t, x, y, _yaw in log.truth])
+        ax.plot(tp[:, 0], tp[:, 1], 'g-', lw=1.2, label='true path')
+    if log.triggers:
+        vp = np.array([(x, y) for _t, x, y in log.triggers])
+        ax.plot(vp[:, 0], vp[:, 1], 'go', ms=3, mfc='none', label='viewpoints (true)')
+    ells = viewpoint_ellipses(sc, log.poses, log.commands)
+    for i, e in enumerate(ells):
+        pairs = [(e.estimate, e.estimate_cov, 'tab:blue', 1.0)]
+        if e.predicted is not None and e.predicted_cov is not None:
+            pairs.insert(0, (e.predicted, e.predicted_cov, 'tab:red', 0.8))
+        for mean, cov, col, lw in pairs:
+            major, minor, ang = motion.ellipse_axes(np.asarray(cov)[:2, :2])
+            ax.add_patch(
+                Ellipse(
+                    (float(mean[0]), float(mean[1])),
+                    2 * major,
+                    2 * minor,
+                    angle=math.degrees(ang),
+                    fill=False,
+                    color=col,
+                    lw=lw,
+                )
+            )
+        ax.plot(*e.estimate[:2], 'ko', ms=2.5, label='viewpoint (estimate)' if i == 0 else None)
+    ax.plot([], [], color='tab:red', label='predicted 3σ')
+    ax.plot([], [], color='tab:blue', label='estimated 3σ')
+    gx, gy = sc.goal
+    ax.plot([sc.start.x], [sc.start.y], 'ks', ms=6, label='start')
+    ax.plot([gx], [gy], 'k*', ms=10, label='goal')
+    ax.set_aspect('equal')
+    ax.autoscale_view()
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_title(title or f'{sc.name}: {log.viewpoints} viewpoints, {log.outcome}')
+    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.1), ncol=5, fontsize=8)
+
+    # Fig. 12: speed and steps over (simulated) time, one step per cycle
+    t0 = log.start_time or 0.0
+    if log.commands:
+        t = np.array([c.stamp - t0 for c in log.commands])
+        speed = np.array([c.speed for c in log.commands])
+        step = np.array([float(c.u[0]) for c in log.commands])
+        tx.step(t, speed, where='post', color='tab:blue', label='speed s/T [m/s]')
+        tx.set_ylabel('speed [m/s]')
+        sx = tx.twinx()
+        sx.plot(t, step, 'o', color='tab:orange', ms=4, label='step s [m]')
+        sx.set_ylabel('step [m]')
+        sx.set_ylim(bottom=0.0)
+        lines = tx.get_legend_handles_labels()
+        more = sx.get_legend_handles_labels()
+        tx.legend(lines[0] + more[0], lines[1] + more[1], loc='upper right', fontsize=8)
+    tx.set_ylim(bottom=0.0)
+    tx.set_xlabel('time [s] (simulated, from the first viewpoint)')
+    tx.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(str(path), dpi=110)
+    plt.close(fig)
