@@ -118,6 +118,8 @@ def test_start_and_goal_on_trajectory(planned, name: str) -> None:
     sc = pm.scenario
     assert np.allclose(t.point(0.0), [sc.start.x, sc.start.y], atol=1e-9)
     assert np.allclose(t.point(t.length), sc.goal, atol=1e-9)
+    heading_error = (t.tangent(0.0) - sc.start.theta + math.pi) % (2 * math.pi) - math.pi
+    assert abs(heading_error) < 1e-6  # leaves the start along the robot's heading
 
 
 @pytest.mark.parametrize('name', NAMES)

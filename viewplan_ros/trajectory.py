@@ -431,13 +431,20 @@ def plan_target_trajectory(
     3. The polyline (the medial part simplified to :data:`MEDIAL_TOLERANCE`) becomes lines and
        circular arcs: every corner is replaced by a tangent fillet of the turning radius
        ``d / sin(lambda_max)``. Corners too close for two fillets are merged (same turn direction)
-       or replaced by one corner (S-bend); a fillet that still grazes an enlarged region outside
-       narrow space pushes its corner outward, and the fillets are rebuilt.
+       or replaced by one corner (S-bend). A fillet that still grazes an enlarged region outside
+       narrow space moves its corner (outward, or later or earlier along its edges; only along
+       the edges at the mouth of a narrow space, so the medial part stays put), and the fillets
+       are rebuilt; the best of the candidate moves is kept, greedily.
 
-    The start heading is not imposed: the trajectory starts along the first roadmap edge and the
-    on-line planner steers onto it. Raises :class:`~viewplan_ros.errors.ScenarioError` when the
-    start or goal is inside an obstacle region, and :class:`~viewplan_ros.errors.PlanningError`
-    when no trajectory exists (naming a passage narrower than the robot when there is one).
+    The trajectory leaves the start along the robot's heading when it can (an arc of the turning
+    radius onto the first roadmap edge, if that arc stays clear); otherwise it starts along the
+    first roadmap edge and the on-line planner steers onto it.
+
+    Raises :class:`~viewplan_ros.errors.ScenarioError` (key ``start`` or ``goal``) when the start
+    or goal is inside an obstacle region or no trajectory reaches the goal (naming a passage
+    narrower than the robot when there is one), and :class:`~viewplan_ros.errors.PlanningError`
+    when lines and arcs of the turning radius cannot be fitted without touching an obstacle
+    region.
     """
 
     if planning_map is None:
@@ -450,8 +457,49 @@ def plan_target_trajectory(
     goal = (float(sc.goal[0]), float(sc.goal[1]))
     _check_endpoints(pm, start, goal)
     polyline = _roadmap_path(pm, start, goal)
-    traj = _smooth(pm, polyline)
+    traj = None
+    aligned = _align_start(polyline, sc.start.theta, pm.turning_radius)
+    if aligned is not None:
+        try:
+            traj = _smooth(pm, aligned, strict=True)
+        except PlanningError:
+            traj = None
+        if traj is not None and abs(_wrap(traj.tangent(0.0) - sc.start.theta)) > 1e-6:
+            traj = None
+    if traj is None:
+        traj = _smooth(pm, polyline)
     return traj.with_narrow_spans(_narrow_spans(pm, traj))
+
+
+# Largest turn [rad] at the start that is bent into the start heading; beyond it (the goal
+# behind the robot) the trajectory starts along its first roadmap edge instead.
+MAX_START_TURN = math.radians(120.0)
+
+
+def _align_start(polyline: FloatArray, theta: float, radius: float) -> FloatArray | None:
+    """The polyline with a corner inserted ahead of the start so that the trajectory leaves the
+    start along the robot's heading ``theta`` (an arc of the turning radius onto the first edge).
+
+    Returns None when the first edge already has that heading or the turn is too large.
+    """
+    p0, p1 = np.asarray(polyline[0], dtype=float), np.asarray(polyline[1], dtype=float)
+    u = np.array([math.cos(theta), math.sin(theta)])
+    first = p1 - p0
+    if abs(_wrap(math.atan2(first[1], first[0]) - theta)) < 1e-6:
+        return None
+    a = 0.0
+    for _ in range(30):
+        v = p0 + a * u
+        w = p1 - v
+        dl = abs(_wrap(math.atan2(w[1], w[0]) - theta))
+        a_new = radius * math.tan(0.5 * dl)
+        if abs(a_new - a) < 1e-9:
+            break
+        a = a_new
+    if dl > MAX_START_TURN or a >= 0.9 * float(np.hypot(*first)):
+        return None
+    corner = p0 + (a * (1.0 + 1e-9) + 1e-9) * u
+    return np.vstack([p0, corner, np.asarray(polyline[1:], dtype=float)])
 
 
 def _check_endpoints(
@@ -751,8 +799,13 @@ def _build(pts: list[FloatArray], radius: float) -> tuple[TargetTrajectory, list
     return TargetTrajectory(segs), origin
 
 
-def _smooth(pm: PlanningMap, polyline: FloatArray) -> TargetTrajectory:
-    """Lines and arcs of radius >= the turning radius, repaired against the enlarged regions."""
+def _smooth(pm: PlanningMap, polyline: FloatArray, strict: bool = False) -> TargetTrajectory:
+    """Lines and arcs of radius >= the turning radius, repaired against the enlarged regions.
+
+    With ``strict`` a trajectory that still grazes an enlarged region outside narrow space after
+    the repairs raises PlanningError; otherwise the least intruding one is returned as long as it
+    touches no obstacle region.
+    """
 
     radius = pm.turning_radius
     sc = pm.scenario
@@ -843,6 +896,8 @@ def _smooth(pm: PlanningMap, polyline: FloatArray) -> TargetTrajectory:
             best = state
     if best[0][:2] == (0, 0):
         return best[2]
+    if strict:
+        raise PlanningError(f'{sc.path}: the smoothed trajectory grazes an enlarged region')
     best = best[2]
     assert best is not None
     s, xy = best.sample(CHECK_STEP)
