@@ -13,6 +13,8 @@ import sys
 import time
 from collections.abc import Sequence
 
+import numpy as np
+
 from viewplan_ros.errors import ViewplanError
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import load_scenario
@@ -56,17 +58,27 @@ def plot(traj: TargetTrajectory, pm: PlanningMap, path: str) -> None:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
+    from matplotlib.patches import Patch, PathPatch
+    from matplotlib.path import Path as MplPath
 
     from viewplan_ros.regions import _polygons
 
     fig, ax = plt.subplots(figsize=(10, 7))
 
     def fill(geom, **kw) -> None:
+        # one compound path per polygon, so holes (the inside of a closed room) stay open
         for poly in _polygons(geom):
-            ax.fill(*poly.exterior.xy, **kw)
-            for ring in poly.interiors:
-                ax.fill(*ring.xy, color='white')
+            rings = [np.asarray(poly.exterior.coords)] + [
+                np.asarray(r.coords) for r in poly.interiors
+            ]
+            verts = np.concatenate(rings)
+            codes = np.concatenate(
+                [
+                    [MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2) + [MplPath.CLOSEPOLY]
+                    for r in rings
+                ]
+            )
+            ax.add_patch(PathPatch(MplPath(verts, codes), **kw))
 
     fill(pm.enlarged_regions, color='#ffe0b0', lw=0)
     fill(pm.obstacle_regions, color='#f0a070', lw=0)
@@ -75,11 +87,10 @@ def plot(traj: TargetTrajectory, pm: PlanningMap, path: str) -> None:
         ax.fill(*poly.exterior.xy, color='#404040')
     _, xy = traj.sample(0.02)
     ax.plot(xy[:, 0], xy[:, 1], color='tab:red', lw=1.5)
+    sv, _ = traj.sample(0.02)
     for a, b in traj.narrow_spans:
-        _, nxy = TargetTrajectory(traj.segments).sample(0.02)
-        sv, _ = traj.sample(0.02)
         m = (sv >= a) & (sv <= b)
-        ax.plot(nxy[m, 0], nxy[m, 1], color='tab:blue', lw=2.5)
+        ax.plot(xy[m, 0], xy[m, 1], color='tab:blue', lw=2.5)
     joints = [traj.point(s) for s in (0.0, *traj.joints, traj.length)]
     ax.plot([p[0] for p in joints], [p[1] for p in joints], 'k.', ms=4)
     for lm in pm.scenario.landmarks:
