@@ -1,0 +1,86 @@
+"""A test-side ROS node in a private context, and child node processes, for integration tests.
+
+Every wait is bounded; children are always stopped. The environment (domain id, localhost-only
+discovery) comes from the ``ros_env`` fixture and is applied before the private context starts.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@contextmanager
+def probe_node(env: dict[str, str], name: str = 'test_probe') -> Iterator[tuple[Node, Callable]]:
+    """A node in its own context on ``env``'s domain; yields ``(node, spin_until)``."""
+    saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
+    os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node(name, context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+
+    def spin_until(predicate: Callable[[], bool], timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            executor.spin_once(timeout_sec=0.05)
+        return predicate()
+
+    try:
+        yield node, spin_until
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextmanager
+def node_process(module: str, env: dict[str, str], *ros_args: str) -> Iterator[subprocess.Popen]:
+    """``python -m module --ros-args ...`` as a child; SIGINT, then kill, on exit."""
+    proc = subprocess.Popen(
+        [sys.executable, '-m', module, '--ros-args', *ros_args],
+        env=env,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def describe(proc: subprocess.Popen) -> str:
+    """The child's state and, if it has exited, its output (for assertion messages)."""
+    if proc.poll() is None:
+        return f'{proc.args[2]} still running'
+    out = proc.stdout.read() if proc.stdout else ''
+    return f'{proc.args[2]} exited with {proc.returncode}:\n{out}'

@@ -1,0 +1,57 @@
+"""The planner node over DDS: latched trajectory and markers, one command per new pose."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Path
+from ros_harness import REPO, describe, node_process, probe_node
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+from viewplan_ros import ros_convert
+from viewplan_ros.node_common import LATCHED_QOS, RELIABLE_QOS
+
+SCENARIO = REPO / 'config' / 'scenarios' / 'corridor_8m.yaml'
+
+
+def test_planner_publishes_trajectory_and_one_command_per_viewpoint(ros_env) -> None:
+    """A separate process subscribing by name and type gets the latched trajectory, then one
+    `command` [travel, steering, pan] per new pose, stamped with the pose's viewpoint time;
+    a repeated pose is refused as stale."""
+    with node_process('viewplan_ros.planner_node', ros_env, '-p', f'scenario:={SCENARIO}') as proc:
+        with probe_node(ros_env) as (node, spin_until):
+            paths: list[Path] = []
+            commands: list[JointState] = []
+            markers: list[MarkerArray] = []
+            node.create_subscription(Path, 'target_trajectory', paths.append, LATCHED_QOS)
+            node.create_subscription(MarkerArray, 'markers', markers.append, LATCHED_QOS)
+            node.create_subscription(JointState, 'command', commands.append, RELIABLE_QOS)
+            pose_pub = node.create_publisher(PoseWithCovarianceStamped, 'pose', LATCHED_QOS)
+            assert spin_until(lambda: paths and markers, 60.0), describe(proc)
+            assert paths[0].poses[0].pose.position.x == 0.0
+            assert math.isclose(paths[0].poses[-1].pose.position.x, 8.0, abs_tol=1e-6)
+
+            cov = np.diag([1e-4, 1e-4, 1e-5, 0.0])
+            now = node.get_clock().now().nanoseconds * 1e-9
+            pose_pub.publish(ros_convert.pose_message(now, np.zeros(4), cov))
+            assert spin_until(lambda: len(commands) == 1, 20.0), describe(proc)
+            cmd = commands[0]
+            assert list(cmd.name) == ['travel', 'steering', 'pan']
+            s, lam, psi = cmd.position
+            assert 0.0 < s <= 1.0 and abs(lam) <= math.radians(30) and abs(psi) <= math.pi / 2
+            assert cmd.velocity[0] == np.float64(s / 3.0)
+            assert ros_convert.from_time(cmd.header.stamp) == np.float64(
+                ros_convert.from_time(ros_convert.to_time(now))
+            )
+            # the same viewpoint again: refused; a new viewpoint: planned
+            pose_pub.publish(ros_convert.pose_message(now, np.zeros(4), cov))
+            later = np.array([s, 0.0, 0.0, 0.0])
+            pose_pub.publish(ros_convert.pose_message(now + 3.0, later, cov))
+            assert spin_until(lambda: len(commands) == 2, 20.0)
+            spin_until(lambda: False, 0.5)
+            assert len(commands) == 2
+            assert ros_convert.from_time(commands[1].header.stamp) > now + 2.9
+        assert proc.poll() is None, proc.stdout.read()

@@ -1,0 +1,248 @@
+"""``planner`` node: the target trajectory at start-up, then one ``command`` per cycle.
+
+At start-up it plans the off-line target trajectory (section 3.1) and publishes it on
+``target_trajectory`` and the map layers on ``markers`` (both transient local, so RViz shows them
+whenever it joins). Then, for every new ``pose`` (the localizer's estimate for the next viewpoint,
+Fig. 9's e4), it runs the on-line viewpoint and landmark planner (sections 3.2-3.3) and publishes
+the command that leaves that viewpoint, stamped with the viewpoint's capture time.
+
+* The goal reached: no more commands; ``diagnostics`` says ``goal_reached``.
+* No safe step: a stop command (``s = 0``, the pan of the landmark plan) so the robot observes
+  again where it stands; after ``max_consecutive_stops`` of them it gives up and reports
+  ``no_safe_step`` with the reason. It never commands an unsafe step.
+* A stale estimate (a pose not newer than the one last planned from, or older than
+  ``stale_age`` seconds) is refused and counted: a plan is only ever made from the newest state.
+
+The pan angle ``phi`` is not part of a base pose: the planner keeps it as the sum of the pan
+increments it commanded, which is exact when the pan servo is (``sigma_pan = 0``, the paper's
+setting); with a noisy pan the localizer's estimate would have to be carried too.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Path
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+from viewplan_ros import ros_convert, ros_markers
+from viewplan_ros.errors import ParameterError
+from viewplan_ros.node_common import (
+    LATCHED_QOS,
+    RELIABLE_QOS,
+    TELEMETRY_QOS,
+    Param,
+    declare_parameters,
+    diagnostic_array,
+    run_node,
+)
+from viewplan_ros.regions import PlanningMap
+from viewplan_ros.scenario import load_scenario
+from viewplan_ros.trajectory import plan_target_trajectory
+from viewplan_ros.viewpoint import PlannerConfig, ViewpointPlanner
+
+# The viewpoints and ellipses accumulate over a run: latched so RViz joining late sees them all.
+MARKER_QOS = LATCHED_QOS
+
+PARAMS = (
+    Param(
+        'scenario',
+        '',
+        'Scenario file: the map, the robot, the noise model and the mission.',
+        read_only=True,
+    ),
+    Param(
+        's_min',
+        0.05,
+        'Shortest step worth commanding; below it the plan is a stop [m].',
+        0.001,
+        10.0,
+        read_only=True,
+    ),
+    Param(
+        's_step',
+        0.01,
+        'Decrement of the step length in the viewpoint search (3.2.2) [m].',
+        0.001,
+        1.0,
+        read_only=True,
+    ),
+    Param(
+        'goal_tolerance',
+        0.3,
+        'The goal is reached when the estimate is this close [m].',
+        0.01,
+        10.0,
+        read_only=True,
+    ),
+    Param(
+        'stale_age',
+        6.0,
+        'A pose stamped more than this before now is stale and refused [s].',
+        0.1,
+        600.0,
+    ),
+    Param(
+        'max_consecutive_stops',
+        5,
+        'Stop commands in a row (no safe step) before giving up.',
+        1,
+        1000,
+    ),
+    Param('publish_markers', True, 'Publish viewpoints and 3-sigma ellipses on markers.'),
+)
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """The planner's parameters, read once at start-up (see PARAMS for their meaning)."""
+
+    scenario: str
+    s_min: float
+    s_step: float
+    goal_tolerance: float
+    stale_age: float
+    max_consecutive_stops: int
+    publish_markers: bool
+
+
+class PlannerNode(Node):
+    """Thin ROS layer around :class:`~viewplan_ros.viewpoint.ViewpointPlanner`."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('planner', **kwargs)
+        self.p = declare_parameters(self, PARAMS, PlannerParams)
+        if not self.p.scenario:
+            raise ParameterError('planner: parameter scenario: a scenario file is required')
+        self.scenario = load_scenario(self.p.scenario)
+        self.map = PlanningMap.from_scenario(self.scenario)
+        self.trajectory = plan_target_trajectory(self.scenario, self.map)  # PlanningError exits
+        config = PlannerConfig(
+            s_min=self.p.s_min, s_step=self.p.s_step, goal_tolerance=self.p.goal_tolerance
+        )
+        self.planner = ViewpointPlanner(self.scenario, self.trajectory, config, self.map)
+        self.cycle_time = self.scenario.robot.cycle_time
+        self.stale_age = self.p.stale_age
+        self.add_post_set_parameters_callback(self._on_params)
+
+        self.phi = 0.0  # pan relative to the body: the sum of commanded increments
+        self.last_stamp: float | None = None
+        self.state = 'running'
+        self.reason = ''
+        self.counts = {'plans': 0, 'steps': 0, 'stops': 0, 'stale_poses': 0, 'malformed_poses': 0}
+        self.consecutive_stops = 0
+        self.viewpoints: list[np.ndarray] = []
+        self.predicted: list[tuple[np.ndarray, np.ndarray]] = []
+        self.estimated: list[tuple[np.ndarray, np.ndarray]] = []
+
+        self.command_pub = self.create_publisher(JointState, 'command', RELIABLE_QOS)
+        self.path_pub = self.create_publisher(Path, 'target_trajectory', LATCHED_QOS)
+        self.map_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+        self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._diagnose, clock=steady)
+        now = self._now()
+        self.path_pub.publish(ros_markers.path_message(self.trajectory, now))
+        self.map_pub.publish(ros_markers.map_markers(self.map, now))
+        self.get_logger().info(
+            f'target trajectory: {self.trajectory.length:.2f} m in '
+            f'{len(self.trajectory.segments)} segments, '
+            f'{self.trajectory.narrow_length:.2f} m narrow'
+        )
+
+    def _on_params(self, changes) -> None:
+        for change in changes:
+            if change.name == 'stale_age':
+                self.stale_age = float(change.value)
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        parsed = ros_convert.parse_pose(msg)
+        if isinstance(parsed, str):
+            self.counts['malformed_poses'] += 1
+            self.get_logger().warning(f'pose ignored: {parsed}')
+            return
+        stamp, xyt, cov3 = parsed
+        if self.state != 'running':
+            return
+        now = self._now()
+        if self.last_stamp is not None and stamp <= self.last_stamp + 1e-6:
+            self.counts['stale_poses'] += 1  # already planned from this viewpoint (or older)
+            return
+        if now - stamp > self.stale_age:
+            self.counts['stale_poses'] += 1
+            self.get_logger().warning(
+                f'pose stamped {stamp:.3f} s refused: {now - stamp:.2f} s old (stale_age '
+                f'{self.stale_age:g} s)'
+            )
+            return
+        self.last_stamp = stamp
+        x = np.array([xyt[0], xyt[1], xyt[2], self.phi])
+        cov = np.zeros((4, 4))
+        cov[:3, :3] = cov3
+        plan = self.planner.plan(x, cov)
+        self.counts['plans'] += 1
+        self.estimated.append((x[:2].copy(), cov3[:2, :2].copy()))
+        if plan.status == 'goal':
+            self.state = 'goal_reached'
+            self.reason = plan.reason
+            self.get_logger().info(f'goal reached at ({x[0]:.2f}, {x[1]:.2f}): {plan.reason}')
+        elif plan.status == 'step':
+            self.consecutive_stops = 0
+            self.counts['steps'] += 1
+            self._command(stamp, plan.command)
+            self.viewpoints.append(plan.viewpoint[:2].copy())
+            self.predicted.append((plan.viewpoint[:2].copy(), plan.predicted_cov[:2, :2].copy()))
+        else:
+            self.consecutive_stops += 1
+            self.counts['stops'] += 1
+            self.reason = plan.reason
+            if self.consecutive_stops > self.p.max_consecutive_stops:
+                self.state = 'no_safe_step'
+                self.get_logger().error(
+                    f'no safe step from ({x[0]:.2f}, {x[1]:.2f}): {plan.reason}; giving up'
+                )
+            else:
+                self.get_logger().warning(f'no safe step ({plan.reason}): stopping to observe')
+                self._command(stamp, np.array([0.0, 0.0, plan.pan_increment]))
+        if self.p.publish_markers:
+            self.map_pub.publish(
+                ros_markers.viewpoint_markers(
+                    stamp, self.viewpoints, self.predicted, self.estimated
+                )
+            )
+        self._diagnose()
+
+    def _command(self, stamp: float, u: np.ndarray) -> None:
+        self.command_pub.publish(ros_convert.command_message(stamp, u, self.cycle_time))
+        self.phi += float(u[2])
+
+    def _diagnose(self) -> None:
+        level = 0 if self.state in ('running', 'goal_reached') else 2
+        values = {
+            **self.counts,
+            'state': self.state,
+            'reason': self.reason,
+            'goal_reached': self.state == 'goal_reached',
+            'no_safe_step': self.state == 'no_safe_step',
+        }
+        self.diag_pub.publish(diagnostic_array(self, values, level, self.state))
+
+
+def main(args=None) -> int:
+    """Entry point of ``ros2 run viewplan_ros planner``."""
+    return run_node(lambda: PlannerNode(), args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
