@@ -22,10 +22,10 @@ Geometry (exactly :mod:`viewplan_ros.stereo`, Eq. 11):
 
 Appearance:
 
-* every face (one polygon edge) has its own grey level (a golden-ratio sequence, so neighbouring
-  faces differ by at least ~35 levels) plus a faint texture that varies along the face (two
-  sinusoids, +-6 levels), fixed to the world so both cameras see the same texture;
-* a landmark on an obstacle boundary is the left (start, in vertex order) edge of a *panel* on its
+* every face (one polygon edge) has its own grey level (a golden-ratio sequence: consecutive faces
+  of a polygon differ by at least 34 levels) plus a faint texture that varies along the face (two
+  sinusoids, +-6 and +-3 levels), fixed to the world so both cameras see the same texture;
+* a landmark on an obstacle boundary is the starting edge (in vertex order) of a *panel* on its
   face: a rectangle from ``z_min`` to ``z_max`` whose grey level differs by +-45 from the face, and
   that extends along the face to the next landmark on that face or to the face's end. So the
   landmark is a vertical intensity edge spanning exactly ``z_min..z_max``; consecutive panels on
