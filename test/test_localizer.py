@@ -42,13 +42,17 @@ def nearest_ids(x: np.ndarray, k: int = 2) -> list[int]:
     return [lm.id for lm in ahead[:k]]
 
 
-def test_nothing_is_due_before_the_first_input() -> None:
-    """Until a command or detections anchor viewpoint 0, only the start estimate exists."""
+def test_viewpoint_zero_waits_for_its_capture_and_detections() -> None:
+    """Nothing before the first capture; then the start estimate once its detections are in,
+    or at the timeout without them."""
     c = core()
     assert c.due(10.0) is None
-    start = c.initial(0.0)
-    assert start.index == 0 and not start.fused
+    assert c.on_capture(20.0)
+    assert c.due(20.5) is None
+    start = c.due(21.6)
+    assert start is not None and start.index == 0 and not start.fused and start.stamp == 20.0
     np.testing.assert_allclose(start.x[:2], [SCENARIO.start.x, SCENARIO.start.y])
+    assert c.due(22.0) is None
 
 
 def test_prediction_on_timeout_then_republish_when_late_detections_arrive() -> None:

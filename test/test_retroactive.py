@@ -105,7 +105,7 @@ def test_faults_are_counted_and_ignored() -> None:
     not_pd = LandmarkObservation(np.array([1.0, 0.0]), np.array([0.0, 1.0]), -np.eye(2))
     assert est.apply_observations(5 * T, [not_pd]) == 'non_finite'
     assert est.apply_observations(float('nan'), batches[5]) == 'non_finite'
-    assert not est.apply_command(2 * T, commands[5])  # older than the newest viewpoint
+    assert not est.apply_command(2 * T, commands[5])  # not newer than the last command
     assert not est.apply_command(5 * T, np.array([np.inf, 0.0, 0.0]))
     c = est.counters
     assert (c.too_late, c.duplicate, c.out_of_order, c.unmatched, c.non_finite) == (1, 1, 1, 2, 3)
@@ -132,10 +132,29 @@ def test_waiting_at_a_viewpoint_keeps_stamps_matched() -> None:
     commands, batches = scripted_run(2, seed=1)
     est = estimator()
     est.apply_command(0.0, commands[0])
-    est.apply_command(T + 1.7, commands[1])  # the base waited 1.7 s at viewpoint 1
+    est.apply_command(T + 1.7, commands[1])  # a command stamped when the base left, 1.7 s late
     assert [v.stamp for v in est.viewpoints] == pytest.approx([0.0, T, 2 * T + 1.7])
     assert est.apply_observations(T, batches[1]) == 'fused_late'
     assert est.find(2 * T + 1.7) is est.latest
+
+
+def test_capture_instants_reanchor_after_a_wait() -> None:
+    """The base waited 1.7 s for command 1 and started it on receipt: the trigger at the real
+    arrival re-anchors viewpoint 2 (and the prediction after it), so its detections match."""
+    commands, batches = scripted_run(3, seed=2)
+    est = estimator()
+    assert est.anchor(0.0)
+    est.apply_command(0.0, commands[0])
+    assert est.anchor(T)  # arrival at viewpoint 1 as predicted
+    est.apply_command(T, commands[1])  # stamped with viewpoint 1, but it started at T + 1.7
+    est.apply_command(2 * T, commands[2])  # planned ahead from the predicted viewpoint 2
+    assert [v.stamp for v in est.viewpoints] == pytest.approx([0.0, T, 2 * T, 3 * T])
+    assert est.apply_observations(2 * T + 1.7, batches[2]) == 'unmatched'  # before the trigger
+    assert est.anchor(2 * T + 1.7)
+    assert [v.stamp for v in est.viewpoints] == pytest.approx([0.0, T, 2 * T + 1.7, 3 * T + 1.7])
+    assert est.apply_observations(2 * T + 1.7, batches[2]) == 'fused_late'
+    assert not est.anchor(0.5)  # nothing unanchored is that old
+    assert est.counters.captures == 3 and est.counters.unmatched_captures == 1
 
 
 def test_history_must_hold_two() -> None:

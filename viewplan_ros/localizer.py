@@ -3,13 +3,18 @@
 :class:`LocalizerCore` wraps :class:`~viewplan_ros.retroactive.RetroactiveEstimator` and decides
 what the ``localizer`` node publishes on ``pose``:
 
-* Before the first command, the estimate for viewpoint 0 (the start pose, or its posterior once
-  the start image's detections are fused).
+* Nothing before the first capture (the camera trigger, or the first detections or command,
+  anchor viewpoint 0). Then the estimate for viewpoint 0 once the start image's detections are
+  fused, or ``detection_timeout`` after the capture without them.
 * After command ``U_k`` left viewpoint k, the estimate for viewpoint k+1 (e4) as soon as the
   detections of viewpoint k are fused, or, if they have not arrived ``detection_timeout`` seconds
   after ``t_k``, the prediction without them, so the planner can plan ``U_{k+1}`` in time and the
   robot never stops for vision. A batch that arrives after that is still folded in at k and the
   estimate for the newest viewpoint is published again with the same stamp.
+
+Capture instants come from the camera trigger's stamp (``camera_trigger``; on a real robot the
+trigger line or the image driver's strobe time): they anchor each viewpoint to when the base
+really arrived, which differs from the prediction whenever the base had to wait for a command.
 
 Detections arrive in the ROS ``stereo_camera`` frame (x forward, y left) and are converted here,
 once, to the paper's camera axes. Detections with ``landmark_id < 0`` (unassociated) and ids not in
@@ -108,6 +113,10 @@ class LocalizerCore:
             )
         return self.estimator
 
+    def on_capture(self, stamp: float) -> bool:
+        """An image pair was captured at ``stamp`` (the camera trigger): anchor its viewpoint."""
+        return self._ensure(stamp).anchor(stamp)
+
     def on_command(self, stamp: float, u: FloatArray) -> bool:
         """A command left the newest viewpoint at ``stamp``; False if it was refused."""
         return self._ensure(stamp).apply_command(stamp, u)
@@ -131,10 +140,6 @@ class LocalizerCore:
 
     # --- output ------------------------------------------------------------------------------
 
-    def initial(self, now: float) -> Estimate:
-        """The start pose and its covariance, before anything has arrived (viewpoint 0)."""
-        return Estimate(0, now, self.x0.copy(), self.cov0.copy(), self.cov0.copy(), False)
-
     def due(self, now: float) -> Estimate | None:
         """The estimate to publish now, or None if nothing new is due."""
         if self.estimator is None:
@@ -149,7 +154,7 @@ class LocalizerCore:
             return None
         fused = source.observations is not None
         timed_out = now >= source.stamp + self.config.detection_timeout
-        if not (fused or timed_out or latest.index == 0):
+        if not (fused or timed_out):
             return None
         key = (round(float(latest.cov.trace()), 15), fused)
         if self._published.get(latest.index) == key:

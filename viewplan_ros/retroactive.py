@@ -29,9 +29,15 @@ What is counted and ignored, never fused (:class:`Counters`):
 * ``gated``: single landmarks rejected by the EKF's chi-square gate (the rest of the batch is
   fused).
 
-Commands: a command stamped before the newest viewpoint's capture (minus the tolerance) is a
-duplicate or out-of-order command and is ignored (``stale_commands``), as is a non-finite one
-(``bad_commands``).
+Commands: a command not stamped later than the previous one is a duplicate or out-of-order
+command and is ignored (``stale_commands``), as is a non-finite one (``bad_commands``).
+
+Capture instants (:meth:`RetroactiveEstimator.anchor`): a predicted capture stamp assumes the
+next command starts the moment the base arrives. When a command comes late the base waits and
+starts it on receipt, so every later capture happens later than predicted. The capture instant
+itself (a camera trigger or strobe time) re-anchors the oldest viewpoint not yet anchored whose
+predicted stamp is not after it, and shifts the later predictions with it; detections then match
+their viewpoints exactly, however long the base waited.
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ class Viewpoint:
     observations: tuple[LandmarkObservation, ...] | None = None
     command: FloatArray | None = None
     command_stamp: float | None = None
+    anchored: bool = False  # the stamp is a real capture instant, not a prediction
 
 
 @dataclass
@@ -81,6 +88,8 @@ class Counters:
     commands: int = 0
     stale_commands: int = 0
     bad_commands: int = 0
+    captures: int = 0
+    unmatched_captures: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -148,7 +157,8 @@ class RetroactiveEstimator:
             self.counters.bad_commands += 1
             return False
         last = self.latest
-        if stamp < last.stamp - self.stamp_tolerance:
+        previous = self._views[-2].command_stamp if len(self._views) > 1 else None
+        if previous is not None and stamp <= previous:
             self.counters.stale_commands += 1
             return False
         last.command = u
@@ -158,6 +168,29 @@ class RetroactiveEstimator:
         self._views.append(Viewpoint(last.index + 1, arrival, x, cov, x.copy(), cov.copy()))
         self.counters.commands += 1
         return True
+
+    def anchor(self, stamp: float) -> bool:
+        """Record that a viewpoint was captured at ``stamp`` (see the module docstring).
+
+        Returns False (counted as ``unmatched_captures``) when no unanchored viewpoint's
+        predicted stamp is at or before ``stamp`` (plus the tolerance).
+        """
+        views = list(self._views)
+        for i, view in enumerate(views):
+            if view.anchored:
+                continue
+            if view.stamp > stamp + self.stamp_tolerance or not np.isfinite(stamp):
+                break
+            if i > 0 and views[i - 1].anchored and stamp < views[i - 1].stamp:
+                break
+            delta = stamp - view.stamp
+            for later in views[i:]:
+                later.stamp += delta
+            view.anchored = True
+            self.counters.captures += 1
+            return True
+        self.counters.unmatched_captures += 1
+        return False
 
     def apply_observations(self, stamp: float, observations: Sequence[LandmarkObservation]) -> str:
         """Fuse the batch observed at the viewpoint captured at ``stamp``.

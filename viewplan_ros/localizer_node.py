@@ -1,0 +1,239 @@
+"""``localizer`` node: the retroactive EKF of Fig. 9 over DDS.
+
+Subscribes ``command`` (the input executed from each viewpoint), ``detections`` (triangulated
+landmarks, stamped with the image capture time) and ``camera_trigger`` (its stamp only: the
+capture instants); publishes ``pose`` (transient local) for the
+newest viewpoint by the rule of :mod:`viewplan_ros.localizer`, and ``diagnostics``. Malformed,
+non-finite, late beyond the history, duplicate and out-of-order inputs are counted and ignored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, PointCloud2
+
+from viewplan_ros import ros_convert, ros_detections
+from viewplan_ros.errors import ParameterError
+from viewplan_ros.localizer import Estimate, LocalizerConfig, LocalizerCore, RosDetection
+from viewplan_ros.node_common import (
+    LATCHED_QOS,
+    RELIABLE_QOS,
+    TELEMETRY_QOS,
+    Param,
+    declare_parameters,
+    diagnostic_array,
+    run_node,
+)
+from viewplan_ros.scenario import load_scenario
+
+PARAMS = (
+    Param(
+        'scenario',
+        '',
+        'Scenario file (map, robot, noise): the start pose and the landmarks.',
+        read_only=True,
+    ),
+    Param(
+        'history',
+        8,
+        'Viewpoints kept for retroactive fusion: how many cycles late a '
+        'detection may arrive and still be fused.',
+        2,
+        64,
+        read_only=True,
+    ),
+    Param(
+        'detection_timeout',
+        1.5,
+        'Seconds (simulated) after the capture at a viewpoint to wait '
+        'for its detections before publishing the prediction without them [s].',
+        0.0,
+        60.0,
+    ),
+    Param(
+        'stamp_tolerance',
+        0.75,
+        'Largest difference between a detection stamp and a '
+        'viewpoint capture stamp that still matches them [s].',
+        1e-6,
+        30.0,
+        read_only=True,
+    ),
+    Param(
+        'initial_sigma_xy',
+        0.01,
+        'Standard deviation of the start position [m].',
+        0.0,
+        10.0,
+        read_only=True,
+    ),
+    Param(
+        'initial_sigma_theta_deg',
+        0.5,
+        'Standard deviation of the start heading [deg].',
+        0.0,
+        180.0,
+        read_only=True,
+    ),
+    Param(
+        'gate_chi2',
+        13.815510557964274,
+        'Chi-square gate on each landmark innovation (2 dof); 0 disables it.',
+        0.0,
+        1e6,
+        read_only=True,
+    ),
+    Param(
+        'accept_out_of_order',
+        False,
+        'Fuse a detection batch older than one already fused '
+        '(exact by replay) instead of counting it as out_of_order.',
+        read_only=True,
+    ),
+    Param(
+        'second_order',
+        True,
+        'Add the second-order input-noise term to Eq. (3) (keeps the '
+        'filter consistent; see README).',
+        read_only=True,
+    ),
+    Param(
+        'diagnostics_period',
+        1.0,
+        'Wall-clock period of diagnostics [s].',
+        0.05,
+        60.0,
+        read_only=True,
+    ),
+)
+
+
+@dataclass(frozen=True)
+class LocalizerParams:
+    """The localizer's parameters, read once at start-up (see PARAMS for their meaning)."""
+
+    scenario: str
+    history: int
+    detection_timeout: float
+    stamp_tolerance: float
+    initial_sigma_xy: float
+    initial_sigma_theta_deg: float
+    gate_chi2: float
+    accept_out_of_order: bool
+    second_order: bool
+    diagnostics_period: float
+
+
+class LocalizerNode(Node):
+    """Thin ROS layer around :class:`~viewplan_ros.localizer.LocalizerCore`."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('localizer', **kwargs)
+        p = declare_parameters(self, PARAMS, LocalizerParams)
+        if not p.scenario:
+            raise ParameterError('localizer: parameter scenario: a scenario file is required')
+        config = LocalizerConfig(
+            history=p.history,
+            detection_timeout=p.detection_timeout,
+            stamp_tolerance=p.stamp_tolerance,
+            initial_sigma_xy=p.initial_sigma_xy,
+            initial_sigma_theta=float(np.radians(p.initial_sigma_theta_deg)),
+            gate_chi2=p.gate_chi2 or None,
+            accept_out_of_order=p.accept_out_of_order,
+            second_order=p.second_order,
+        )
+        self.core = LocalizerCore(load_scenario(p.scenario), config)
+        self.malformed = {'command': 0, 'detections': 0}
+        self.published = 0
+        self.started = False
+        self.add_post_set_parameters_callback(self._on_params)
+
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose', LATCHED_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+        self.create_subscription(JointState, 'command', self._on_command, RELIABLE_QOS)
+        self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
+        # only the trigger's stamp is used (the capture instant); its pose is the simulator's truth
+        self.create_subscription(PoseStamped, 'camera_trigger', self._on_trigger, LATCHED_QOS)
+        # Wall-clock timers: simulated time may run 20x faster than a sim-time timer could tick.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.01, self._tick, clock=steady)
+        self.create_timer(p.diagnostics_period, self._diagnose, clock=steady)
+
+    def _on_params(self, changes) -> None:
+        for change in changes:
+            if change.name == 'detection_timeout':
+                self.core.config.detection_timeout = float(change.value)
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_command(self, msg: JointState) -> None:
+        parsed = ros_convert.parse_command(msg)
+        if isinstance(parsed, str):
+            self.malformed['command'] += 1
+            self.get_logger().warning(f'command ignored: {parsed}')
+            return
+        stamp, u = parsed
+        if not self.core.on_command(stamp, u):
+            self.get_logger().warning(f'command stamped {stamp:.3f} s ignored (stale or bad)')
+        self._tick()
+
+    def _on_trigger(self, msg: PoseStamped) -> None:
+        stamp = ros_convert.from_time(msg.header.stamp)
+        if not self.core.on_capture(stamp):
+            self.get_logger().warning(f'capture at {stamp:.3f} s matches no viewpoint')
+        self._tick()
+
+    def _on_detections(self, msg: PointCloud2) -> None:
+        try:
+            stamp, rows = ros_detections.from_pointcloud2(msg)
+        except ValueError as exc:
+            self.malformed['detections'] += 1
+            self.get_logger().warning(f'detections ignored: {exc}')
+            return
+        batch = [RosDetection(r.landmark_id, np.array([r.x, r.y]), r.cov) for r in rows]
+        outcome = self.core.on_detections(stamp, batch)
+        if outcome not in ('fused', 'fused_late', 'empty'):
+            self.get_logger().warning(f'detections stamped {stamp:.3f} s ignored: {outcome}')
+        self._tick()
+
+    def _tick(self) -> None:
+        now = self._now()
+        if not self.started:
+            if now <= 0.0 and self.get_parameter('use_sim_time').value:
+                return  # no /clock yet
+            self.started = True
+        estimate = self.core.due(now)
+        if estimate is not None:
+            self._publish(estimate)
+
+    def _publish(self, e: Estimate) -> None:
+        self.pose_pub.publish(ros_convert.pose_message(e.stamp, e.x, e.cov))
+        self.published += 1
+
+    def _diagnose(self) -> None:
+        counters = {
+            **self.core.counters(),
+            'published': self.published,
+            'malformed_command': self.malformed['command'],
+            'malformed_detections': self.malformed['detections'],
+        }
+        est = self.core.estimator
+        if est is not None:
+            counters['viewpoint'] = est.latest.index
+        self.diag_pub.publish(diagnostic_array(self, counters))
+
+
+def main(args=None) -> int:
+    """Entry point of ``ros2 run viewplan_ros localizer``."""
+    return run_node(lambda: LocalizerNode(), args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
