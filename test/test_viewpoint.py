@@ -122,11 +122,20 @@ def test_no_safe_step_is_a_stop_with_a_reason(corridor: ViewpointPlanner) -> Non
 
 
 def test_goal_within_tolerance(corridor: ViewpointPlanner) -> None:
-    """At the goal (within goal_tolerance) the plan says so and stops."""
+    """Within goal_settle: 'goal'; within goal_tolerance: a safe step onto the goal if there is
+    one, else 'goal'; farther: a step."""
     g = corridor.goal
-    plan = corridor.plan(np.array([g[0] - 0.1, g[1] + 0.05, 0.0, 0.0]), np.eye(4) * 1e-4)
-    assert plan.status == 'goal'
-    assert plan.s == 0.0
+    cfg = corridor.config
+    small = np.diag([1e-6, 1e-6, 1e-7, 0.0])
+    near = corridor.plan(np.array([g[0] - 0.5 * cfg.goal_settle, g[1], 0.0, 0.0]), small)
+    assert near.status == 'goal' and near.s == 0.0
+    x = np.array([g[0] - 0.5 * (cfg.goal_settle + cfg.goal_tolerance), g[1], 0.0, 0.0])
+    onto = corridor.plan(x, small)
+    assert onto.status == 'step'
+    np.testing.assert_allclose(onto.viewpoint[:2], g, atol=1e-3)
+    # beside the goal, heading away: the goal point is not reachable by one arc
+    beside = corridor.plan(np.array([g[0], g[1] + 0.3, 1.2, 0.0]), small)
+    assert beside.status == 'goal'
 
 
 def test_last_step_ends_on_the_goal(corridor: ViewpointPlanner) -> None:

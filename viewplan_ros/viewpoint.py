@@ -99,7 +99,10 @@ class PlannerConfig:
 
     ``s_min``: the shortest step worth commanding; below it the plan is a stop.
     ``s_step``: the decrement of 3.2.2 step (2); also the resolution of the answer.
-    ``goal_tolerance``: the goal counts as reached when the estimate is this close to it.
+    ``goal_tolerance``: the goal counts as reached when the estimate is this close to it and no
+    safe step ends on the goal point itself; ``goal_settle``: closer than this, no step is tried.
+    ``k_sigma``: the k of the k-sigma ellipse of the worst positions and of the landmarks' image
+    areas (the paper's 3; 3.5 by default, see the module docstring).
     ``table_step``: spacing of the tabulated trajectory (the chord error of a 1 m radius arc
     sampled every 1 cm is 12 um).
     ``sweep_fractions``: fractions of the step at which the swept region is checked.
@@ -108,8 +111,9 @@ class PlannerConfig:
 
     s_min: float = 0.05
     s_step: float = 0.01
-    k_sigma: float = 3.0
-    goal_tolerance: float = 0.3
+    k_sigma: float = 3.5
+    goal_tolerance: float = 0.4
+    goal_settle: float = 0.1
     table_step: float = 0.01
     sweep_fractions: tuple[float, ...] = (0.0, 1.0 / 3.0, 2.0 / 3.0)
     arc_samples: int = 12
@@ -433,6 +437,7 @@ class ViewpointPlanner:
         s_cand: FloatArray,
         first_only: bool = True,
         past_goal: float = 0.0,
+        turn: float | None = None,
     ) -> dict[str, object]:
         """Steps 1-4 of the module docstring for the candidate travels ``s_cand`` (k,), largest
         first: failure code per candidate (``OK`` = safe) and what the plan needs.
@@ -441,11 +446,16 @@ class ViewpointPlanner:
         region, recovery) on the survivors in order, ``SURVIVOR_BATCH`` at a time. With
         ``first_only`` the evaluation ends at the first batch holding a safe candidate, and the
         candidates after it are left at ``UNKNOWN``: the first safe candidate is the same.
+        ``turn`` (a steering angle) replaces the arcs to the trajectory by arcs of that constant
+        steering (the recovery turn of :meth:`plan`).
         """
         cfg = self.config
         k = len(s_cand)
         i_x = self.table.nearest(x[:2])
-        reach = self._reach(np.asarray(x[:3])[None], s_cand, i0=i_x, past_goal=past_goal)
+        if turn is None:
+            reach = self._reach(np.asarray(x[:3])[None], s_cand, i0=i_x, past_goal=past_goal)
+        else:
+            reach = self._turn_arcs(x, s_cand, turn)
         code = np.where(reach.ok, OK, UNREACHABLE)
         s, lam = reach.s, reach.steering
         u0 = float(self.table.u[i_x[0]])
@@ -515,9 +525,32 @@ class ViewpointPlanner:
 
     # --- planning -----------------------------------------------------------------------------
 
+    def goal_distance(self, x: FloatArray) -> float:
+        """Distance of the estimate from the goal [m]."""
+        return float(np.hypot(*(np.asarray(x[:2]) - self.goal)))
+
     def at_goal(self, x: FloatArray) -> bool:
         """The estimate is within ``goal_tolerance`` of the goal."""
-        return float(np.hypot(*(np.asarray(x[:2]) - self.goal))) <= self.config.goal_tolerance
+        return self.goal_distance(x) <= self.config.goal_tolerance
+
+    def _with_goal(self, x: FloatArray, cov: FloatArray, search: object) -> Plan:
+        """The goal rule around a search: within ``goal_settle`` the plan is 'goal'; within
+        ``goal_tolerance`` it is 'goal' unless a safe step ends exactly on the goal."""
+        x = np.asarray(x, dtype=float)
+        cov = np.asarray(cov, dtype=float)
+        dist = self.goal_distance(x)
+        if dist <= self.config.goal_settle:
+            return self._stop(x, cov, 'goal', f'the estimate is {dist:.3f} m from the goal')
+        plan: Plan = search(x, cov)  # type: ignore[operator]
+        on_goal = plan.status == 'step' and abs(plan.u - self.table.length) < 1e-6
+        if dist <= self.config.goal_tolerance and not on_goal:
+            return self._stop(
+                x,
+                cov,
+                'goal',
+                f'within the goal tolerance ({dist:.3f} m) and no safe step onto it',
+            )
+        return plan
 
     def _near_goal(self, x: FloatArray) -> bool:
         """The goal disc is within one step: the final approach may end anywhere on the
@@ -528,10 +561,9 @@ class ViewpointPlanner:
 
     def plan(self, x: FloatArray, cov: FloatArray) -> Plan:
         """The farthest safe step from the estimate ``(x, cov)`` and the landmarks to observe."""
-        x = np.asarray(x, dtype=float)
-        cov = np.asarray(cov, dtype=float)
-        if self.at_goal(x):
-            return self._stop(x, cov, 'goal', 'the estimate is within the goal tolerance')
+        return self._with_goal(x, cov, self._search)
+
+    def _search(self, x: FloatArray, cov: FloatArray) -> Plan:
         cand = self.candidates
         # open space: s_max alone is usually safe (one evaluation)
         res = self._evaluate(x, cov, cand[:1])
@@ -549,9 +581,35 @@ class ViewpointPlanner:
             reach_u = res['reach'].u  # type: ignore[attr-defined]
             ok = np.flatnonzero((code == OK) & (reach_u >= self.table.length - 1e-9))
             safe = ok[np.argsort(reach_u[ok], kind='stable')]
+        if not len(safe):
+            # recovery turn: no arc onto the trajectory is safe; try full steering towards it
+            turn = self._recovery_turn(x)
+            res_t = self._evaluate(x, cov, cand, turn=turn)
+            safe = np.flatnonzero(np.asarray(res_t['code']) == OK)
+            if len(safe):
+                return self._step(x, res_t, int(safe[0]), recovery=True)
         if len(safe):
             return self._step(x, res, int(safe[0]))
         return self._stop(x, cov, 'stop', self._stop_reason(code))
+
+    def _recovery_turn(self, x: FloatArray) -> float:
+        """Full steering towards the trajectory (by the side the estimate lies on, else by the
+        heading error)."""
+        i = self.table.nearest(x[:2])
+        lat = float(self.table.lateral(np.asarray(x[:2])[None], i)[0])
+        if abs(lat) > 1e-6:
+            return -math.copysign(self.lam_max, lat)
+        err = float(x[2] - self.table.tan[i[0]])
+        return -math.copysign(self.lam_max, err)
+
+    def _turn_arcs(self, x: FloatArray, s: FloatArray, turn: float) -> _Reach:
+        """Arcs of constant steering ``turn`` and travels ``s`` from ``x``, as a _Reach."""
+        s = np.asarray(s, dtype=float)
+        lam = np.full(len(s), float(turn))
+        end = arc_points(np.asarray(x[:3])[None], np.array([turn]), np.array([1.0]), s, self.d)
+        end = end[0]  # fractions of a unit travel = the travels themselves
+        u = self.table.u[self.table.nearest(end)]
+        return _Reach(np.ones(len(s), dtype=bool), u, end, s, lam)
 
     def plan_linear_scan(self, x: FloatArray, cov: FloatArray) -> Plan:
         """Reference: the paper's loop taken literally, one candidate at a time from ``s_max``
@@ -560,10 +618,9 @@ class ViewpointPlanner:
 
         Slow; used to check :meth:`plan`.
         """
-        x = np.asarray(x, dtype=float)
-        cov = np.asarray(cov, dtype=float)
-        if self.at_goal(x):
-            return self._stop(x, cov, 'goal', 'the estimate is within the goal tolerance')
+        return self._with_goal(x, cov, self._search_linear)
+
+    def _search_linear(self, x: FloatArray, cov: FloatArray) -> Plan:
         codes = []
         for s_k in self.candidates:
             code, info = self.check_step(x, cov, float(s_k))
@@ -580,6 +637,11 @@ class ViewpointPlanner:
                     best = (u, info)
             if best is not None:
                 return self._step(x, self._single(best[1]), 0)
+        turn = self._recovery_turn(x)
+        for s_k in self.candidates:
+            code, info = self.check_step(x, cov, float(s_k), turn=turn)
+            if code == OK:
+                return self._step(x, self._single(info), 0, recovery=True)
         return self._stop(x, cov, 'stop', self._stop_reason(np.array(codes)))
 
     @staticmethod
@@ -594,12 +656,20 @@ class ViewpointPlanner:
         }
 
     def check_step(
-        self, x: FloatArray, cov: FloatArray, s_k: float, past_goal: float = 0.0
+        self,
+        x: FloatArray,
+        cov: FloatArray,
+        s_k: float,
+        past_goal: float = 0.0,
+        turn: float | None = None,
     ) -> tuple[int, dict[str, object]]:
         """The safety predicate for one candidate travel, scalar code path (see
         :meth:`plan_linear_scan`): ``(failure code, details)``."""
         cfg = self.config
-        reach = self._reach(np.asarray(x[:3])[None], np.array([s_k]), past_goal=past_goal)
+        if turn is None:
+            reach = self._reach(np.asarray(x[:3])[None], np.array([s_k]), past_goal=past_goal)
+        else:
+            reach = self._turn_arcs(x, np.array([s_k]), turn)
         info: dict[str, object] = {'reach': reach}
         if not reach.ok[0]:
             return UNREACHABLE, info
@@ -689,7 +759,7 @@ class ViewpointPlanner:
             f'(at s_max: {first}; at s_min: {last})'
         )
 
-    def _step(self, x: FloatArray, res: dict[str, object], i: int) -> Plan:
+    def _step(self, x: FloatArray, res: dict[str, object], i: int, recovery: bool = False) -> Plan:
         reach: _Reach = res['reach']  # type: ignore[assignment]
         mean = np.array(res['mean'][i], dtype=float)  # type: ignore[index]
         cov_v = np.array(res['cov'][i], dtype=float)  # type: ignore[index]
@@ -702,6 +772,8 @@ class ViewpointPlanner:
         reason = 'safe step to the goal' if goal else 'farthest safe step'
         if s < self.s_max - 1e-9 and not goal:
             reason = 'farthest safe step (shortened by uncertainty)'
+        if recovery:
+            reason = 'recovery turn: no safe arc onto the trajectory, full steering towards it'
         return Plan(
             status='step',
             s=s,

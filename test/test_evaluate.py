@@ -1,0 +1,147 @@
+"""viewplan-evaluate: the closed loop of library code, baselines, summary JSON, the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from viewplan_ros.evaluate import (
+    PLANNERS,
+    RUN_FIELDS,
+    SUMMARY_FIELDS,
+    EvalConfig,
+    Simulator,
+    evaluate,
+    main,
+    plot_run,
+    run_seed,
+)
+from viewplan_ros.scenario import load_scenario
+from viewplan_ros.trajectory import TargetTrajectory
+
+CORRIDOR = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
+
+
+@pytest.fixture(scope='module')
+def sim() -> Simulator:
+    """The corridor with its straight target trajectory."""
+    sc = load_scenario(CORRIDOR)
+    return Simulator(sc, TargetTrajectory.straight((sc.start.x, sc.start.y), sc.goal))
+
+
+def test_online_closed_loop_reaches_the_goal_without_collision(sim: Simulator) -> None:
+    """Closed-loop online runs on corridor_8m reach the goal and never collide."""
+    summary, results = evaluate(sim, 'online', 25, seed=11)
+    assert summary['collisions'] == 0
+    assert summary['reached_goal'] == 25
+    assert all(r.min_clearance_m > 0.0 for r in results)
+    lower = sim.planner.table.length / sim.s_max
+    assert all(r.viewpoints >= lower for r in results)
+    tol = sim.planner.config.goal_tolerance
+    assert all(r.goal_error_m <= tol + 0.05 for r in results)
+
+
+def test_summary_has_exactly_the_design_fields(sim: Simulator) -> None:
+    """Summary keys are DESIGN.md's, per_run entries carry the per-run fields only."""
+    summary, _ = evaluate(sim, 'fixed', 3, seed=1)
+    assert tuple(summary) == SUMMARY_FIELDS
+    assert set(summary) == {
+        'scenario', 'planner', 'runs', 'reached_goal', 'collisions', 'viewpoints',
+        'time_to_goal_s', 'path_length_m', 'min_clearance_m', 'per_run',
+    }  # fmt: skip
+    assert len(summary['per_run']) == 3
+    for run in summary['per_run']:
+        assert tuple(run) == RUN_FIELDS
+    assert summary['scenario'] == 'corridor_8m' and summary['planner'] == 'fixed'
+    json.dumps(summary)  # serialisable
+
+
+def test_time_is_viewpoints_times_cycle(sim: Simulator) -> None:
+    """time_to_goal_s = viewpoints x cycle_time for every run that reached the goal."""
+    _, results = evaluate(sim, 'online', 3, seed=5)
+    for r in results:
+        if r.reached_goal:
+            assert r.time_to_goal_s == pytest.approx(r.viewpoints * sim.scenario.robot.cycle_time)
+
+
+def test_reproducible_with_a_seed(sim: Simulator) -> None:
+    """The same seed gives the same runs; another seed gives other runs."""
+    a, _ = evaluate(sim, 'online', 4, seed=3)
+    b, _ = evaluate(sim, 'online', 4, seed=3)
+    c, _ = evaluate(sim, 'online', 4, seed=4)
+    assert a == b
+    assert a['per_run'] != c['per_run']
+
+
+def test_run_is_independent_of_the_run_count(sim: Simulator) -> None:
+    """Run i under a seed is the same whether 2 or 5 runs are made (per-run generators)."""
+    _, two = evaluate(sim, 'online', 2, seed=9)
+    _, five = evaluate(sim, 'online', 5, seed=9)
+    assert two[1].as_dict() == five[1].as_dict()
+
+
+@pytest.mark.parametrize('kind', [p for p in PLANNERS if p != 'online'])
+def test_baselines_run(sim: Simulator, kind: str) -> None:
+    """Each baseline completes runs with the same motion model and collision check."""
+    summary, results = evaluate(sim, kind, 3, seed=2)
+    assert summary['runs'] == 3
+    assert all(r.viewpoints > 0 and r.path_length_m > 0 for r in results)
+    assert all(r.outcome in ('goal', 'collision', 'stuck', 'max_cycles') for r in results)
+
+
+def test_fixed_spacing_sets_the_viewpoints() -> None:
+    """Halving the fixed spacing about doubles the viewpoints."""
+    sc = load_scenario(CORRIDOR)
+    traj = TargetTrajectory.straight((0.0, 0.0), sc.goal)
+    coarse = Simulator(sc, traj, config=EvalConfig(spacing=0.8))
+    fine = Simulator(sc, traj, config=EvalConfig(spacing=0.4))
+    vc = evaluate(coarse, 'fixed', 3, seed=0)[0]['viewpoints']
+    vf = evaluate(fine, 'fixed', 3, seed=0)[0]['viewpoints']
+    assert 1.6 < vf / vc < 3.0
+
+
+def test_offline_plan_is_made_once_on_predicted_states(sim: Simulator) -> None:
+    """Offline viewpoints are increasing arc lengths ending at the goal."""
+    us = sim.offline_viewpoints()
+    assert len(us) >= sim.planner.table.length / sim.s_max
+    assert all(b > a for a, b in zip(us[:-1], us[1:], strict=True))
+    assert us[-1] >= sim.planner.table.length - 1e-6
+
+
+def test_cli_writes_the_summary_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """viewplan-evaluate writes the summary JSON and the plot, exit 0."""
+    out = tmp_path / 's.json'
+    png = tmp_path / 'p.png'
+    rc = main(
+        ['--scenario', str(CORRIDOR), '--planner', 'online', '--runs', '2', '--seed', '1',
+         '--summary', str(out), '--plot', str(png), '--no-progress']
+    )  # fmt: skip
+    assert rc == 0
+    data = json.loads(out.read_text())
+    assert data['runs'] == 2 and tuple(data) == SUMMARY_FIELDS
+    assert png.stat().st_size > 10_000
+    assert json.loads(capsys.readouterr().out)['planner'] == 'online'
+
+
+def test_cli_bad_scenario_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """A bad scenario: one line on stderr naming the problem, exit status 2."""
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(CORRIDOR.read_text().replace('wheelbase: 0.5', 'wheelbase: -1'))
+    rc = main(['--scenario', str(bad), '--planner', 'online', '--runs', '1', '--no-progress'])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and 'robot.wheelbase' in err
+    rc = main(['--scenario', str(tmp_path / 'missing.yaml'), '--planner', 'fixed', '--runs', '1'])
+    assert rc == 2
+
+
+def test_plot_of_a_recorded_run(sim: Simulator, tmp_path: Path) -> None:
+    """A recorded run keeps one cycle per viewpoint and plots."""
+    r = sim.run('online', run_seed(0, 0), record=True)
+    assert len(r.cycles) == r.viewpoints
+    plot_run(sim, r, tmp_path / 'run.png')
+    assert (tmp_path / 'run.png').stat().st_size > 10_000

@@ -1,0 +1,135 @@
+"""Landmark planning (section 3.3): visibility with the 3-sigma image area, occlusion, pan."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from viewplan_ros import stereo
+from viewplan_ros.landmarks import LandmarkPlanner, centre_pan, image_columns_and_sigma
+from viewplan_ros.scenario import load_scenario, parse_scenario
+
+CORRIDOR = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
+
+
+def _scenario(obstacles: list, landmarks: list, pan_limit_deg: float = 90.0):  # noqa: ANN202
+    return parse_scenario(
+        {
+            'name': 't',
+            'robot': {
+                'half_width': 0.25,
+                'wheelbase': 0.5,
+                'max_steering_deg': 30,
+                's_max': 1.0,
+                'cycle_time': 3.0,
+            },
+            'camera': {
+                'focal_length_px': 400,
+                'baseline': 0.3,
+                'image_width': 640,
+                'image_height': 480,
+                'height': 1.0,
+                'pan_limit_deg': pan_limit_deg,
+            },
+            'noise': {
+                'sigma_s': 0.1,
+                'sigma_steering_deg': 3,
+                'sigma_pan_deg': 0,
+                'sigma_pixel': 1,
+                'truncate_sigma': 3,
+            },
+            'start': {'x': 0, 'y': 0, 'theta_deg': 0},
+            'goal': {'x': 8, 'y': 0},
+            'obstacles': obstacles,
+            'landmarks': [
+                {'id': i + 1, 'x': x, 'y': y, 'z_min': 0.2, 'z_max': 1.8}
+                for i, (x, y) in enumerate(landmarks)
+            ],
+        }
+    )
+
+
+def test_vectorised_projection_equals_stereo() -> None:
+    """Eq. (11)-(14) for many landmarks equal stereo.project and stereo.projection_covariance."""
+    rng = np.random.default_rng(3)
+    rig = stereo.StereoRig(400.0, 0.15)
+    x = np.array([0.5, -0.3, 0.2, 0.1])
+    a = rng.standard_normal((4, 4))
+    cov = 1e-3 * a @ a.T
+    lm = rng.uniform(1.0, 6.0, (10, 2))
+    pans = rng.uniform(-0.5, 0.5, 10)
+    cy, xl, xr, sl, sr = image_columns_and_sigma(x, cov, lm, pans, rig)
+    for i in range(10):
+        xi = x.copy()
+        xi[3] = pans[i]
+        img = stereo.project(xi, lm[i], rig)
+        ci = stereo.projection_covariance(xi, cov, lm[i], rig)
+        assert xl[i] == pytest.approx(img[0], abs=1e-9)
+        assert xr[i] == pytest.approx(img[1], abs=1e-9)
+        assert sl[i] == pytest.approx(math.sqrt(ci[0, 0]), rel=1e-9)
+        assert sr[i] == pytest.approx(math.sqrt(ci[1, 1]), rel=1e-9)
+        assert cy[i] == pytest.approx(stereo.landmark_in_camera(xi, lm[i])[1], abs=1e-12)
+
+
+def test_nearest_visible_pair_and_centred_pan() -> None:
+    """Two landmarks ahead: the pair is chosen and the pan sits between their bearings."""
+    sc = _scenario([], [(3.0, 0.5), (3.0, -0.5), (9.0, 0.0)])
+    lp = LandmarkPlanner(sc)
+    x = np.zeros(4)
+    choice = lp.select(x, np.diag([1e-4, 1e-4, 1e-5, 0.0]))
+    assert set(choice.ids) == {1, 2}
+    assert choice.pan == pytest.approx(0.0, abs=1e-9)
+    assert choice.reason == 'nearest visible pair'
+
+
+def test_single_when_no_pair_fits_one_image() -> None:
+    """Landmarks on opposite sides (beyond one field of view): the nearest single one."""
+    sc = _scenario([], [(0.2, 1.5), (0.2, -2.5)])
+    lp = LandmarkPlanner(sc)
+    choice = lp.select(np.zeros(4), np.diag([1e-4, 1e-4, 1e-5, 0.0]))
+    assert choice.ids == (1,)
+    bearing = math.atan2(1.5, 0.2)
+    assert choice.pan == pytest.approx(bearing, abs=1e-9)
+
+
+def test_pan_limit_and_uncertainty_make_it_invisible() -> None:
+    """Behind the pan limit, or with a 3-sigma image area wider than the image: nothing."""
+    sc = _scenario([], [(-3.0, 0.0)], pan_limit_deg=90)
+    assert LandmarkPlanner(sc).select(np.zeros(4), np.eye(4) * 1e-6).ids == ()
+    sc2 = _scenario([], [(3.0, 0.0)])
+    lp = LandmarkPlanner(sc2)
+    assert lp.select(np.zeros(4), np.diag([1e-4, 1e-4, 1e-5, 0.0])).ids == (1,)
+    huge = np.diag([1e-4, 1e-4, 0.5**2, 0.0])  # heading 3-sigma of 86 deg
+    empty = lp.select(np.zeros(4), huge)
+    assert empty.ids == () and empty.pan is None
+
+
+def test_occlusion_by_an_obstacle_but_not_by_its_own_face() -> None:
+    """A landmark behind a wall is hidden; one on the wall's near face is seen."""
+    wall = [[2.0, -1.0], [2.2, -1.0], [2.2, 1.0], [2.0, 1.0]]
+    sc = _scenario([wall], [(2.0, 0.3), (4.0, 0.0)])
+    lp = LandmarkPlanner(sc)
+    hidden = lp.occluded(np.zeros(4), lp.xy)
+    assert hidden.tolist() == [False, True]
+    choice = lp.select(np.zeros(4), np.diag([1e-4, 1e-4, 1e-5, 0.0]))
+    assert choice.ids == (1,)
+
+
+def test_corridor_landmarks_from_the_start() -> None:
+    """On the shipped corridor something is visible from the start, and it is a pair."""
+    sc = load_scenario(CORRIDOR)
+    lp = LandmarkPlanner(sc)
+    choice = lp.select(np.zeros(4), np.diag([1e-4, 1e-4, 1e-5, 0.0]))
+    assert len(choice.ids) == 2
+    assert abs(choice.pan) <= sc.camera.pan_limit
+
+
+def test_centre_pan_clips_to_the_limit() -> None:
+    """centre_pan: the mean of the bearings, clipped to the pan limit."""
+    x = np.zeros(4)
+    assert centre_pan(x, np.array([[1.0, 1.0], [1.0, -1.0]]), 1.0) == pytest.approx(0.0)
+    assert centre_pan(x, np.array([[0.0, 1.0]]), 0.5) == pytest.approx(0.5)
+    assert centre_pan(x, np.zeros((0, 2)), 0.5) is None
