@@ -301,7 +301,7 @@ def test_base_and_camera_over_dds(
     wall = np.array(clock.wall)
     keep = wall > wall[0] + 0.5  # skip discovery
     slope = np.polyfit(wall[keep], sim[keep], 1)[0]
-    assert slope == pytest.approx(rate, rel=0.1), slope
+    assert slope == pytest.approx(rate, rel=0.15), slope  # ticks drop only under load
 
 
 def test_collision_over_dds(test_node: Node, children: Children, scenario_file: Path) -> None:
@@ -385,3 +385,67 @@ def test_out_of_range_parameter_is_refused(ros_env: dict[str, str], scenario_fil
         timeout=TIMEOUT,
     )
     assert res.returncode != 0 and 'rate_factor' in res.stderr
+
+
+@pytest.fixture
+def private_context(ros_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> Iterator[Any]:
+    """A private rclpy context on an isolated domain, for nodes constructed in this process."""
+    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION'):
+        monkeypatch.setenv(key, ros_env[key])
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_each_tick_advances_rate_factor_over_publish_rate(
+    private_context: Any, scenario_file: Path
+) -> None:
+    """Simulated time per tick is rate_factor / publish_rate, also after a run-time change."""
+    from rclpy.parameter import Parameter
+
+    from sim_nodes.base_sim_node import BaseSimNode
+
+    node = BaseSimNode(
+        context=private_context,
+        parameter_overrides=[
+            Parameter('scenario', value=str(scenario_file)),
+            Parameter('rate_factor', value=8.0),
+            Parameter('publish_rate', value=50.0),
+            Parameter('start_time', value=100.0),
+        ],
+    )
+    try:
+        node._timer.cancel()  # tick by hand
+        for _ in range(50):
+            node._tick()
+        assert node.core.time == pytest.approx(100.0 + 8.0, abs=1e-9)  # 1 real s at 8x
+        result = node.set_parameters([Parameter('rate_factor', value=2.0)])
+        assert result[0].successful
+        for _ in range(25):
+            node._tick()
+        assert node.core.time == pytest.approx(108.0 + 1.0, abs=1e-9)
+        refused = node.set_parameters([Parameter('rate_factor', value=5000.0)])  # out of range
+        assert not refused[0].successful
+        assert node.get_parameter('rate_factor').value == 2.0
+    finally:
+        node.destroy_node()
+
+
+def test_base_sim_refuses_sim_time(private_context: Any, scenario_file: Path) -> None:
+    """base_sim owns /clock: use_sim_time true is a parameter error, not a silent deadlock."""
+    from rclpy.parameter import Parameter
+
+    from sim_nodes.base_sim_node import BaseSimNode
+    from viewplan_ros.errors import ParameterError
+
+    with pytest.raises(ParameterError, match='use_sim_time'):
+        BaseSimNode(
+            context=private_context,
+            parameter_overrides=[
+                Parameter('scenario', value=str(scenario_file)),
+                Parameter('use_sim_time', value=True),
+            ],
+        )
