@@ -75,6 +75,9 @@ def test_prediction_on_timeout_then_republish_when_late_detections_arrive() -> N
     # posterior at 0 (e4), and is what it publishes
     np.testing.assert_array_equal(fused.prior_cov, fused.cov)
     assert c.due(2.1) is None
+    assert c.on_capture(T + 0.4)  # the base really arrived 0.4 s later: published again
+    moved = c.due(T + 0.5)
+    assert moved is not None and moved.stamp == pytest.approx(T + 0.4) and moved.index == 1
 
 
 def test_detections_before_any_command_anchor_viewpoint_zero() -> None:

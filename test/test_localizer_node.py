@@ -34,7 +34,7 @@ def detection_msg(stamp: float, x: np.ndarray, ids: list[int]) -> PointCloud2:
 def test_localizer_cycle_over_dds(ros_env) -> None:
     """Nothing before the first capture; the start pose at the timeout after it; after U_0 the
     prediction for viewpoint 1 on timeout; the late detections of viewpoint 0 then re-publish
-    it, stamped t_1, with a smaller covariance. A malformed detections message is counted and
+    it, with the same stamp and a smaller covariance. A malformed detections message is counted and
     the node keeps running."""
     args = ('-p', f'scenario:={SCENARIO_PATH}', '-p', 'detection_timeout:=0.5')
     with node_process('viewplan_ros.localizer_node', ros_env, *args) as proc:
@@ -64,7 +64,9 @@ def test_localizer_cycle_over_dds(ros_env) -> None:
             command.publish(ros_convert.command_message(t0, u, T))
             assert spin_until(lambda: len(poses) >= 2, 10.0), describe(proc)
             stamp1, x1, cov_predicted = ros_convert.parse_pose(poses[-1])
-            assert abs(stamp1 - (t0 + T)) < 1e-6
+            # the command came after viewpoint 0's pose (the 0.5 s timeout): a waiting base
+            # starts it on receipt, so viewpoint 1 is predicted T after the receipt
+            assert t0 + T + 0.5 <= stamp1 < t0 + T + 3.0
             assert abs(x1[0] - 0.8) < 1e-9
 
             bad = PointCloud2(header=ros_convert.header(t0, 'stereo_camera'))
@@ -73,6 +75,6 @@ def test_localizer_cycle_over_dds(ros_env) -> None:
             detections.publish(detection_msg(t0, x_true, [1, 2]))
             assert spin_until(lambda: len(poses) >= 3, 10.0), describe(proc)
             stamp_fused, _, cov_fused = ros_convert.parse_pose(poses[-1])
-            assert abs(stamp_fused - (t0 + T)) < 1e-6
+            assert stamp_fused == stamp1
             assert np.trace(cov_fused[:2, :2]) < np.trace(cov_predicted[:2, :2])
         assert proc.poll() is None, describe(proc)

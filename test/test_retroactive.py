@@ -157,6 +157,16 @@ def test_capture_instants_reanchor_after_a_wait() -> None:
     assert est.counters.captures == 3 and est.counters.unmatched_captures == 1
 
 
+def test_a_command_received_while_waiting_predicts_from_its_receipt() -> None:
+    """A waiting base starts a command on receipt: the next capture is predicted from then."""
+    commands, _ = scripted_run(2, seed=4)
+    est = estimator()
+    est.apply_command(0.0, commands[0], received=0.2)  # on time: the base was at viewpoint 0
+    assert est.latest.stamp == pytest.approx(0.2 + T)
+    est.apply_command(0.2 + T, commands[1], received=0.2 + T + 5.0)  # 5 s late: the base waited
+    assert est.latest.stamp == pytest.approx(0.2 + 2 * T + 5.0)
+
+
 def test_history_must_hold_two() -> None:
     """A history shorter than two viewpoints could not fold anything in."""
     with pytest.raises(ValueError, match='history'):

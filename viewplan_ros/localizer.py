@@ -90,7 +90,7 @@ class LocalizerCore:
         )
         self.landmarks = {lm.id: np.array([lm.x, lm.y]) for lm in self.scenario.landmarks}
         self.estimator: RetroactiveEstimator | None = None
-        self._published: dict[int, tuple[float, bool]] = {}
+        self._published: dict[int, tuple[float, float, bool]] = {}
 
     # --- inputs ------------------------------------------------------------------------------
 
@@ -117,9 +117,10 @@ class LocalizerCore:
         """An image pair was captured at ``stamp`` (the camera trigger): anchor its viewpoint."""
         return self._ensure(stamp).anchor(stamp)
 
-    def on_command(self, stamp: float, u: FloatArray) -> bool:
-        """A command left the newest viewpoint at ``stamp``; False if it was refused."""
-        return self._ensure(stamp).apply_command(stamp, u)
+    def on_command(self, stamp: float, u: FloatArray, received: float | None = None) -> bool:
+        """A command left the newest viewpoint at ``stamp`` (arrived at ``received``); False if
+        it was refused."""
+        return self._ensure(stamp).apply_command(stamp, u, received)
 
     def on_detections(self, stamp: float, detections: Sequence[RosDetection]) -> str:
         """Fuse a batch of detections captured at ``stamp``; returns the estimator's outcome."""
@@ -156,7 +157,7 @@ class LocalizerCore:
         timed_out = now >= source.stamp + self.config.detection_timeout
         if not (fused or timed_out):
             return None
-        key = (round(float(latest.cov.trace()), 15), fused)
+        key = (latest.stamp, round(float(latest.cov.trace()), 15), fused)
         if self._published.get(latest.index) == key:
             return None
         self._published = {latest.index: key}

@@ -180,7 +180,7 @@ class LocalizerNode(Node):
             self.get_logger().warning(f'command ignored: {parsed}')
             return
         stamp, u = parsed
-        if not self.core.on_command(stamp, u):
+        if not self.core.on_command(stamp, u, received=self._now()):
             self.get_logger().warning(f'command stamped {stamp:.3f} s ignored (stale or bad)')
         self._tick()
 

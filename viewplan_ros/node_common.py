@@ -180,6 +180,11 @@ def run_node(factory: Callable[[], Node], args: Iterable[str] | None = None) -> 
     except (ViewplanError, InvalidParameterValueException, InvalidParameterTypeException) as exc:
         print(f'error: {exc}', file=sys.stderr)
         status = 2
+    except Exception:
+        # SIGINT shuts the context down from the signal handler; a callback or the executor
+        # that was mid-call then fails with "context is not valid". That is a clean stop.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

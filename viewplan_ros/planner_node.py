@@ -10,8 +10,10 @@ the command that leaves that viewpoint, stamped with the viewpoint's capture tim
 * No safe step: a stop command (``s = 0``, the pan of the landmark plan) so the robot observes
   again where it stands; after ``max_consecutive_stops`` of them it gives up and reports
   ``no_safe_step`` with the reason. It never commands an unsafe step.
-* A stale estimate (a pose not newer than the one last planned from, or older than
-  ``stale_age`` seconds) is refused and counted: a plan is only ever made from the newest state.
+* A stale estimate (a pose not newer than the one last planned from, or, after the first
+  command, older than ``stale_age`` seconds) is refused and counted: a plan is only ever made
+  from the newest state. The start pose is exempt: the robot has not moved, and DDS discovery
+  can delay the first pose by seconds of simulated time.
 
 The pan angle ``phi`` is not part of a base pose: the planner keeps it as the sum of the pan
 increments it commanded, which is exact when the pan servo is (``sigma_pan = 0``, the paper's
@@ -84,8 +86,9 @@ PARAMS = (
     ),
     Param(
         'stale_age',
-        6.0,
-        'A pose stamped more than this before now is stale and refused [s].',
+        10.0,
+        'After the first command, a pose stamped more than this before now is stale and '
+        'refused [s].',
         0.1,
         600.0,
     ),
@@ -179,7 +182,7 @@ class PlannerNode(Node):
         if self.last_stamp is not None and stamp <= self.last_stamp + 1e-6:
             self.counts['stale_poses'] += 1  # already planned from this viewpoint (or older)
             return
-        if now - stamp > self.stale_age:
+        if self.last_stamp is not None and now - stamp > self.stale_age:
             self.counts['stale_poses'] += 1
             self.get_logger().warning(
                 f'pose stamped {stamp:.3f} s refused: {now - stamp:.2f} s old (stale_age '

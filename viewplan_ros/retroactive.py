@@ -33,11 +33,11 @@ Commands: a command not stamped later than the previous one is a duplicate or ou
 command and is ignored (``stale_commands``), as is a non-finite one (``bad_commands``).
 
 Capture instants (:meth:`RetroactiveEstimator.anchor`): a predicted capture stamp assumes the
-next command starts the moment the base arrives. When a command comes late the base waits and
-starts it on receipt, so every later capture happens later than predicted. The capture instant
-itself (a camera trigger or strobe time) re-anchors the oldest viewpoint not yet anchored whose
-predicted stamp is not after it, and shifts the later predictions with it; detections then match
-their viewpoints exactly, however long the base waited.
+next command starts when the base arrives (or when it receives the command, if later). The
+capture instant itself (a camera trigger or strobe time) re-anchors the newest viewpoint not yet
+anchored whose prediction is not after it (a prediction is never later than the real arrival,
+and the next viewpoint's is at least a cycle later), and shifts the later predictions with it;
+detections then match their viewpoints exactly, however long the base waited.
 """
 
 from __future__ import annotations
@@ -147,10 +147,13 @@ class RetroactiveEstimator:
 
     # --- inputs ------------------------------------------------------------------------------
 
-    def apply_command(self, stamp: float, u: FloatArray) -> bool:
+    def apply_command(self, stamp: float, u: FloatArray, received: float | None = None) -> bool:
         """Record the command ``u`` leaving the newest viewpoint at ``stamp``; predict the next.
 
-        Returns False (and counts it) for a stale or non-finite command.
+        The base starts a command when it reaches the viewpoint, or on receipt if it is already
+        waiting there, so the next capture is predicted ``cycle_time`` after the latest of the
+        command's stamp, the viewpoint's capture and ``received`` (when the command arrived, if
+        known). Returns False (and counts it) for a stale or non-finite command.
         """
         u = np.asarray(u, dtype=float)
         if u.shape != (motion.INPUT_DIM,) or not np.all(np.isfinite(u)) or not np.isfinite(stamp):
@@ -164,7 +167,8 @@ class RetroactiveEstimator:
         last.command = u
         last.command_stamp = float(stamp)
         x, cov = self._predict(last.x, last.cov, u)  # Eq. (1), (3)
-        arrival = max(float(stamp), last.stamp) + self.cycle_time
+        start = max(float(stamp), last.stamp, -np.inf if received is None else float(received))
+        arrival = start + self.cycle_time
         self._views.append(Viewpoint(last.index + 1, arrival, x, cov, x.copy(), cov.copy()))
         self.counters.commands += 1
         return True
@@ -172,23 +176,22 @@ class RetroactiveEstimator:
     def anchor(self, stamp: float) -> bool:
         """Record that a viewpoint was captured at ``stamp`` (see the module docstring).
 
-        Returns False (counted as ``unmatched_captures``) when no unanchored viewpoint's
-        predicted stamp is at or before ``stamp`` (plus the tolerance).
+        Returns False (counted as ``unmatched_captures``) when no viewpoint newer than the last
+        anchored one has a prediction at or before ``stamp`` (plus the tolerance).
         """
         views = list(self._views)
-        for i, view in enumerate(views):
-            if view.anchored:
-                continue
-            if view.stamp > stamp + self.stamp_tolerance or not np.isfinite(stamp):
-                break
-            if i > 0 and views[i - 1].anchored and stamp < views[i - 1].stamp:
-                break
-            delta = stamp - view.stamp
-            for later in views[i:]:
-                later.stamp += delta
-            view.anchored = True
-            self.counters.captures += 1
-            return True
+        if np.isfinite(stamp):
+            for i in range(len(views) - 1, -1, -1):
+                view = views[i]
+                if view.anchored:
+                    break  # captures come in order: nothing older is still waiting for one
+                if view.stamp <= stamp + self.stamp_tolerance:
+                    delta = stamp - view.stamp
+                    for later in views[i:]:
+                        later.stamp += delta
+                    view.anchored = True
+                    self.counters.captures += 1
+                    return True
         self.counters.unmatched_captures += 1
         return False
 
