@@ -15,14 +15,17 @@ covariance and the map, :meth:`SegmentDetector.detect`
    ``dO/dX Sigma_X dO/dX^T + Sigma_O``) and whose top and bottom rows agree with the landmark's
    ``z_max`` and ``z_min`` at the measured depth (the landmark's length is a known attribute);
 6. associates (section 4, last paragraphs): every pair of candidates of two different landmarks
-   implies a robot pose; among the implied poses inside the predicted uncertainty, the one
-   closest to the prediction wins. The paper checks the implied *position* against the 3-sigma
-   ellipse; we check position and camera heading jointly (a wrong pair can imply the right
-   position with the wrong heading) against the predicted covariance plus the implied pose's own
-   covariance from the two observations, and "closest" is that Mahalanobis distance. The other
-   visible landmarks then take their nearest candidate as predicted from the implied pose. If
-   only one landmark has candidates (or no pair passes), the best single candidate is taken: the
-   segment nearest (Mahalanobis) to the predicted landmark position.
+   implies a robot pose; the implied poses must lie inside the predicted uncertainty. The paper
+   checks the implied *position* against the 3-sigma ellipse and takes the closest; we check
+   position and camera heading jointly (a wrong pair can imply the right position with the
+   wrong heading) against the predicted covariance plus the implied pose's own covariance, and
+   rank the survivors by how many other landmarks they explain before the paper's distance
+   (see :meth:`SegmentDetector._associate`): with evenly spaced landmarks in view the closest
+   pair is not always the right one. The other visible landmarks then take their nearest
+   candidate as predicted from the chosen pose. If only one landmark is predicted in view (the
+   paper's "single landmark given"), it takes the segment nearest (Mahalanobis, in the image)
+   to its predicted position. With several in view and no pair passing, nothing is associated
+   (``single_fallback`` changes that).
 
 Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
 
@@ -58,16 +61,24 @@ from viewplan_ros.stereo import FloatArray, StereoRig
 # chi-square quantiles at the 3-sigma probability 0.9973 for 2 and 3 degrees of freedom.
 CHI2_3SIGMA_2DOF = 11.829
 CHI2_3SIGMA_3DOF = 14.156
+# a landmark this close to a polygon vertex is a corner [m]
+CORNER_TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
 class MapLandmark:
-    """A landmark of the map: id, position [m] and vertical extent [m]."""
+    """A landmark of the map: id, position [m] and vertical extent [m].
+
+    ``corner``: the landmark sits on a vertex of an obstacle polygon, where the physical edge
+    (the corner itself) may run beyond ``z_min..z_max``; its segment must cover the landmark's
+    extent but may overshoot it.
+    """
 
     id: int
     xy: FloatArray
     z_min: float
     z_max: float
+    corner: bool = False
 
 
 @dataclass(frozen=True)
@@ -136,6 +147,7 @@ class DetectionResult:
     rejected_gate: int = 0
     rejected_extent: int = 0
     rejected_pairs: int = 0
+    ambiguous: int = 0
     mode: str = 'none'
     implied_pose: FloatArray | None = None
 
@@ -278,10 +290,18 @@ class SegmentDetector:
         cls, scenario: object, config: DetectorConfig | None = None
     ) -> SegmentDetector:
         """A detector for a :class:`viewplan_ros.scenario.Scenario`."""
-        lms = [
-            MapLandmark(lm.id, np.array([lm.x, lm.y]), lm.z_min, lm.z_max)
-            for lm in scenario.landmarks  # type: ignore[attr-defined]
-        ]
+        vertices = np.array(
+            [v for poly in scenario.obstacles for v in poly],  # type: ignore[attr-defined]
+            dtype=float,
+        ).reshape(-1, 2)
+        lms = []
+        for lm in scenario.landmarks:  # type: ignore[attr-defined]
+            xy = np.array([lm.x, lm.y])
+            corner = (
+                bool(len(vertices))
+                and float(np.min(np.hypot(*(vertices - xy).T))) <= CORNER_TOLERANCE
+            )
+            lms.append(MapLandmark(lm.id, xy, lm.z_min, lm.z_max, corner))
         cam = scenario.camera  # type: ignore[attr-defined]
         return cls(lms, scenario.obstacles, cam.rig, cam.height, config)  # type: ignore[attr-defined]
 
@@ -436,7 +456,9 @@ class SegmentDetector:
                 gated[lm.id] = keep
         result.candidates = sum(len(v) for v in gated.values())
 
-        assignment = self._associate(pairs, gated, by_id, p_hat, cov3, result)
+        assignment = self._associate(
+            pairs, gated, by_id, p_hat, cov3, result, single_given=len(regions) == 1
+        )
         for idx, pr in enumerate(pairs):
             result.detections.append(
                 Detection(
@@ -475,7 +497,7 @@ class SegmentDetector:
         tol = self._extent_tolerance(v_bot - v_top + 1.0)
         top = 0.5 * (pr.pair.left.top + pr.pair.right.top)
         bottom = 0.5 * (pr.pair.left.bottom + pr.pair.right.bottom)
-        if top < p_top - tol or bottom > p_bot + tol:
+        if not lm.corner and (top < p_top - tol or bottom > p_bot + tol):
             return False
         covered = min(bottom, p_bot) - max(top, p_top) + 1.0
         return covered >= self.config.min_coverage * predicted
@@ -488,6 +510,7 @@ class SegmentDetector:
         p_hat: FloatArray,
         cov3: FloatArray,
         result: DetectionResult,
+        single_given: bool = False,
     ) -> dict[int, int]:
         """Step 6: the pair of landmarks that explains the image best, then the others.
 
@@ -556,21 +579,30 @@ class SegmentDetector:
             assignment[ib] = lb
             result.mode = 'pair'
             result.implied_pose = pose
-            # The other landmarks: their nearest candidate as seen from the implied pose.
+            # The other landmarks, as seen from the chosen pose: a landmark and a candidate are
+            # associated when each is the other's nearest (mutual nearest neighbours inside the
+            # gate), so two far landmarks a few pixels apart are not swapped by a greedy order.
             d2 = self._support(pose, c_imp, c_i, c_l, return_d2=True)
-            used_lm = {la, lb}
-            for k in np.argsort(d2):
-                if not d2[k] <= cfg.gate_chi2:
-                    break
-                lid, idx = int(c_lid[k]), int(c_idx[k])
-                if lid in used_lm or idx in assignment:
-                    continue
-                assignment[idx] = lid
-                used_lm.add(lid)
+            inside = (d2 <= cfg.gate_chi2) & (c_idx != ia) & (c_idx != ib)
+            inside &= (c_lid != la) & (c_lid != lb)
+            rows = np.flatnonzero(inside)
+            best_of_lm: dict[int, tuple[float, int]] = {}
+            best_of_pair: dict[int, tuple[float, int]] = {}
+            for k in rows.tolist():
+                lid, idx, dk = int(c_lid[k]), int(c_idx[k]), float(d2[k])
+                if lid not in best_of_lm or dk < best_of_lm[lid][0]:
+                    best_of_lm[lid] = (dk, idx)
+                if idx not in best_of_pair or dk < best_of_pair[idx][0]:
+                    best_of_pair[idx] = (dk, lid)
+            for lid, (_, idx) in best_of_lm.items():
+                if best_of_pair[idx][1] == lid:
+                    assignment[idx] = lid
+                else:
+                    result.ambiguous += 1
             return assignment
         # A single landmark (or no pair passes): the candidate nearest its prediction.
         singles = [(d2, lid, idx) for lid in ids for idx, d2 in gated[lid]]
-        if singles and (len(ids) == 1 or cfg.single_fallback):
+        if singles and (single_given or cfg.single_fallback):
             _, lid, idx = min(singles)
             assignment[idx] = lid
             result.mode = 'single'

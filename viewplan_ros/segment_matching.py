@@ -7,7 +7,8 @@ The similarity of a left segment ``l`` and a right segment ``r`` combines, as in
 * orientation similarity ``1 - |angle(l) - angle(r)| / max_angle_diff``;
 * length similarity ``min(len) / max(len)``;
 
-weighted and summed (weights add up to 1). Candidates must have the same edge polarity, a
+weighted and summed (weights add up to 1). Candidates must have the same edge polarity and a
+similar contrast, a
 disparity ``u_l - u_r`` inside the allowed interval and a similarity of at least
 ``min_similarity``. Dynamic programming over the two column-ordered lists then picks the set of
 pairs with the largest total similarity that keeps the left-to-right order in both images (the
@@ -35,6 +36,7 @@ class MatchParams:
     w_length: float = 0.25
     max_angle_diff: float = np.radians(10.0)
     min_similarity: float = 0.85
+    min_contrast_ratio: float = 0.6
 
 
 @dataclass(frozen=True)
@@ -58,8 +60,16 @@ class SegmentPair:
 
 
 def similarity(left: Segment, right: Segment, params: MatchParams) -> float:
-    """Overlap, orientation and length similarity in [0, 1]; 0 for incompatible segments."""
+    """Overlap, orientation and length similarity in [0, 1]; 0 for incompatible segments.
+
+    Incompatible: another polarity, no common row, or contrasts (mean gradient) whose ratio is
+    below ``min_contrast_ratio`` -- both cameras see the same surfaces, so a true pair has about
+    the same contrast (our addition to Lee and Leou's three terms).
+    """
     if left.polarity != right.polarity:
+        return 0.0
+    lo, hi = sorted((left.strength, right.strength))
+    if hi <= 0.0 or lo / hi < params.min_contrast_ratio:
         return 0.0
     inter = min(left.bottom, right.bottom) - max(left.top, right.top) + 1.0
     if inter <= 0.0:
