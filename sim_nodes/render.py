@@ -149,6 +149,7 @@ class StereoRenderer:
         self.p1 = np.array(p1, dtype=float).reshape(-1, 2)
         self.edge = self.p1 - self.p0
         self.length = np.hypot(self.edge[:, 0], self.edge[:, 1])
+        self._tie_bias = 1e-9 * np.arange(len(self.p0))  # [m]
         n_faces = len(self.p0)
         golden = (np.arange(n_faces) * 0.6180339887498949 + 0.3) % 1.0
         self.face_grey = np.rint(80.0 + 90.0 * golden).astype(np.int16)
@@ -227,19 +228,27 @@ class StereoRenderer:
         n = len(x)
         if len(self.p0) == 0:
             return np.full(n, np.inf), np.full(n, -1), np.zeros(n)
-        k = x / self.f
-        dx = fwd[0] + k * right[0]  # (n,)
-        dy = fwd[1] + k * right[1]
+        k = x / self.f  # ray d = fwd + k right, so every cross product is linear in k
         ex, ey = self.edge[:, 0], self.edge[:, 1]  # (E,)
         wx = self.p0[:, 0] - centre[0]
         wy = self.p0[:, 1] - centre[1]
-        den = _cross(dx[:, None], dy[:, None], ex[None, :], ey[None, :])  # (n, E)
+        # C + t d = P0 + u e  =>  t = (w x e) / (d x e),  u = (w x d) / (d x e)
+        den = (
+            _cross(fwd[0], fwd[1], ex, ey)[None, :]
+            + k[:, None] * _cross(right[0], right[1], ex, ey)[None, :]
+        )  # (n, E)
+        u_num = (
+            _cross(wx, wy, fwd[0], fwd[1])[None, :]
+            + k[:, None] * _cross(wx, wy, right[0], right[1])[None, :]
+        )
         with np.errstate(divide='ignore', invalid='ignore'):
-            t = _cross(wx, wy, ex, ey)[None, :] / den  # depth along c_y (|d . fwd| = 1)
-            u = _cross(wx[None, :], wy[None, :], dx[:, None], dy[:, None]) / den
+            t = _cross(wx, wy, ex, ey)[None, :] / den  # depth along c_y (d . fwd = 1)
+            u = u_num / den
         ok = (np.abs(den) > 1e-12) & (t > 1e-6) & (u >= 0.0) & (u <= 1.0)
         t = np.where(ok, t, np.inf)
-        face = np.argmin(t, axis=1)
+        # coincident faces (touching obstacles with collinear sides): the lower index wins, the
+        # same in every column and both cameras, instead of by rounding
+        face = np.argmin(t + self._tie_bias, axis=1)
         depth = t[np.arange(n), face]
         s = np.where(np.isfinite(depth), u[np.arange(n), face] * self.length[face], 0.0)
         face = np.where(np.isfinite(depth), face, -1)

@@ -259,3 +259,32 @@ def test_large_noise_clips_instead_of_wrapping() -> None:
     bright = clean >= 200
     # wrap-around would turn some bright pixels plus noise into very dark ones
     assert (noisy[bright] < 100).mean() < 0.01
+
+
+def test_coincident_faces_do_not_flicker() -> None:
+    """Two overlapping obstacles with collinear (sloped) sides: one face is drawn over the overlap
+    in every column, so rounding creates no spurious edges."""
+
+    def line(x: float) -> float:
+        return 1.0 + 0.37 * x
+
+    data = copy.deepcopy(BASE)
+    data['obstacles'] = [
+        [[0.0, line(0.0)], [2.0, line(2.0)], [2.0, line(2.0) + 0.3], [0.0, line(0.0) + 0.3]],
+        [[3.0, line(3.0)], [3.0, line(3.0) + 0.5], [0.7, line(0.7) + 0.5], [0.7, line(0.7)]],
+    ]
+    data['landmarks'] = []
+    data['goal'] = {'x': 1.0, 'y': -1.0}
+    sc = make(data, sigma_pixel=0)
+    r = StereoRenderer(sc)
+    rig, cx = sc.camera.rig, 0.5 * sc.camera.image_width
+    for x0 in np.linspace(0.0, 3.0, 13):
+        state = np.array([x0, -1.0, 0.0, math.pi / 2])  # looking at the sloped faces
+        for img, side in zip(r.render(state), (0, 1), strict=True):
+            ends = [
+                cx + stereo.project(state, np.array([x, line(x)]), rig)[side] for x in (0.8, 1.9)
+            ]
+            lo, hi = min(ends), max(ends)
+            cols = slice(int(math.ceil(max(lo, 0))), int(math.floor(min(hi, 639))))
+            steps = np.abs(np.diff(img[240, cols].astype(int)))
+            assert steps.size == 0 or steps.max() < 15, (x0, side, steps.max())
