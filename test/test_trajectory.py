@@ -77,6 +77,9 @@ def test_arc_geometry() -> None:
         dk = (t.tangent(s + h) - t.tangent(s - h)) / (2 * h)
         assert dk == pytest.approx(t.curvature(s), abs=1e-4)
     assert t.is_narrow(2.5, 2.6) and t.is_narrow(0.0, 2.0) and not t.is_narrow(3.1, 4.0)
+    s = np.linspace(-1.0, t.length + 1.0, 301)
+    np.testing.assert_allclose(t.points(s), [t.point(v) for v in s], atol=1e-12)
+    np.testing.assert_allclose(t.tangents(s), [t.tangent(v) for v in s], atol=1e-12)
 
 
 _CHAIN = _arc_chain()

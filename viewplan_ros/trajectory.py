@@ -198,9 +198,27 @@ class TargetTrajectory:
         i, _ = self._locate(s)
         return self.segments[i].curvature
 
+    def _locate_many(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
+        sv = np.clip(np.asarray(s, dtype=float).ravel(), 0.0, self.length)
+        i = np.searchsorted(self._s0_arr, sv, side='right') - 1
+        i = np.clip(i, 0, len(self.segments) - 1)
+        return i, sv - self._start_s[i]
+
     def points(self, s: FloatArray) -> FloatArray:
-        """Positions (n, 2) at the arc lengths ``s``."""
-        return np.array([self.point(v) for v in np.asarray(s, dtype=float).ravel()]).reshape(-1, 2)
+        """Positions (n, 2) at the arc lengths ``s`` (vectorised :meth:`point`)."""
+        i, u = self._locate_many(s)
+        h0 = self._h0[i]
+        arc = self._is_arc[i]
+        h = h0 + np.where(arc, self._turn[i] * u / self._rad[i], 0.0)
+        r = (self._turn[i] * self._rad[i])[:, None]
+        on_arc = self._center[i] + r * np.stack([np.sin(h), -np.cos(h)], axis=1)
+        on_line = self._p0[i] + u[:, None] * np.stack([np.cos(h0), np.sin(h0)], axis=1)
+        return np.where(arc[:, None], on_arc, on_line)
+
+    def tangents(self, s: FloatArray) -> FloatArray:
+        """Headings (n,) [rad] at the arc lengths ``s`` (vectorised :meth:`tangent`)."""
+        i, u = self._locate_many(s)
+        return self._h0[i] + np.where(self._is_arc[i], self._turn[i] * u / self._rad[i], 0.0)
 
     def sample(self, step: float = 0.05) -> tuple[FloatArray, FloatArray]:
         """Arc lengths and points every ``step`` [m] or less, with both ends and every joint."""
@@ -238,6 +256,7 @@ class TargetTrajectory:
             dtype=float,
         ).reshape(n, 2)
         self._start_s = np.array(self._s0[:-1])
+        self._s0_arr = np.array(self._s0)
 
     def project(self, p: FloatArray | tuple[float, float]) -> tuple[float, float]:
         """Nearest point of the trajectory to ``p``: ``(s, lateral)``.
