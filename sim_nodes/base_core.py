@@ -387,11 +387,13 @@ class BaseCore:
     # --- internals ----------------------------------------------------------------------------
 
     def _odom_end(self) -> FloatArray:
+        """Dead-reckoned state at the end of the current cycle (where a pending one starts)."""
         c = self._cycle
         assert c is not None
         return motion.motion_model(c.odom0, c.commanded, self.wheelbase)
 
     def _clearance(self, xy: FloatArray) -> FloatArray:
+        """Distance of each point (N x 2) to the union of the obstacle regions [m]."""
         if self._union is None:
             return np.full(len(xy), math.inf)
         return shapely.distance(self._union, shapely.points(xy))
@@ -473,6 +475,7 @@ class BaseCore:
         self._cycle = None
 
     def _finish_cycle(self) -> None:
+        """End the current cycle exactly at its arc's end (true) and Eq. (1), (3) (odometry)."""
         c = self._cycle
         assert c is not None
         self._fold(1.0)
@@ -502,6 +505,7 @@ class BaseCore:
         return events
 
     def _check_goal(self) -> list[Event]:
+        """Report the goal once, the first time the base stops within the tolerance."""
         if self.goal_reached_at is not None:
             return []
         dist = self.goal_distance()
@@ -511,6 +515,7 @@ class BaseCore:
         return []
 
     def _collide(self) -> list[Event]:
+        """Stop at the collision instant (latched) and report time and place."""
         c = self._cycle
         assert c is not None
         self._freeze()
@@ -523,6 +528,7 @@ class BaseCore:
         return [Collision(self.time, x, y, c.collision_region), *self._check_goal()]
 
     def _refuse(self, reason: str) -> CommandOutcome:
+        """Refuse a command: halt where the base is now and latch the fault."""
         self.counters.refused += 1
         self._freeze()
         self._pending = None

@@ -96,6 +96,8 @@ class LandmarkView(NamedTuple):
 
 @dataclass(frozen=True)
 class _Panel:
+    """A landmark's panel: on ``face`` from arc position s0 to s1, z_min..z_max, +-grey."""
+
     face: int
     s0: float
     s1: float
@@ -105,6 +107,7 @@ class _Panel:
 
 
 def _cross(ax: FloatArray, ay: FloatArray, bx: FloatArray, by: FloatArray) -> FloatArray:
+    """The 2-D cross product ``a_x b_y - a_y b_x`` (broadcasting)."""
     return ax * by - ay * bx
 
 
