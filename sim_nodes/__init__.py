@@ -1,1 +1,10 @@
-"""Simulated front-steer base with a pan stereo head, and its synthetic stereo camera."""
+"""Simulated front-steer base with a pan stereo head, and its synthetic stereo camera.
+
+* :mod:`sim_nodes.base_core` — the base: Eq. (1) execution with Eq. (4) noise, viewpoints,
+  refusal, collision (no rclpy);
+* :mod:`sim_nodes.render` — the rectified stereo pair of the known world (no rclpy);
+* :mod:`sim_nodes.ros_messages` — message conversions at the node boundary;
+* :mod:`sim_nodes.base_sim_node`, :mod:`sim_nodes.stereo_camera_sim_node` — the two nodes.
+
+See docs/sim.md (README, "Simulator") for topics, parameters and conventions.
+"""
