@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
 
 import numpy as np
 
-from viewplan_ros.errors import ViewplanError
+from viewplan_ros.cli import run_cli
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import load_scenario
 from viewplan_ros.trajectory import Arc, Line, TargetTrajectory, plan_target_trajectory
@@ -128,28 +129,32 @@ def plot(traj: TargetTrajectory, pm: PlanningMap, path: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``viewplan-plan``; returns the exit status."""
+    """Entry point of ``viewplan-plan``; returns the exit status (2 for a user error)."""
+    return run_cli(_main, argv)
+
+
+def _main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog='viewplan-plan', description='Plan the off-line target trajectory (section 3.1).'
     )
     parser.add_argument('--scenario', required=True, help='scenario file (YAML)')
     parser.add_argument('--plot', metavar='FILE.png', help='draw the map and trajectory')
     args = parser.parse_args(argv)
+    scenario = load_scenario(args.scenario)  # ViewplanError: one line, exit 2 (run_cli)
+    t0 = time.perf_counter()
+    pm = PlanningMap.from_scenario(scenario)
+    traj = plan_target_trajectory(scenario, pm)
+    elapsed = time.perf_counter() - t0
     try:
-        scenario = load_scenario(args.scenario)
-        t0 = time.perf_counter()
-        pm = PlanningMap.from_scenario(scenario)
-        traj = plan_target_trajectory(scenario, pm)
-        elapsed = time.perf_counter() - t0
-    except ViewplanError as exc:
-        print(f'viewplan-plan: error: {exc}', file=sys.stderr)
-        return 2
-    print(describe(traj, pm, elapsed))
+        print(describe(traj, pm, elapsed), flush=True)
+    except BrokenPipeError:  # e.g. piped into head; not an error of ours
+        sys.stdout = open(os.devnull, 'w')  # silence the interpreter's final flush
+        return 0
     if args.plot:
         try:
             plot(traj, pm, args.plot)
         except OSError as exc:
-            print(f'viewplan-plan: error: cannot write {args.plot}: {exc}', file=sys.stderr)
+            print(f'error: cannot write {args.plot}: {exc.strerror or exc}', file=sys.stderr)
             return 2
         print(f'plot: {args.plot}')
     return 0
