@@ -1,0 +1,797 @@
+"""``viewplan-bringup``: the whole system over DDS, one process per node, supervised.
+
+::
+
+    viewplan-bringup --scenario FILE [--params FILE] [--record DIR] [--summary FILE.json]
+                     [--plot FILE.png] [--seed N] [--rate FACTOR] [--timeout S] [--respawn [N]]
+                     [--discovery {localhost,subnet}] [--namespace NS] [--log-dir DIR]
+
+1. Validates the scenario (:func:`viewplan_ros.scenario.load_scenario`) and the parameter file
+   (``node_name: ros__parameters: {...}`` sections, parameter names, types and ranges against
+   each node's declared ``PARAMS``) and checks that every node's module exists; a problem is one
+   line ``error: ...`` and exit status 2, before any process starts.
+2. Chooses the DDS domain and discovery range: ``ROS_DOMAIN_ID`` from the environment if set,
+   else one derived from this process's id (1..100); discovery ``localhost`` unless
+   ``--discovery subnet`` (or ``ROS_AUTOMATIC_DISCOVERY_RANGE`` in the environment) opens it.
+3. Starts, with ``--record``, the recorder (:mod:`viewplan_ros.recorder`) and waits until it has
+   subscribed; then every node as ``python -m MODULE --ros-args --params-file P -p scenario:=S
+   -p use_sim_time:=true`` (``base_sim`` with ``use_sim_time:=false``, ``seed`` and
+   ``rate_factor``: it publishes ``/clock``). Each child's output goes to ``LOG_DIR/NAME.log``.
+4. Watches ``command``, ``pose``, ``ground_truth``, ``camera_trigger``, ``target_trajectory``
+   and ``diagnostics`` with its own node and shows progress on stderr (one refreshed line on a
+   terminal, plain lines otherwise).
+5. Ends at the first of (the reason is printed):
+
+   * ``goal``: the planner's diagnostics say ``goal_reached: True`` (it stops commanding); the
+     run *reached the goal* if ``base_sim``'s diagnostics (the true pose) also say
+     ``goal_reached: True``;
+   * ``collision``: ``base_sim``'s ``collisions`` counter is above 0;
+   * ``no_safe_step``: the planner's ``no_safe_step: True`` (its ``reason`` is printed);
+   * ``timeout``: ``--timeout`` wall seconds;
+   * ``child_died``: a child exited (reported by name with its exit code); with ``--respawn N``
+     it is restarted up to N times first;
+   * ``interrupted``: Ctrl-C (SIGINT) or SIGTERM.
+
+   Then it stops every child (SIGINT; SIGTERM, then SIGKILL, after a grace period; the recorder
+   last, so the bag gets every node's last messages and is closed with its metadata), writes the
+   summary and the plot, and prints the summary.
+
+Exit status: 0 only when the goal was reached without collision; 1 for every other end; 2 for
+invalid input (scenario, parameter file, a missing node module), before anything started.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, TextIO
+
+import numpy as np
+import yaml
+
+from viewplan_ros.errors import ParameterError, ScenarioError
+from viewplan_ros.run_summary import (
+    CommandSample,
+    PoseSample,
+    RunLog,
+    plot_run,
+    run_entry,
+    status_line,
+    summarize,
+)
+from viewplan_ros.scenario import Scenario, load_scenario
+
+EXIT_GOAL = 0
+EXIT_NOT_REACHED = 1
+EXIT_INVALID = 2
+
+GRACE_S = 5.0  # after SIGINT, before SIGTERM; and again before SIGKILL
+RECORDER_READY_S = 20.0  # how long to wait for the recorder's subscriptions
+NODES_READY_S = 30.0  # how long to wait for the nodes' subscriptions before starting base_sim
+SETTLE_S = 1.0  # wall seconds after the end event to let final messages arrive
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the system: its executable name, module, and whether it runs on /clock."""
+
+    name: str
+    module: str
+    sim_time: bool = True
+
+
+NODES: tuple[NodeSpec, ...] = (
+    NodeSpec('base_sim', 'sim_nodes.base_sim_node', sim_time=False),
+    NodeSpec('stereo_camera_sim', 'sim_nodes.stereo_camera_sim_node'),
+    NodeSpec('segment_detector', 'viewplan_ros.segment_detector_node'),
+    NodeSpec('localizer', 'viewplan_ros.localizer_node'),
+    NodeSpec('planner', 'viewplan_ros.planner_node'),
+)
+RECORDER = NodeSpec('recorder', 'viewplan_ros.recorder', sim_time=False)
+NODE_NAMES = tuple(n.name for n in NODES)
+
+
+# --- validation (no ROS) -----------------------------------------------------------------------
+
+
+def missing_modules(specs: Sequence[NodeSpec]) -> list[NodeSpec]:
+    """The nodes whose module cannot be found (not written yet, or not installed)."""
+    out = []
+    for spec in specs:
+        try:
+            found = importlib.util.find_spec(spec.module) is not None
+        except ModuleNotFoundError:
+            found = False
+        if not found:
+            out.append(spec)
+    return out
+
+
+def _node_params(module: str) -> dict[str, Any] | None:
+    """``{name: Param}`` of a node module's ``PARAMS`` (None if it declares none or won't load)."""
+    try:
+        mod = importlib.import_module(module)
+    except Exception:  # noqa: BLE001 - a module that fails to import is reported when it starts
+        return None
+    params = getattr(mod, 'PARAMS', None)
+    if params is None:
+        return None
+    return {p.name: p for p in params}
+
+
+def _check_value(where: str, param: Any, value: Any) -> None:
+    """Type and range of one parameter value against its declared default and bounds."""
+    default = param.default
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+        kind = 'a boolean'
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        kind = 'an integer'
+    elif isinstance(default, float):
+        ok = isinstance(value, float)
+        kind = 'a floating-point number (write 20.0, not 20: ROS refuses an integer here)'
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+        kind = 'a string'
+    else:
+        ok, kind = True, ''
+    if not ok:
+        raise ParameterError(f'{where}: expected {kind}, got {value!r}')
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ParameterError(f'{where}: must be finite, got {value!r}')
+        low, high = param.low, param.high
+        if low is not None and high is not None and not low <= value <= high:
+            raise ParameterError(f'{where}: {value!r} is outside [{low:g}, {high:g}]')
+
+
+def validate_params_file(path: str | Path, check_names: bool = True) -> dict[str, dict[str, Any]]:
+    """Load a ROS 2 parameter file and check it; return ``{node: {param: value}}``.
+
+    Sections must be ``NODE: {ros__parameters: {...}}`` with NODE one of :data:`NODE_NAMES`,
+    ``recorder``, ``/**`` or a namespaced ``/ns/NODE``. With ``check_names``, each parameter is
+    checked against the node's declared ``PARAMS`` (name, type, range). Raises ParameterError.
+    """
+    p = str(path)
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
+    except OSError as exc:
+        raise ParameterError(f'{p}: cannot read: {exc.strerror or exc}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f'line {mark.line + 1}' if mark else 'somewhere'
+        raise ParameterError(f'{p}: not valid YAML at {where}') from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ParameterError(
+            f'{p}: expected a mapping of node names to {{ros__parameters: ...}}, '
+            f'got {type(data).__name__}'
+        )
+    known = {*NODE_NAMES, RECORDER.name}
+    specs = {n.name: n for n in NODES}
+    out: dict[str, dict[str, Any]] = {}
+    for key, section in data.items():
+        node = str(key).rstrip('/').rsplit('/', 1)[-1] if key != '/**' else '/**'
+        if node != '/**' and node not in known:
+            raise ParameterError(
+                f'{p}: {key}: unknown node name (expected one of {", ".join(sorted(known))}, '
+                "or '/**')"
+            )
+        if not isinstance(section, dict) or set(section) != {'ros__parameters'}:
+            raise ParameterError(f'{p}: {key}: expected exactly one key, ros__parameters')
+        params = section['ros__parameters']
+        if params is None:
+            params = {}
+        if not isinstance(params, dict):
+            raise ParameterError(
+                f'{p}: {key}.ros__parameters: expected a mapping, got {type(params).__name__}'
+            )
+        declared = _node_params(specs[node].module) if check_names and node in specs else None
+        for name, value in params.items():
+            where = f'{p}: {key}.ros__parameters.{name}'
+            if name == 'use_sim_time':
+                if not isinstance(value, bool):
+                    raise ParameterError(f'{where}: expected a boolean, got {value!r}')
+                continue
+            if declared is None:
+                continue
+            if name not in declared:
+                raise ParameterError(
+                    f'{where}: {node} declares no such parameter '
+                    f'(it has: {", ".join(sorted(declared))})'
+                )
+            _check_value(where, declared[name], value)
+        out[str(key)] = dict(params)
+    return out
+
+
+def default_params_file() -> Path | None:
+    """``config/viewplan.yaml`` of the source tree, else of the installed share directory."""
+    here = Path(__file__).resolve().parents[1] / 'config' / 'viewplan.yaml'
+    if here.is_file():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory('viewplan_ros')) / 'config' / 'viewplan.yaml'
+        return share if share.is_file() else None
+    except Exception:  # noqa: BLE001 - no ament index: run without a parameter file
+        return None
+
+
+def ros_environment(
+    base: dict[str, str], discovery: str | None, pid: int | None = None
+) -> dict[str, str]:
+    """The children's environment: a domain id and discovery range as the module text says."""
+    env = dict(base)
+    if not env.get('ROS_DOMAIN_ID'):
+        env['ROS_DOMAIN_ID'] = str(1 + (os.getpid() if pid is None else pid) % 100)
+    if discovery is not None:
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery.upper()
+    else:
+        env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def _float(v: float) -> str:
+    return repr(float(v))
+
+
+def node_command(
+    spec: NodeSpec,
+    scenario: str,
+    params_file: str | None,
+    seed: int | None = None,
+    rate: float | None = None,
+    namespace: str | None = None,
+    python: str = sys.executable,
+) -> list[str]:
+    """The command line of one node process."""
+    cmd = [python, '-m', spec.module, '--ros-args']
+    if params_file:
+        cmd += ['--params-file', params_file]
+    cmd += ['-p', f'scenario:={scenario}', '-p', f'use_sim_time:={str(spec.sim_time).lower()}']
+    if spec.name == 'base_sim':
+        if seed is not None:
+            cmd += ['-p', f'seed:={int(seed)}']
+        if rate is not None:
+            cmd += ['-p', f'rate_factor:={_float(rate)}']
+    if namespace:
+        cmd += ['-r', f'__ns:={namespace}']
+    return cmd
+
+
+# --- process supervision -----------------------------------------------------------------------
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Linux: the child gets SIGTERM if bringup itself dies (even by SIGKILL)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except Exception:  # noqa: BLE001, S110 - not Linux: children may outlive a killed bringup
+        pass
+
+
+@dataclass
+class Child:
+    """A supervised child process."""
+
+    name: str
+    cmd: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    log: Any = None
+    reported: bool = False
+
+    def start(self, env: dict[str, str]) -> None:
+        """Start (or restart) the process, appending its output to its log file."""
+        self.log = self.log_path.open('ab')
+        self.proc = subprocess.Popen(
+            self.cmd,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # a terminal's Ctrl-C reaches bringup only; it stops us
+            preexec_fn=_die_with_parent,  # noqa: PLW1509 - only prctl, no locks taken
+        )
+        self.reported = False
+
+    @property
+    def returncode(self) -> int | None:
+        """Exit code, None while running."""
+        return None if self.proc is None else self.proc.poll()
+
+    def tail(self, lines: int = 5) -> str:
+        """The last lines of the child's output."""
+        try:
+            text = self.log_path.read_text(encoding='utf-8', errors='replace')
+        except OSError:
+            return ''
+        return '\n'.join(text.rstrip().splitlines()[-lines:])
+
+
+def stop_children(children: Sequence[Child], grace: float = GRACE_S) -> dict[str, int | None]:
+    """SIGINT every running child, then SIGTERM and SIGKILL after ``grace`` each; exit codes."""
+    running = [c for c in children if c.proc is not None and c.proc.poll() is None]
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        for c in running:
+            if c.proc is not None and c.proc.poll() is None:
+                try:
+                    c.proc.send_signal(sig)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in running):  # type: ignore[union-attr]
+            time.sleep(0.05)
+        running = [c for c in running if c.proc.poll() is None]  # type: ignore[union-attr]
+        if not running:
+            break
+    codes: dict[str, int | None] = {}
+    for c in children:
+        if c.proc is not None:
+            try:
+                c.proc.wait(timeout=grace)
+            except subprocess.TimeoutExpired:
+                pass
+            codes[c.name] = c.proc.returncode
+        if c.log is not None:
+            c.log.close()
+    return codes
+
+
+# --- the monitor node (rclpy) ------------------------------------------------------------------
+
+
+@dataclass
+class EndState:
+    """What the diagnostics said so far."""
+
+    planner_goal: bool = False
+    sim_goal: bool = False
+    sim_goal_time: float | None = None
+    collisions: int = 0
+    no_safe_step: str | None = None
+    sim_viewpoints: int = 0
+    sim_seen: bool = False
+    planner_seen: bool = False
+    notes: list[str] = field(default_factory=list)
+
+
+def _diag_values(status: Any) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) -> Any:
+    """The bringup's own node: fills ``log`` and ``end`` from the topics (imports rclpy)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from sim_nodes.base_sim_node import TRIGGER_QOS
+    from viewplan_ros import ros_convert
+    from viewplan_ros.node_common import LATCHED_QOS, RELIABLE_QOS, TELEMETRY_QOS
+
+    cycle_time = scenario.robot.cycle_time
+
+    class MonitorNode(Node):
+        """Subscribes to the run's topics for progress, summary and plot."""
+
+        def __init__(self) -> None:
+            super().__init__(
+                'bringup_monitor',
+                context=context,
+                parameter_overrides=[Parameter('use_sim_time', Parameter.Type.BOOL, True)],
+            )
+            self.create_subscription(JointState, 'command', self._on_command, RELIABLE_QOS)
+            self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
+            self.create_subscription(PoseStamped, 'ground_truth', self._on_truth, TELEMETRY_QOS)
+            self.create_subscription(PoseStamped, 'camera_trigger', self._on_trigger, TRIGGER_QOS)
+            self.create_subscription(PathMsg, 'target_trajectory', self._on_path, LATCHED_QOS)
+            self.create_subscription(
+                DiagnosticArray, 'diagnostics', self._on_diagnostics, TELEMETRY_QOS
+            )
+
+        def _on_command(self, msg: JointState) -> None:
+            parsed = ros_convert.parse_command(msg)
+            if isinstance(parsed, str):
+                end.notes.append(f'malformed command: {parsed}')
+                return
+            stamp, u = parsed
+            speed = float(msg.velocity[0]) if len(msg.velocity) else float(u[0]) / cycle_time
+            log.commands.append(CommandSample(stamp, u, speed))
+
+        def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+            parsed = ros_convert.parse_pose(msg)
+            if not isinstance(parsed, str):
+                log.poses.append(PoseSample(*parsed))
+
+        def _on_truth(self, msg: PoseStamped) -> None:
+            p = msg.pose
+            t = ros_convert.from_time(msg.header.stamp)
+            yaw = ros_convert.quaternion_yaw(p.orientation)
+            log.truth.append((t, p.position.x, p.position.y, yaw))
+
+        def _on_trigger(self, msg: PoseStamped) -> None:
+            t = ros_convert.from_time(msg.header.stamp)
+            if not log.triggers or abs(log.triggers[-1][0] - t) > 1e-6:
+                log.triggers.append((t, msg.pose.position.x, msg.pose.position.y))
+
+        def _on_path(self, msg: PathMsg) -> None:
+            log.trajectory = np.array(
+                [(ps.pose.position.x, ps.pose.position.y) for ps in msg.poses], dtype=float
+            ).reshape(-1, 2)
+
+        def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+            for st in msg.status:
+                name = st.name.rsplit('/', 1)[-1]
+                v = _diag_values(st)
+                if name == 'base_sim':
+                    end.sim_seen = True
+                    end.collisions = max(end.collisions, _int(v.get('collisions')))
+                    end.sim_viewpoints = max(end.sim_viewpoints, _int(v.get('viewpoints')))
+                    if v.get('goal_reached') == 'True':
+                        end.sim_goal = True
+                        if v.get('goal_time'):
+                            end.sim_goal_time = float(v['goal_time'])
+                elif name == 'planner':
+                    end.planner_seen = True
+                    if v.get('goal_reached') == 'True':
+                        end.planner_goal = True
+                    if v.get('no_safe_step') == 'True':
+                        end.no_safe_step = v.get('reason') or st.message or 'no safe step'
+
+    return MonitorNode()
+
+
+def _int(value: str | None) -> int:
+    try:
+        return int(value) if value is not None else 0
+    except ValueError:
+        return 0
+
+
+# --- main --------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``viewplan-bringup``."""
+    p = argparse.ArgumentParser(
+        prog='viewplan-bringup',
+        description='Run base_sim, stereo_camera_sim, segment_detector, localizer and planner '
+        'as separate processes over DDS on one scenario; record, summarise, plot.',
+    )
+    p.add_argument('--scenario', required=True, help='scenario YAML (map and mission)')
+    p.add_argument(
+        '--params',
+        help='ROS 2 parameter file for every node (default: config/viewplan.yaml)',
+    )
+    p.add_argument('--record', metavar='DIR', help='record every topic to this new MCAP bag')
+    p.add_argument('--summary', metavar='FILE.json', help='write the summary JSON here')
+    p.add_argument('--plot', metavar='FILE.png', help='plot the run (Fig. 11 and 12) here')
+    p.add_argument('--seed', type=int, help="base_sim's control-noise seed")
+    p.add_argument('--rate', type=float, metavar='FACTOR', help='simulated s per real s')
+    p.add_argument(
+        '--timeout', type=float, default=600.0, metavar='S', help='wall seconds (default 600)'
+    )
+    p.add_argument(
+        '--respawn',
+        type=int,
+        nargs='?',
+        const=3,
+        default=0,
+        metavar='N',
+        help='restart a child that dies, up to N times each (N default 3)',
+    )
+    p.add_argument(
+        '--discovery',
+        choices=('localhost', 'subnet'),
+        help='DDS discovery range (default: $ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost)',
+    )
+    p.add_argument('--namespace', metavar='NS', help='run the whole robot under this namespace')
+    p.add_argument('--log-dir', metavar='DIR', help="children's logs (default: a temp dir)")
+    p.add_argument(
+        '--only',
+        nargs='+',
+        choices=NODE_NAMES,
+        metavar='NODE',
+        help='debugging: start only these nodes (start the others yourself)',
+    )
+    return p
+
+
+class _Progress:
+    """The status line: refreshed in place on a terminal, plain lines (on change) otherwise."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.last = ''
+        self.last_key: tuple[int, int] | None = None
+        self.last_time = 0.0
+
+    def show(self, log: RunLog, elapsed: float, force: bool = False) -> None:
+        now = time.monotonic()
+        if self.tty:
+            if force or now - self.last_time >= 0.2:
+                self.stream.write('\r' + status_line(log, elapsed) + '\x1b[K')
+                self.stream.flush()
+                self.last_time = now
+            return
+        key = (log.viewpoints, len(log.commands))
+        if force or key != self.last_key or now - self.last_time >= 10.0:
+            self.stream.write(status_line(log, elapsed) + '\n')
+            self.stream.flush()
+            self.last_key, self.last_time = key, now
+
+    def message(self, text: str) -> None:
+        if self.tty:
+            self.stream.write('\r\x1b[K')
+        self.stream.write(text + '\n')
+        self.stream.flush()
+
+
+_signals: list[int] = []
+
+
+def _on_signal(signum: int, _frame: FrameType | None) -> None:
+    _signals.append(signum)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the system on one scenario; see the module text. Returns the exit status."""
+    opts = build_parser().parse_args(argv)
+    err = sys.stderr
+    # 1. validate everything before anything starts
+    try:
+        scenario = load_scenario(opts.scenario)
+    except ScenarioError as exc:
+        print(f'error: {exc}', file=err)
+        return EXIT_INVALID
+    specs = [n for n in NODES if opts.only is None or n.name in opts.only]
+    missing = missing_modules([*specs, *([RECORDER] if opts.record else [])])
+    if missing:
+        names = ', '.join(f'{m.name} ({m.module})' for m in missing)
+        print(f'error: cannot start: node module not found: {names}', file=err)
+        return EXIT_INVALID
+    params_file = opts.params or default_params_file()
+    try:
+        if params_file is not None:
+            validate_params_file(params_file)
+        if opts.rate is not None and not (math.isfinite(opts.rate) and opts.rate > 0):
+            raise ParameterError(f'--rate: must be a positive number, got {opts.rate}')
+        if opts.timeout <= 0 or not math.isfinite(opts.timeout):
+            raise ParameterError(f'--timeout: must be a positive number, got {opts.timeout}')
+    except ParameterError as exc:
+        print(f'error: {exc}', file=err)
+        return EXIT_INVALID
+    if opts.record and Path(opts.record).exists():
+        print(f'error: --record: {opts.record} exists already (a bag must be new)', file=err)
+        return EXIT_INVALID
+
+    env = ros_environment(dict(os.environ), opts.discovery)
+    os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+    log_dir = Path(opts.log_dir or tempfile.mkdtemp(prefix='viewplan_bringup_'))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    scenario_path = str(Path(opts.scenario).resolve())
+    pfile = str(Path(params_file).resolve()) if params_file is not None else None
+    ns = ['-r', f'__ns:={opts.namespace}'] if opts.namespace else []
+
+    children: list[Child] = []
+    recorder: Child | None = None
+    if opts.record:
+        recorder = Child(
+            RECORDER.name,
+            [
+                sys.executable,
+                '-m',
+                RECORDER.module,
+                '--output',
+                str(opts.record),
+                '--ros-args',
+                *ns,
+            ],
+            log_dir / 'recorder.log',
+        )
+    for spec in specs:
+        cmd = node_command(spec, scenario_path, pfile, opts.seed, opts.rate, opts.namespace)
+        children.append(Child(spec.name, cmd, log_dir / f'{spec.name}.log'))
+
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    log = RunLog(scenario)
+    end = EndState()
+    progress = _Progress(err)
+    reason = 'interrupted'
+    detail = ''
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    context = rclpy.Context()
+    rclpy.init(
+        args=['bringup', '--ros-args', *ns],
+        context=context,
+        signal_handler_options=SignalHandlerOptions.NO,
+    )
+    from rclpy.executors import SingleThreadedExecutor
+
+    monitor = _make_monitor(scenario, log, end, context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(monitor)
+    t0 = time.monotonic()
+    progress.message(
+        f"bringup: scenario '{scenario.name}', ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
+        f'discovery {env["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()}, logs in {log_dir}'
+    )
+
+    def spin_for(seconds: float, until: Callable[[], bool] = lambda: False) -> bool:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline and not _signals:
+            if until():
+                return True
+            executor.spin_once(timeout_sec=0.05)
+        return until()
+
+    try:
+        if recorder is not None:
+            recorder.start(env)
+            progress.message(f'started recorder (pid {recorder.proc.pid}) -> {opts.record}')
+
+            def recorder_ready() -> bool:
+                infos = monitor.get_subscriptions_info_by_topic(
+                    monitor.resolve_topic_name('command')
+                )
+                return any(i.node_name == RECORDER.name for i in infos)
+
+            if not spin_for(
+                RECORDER_READY_S, lambda: recorder_ready() or recorder.returncode is not None
+            ):
+                raise RuntimeError('the recorder did not subscribe in time')
+            if recorder.returncode is not None:
+                raise RuntimeError(
+                    f'the recorder exited with code {recorder.returncode}: {recorder.tail(3)}'
+                )
+        # Every subscriber first, base_sim (the clock and the viewpoint trigger) last, once the
+        # others are in the graph with their subscriptions: the start-up trigger then reaches
+        # the camera live. (Measured: with all started at once, the camera missed base_sim's
+        # transient-local start-up trigger in 2 of 4 runs; started first, in none of 4.)
+        first = [c for c in children if c.name != 'base_sim']
+        last = [c for c in children if c.name == 'base_sim']
+        for c in first:
+            c.start(env)
+            progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
+
+        def subscribed(c: Child) -> bool:
+            ns_name = opts.namespace or '/'
+            if not ns_name.startswith('/'):
+                ns_name = '/' + ns_name
+            try:
+                return bool(monitor.get_subscriber_names_and_types_by_node(c.name, ns_name))
+            except Exception:  # noqa: BLE001 - not in the graph yet
+                return False
+
+        def ready() -> bool:
+            return all(subscribed(c) or c.returncode is not None for c in first)
+
+        if first and not spin_for(NODES_READY_S, ready):
+            late = ', '.join(c.name for c in first if not subscribed(c))
+            progress.message(f'bringup: warning: not subscribed after {NODES_READY_S:g} s: {late}')
+        spin_for(1.0)
+        for c in last:
+            c.start(env)
+            progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
+
+        settle_until: float | None = None
+        while True:
+            if _signals:
+                reason = 'interrupted'
+                detail = signal.Signals(_signals[0]).name
+                break
+            executor.spin_once(timeout_sec=0.05)
+            now = time.monotonic()
+            progress.show(log, now - t0)
+            dead = [
+                c
+                for c in [*children, *([recorder] if recorder else [])]
+                if c.returncode is not None
+            ]
+            if dead and settle_until is None:
+                c = dead[0]
+                if c is not recorder and c.restarts < opts.respawn:
+                    c.restarts += 1
+                    progress.message(
+                        f'{c.name} exited with code {c.returncode}; restarting '
+                        f'({c.restarts}/{opts.respawn})'
+                    )
+                    c.log.close()
+                    c.start(env)
+                    continue
+                reason = 'child_died'
+                detail = f'{c.name} exited with code {c.returncode}'
+                tail = c.tail()
+                if tail:
+                    detail += f'; last output:\n{tail}'
+                c.reported = True
+                break
+            if settle_until is None:
+                if end.collisions > 0:
+                    reason, detail = 'collision', f'{end.collisions} collision(s) (base_sim)'
+                elif end.no_safe_step is not None:
+                    reason, detail = 'no_safe_step', end.no_safe_step
+                elif end.planner_goal or (
+                    end.sim_goal and 'planner' not in {c.name for c in children}
+                ):
+                    reason = 'goal'
+                elif now - t0 > opts.timeout:
+                    reason, detail = 'timeout', f'{opts.timeout:g} s wall'
+                    break
+                else:
+                    continue
+                settle_until = now + SETTLE_S  # let base_sim's last diagnostics and truth arrive
+            elif now >= settle_until:
+                break
+    except RuntimeError as exc:
+        reason, detail = 'failed', str(exc)
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        progress.show(log, time.monotonic() - t0, force=True)
+        codes = stop_children(children)
+        if recorder is not None:
+            codes.update(stop_children([recorder]))
+        executor.shutdown()
+        monitor.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+    log.reached_goal = end.sim_goal
+    log.goal_time = end.sim_goal_time
+    log.collisions = end.collisions
+    log.viewpoint_counter = end.sim_viewpoints
+    entry = run_entry(log)
+    log.outcome = reason if reason != 'goal' or entry['reached_goal'] else 'goal (planner only)'
+    summary = summarize(scenario.name, [entry])
+    if reason == 'goal' and not entry['reached_goal']:
+        detail = 'the planner reports the goal, base_sim (true pose) does not'
+    progress.message(f'bringup: ended: {reason}' + (f': {detail}' if detail else ''))
+    unclean = {n: c for n, c in codes.items() if c not in (0, None) and c != -signal.SIGINT}
+    if unclean:
+        progress.message(
+            'bringup: exit codes: ' + ', '.join(f'{n} {c}' for n, c in unclean.items())
+        )
+    if recorder is not None:
+        progress.message(f'bringup: bag {opts.record} ({recorder.tail(1)})')
+    if opts.summary:
+        Path(opts.summary).write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+    if opts.plot:
+        try:
+            plot_run(log, opts.plot)
+        except Exception as exc:  # noqa: BLE001 - the summary matters more than the plot
+            progress.message(f'bringup: plot failed: {exc}')
+    print(json.dumps(summary, indent=2), flush=True)
+    return EXIT_GOAL if entry['reached_goal'] and not entry['collisions'] else EXIT_NOT_REACHED
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
