@@ -248,6 +248,32 @@ def test_start_inside_obstacle_region() -> None:
         plan_target_trajectory(bad)
 
 
+def test_start_inside_enlarged_region_escapes() -> None:
+    """A start inside an enlarged region (not narrow) leaves it and then stays out of it."""
+    sc = load_scenario(SCENARIOS[NAMES.index('corridor_8m')])
+    moved = dataclasses.replace(sc, start=Pose2D(0.5, 0.3, 0.0))
+    pm = PlanningMap.from_scenario(moved)
+    assert pm.enlarged_regions.contains(Point(0.5, 0.3))
+    t = plan_target_trajectory(moved, pm)
+    assert np.allclose(t.point(0.0), [0.5, 0.3]) and np.allclose(t.point(t.length), sc.goal)
+    _, xy = t.sample(0.02)
+    far = np.hypot(*(xy - [0.5, 0.3]).T) > pm.safety_margin + sc.robot.half_width
+    inner = pm.enlarged_regions.buffer(-tr.INTRUSION_TOLERANCE)
+    assert not shapely.intersects_xy(inner, xy[far, 0], xy[far, 1]).any()
+
+
+def test_start_in_narrow_space_follows_medial_axis() -> None:
+    """Starting inside lab_13m's corridor, the trajectory runs along its centre line."""
+    sc = load_scenario(SCENARIOS[NAMES.index('lab_13m')])
+    moved = dataclasses.replace(sc, start=Pose2D(6.0, 0.0, 0.0))
+    pm = PlanningMap.from_scenario(moved)
+    t = plan_target_trajectory(moved, pm)
+    assert t.narrow_spans and t.narrow_spans[0][0] == 0.0
+    _, xy = t.sample(0.02)
+    d = pm.sides(xy[pm.in_narrow(xy)])
+    assert (0.5 * np.abs(d[:, 0] - d[:, 1])).max() <= EQUIDISTANT_TOLERANCE
+
+
 def test_passage_narrower_than_robot() -> None:
     """Closing the gap of gap_field below the robot's width names that passage."""
     data = _data('gap_field')

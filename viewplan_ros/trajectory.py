@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+import shapely.ops
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -621,6 +622,20 @@ def _roadmap(
                 g.edges.append((med_ids[int(k)], nid, float(step + 0.02)))
                 ends.append(nid)
                 break
+    # a start or goal inside the grown regions also gets an escape: the nearest point just
+    # outside them, joined by a straight edge, from where the visibility graph continues
+    for nid in (i_start, i_goal):
+        p = np.array(g.nodes[nid])
+        if vis_test.is_empty or not shapely.intersects_xy(vis_test, p[0], p[1]):
+            continue
+        q = np.array(shapely.ops.nearest_points(vis.boundary, Point(p))[0].coords[0])
+        d = q - p
+        q = q + 0.02 * d / max(float(np.hypot(*d)), 1e-12)
+        if shapely.intersects_xy(vis_test, q[0], q[1]) or pm.collides(LineString([p, q])):
+            continue
+        esc = g.add((q[0], q[1]))
+        g.edges.append((nid, esc, float(np.hypot(*(q - p)))))
+        ends.append(esc)
     cand = [i_start, i_goal] + corner_ids + ends
     special: dict[int, object] = {}
     for nid in [i_start, i_goal] + ends:
