@@ -9,6 +9,7 @@ base_sim:
     seed: 0                   # control-noise generator (Eq. 4)
     start_time: 0.0           # simulated time at start-up [s]
     trigger_delay: 1.0        # real s before the start-up viewpoint is triggered (DDS discovery)
+    await_planner: true       # start-up viewpoint waits for a command publisher + trigger subscriber
     collision_step: 0.02      # m of arc between collision checks (entry point then bisected)
     goal_tolerance: 0.3       # m, true distance from the goal that counts as reached
     diagnostic_period: 1.0    # real s between periodic diagnostics (events publish at once)

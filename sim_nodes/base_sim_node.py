@@ -12,9 +12,10 @@ Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global)
 * sub ``command`` (sensor_msgs/JointState): ``name [travel, steering, pan]``,
   ``position [s m, lambda rad, psi rad]``, header stamp = the viewpoint the command starts from;
 * pub ``camera_trigger`` (geometry_msgs/PoseStamped, transient local): one per viewpoint, stamped
-  with the capture instant t_k; the pose is the *true* stereo head pose (pan axis at the camera
-  height, yaw = theta + phi). It stands for the hardware trigger line of a real robot; only the
-  camera simulator may read the pose;
+  with the capture instant t_k (the start-up one once a planner and a camera are there, see
+  ``await_planner``, plus ``trigger_delay``); the pose is the *true* stereo head pose (pan axis
+  at the camera height, yaw = theta + phi). It stands for the hardware trigger line of a real
+  robot; only the camera simulator may read the pose;
 * pub ``ground_truth`` (PoseStamped, map), ``odom`` (nav_msgs/Odometry, odom -> base_link),
   ``joint_states`` (steering, pan: the commanded / dead-reckoned joint values), ``/clock``,
   ``diagnostics``.
@@ -93,6 +94,13 @@ PARAMS = (
         read_only=True,
     ),
     Param(
+        'await_planner',
+        True,
+        'hold the start-up viewpoint until some node publishes command (the planner is up) and '
+        'one subscribes to camera_trigger; trigger_delay counts from then',
+        read_only=True,
+    ),
+    Param(
         'collision_step',
         0.02,
         'arc length between collision checks [m] (the entry point is then bisected)',
@@ -122,6 +130,7 @@ class BaseSimParams:
     seed: int
     start_time: float
     trigger_delay: float
+    await_planner: bool
     collision_step: float
     goal_tolerance: float
     diagnostic_period: float
@@ -150,6 +159,8 @@ class BaseSimNode(Node):
         self._rate_factor = self.params.rate_factor
         self._diag_period = self.params.diagnostic_period
         self._ticks = 0
+        # tick from which trigger_delay counts (None: still awaiting the planner)
+        self._ready_tick: int | None = None if self.params.await_planner else 0
         self._last_diag_tick = 0
         self._last_collision: Collision | None = None
         self._last_refusal = ''
@@ -174,6 +185,10 @@ class BaseSimNode(Node):
             f'{self._rate_factor:g}x real time, cycle T = {self.core.cycle_time:g} s, '
             f'seed {self.params.seed}'
         )
+        if self.params.await_planner:
+            self.get_logger().info(
+                'start-up viewpoint waits for a command publisher and a camera_trigger subscriber'
+            )
 
     # --- callbacks ----------------------------------------------------------------------------
 
@@ -186,14 +201,25 @@ class BaseSimNode(Node):
         events = self.core.advance(self._rate_factor / self.params.publish_rate)
         t = self.core.time
         self.clock_pub.publish(rm.clock(t))
-        if not self.core.started and self._ticks >= self.params.trigger_delay * (
-            self.params.publish_rate
-        ):
+        if not self.core.started and self._startup_due():
             events.extend(self.core.start())
         self._handle(events)
         self._publish_telemetry(t)
         if (self._ticks - self._last_diag_tick) >= self._diag_period * self.params.publish_rate:
             self._publish_diagnostics()
+
+    def _startup_due(self) -> bool:
+        """Whether to trigger the start-up viewpoint now (see ``await_planner``)."""
+        if self._ready_tick is None:
+            if not (
+                self.count_publishers('command') > 0
+                and self.count_subscribers('camera_trigger') > 0
+            ):
+                return False
+            self._ready_tick = self._ticks
+        return (
+            self._ticks - self._ready_tick >= self.params.trigger_delay * self.params.publish_rate
+        )
 
     def _on_command(self, msg: JointState) -> None:
         stamp = rm.from_time(msg.header.stamp)

@@ -449,3 +449,53 @@ def test_base_sim_refuses_sim_time(private_context: Any, scenario_file: Path) ->
                 Parameter('use_sim_time', value=True),
             ],
         )
+
+
+def test_start_up_viewpoint_awaits_the_planner(private_context: Any, scenario_file: Path) -> None:
+    """With await_planner the start-up trigger waits for a command publisher and a trigger
+    subscriber, then trigger_delay; without, it fires after trigger_delay alone."""
+    from rclpy.parameter import Parameter
+
+    from sim_nodes.base_sim_node import BaseSimNode
+
+    def make(await_planner: bool) -> BaseSimNode:
+        node = BaseSimNode(
+            context=private_context,
+            parameter_overrides=[
+                Parameter('scenario', value=str(scenario_file)),
+                Parameter('trigger_delay', value=0.1),
+                Parameter('publish_rate', value=100.0),
+                Parameter('await_planner', value=await_planner),
+            ],
+        )
+        node._timer.cancel()  # tick by hand
+        return node
+
+    eager = make(False)
+    try:
+        for _ in range(10):
+            eager._tick()
+        assert eager.core.started and eager.core.time == pytest.approx(10 * 0.2)
+    finally:
+        eager.destroy_node()
+
+    node = make(True)
+    peer = rclpy.create_node('fake_planner', context=private_context)
+    try:
+        for _ in range(50):
+            node._tick()
+        assert not node.core.started  # nobody is listening or commanding yet
+        peer.create_publisher(JointState, 'command', RELIABLE_QOS)
+        peer.create_subscription(PoseStamped, 'camera_trigger', lambda _m: None, TRIGGER_QOS)
+        end = time.monotonic() + TIMEOUT
+        while node._ready_tick is None and time.monotonic() < end:
+            node._tick()
+            time.sleep(0.005)
+        assert node._ready_tick is not None, 'never saw the peer'
+        ready = node._ready_tick
+        while not node.core.started and time.monotonic() < end:
+            node._tick()
+        assert node._ticks - ready == 10  # trigger_delay 0.1 s at 100 Hz
+    finally:
+        peer.destroy_node()
+        node.destroy_node()
