@@ -38,3 +38,17 @@ def test_arguments_reach_main() -> None:
     seen: list[list[str]] = []
     assert run_cli(lambda a: seen.append(a) or 0, ['--quick', '--ros-args', '-r', 'x:=y']) == 0
     assert seen == [['--quick']]
+
+
+def test_closed_pipe_is_quiet(repo) -> None:
+    """`viewplan-plan ... | head -1` ends without a traceback."""
+    import subprocess
+    import sys
+
+    scenario = repo / 'config' / 'scenarios' / 'lab_13m.yaml'
+    cmd = f'{sys.executable} -m viewplan_ros.plan_cli --scenario {scenario} | head -1'
+    result = subprocess.run(
+        ['bash', '-c', cmd], capture_output=True, text=True, timeout=120, cwd=repo
+    )
+    assert result.stdout.startswith('scenario: lab_13m')
+    assert 'Traceback' not in result.stderr, result.stderr

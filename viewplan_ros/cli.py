@@ -2,12 +2,14 @@
 
 * ``--ros-args ...`` (and an optional closing ``--``) is accepted and ignored, so each tool also
   runs as ``ros2 run viewplan_ros <tool> ... --ros-args ...`` like the nodes.
+* A closed pipe on stdout (``| head``) ends the tool quietly with status 0.
 * A user error (:class:`~viewplan_ros.errors.ViewplanError`: bad scenario, unreachable goal, bad
   parameter) prints one line, ``error: <what and where>``, and exits with status 2; no traceback.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -39,3 +41,8 @@ def run_cli(main: Callable[[list[str]], int], argv: Sequence[str] | None = None)
     except KeyboardInterrupt:
         print('interrupted', file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`viewplan-plan ... | head`): not an error of ours; keep Python
+        # from failing again while it flushes stdout at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
