@@ -28,9 +28,10 @@ the input ``U = [s, lambda, psi]`` that reaches it (3.2.2):
    Sigma_{t+1}[theta, theta]``: the heading of the 3-sigma range that points most *away* from
    the trajectory. Pairing the extreme position with the extreme heading is a corner of the
    bounding box of the 3-sigma ellipsoid, so it is at least as hard as any single state inside
-   the ellipsoid. The recovery arc ends at the trajectory point reached with travel ``s_max``
-   (found as in step 1), or at the goal if that is nearer. If no arc within the steering limit
-   reaches the trajectory, the position cannot recover: reject.
+   the ellipsoid. The recovery trajectory is ``s_max`` long: the single arc that ends on the
+   trajectory (found as in step 1, on the trajectory or its straight continuation past the goal)
+   if one within the steering limit exists, else ``s_max`` of full steering towards the
+   trajectory. Reject if it touches an obstacle region.
 5. The first candidate that passes is the step. If none does down to ``s_min`` the plan is a
    *stop* (``s = 0``) with the reason; it never returns an unsafe step. A stop costs one cycle:
    the robot observes again where it stands, which shrinks ``Sigma``, and re-plans.
@@ -71,7 +72,6 @@ OK = 0
 UNREACHABLE = 1  # no trajectory point reachable by one arc within the steering limit
 WORST_IN_REGION = 2  # a worst position lies in an obstacle region (3.2.2 step 2)
 SWEPT_COLLIDES = 3  # the swept region of the step touches an obstacle region
-RECOVERY_INFEASIBLE = 4  # a worst position cannot get back to the trajectory within s_max
 RECOVERY_COLLIDES = 5  # a recovery trajectory touches an obstacle region (3.2.2 step 3)
 UNKNOWN = -1  # not evaluated (a larger candidate already passed)
 
@@ -82,7 +82,6 @@ FAILURE_TEXT = {
     UNREACHABLE: 'no point of the target trajectory is reachable within the steering limit',
     WORST_IN_REGION: 'a worst position lies in an obstacle region',
     SWEPT_COLLIDES: 'the swept 3-sigma region of the step touches an obstacle region',
-    RECOVERY_INFEASIBLE: 'a worst position cannot recover to the trajectory within s_max',
     RECOVERY_COLLIDES: 'a recovery trajectory touches an obstacle region',
 }
 
@@ -500,13 +499,10 @@ class ViewpointPlanner:
                 side = np.where(side == 0.0, np.repeat([1.0, -1.0], n), side)
                 heading = th + side * cfg.k_sigma * np.concatenate([sig_th, sig_th])  # outmost
                 starts = np.column_stack([wp, heading])
-                rec = self._reach(
-                    starts, np.full(2 * n, self.s_max), i0=i_wp, stride=RS, past_goal=math.inf
-                )
-                rec_lines = arc_points(starts, rec.steering, rec.s, line_fr, self.d)
-                hit = self._lines_collide(rec_lines) & rec.ok
+                rec_lam, rec_s = self._recovery(starts, side, i_wp)
+                rec_lines = arc_points(starts, rec_lam, rec_s, line_fr, self.d)
+                hit = self._lines_collide(rec_lines)
                 code[live[hit[:n] | hit[n:]]] = RECOVERY_COLLIDES
-                code[live[~(rec.ok[:n] & rec.ok[n:])]] = RECOVERY_INFEASIBLE
             passed = live[code[live] == OK]
             if first_only and len(passed):
                 code[survivors[a + batch :]] = UNKNOWN
@@ -541,6 +537,10 @@ class ViewpointPlanner:
         dist = self.goal_distance(x)
         if dist <= self.config.goal_settle:
             return self._stop(x, cov, 'goal', f'the estimate is {dist:.3f} m from the goal')
+        if self.project(x) >= self.table.length - 1e-9 and dist > self.config.goal_tolerance:
+            return self._stop(
+                x, cov, 'stop', f'passed the goal outside the tolerance ({dist:.3f} m from it)'
+            )
         plan: Plan = search(x, cov)  # type: ignore[operator]
         on_goal = plan.status == 'step' and abs(plan.u - self.table.length) < 1e-6
         if dist <= self.config.goal_tolerance and not on_goal:
@@ -581,26 +581,40 @@ class ViewpointPlanner:
             reach_u = res['reach'].u  # type: ignore[attr-defined]
             ok = np.flatnonzero((code == OK) & (reach_u >= self.table.length - 1e-9))
             safe = ok[np.argsort(reach_u[ok], kind='stable')]
-        if not len(safe):
-            # recovery turn: no arc onto the trajectory is safe; try full steering towards it
-            turn = self._recovery_turn(x)
-            res_t = self._evaluate(x, cov, cand, turn=turn)
-            safe = np.flatnonzero(np.asarray(res_t['code']) == OK)
-            if len(safe):
-                return self._step(x, res_t, int(safe[0]), recovery=True)
+        if not len(safe) and np.all(code == UNREACHABLE):
+            # recovery turn: no arc within the steering limit gets onto the trajectory at all
+            # (observing again would not help); try fixed steering towards it
+            best: tuple[float, dict[str, object], int] | None = None
+            for turn in self._recovery_turns(x):
+                res_t = self._evaluate(x, cov, cand, turn=turn)
+                ok = np.flatnonzero(np.asarray(res_t['code']) == OK)
+                if len(ok):
+                    score = self._turn_score(x, res_t['reach'], int(ok[0]))  # type: ignore[arg-type]
+                    if score is not None and (best is None or score > best[0]):
+                        best = (score, res_t, int(ok[0]))
+            if best is not None:
+                return self._step(x, best[1], best[2], recovery=True)
         if len(safe):
             return self._step(x, res, int(safe[0]))
         return self._stop(x, cov, 'stop', self._stop_reason(code))
 
-    def _recovery_turn(self, x: FloatArray) -> float:
-        """Full steering towards the trajectory (by the side the estimate lies on, else by the
-        heading error)."""
+    def _recovery_turns(self, x: FloatArray) -> tuple[float, ...]:
+        """Steering angles of the recovery turn: full and half steering towards the trajectory
+        (by the side the estimate lies on, else against the heading error)."""
         i = self.table.nearest(x[:2])
         lat = float(self.table.lateral(np.asarray(x[:2])[None], i)[0])
-        if abs(lat) > 1e-6:
-            return -math.copysign(self.lam_max, lat)
         err = float(x[2] - self.table.tan[i[0]])
-        return -math.copysign(self.lam_max, err)
+        toward = -math.copysign(self.lam_max, lat if abs(lat) > 1e-6 else err)
+        return (toward, 0.5 * toward)
+
+    def _turn_score(self, x: FloatArray, reach: _Reach, i: int) -> float | None:
+        """Progress of a recovery turn: arc length gained minus the end's distance from the
+        trajectory; None if it gains nothing."""
+        u0 = self.project(x)
+        j = self.table.nearest(reach.point[i][None])
+        lat = abs(float(self.table.lateral(reach.point[i][None], j)[0]))
+        gain = float(reach.u[i]) - u0
+        return None if gain <= 0.0 else gain - lat
 
     def _turn_arcs(self, x: FloatArray, s: FloatArray, turn: float) -> _Reach:
         """Arcs of constant steering ``turn`` and travels ``s`` from ``x``, as a _Reach."""
@@ -637,11 +651,18 @@ class ViewpointPlanner:
                     best = (u, info)
             if best is not None:
                 return self._step(x, self._single(best[1]), 0)
-        turn = self._recovery_turn(x)
-        for s_k in self.candidates:
-            code, info = self.check_step(x, cov, float(s_k), turn=turn)
-            if code == OK:
-                return self._step(x, self._single(info), 0, recovery=True)
+        best_t: tuple[float, dict[str, object]] | None = None
+        turns = self._recovery_turns(x) if all(c == UNREACHABLE for c in codes) else ()
+        for turn in turns:
+            for s_k in self.candidates:
+                code, info = self.check_step(x, cov, float(s_k), turn=turn)
+                if code == OK:
+                    score = self._turn_score(x, info['reach'], 0)  # type: ignore[arg-type]
+                    if score is not None and (best_t is None or score > best_t[0]):
+                        best_t = (score, info)
+                    break
+        if best_t is not None:
+            return self._step(x, self._single(best_t[1]), 0, recovery=True)
         return self._stop(x, cov, 'stop', self._stop_reason(np.array(codes)))
 
     @staticmethod
@@ -708,20 +729,29 @@ class ViewpointPlanner:
             i = self.table.nearest(p)
             side = float(np.sign(self.table.lateral(p, i)[0])) or (1.0 if p is wl else -1.0)
             start = np.array([p[0], p[1], mean[2] + side * cfg.k_sigma * sig_th])
-            rec = self._reach(
-                start[None], np.array([self.s_max]), i0=i, stride=RS, past_goal=math.inf
-            )
-            if not rec.ok[0]:
-                return RECOVERY_INFEASIBLE, info
-            recoveries.append((start, rec))
-        for start, rec in recoveries:
+            rec_lam, rec_s = self._recovery(start[None], np.array([side]), i)
+            recoveries.append((start, rec_lam, rec_s))
+        for start, rec_lam, rec_s in recoveries:
             line = arc_points(
-                start[None], rec.steering, rec.s, np.linspace(0, 1, cfg.arc_samples), self.d
+                start[None], rec_lam, rec_s, np.linspace(0, 1, cfg.arc_samples), self.d
             )[0]
             if regions.intersects(LineString(line)):
                 return RECOVERY_COLLIDES, info
         info['recoveries'] = recoveries
         return OK, info
+
+    def _recovery(
+        self, starts: FloatArray, side: FloatArray, i0: NDArray[np.int_]
+    ) -> tuple[FloatArray, FloatArray]:
+        """Steering and length of the recovery trajectory (3.2.2 step 3) from each start pose
+        (worst position, outmost heading) lying on ``side`` (+1 left) of the trajectory: the
+        single arc that gets back onto the trajectory within ``s_max`` and the steering limit if
+        there is one, else ``s_max`` of full steering towards the trajectory."""
+        rec = self._reach(
+            starts, np.full(len(starts), self.s_max), i0=i0, stride=RS, past_goal=math.inf
+        )
+        lam = np.where(rec.ok, rec.steering, -np.asarray(side) * self.lam_max)
+        return lam, np.where(rec.ok, rec.s, self.s_max)
 
     def recovery_arcs(
         self, x_view: FloatArray, cov_view: FloatArray, u_view: float
@@ -736,17 +766,10 @@ class ViewpointPlanner:
         for p, default in ((wl, 1.0), (wr, -1.0)):
             side = float(np.sign(self.table.lateral(p, self.table.nearest(p))[0])) or default
             start = np.array([p[0], p[1], x_view[2] + side * cfg.k_sigma * sig_th])
-            rec = self._reach(start[None], np.array([self.s_max]), stride=RS, past_goal=math.inf)
-            if rec.ok[0]:
-                out.append(
-                    arc_points(
-                        start[None],
-                        rec.steering,
-                        rec.s,
-                        np.linspace(0, 1, cfg.arc_samples),
-                        self.d,
-                    )[0]
-                )
+            i = self.table.nearest(p)
+            rec_lam, rec_s = self._recovery(start[None], np.array([side]), i)
+            fr = np.linspace(0, 1, cfg.arc_samples)
+            out.append(arc_points(start[None], rec_lam, rec_s, fr, self.d)[0])
         return out
 
     # --- building plans -----------------------------------------------------------------------
@@ -773,7 +796,7 @@ class ViewpointPlanner:
         if s < self.s_max - 1e-9 and not goal:
             reason = 'farthest safe step (shortened by uncertainty)'
         if recovery:
-            reason = 'recovery turn: no safe arc onto the trajectory, full steering towards it'
+            reason = 'recovery turn: no arc gets onto the trajectory, fixed steering towards it'
         return Plan(
             status='step',
             s=s,
