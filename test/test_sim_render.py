@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim_nodes.render import (
     CEILING_GREY,
@@ -288,3 +290,38 @@ def test_coincident_faces_do_not_flicker() -> None:
             cols = slice(int(math.ceil(max(lo, 0))), int(math.floor(min(hi, 639))))
             steps = np.abs(np.diff(img[240, cols].astype(int)))
             assert steps.size == 0 or steps.max() < 15, (x0, side, steps.max())
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    depth=st.floats(1.0, 8.0),
+    lateral=st.floats(-0.5, 0.5),
+    yaw=st.floats(-0.4, 0.4),
+    pan=st.floats(-0.3, 0.3),
+)
+def test_property_single_landmark_edge_at_eq11(
+    depth: float, lateral: float, yaw: float, pan: float
+) -> None:
+    """Property: a lone landmark on a wall facing the camera is an edge within 1 px of Eq. (11) in
+    both images, with the disparity 2 a f / c_y."""
+    data = copy.deepcopy(BASE)
+    data['obstacles'] = [
+        [[depth, -20.0], [depth + 0.3, -20.0], [depth + 0.3, 20.0], [depth, 20.0]]
+    ]
+    data['landmarks'] = [{'id': 1, 'x': depth, 'y': lateral * depth, 'z_min': 0.3, 'z_max': 1.7}]
+    data['goal'] = {'x': 0.0, 'y': 1.0}
+    sc = make(data, sigma_pixel=0)
+    r = StereoRenderer(sc)
+    state = np.array([0.0, 0.0, yaw, pan])
+    view = r.landmark_views(state)[0]
+    ul, ur, c_y = expected_columns(sc, state, sc.landmarks[0])
+    assert view.u_left == pytest.approx(ul) and view.u_right == pytest.approx(ur)
+    assert ul - ur == pytest.approx(2 * r.a * r.f / c_y)  # Eq. (5): disparity = 2 a f / c_y
+    if not (2 <= ur and ul <= 637):
+        return
+    left, right = r.render(state)
+    row = int(round(0.5 * (view.v_top + view.v_bottom)))
+    el = edge_near(left[row], ul, 0.7 * PANEL_CONTRAST)
+    er = edge_near(right[row], ur, 0.7 * PANEL_CONTRAST)
+    assert el is not None and er is not None
+    assert abs(el - ul) <= 1.0 and abs(er - ur) <= 1.0
