@@ -193,10 +193,12 @@ class BaseSimNode(Node):
     # --- callbacks ----------------------------------------------------------------------------
 
     def _reread(self) -> None:
+        """Pick up a run-time change of rate_factor or diagnostic_period."""
         self._rate_factor = float(self.get_parameter('rate_factor').value)
         self._diag_period = float(self.get_parameter('diagnostic_period').value)
 
     def _tick(self) -> None:
+        """One real-time tick: advance simulated time, publish /clock, events, telemetry."""
         self._ticks += 1
         events = self.core.advance(self._rate_factor / self.params.publish_rate)
         t = self.core.time
@@ -222,6 +224,7 @@ class BaseSimNode(Node):
         )
 
     def _on_command(self, msg: JointState) -> None:
+        """Hand a command to the core; log what became of it."""
         stamp = rm.from_time(msg.header.stamp)
         outcome = self.core.submit(list(msg.name), list(msg.position), stamp)
         log = self.get_logger()
@@ -237,6 +240,7 @@ class BaseSimNode(Node):
     # --- output -------------------------------------------------------------------------------
 
     def _handle(self, events: Sequence[Event]) -> None:
+        """Publish triggers and log collisions, refusals and the goal (diagnostics at once)."""
         log = self.get_logger()
         urgent = False
         for ev in events:
@@ -276,6 +280,7 @@ class BaseSimNode(Node):
             self._publish_diagnostics()
 
     def _publish_telemetry(self, t: float) -> None:
+        """ground_truth, odom and joint_states at simulated time t."""
         x = self.core.true_state
         self.truth_pub.publish(rm.pose_stamped(t, x[0], x[1], float(x[2])))
         odom, cov = self.core.odometry()
@@ -287,6 +292,7 @@ class BaseSimNode(Node):
         )
 
     def _publish_diagnostics(self) -> None:
+        """The counters and state as one DiagnosticStatus, stamped with simulated time."""
         self._last_diag_tick = self._ticks
         core, c = self.core, self.core.counters
         values: dict[str, Any] = {

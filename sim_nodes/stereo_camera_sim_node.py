@@ -132,6 +132,7 @@ class StereoCameraSimNode(Node):
         )
 
     def _on_trigger(self, msg: PoseStamped) -> None:
+        """Render the pair from the trigger's true head pose; publish it with its stamp."""
         t = rm.from_time(msg.header.stamp)
         p = msg.pose.position
         state = np.array([p.x, p.y, rm.quaternion_yaw(msg.pose.orientation), 0.0])
