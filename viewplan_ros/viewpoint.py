@@ -28,10 +28,14 @@ the input ``U = [s, lambda, psi]`` that reaches it (3.2.2):
    Sigma_{t+1}[theta, theta]``: the heading of the 3-sigma range that points most *away* from
    the trajectory. Pairing the extreme position with the extreme heading is a corner of the
    bounding box of the 3-sigma ellipsoid, so it is at least as hard as any single state inside
-   the ellipsoid. The recovery trajectory is ``s_max`` long: the single arc that ends on the
-   trajectory (found as in step 1, on the trajectory or its straight continuation past the goal)
-   if one within the steering limit exists, else ``s_max`` of full steering towards the
-   trajectory. Reject if it touches an obstacle region.
+   the ellipsoid. The recovery trajectory is ``s_max`` long: the *shortest* single arc within
+   the steering limit that gets back onto the trajectory (or its straight continuation past the
+   goal), followed by the target trajectory itself for the rest of ``s_max`` (the trajectory
+   planner keeps that part clear, so only the arc is checked); if no such arc of at most
+   ``s_max`` exists, ``s_max`` of full steering towards the trajectory. Reject if it touches an
+   obstacle region. (An arc that rejoins the trajectory only after exactly ``s_max``, the
+   literal reading, runs along the wall for a metre and makes every gap with a few centimetres
+   to spare impassable, however well localised the robot is.)
 5. The first candidate that passes is the step. If none does down to ``s_min`` the plan is a
    *stop* (``s = 0``) with the reason; it never returns an unsafe step. A stop costs one cycle:
    the robot observes again where it stands, which shrinks ``Sigma``, and re-plans.
@@ -360,6 +364,7 @@ class ViewpointPlanner:
         i0: NDArray[np.int_] | None = None,
         stride: int = 1,
         past_goal: float = 0.0,
+        shortest: bool = False,
     ) -> _Reach:
         """For each start pose (m, 3) ``[x, y, theta]``: the trajectory point farthest along the
         trajectory, ahead of the start's projection, that one arc of length ``<= s_target[i]``
@@ -369,7 +374,8 @@ class ViewpointPlanner:
         tabulated once and each target interpolated). ``i0`` are the starts' nearest table
         indices if known; ``stride`` > 1 scans every stride-th table point (recovery arcs);
         ``past_goal`` [m] lets the arc end that far on the straight continuation past the goal
-        (``inf`` for recovery arcs; the goal tolerance for the final approach, see :meth:`plan`).
+        (``inf`` for recovery arcs; the goal tolerance for the final approach, see :meth:`plan`);
+        ``shortest`` picks the reachable point with the *shortest* arc instead (recovery arcs).
         """
         st = np.asarray(starts, dtype=float).reshape(-1, 3)
         targets = np.atleast_1d(np.asarray(s_target, dtype=float))
@@ -403,13 +409,17 @@ class ViewpointPlanner:
         valid &= chord > 1e-9
         s = np.where(valid, chord / _sinc(half), np.inf)
         sufmin = np.minimum.accumulate(s[:, ::-1], axis=1)[:, ::-1]
-        # largest j with sufmin[j] <= target (sufmin is non-decreasing along each row)
-        j = np.sum(sufmin[row_of] <= targets[:, None], axis=1) - 1
-        ok = j >= 0
-        j = np.maximum(j, 0)
+        if shortest:
+            j = np.argmin(s[row_of], axis=1)
+            ok = s[row_of, j] <= targets
+        else:
+            # largest j with sufmin[j] <= target (sufmin is non-decreasing along each row)
+            j = np.sum(sufmin[row_of] <= targets[:, None], axis=1) - 1
+            ok = j >= 0
+            j = np.maximum(j, 0)
         j1 = np.minimum(j + 1, w - 1)
         s0, s1 = s[row_of, j], s[row_of, j1]
-        step_ok = np.isfinite(s1) & (s1 > s0) & (j1 > j)
+        step_ok = np.isfinite(s1) & (s1 > s0) & (j1 > j) & (not shortest)
         gap = np.where(step_ok, s1, 1.0) - np.where(step_ok, s0, 0.0)
         frac = np.where(step_ok, (targets - s0) / gap, 0.0)
         frac = np.clip(frac, 0.0, 1.0)
@@ -581,9 +591,9 @@ class ViewpointPlanner:
             reach_u = res['reach'].u  # type: ignore[attr-defined]
             ok = np.flatnonzero((code == OK) & (reach_u >= self.table.length - 1e-9))
             safe = ok[np.argsort(reach_u[ok], kind='stable')]
-        if not len(safe) and np.all(code == UNREACHABLE):
-            # recovery turn: no arc within the steering limit gets onto the trajectory at all
-            # (observing again would not help); try fixed steering towards it
+        if not len(safe):
+            # recovery turn: no arc onto the trajectory is safe; try fixed steering towards it,
+            # accepted only if it ends nearer the trajectory than the robot is now
             best: tuple[float, dict[str, object], int] | None = None
             for turn in self._recovery_turns(x):
                 res_t = self._evaluate(x, cov, cand, turn=turn)
@@ -609,12 +619,14 @@ class ViewpointPlanner:
 
     def _turn_score(self, x: FloatArray, reach: _Reach, i: int) -> float | None:
         """Progress of a recovery turn: arc length gained minus the end's distance from the
-        trajectory; None if it gains nothing."""
-        u0 = self.project(x)
+        trajectory; None if it gains nothing or does not end nearer the trajectory."""
+        i0 = self.table.nearest(x[:2])
+        u0 = float(self.table.u[i0[0]])
+        lat0 = abs(float(self.table.lateral(np.asarray(x[:2])[None], i0)[0]))
         j = self.table.nearest(reach.point[i][None])
         lat = abs(float(self.table.lateral(reach.point[i][None], j)[0]))
         gain = float(reach.u[i]) - u0
-        return None if gain <= 0.0 else gain - lat
+        return None if gain <= 0.0 or lat >= lat0 else gain - lat
 
     def _turn_arcs(self, x: FloatArray, s: FloatArray, turn: float) -> _Reach:
         """Arcs of constant steering ``turn`` and travels ``s`` from ``x``, as a _Reach."""
@@ -652,8 +664,7 @@ class ViewpointPlanner:
             if best is not None:
                 return self._step(x, self._single(best[1]), 0)
         best_t: tuple[float, dict[str, object]] | None = None
-        turns = self._recovery_turns(x) if all(c == UNREACHABLE for c in codes) else ()
-        for turn in turns:
+        for turn in self._recovery_turns(x):
             for s_k in self.candidates:
                 code, info = self.check_step(x, cov, float(s_k), turn=turn)
                 if code == OK:
@@ -745,10 +756,16 @@ class ViewpointPlanner:
     ) -> tuple[FloatArray, FloatArray]:
         """Steering and length of the recovery trajectory (3.2.2 step 3) from each start pose
         (worst position, outmost heading) lying on ``side`` (+1 left) of the trajectory: the
-        single arc that gets back onto the trajectory within ``s_max`` and the steering limit if
-        there is one, else ``s_max`` of full steering towards the trajectory."""
+        shortest single arc within the steering limit that gets back onto the trajectory (then
+        the robot follows the trajectory for the rest of ``s_max``), if one no longer than
+        ``s_max`` exists, else ``s_max`` of full steering towards the trajectory."""
         rec = self._reach(
-            starts, np.full(len(starts), self.s_max), i0=i0, stride=RS, past_goal=math.inf
+            starts,
+            np.full(len(starts), self.s_max),
+            i0=i0,
+            stride=RS,
+            past_goal=math.inf,
+            shortest=True,
         )
         lam = np.where(rec.ok, rec.steering, -np.asarray(side) * self.lam_max)
         return lam, np.where(rec.ok, rec.s, self.s_max)
@@ -796,7 +813,7 @@ class ViewpointPlanner:
         if s < self.s_max - 1e-9 and not goal:
             reason = 'farthest safe step (shortened by uncertainty)'
         if recovery:
-            reason = 'recovery turn: no arc gets onto the trajectory, fixed steering towards it'
+            reason = 'recovery turn: no safe arc onto the trajectory, fixed steering towards it'
         return Plan(
             status='step',
             s=s,
