@@ -52,7 +52,6 @@ from viewplan_ros.segments import (
     SearchRegion,
     Segment,
     extract_segments,
-    horizontal_gradient,
     row_of,
     search_region,
 )
@@ -115,6 +114,10 @@ class DetectorConfig:
     ``check_occlusion``: skip landmarks hidden behind an obstacle at the predicted pose;
     ``min_pair_separation``: landmarks closer than this do not form a pair [m];
     ``pair_landmarks``: how many of the nearest landmarks with candidates form pairs;
+    ``max_landmarks``: how many of the nearest landmarks predicted in view are searched;
+    ``associate_border``: also report associations of landmarks whose search interval leaves an
+    image (the paper calls only those wholly inside visible, section 3.3; the others still
+    help to choose the pose hypothesis, but are not reported by default);
     ``single_fallback``: with two or more landmarks in view and no pair passing the check, still
     take the best single candidate (off by default: that is where false associations come from).
     """
@@ -130,7 +133,9 @@ class DetectorConfig:
     min_coverage: float = 0.6
     check_occlusion: bool = True
     min_pair_separation: float = 0.2
-    pair_landmarks: int = 8
+    pair_landmarks: int = 5
+    max_landmarks: int = 20
+    associate_border: bool = False
     single_fallback: bool = False
 
 
@@ -352,7 +357,10 @@ class SegmentDetector:
                 min(geometry.height - 1, region.rows[1] + margin),
             )
             out.append((lm, dataclasses.replace(region, rows=rows)))
-        return out
+        # The nearest ones only: far landmarks cost as much to search and say little (their
+        # triangulation covariance grows with depth^2, Eq. 8).
+        out.sort(key=lambda item: item[1].depth)
+        return out[: cfg.max_landmarks]
 
     def _extent_tolerance(self, length_px: float) -> float:
         cfg = self.config
@@ -380,24 +388,20 @@ class SegmentDetector:
         result = DetectionResult(detections=[], regions=[r for _, r in regions])
         if not regions:
             return result
-        g_left = horizontal_gradient(left)
-        g_right = horizontal_gradient(right)
         # One extraction per image over the union of the windows; each region then takes the
         # segments inside its columns that overlap its rows.
         rows = (min(r.rows[0] for _, r in regions), max(r.rows[1] for _, r in regions))
         all_l = extract_segments(
-            g_left,
+            left,
             (min(r.u_left[0] for _, r in regions), max(r.u_left[1] for _, r in regions)),
             rows,
             cfg.extraction,
-            left,
         )
         all_r = extract_segments(
-            g_right,
+            right,
             (min(r.u_right[0] for _, r in regions), max(r.u_right[1] for _, r in regions)),
             rows,
             cfg.extraction,
-            right,
         )
         result.segments_left = len(all_l)
         result.segments_right = len(all_r)
@@ -459,6 +463,9 @@ class SegmentDetector:
         assignment = self._associate(
             pairs, gated, by_id, p_hat, cov3, result, single_given=len(regions) == 1
         )
+        if not cfg.associate_border:
+            inside = {r.landmark_id for _, r in regions if r.inside}
+            assignment = {k: v for k, v in assignment.items() if v in inside}
         for idx, pr in enumerate(pairs):
             result.detections.append(
                 Detection(
@@ -537,6 +544,7 @@ class SegmentDetector:
         ids_arr = np.array(ids)
         starts = np.concatenate([[0], np.cumsum([len(gated[lid]) for lid in ids])[:-1]])
         pair_ids = ids[: cfg.pair_landmarks]
+        info = np.linalg.inv(cov3 + 1e-12 * np.eye(3))
         best: tuple[tuple[int, float], int, int, int, int, FloatArray, FloatArray] | None = None
         for ai, la in enumerate(pair_ids):
             for lb in pair_ids[ai + 1 :]:
@@ -560,7 +568,6 @@ class SegmentDetector:
                             continue
                         # Fuse with the prediction: the support check then uses the pose
                         # both agree on, so a loose far pair cannot explain everything.
-                        info = np.linalg.inv(cov3 + 1e-12 * np.eye(3))
                         c_f = np.linalg.inv(info + np.linalg.inv(c_imp + 1e-12 * np.eye(3)))
                         pose_f = p_hat + c_f @ (np.linalg.solve(c_imp + 1e-12 * np.eye(3), diff))
                         d2_all = self._support(pose_f, c_f, c_i, c_l, return_d2=True)

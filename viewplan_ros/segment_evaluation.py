@@ -7,15 +7,16 @@ from one motion step (Eq. 3) of a well-localized robot, and the *true* pose from
 predicted pose and covariance, and scores each associated detection against the renderer's
 ground truth (``landmark_views``):
 
-* *correct*: the landmark it was associated with is visible in both images and the detection's
-  columns are within ``match_tolerance_px`` of that landmark's true columns;
+* *correct*: the detection's columns are within ``match_tolerance_px`` (3 px, three times the
+  paper's pixel error) of the associated landmark's true columns in both images;
 * *false*: anything else (a wrong landmark, a distractor edge, an invisible landmark);
 * *in region*: the detected columns lie inside the landmark's predicted 3-sigma interval in both
   images, recomputed here from Eq. (13), (14) independently of the detector's own window;
 * *truth in region*: for every visible landmark the detector searched, whether its true columns
   lie inside that interval (the check that Eq. 14's covariance is right);
 * *recall*: correct associations / landmarks visible in both images whose whole extent is in the
-  image and that the detector searched (predicted in view at the predicted pose).
+  image and that the detector searched with the whole search interval inside both images (the
+  paper's visibility, section 3.3).
 
 No rclpy here.
 """
@@ -163,7 +164,7 @@ def evaluate(
         result = detector.detect(left, right, x_hat, cov, geometry)
         report.times.append(time.perf_counter() - t0)
         report.pairs += 1
-        searched = {r.landmark_id for r in result.regions}
+        searched = {r.landmark_id for r in result.regions if r.inside or config.associate_border}
         correct_ids: set[int] = set()
         for d in result.associated:
             report.associated += 1
@@ -176,8 +177,11 @@ def evaluate(
                 report.in_region += 1
             v = views[d.landmark_id]
             u_l, u_r = d.xl + geometry.cx_left, d.xr + geometry.cx_right
-            ok = (
-                v.visible
+            # At the landmark's true projection in both images (within the tolerance) is correct,
+            # whatever the renderer's visibility flag says (it is strict at image borders and
+            # occluding edges); anything else -- another landmark's edge, a distractor -- is not.
+            ok = bool(
+                np.isfinite(v.u_left)
                 and abs(u_l - v.u_left) <= match_tolerance_px
                 and abs(u_r - v.u_right) <= match_tolerance_px
             )

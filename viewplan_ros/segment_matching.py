@@ -37,6 +37,7 @@ class MatchParams:
     max_angle_diff: float = np.radians(10.0)
     min_similarity: float = 0.85
     min_contrast_ratio: float = 0.6
+    max_grey_diff: float = 15.0
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,8 @@ def similarity(left: Segment, right: Segment, params: MatchParams) -> float:
 
     Incompatible: another polarity, no common row, or contrasts (mean gradient) whose ratio is
     below ``min_contrast_ratio`` -- both cameras see the same surfaces, so a true pair has about
-    the same contrast (our addition to Lee and Leou's three terms).
+    the same contrast (our addition to Lee and Leou's three terms).  :func:`match_segments` also
+    requires the grey level on at least one side of the edge to agree within ``max_grey_diff``.
     """
     if left.polarity != right.polarity:
         return 0.0
@@ -99,45 +101,84 @@ def match_segments(
     rs = sorted(right, key=lambda s: s.u)
     n, m = len(ls), len(rs)
     d_lo, d_hi = disparity_range
-    sim = np.zeros((n, m))
-    for i, a in enumerate(ls):
-        for j, b in enumerate(rs):
-            v = _overlap_mid(a, b)
-            if v is None:
-                continue
-            d = a.column_at(v) - b.column_at(v)
-            if not d_lo <= d <= d_hi:
-                continue
-            s = similarity(a, b, params)
-            if s >= params.min_similarity:
-                sim[i, j] = s
+    sim = _similarity_matrix(ls, rs, params)
+    # overlap middle row and disparity of every (i, j)
+    a = _attributes(ls)[:, :, None]
+    b = _attributes(rs)[:, None, :]
+    top = np.maximum(a[3], b[3])
+    bottom = np.minimum(a[4], b[4])
+    v = 0.5 * (top + bottom)
+    disparity = (a[0] + a[2] * (v - a[1])) - (b[0] + b[2] * (v - b[1]))
+    sim[(disparity < d_lo) | (disparity > d_hi)] = 0.0
+    sim[sim < params.min_similarity] = 0.0
     if not sim.any():
         return []
-    # score[i, j]: best total over ls[:i] and rs[:j]; a pair adds its similarity.
-    score = np.zeros((n + 1, m + 1))
+    # score[i][j]: best total over ls[:i] and rs[:j]; a pair adds its similarity. Plain lists:
+    # the tables are small and element access on numpy arrays is slower.
+    sl = sim.tolist()
+    score = [[0.0] * (m + 1) for _ in range(n + 1)]
     for i in range(1, n + 1):
+        row, prev, sim_row = score[i], score[i - 1], sl[i - 1]
         for j in range(1, m + 1):
-            best = max(score[i - 1, j], score[i, j - 1])
-            s = sim[i - 1, j - 1]
-            if s > 0.0:
-                best = max(best, score[i - 1, j - 1] + s)
-            score[i, j] = best
+            best = prev[j] if prev[j] > row[j - 1] else row[j - 1]
+            s = sim_row[j - 1]
+            if s > 0.0 and prev[j - 1] + s > best:
+                best = prev[j - 1] + s
+            row[j] = best
     pairs: list[SegmentPair] = []
     i, j = n, m
     while i > 0 and j > 0:
-        s = sim[i - 1, j - 1]
-        if s > 0.0 and score[i, j] == score[i - 1, j - 1] + s:
-            a, b = ls[i - 1], rs[j - 1]
-            v = _overlap_mid(a, b)
-            assert v is not None
-            pairs.append(SegmentPair(a, b, float(s), v))
+        s = sl[i - 1][j - 1]
+        if s > 0.0 and score[i][j] == score[i - 1][j - 1] + s:
+            seg_l, seg_r = ls[i - 1], rs[j - 1]
+            v_mid = _overlap_mid(seg_l, seg_r)
+            assert v_mid is not None
+            pairs.append(SegmentPair(seg_l, seg_r, float(s), v_mid))
             i, j = i - 1, j - 1
-        elif score[i, j] == score[i - 1, j]:
+        elif score[i][j] == score[i - 1][j]:
             i -= 1
         else:
             j -= 1
     pairs.reverse()
     return pairs
+
+
+def _attributes(segs: list[Segment]) -> np.ndarray:
+    """Rows: u, v_mid, slope, top, bottom, polarity, strength, grey left, grey right."""
+    return np.array(
+        [
+            [s.u, s.v_mid, s.slope, s.top, s.bottom, s.polarity, s.strength]
+            + [s.grey_left, s.grey_right]
+            for s in segs
+        ],
+        dtype=float,
+    ).T.reshape(9, len(segs))
+
+
+def _similarity_matrix(ls: list[Segment], rs: list[Segment], params: MatchParams) -> np.ndarray:
+    """:func:`similarity` of every left/right pair at once, shape (len(ls), len(rs))."""
+    a = _attributes(ls)[:, :, None]
+    b = _attributes(rs)[:, None, :]
+    inter = np.minimum(a[4], b[4]) - np.maximum(a[3], b[3]) + 1.0
+    union = np.maximum(a[4], b[4]) - np.minimum(a[3], b[3]) + 1.0
+    la, lb = a[4] - a[3] + 1.0, b[4] - b[3] + 1.0
+    dangle = np.abs(np.arctan(a[2]) - np.arctan(b[2]))
+    orient = np.maximum(0.0, 1.0 - dangle / params.max_angle_diff)
+    length = np.minimum(la, lb) / np.maximum(la, lb)
+    sim = (
+        params.w_overlap * np.maximum(inter, 0.0) / union
+        + params.w_orientation * orient
+        + params.w_length * length
+    )
+    lo, hi = np.minimum(a[6], b[6]), np.maximum(a[6], b[6])
+    with np.errstate(divide='ignore', invalid='ignore'):
+        contrast_ok = (hi > 0.0) & (lo >= params.min_contrast_ratio * hi)
+    # the surface on at least one side of the edge looks the same in both images (the other
+    # side may differ at an occluding boundary); NaN (unknown) passes
+    side = np.minimum(np.abs(a[7] - b[7]), np.abs(a[8] - b[8]))
+    grey_ok = ~(side > params.max_grey_diff)
+    ok = (a[5] == b[5]) & (inter > 0.0) & contrast_ok & grey_ok
+    return np.where(ok, sim, 0.0)
 
 
 def _overlap_mid(a: Segment, b: Segment) -> float | None:

@@ -51,7 +51,8 @@ class SearchRegion:
     ``image`` is the predicted ``I = [x_l, x_r]`` [px], ``cov`` its covariance ``Sigma_I`` [px^2]
     (pose uncertainty through Eq. 14 plus the pixel noise of Eq. 6), columns ``u_*`` and rows
     ``v_*`` are integer pixel bounds (inclusive, clipped to the image), ``depth`` the predicted
-    ``c_y`` [m] and ``depth_range`` its 3-sigma interval from the disparity's.
+    ``c_y`` [m] and ``depth_range`` its 3-sigma interval from the disparity's; ``inside`` says
+    whether the whole interval lies in both images (the paper's visibility, section 3.3).
     """
 
     landmark_id: int
@@ -62,6 +63,7 @@ class SearchRegion:
     rows: tuple[int, int]
     depth: float
     depth_range: tuple[float, float]
+    inside: bool = True
 
     def contains(self, xl: float, xr: float, geometry: ImageGeometry, k: float = 3.0) -> bool:
         """Whether ``(x_l, x_r)`` lies inside the ``k``-sigma interval of each image."""
@@ -76,7 +78,8 @@ class Segment:
     ``u`` is the sub-pixel column at row ``v_mid`` [px]; ``slope`` is ``du/dv`` so the column at
     row ``v`` is ``u + slope (v - v_mid)``; ``top`` < ``bottom`` are rows [px]; ``orientation`` is
     the angle from the image vertical [rad]; ``polarity`` is +1 for dark-to-bright left to right,
-    -1 for bright-to-dark; ``strength`` the mean gradient magnitude [grey levels].
+    -1 for bright-to-dark; ``strength`` the mean gradient magnitude [grey levels];
+    ``grey_left``/``grey_right`` the mean grey level two pixels left/right of the edge.
     """
 
     u: float
@@ -86,6 +89,8 @@ class Segment:
     bottom: float
     polarity: int
     strength: float
+    grey_left: float = float('nan')
+    grey_right: float = float('nan')
 
     @property
     def length(self) -> float:
@@ -122,6 +127,7 @@ def search_region(
     k: float = 3.0,
     row_margin: int = 0,
     min_depth: float = 0.2,
+    inside_only: bool = False,
 ) -> SearchRegion | None:
     """The ``k``-sigma search window of one landmark, or None if it cannot be in both images.
 
@@ -129,6 +135,8 @@ def search_region(
     ``cov`` (4x4, ``[x, y, theta, phi]``); the pixel noise of Eq. (6) is added because the
     measured column scatters around the true one by that much. The rows span ``z_min..z_max``
     projected over the 3-sigma depth interval (from the disparity's), widened by ``row_margin``.
+    With ``inside_only`` a landmark whose ``k``-sigma column interval leaves either image gets no
+    region: the paper's visibility rule (section 3.3).
     """
     o = stereo.landmark_in_camera(x, landmark_xy)
     if not o[1] > min_depth:
@@ -140,6 +148,10 @@ def search_region(
     ul = (geometry.cx_left + image[0] - k * sl, geometry.cx_left + image[0] + k * sl)
     ur = (geometry.cx_right + image[1] - k * sr, geometry.cx_right + image[1] + k * sr)
     w = geometry.width
+    # section 3.3: visible only if the whole uncertainty area is in the image
+    inside = min(ul[0], ur[0]) >= -0.5 and max(ul[1], ur[1]) <= w - 0.5
+    if inside_only and not inside:
+        return None
     u_left = (max(0, int(np.floor(ul[0]))), min(w - 1, int(np.ceil(ul[1]))))
     u_right = (max(0, int(np.floor(ur[0]))), min(w - 1, int(np.ceil(ur[1]))))
     if u_left[0] > u_left[1] or u_right[0] > u_right[1]:
@@ -169,6 +181,7 @@ def search_region(
         rows=rows,
         depth=float(o[1]),
         depth_range=(float(depths[0]), float(depths[1])),
+        inside=inside,
     )
 
 
@@ -204,74 +217,87 @@ class ExtractionParams:
 
 
 def extract_segments(
-    gradient: NDArray[np.float32],
+    image: NDArray[np.uint8],
     columns: tuple[int, int],
     rows: tuple[int, int],
     params: ExtractionParams,
-    image: NDArray[np.uint8] | None = None,
 ) -> list[Segment]:
-    """Vertical segments inside ``columns`` x ``rows`` (inclusive bounds) of a gradient image.
+    """Vertical segments inside ``columns`` x ``rows`` (inclusive bounds) of a mono8 image.
 
-    1. Edge points: per row, local maxima of ``|dI/du|`` along the row (a 1x3 dilation) above
-       ``edge_threshold``. If the ``image`` is given, points whose vertical derivative exceeds
-       ``max_vertical_ratio`` times the horizontal one are dropped: they belong to slanted edges
-       (the floor line, the wall tops), which would otherwise join a vertical edge where they
-       meet it.
-    2. Chains: 8-connected components of the edge points of one polarity (a vertical edge gives
+    1. The horizontal differential operator (3x3 Sobel in x, in grey levels of step contrast)
+       over the window plus one pixel of context.
+    2. Edge points: per row, local maxima of ``|dI/du|`` along the row (a 1x3 dilation) of at
+       least ``edge_threshold``. Points whose vertical derivative exceeds ``max_vertical_ratio``
+       times the horizontal one are dropped: they belong to slanted edges (the floor line, the
+       wall tops), which would otherwise join a vertical edge where they meet it.
+    3. Chains: 8-connected components of the edge points of one polarity (a vertical edge gives
        one maximum per row; in the next row it is at most one column away). Components shorter
-       than half of ``min_length`` rows are dropped from their statistics alone.
-    3. Each remaining chain becomes a line ``u = u_mid + slope (v - v_mid)`` by least squares over
+       than half of ``min_length`` rows are dropped.
+    4. Each remaining chain becomes a line ``u = u_mid + slope (v - v_mid)`` by least squares over
        its points, each at the sub-pixel column of the parabola through the maximum and its two
        neighbours; collinear chains of the same polarity separated by at most ``max_gap`` rows
        are merged; chains shorter than ``min_length`` rows or steeper than ``max_slope`` are
        dropped.
+
+    The per-pixel work runs in OpenCV on 8/16-bit images; floating point is only used at the
+    edge points.
     """
-    h, w = gradient.shape
+    h, w = image.shape
     u0, u1 = max(columns[0], 0), min(columns[1], w - 1)
     v0, v1 = max(rows[0], 0), min(rows[1], h - 1)
     if u1 - u0 < 2 or v1 < v0:
         return []
-    # One column of context each side for the maxima test and the parabola.
+    # Context: one column each side (maxima test, parabola), one row each side (Sobel).
     a0, a1 = max(u0 - 1, 0), min(u1 + 1, w - 1)
-    roi = gradient[v0 : v1 + 1, a0 : a1 + 1]
-    mag = np.abs(roi)
+    b0, b1 = max(v0 - 1, 0), min(v1 + 1, h - 1)
+    patch = image[b0 : b1 + 1, a0 : a1 + 1]
+    gx = cv2.Sobel(patch, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    gy = cv2.Sobel(patch, cv2.CV_16S, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    gx = gx[v0 - b0 : v1 - b0 + 1]
+    gy = gy[v0 - b0 : v1 - b0 + 1]
+    # Exact integer tests on |Sobel| (no rounding: ties only where the image has them).
+    zero = np.zeros_like(gx)
+    mag = cv2.absdiff(gx, zero)
     local_max = cv2.dilate(mag, np.ones((1, 3), np.uint8))
-    peak = (mag >= local_max) & (mag >= params.edge_threshold)
-    peak[:, : u0 - a0] = False
-    peak[:, u1 - a0 + 1 :] = False
-    peak[:, 0] = False
-    peak[:, -1] = False
-    if image is not None:
-        b0, b1 = max(v0 - 1, 0), min(v1 + 1, h - 1)
-        patch = image[b0 : b1 + 1, a0 : a1 + 1]
-        gy = cv2.Sobel(patch, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
-        gy = gy[v0 - b0 : v0 - b0 + (v1 - v0 + 1)]
-        peak &= np.abs(gy) <= (params.max_vertical_ratio * _SOBEL_GAIN) * mag
-    if not peak.any():
+    peak = cv2.compare(mag, local_max, cv2.CMP_GE)
+    threshold = float(params.edge_threshold * _SOBEL_GAIN)
+    peak = cv2.bitwise_and(peak, cv2.compare(mag, threshold, cv2.CMP_GE))
+    # |dI/dv| <= ratio |dI/du|
+    ratio = max(params.max_vertical_ratio, 1e-6)
+    gy_scaled = cv2.addWeighted(
+        cv2.absdiff(gy, zero), 1.0 / ratio, zero, 0.0, 0.0, dtype=cv2.CV_16S
+    )
+    peak = cv2.bitwise_and(peak, cv2.compare(gy_scaled, mag, cv2.CMP_LE))
+    # only the requested columns (the context columns are for the tests)
+    peak[:, : u0 - a0 + (1 if u0 == a0 else 0)] = 0
+    peak[:, u1 - a0 + (0 if u1 == a1 else 1) :] = 0
+    peak[:, 0] = 0
+    peak[:, -1] = 0
+    if not cv2.countNonZero(peak):
         return []
-    positive = roi > 0
-    segments: list[Segment] = []
-    for polarity, mask in ((1, peak & positive), (-1, peak & ~positive)):
-        segments.extend(_chains(mask, mag, polarity, a0, v0, params))
-    return _merge(segments, params)
+    return _merge(_chains(peak, gx, patch[v0 - b0 :], a0, v0, params), params)
 
 
 def _chains(
-    mask: NDArray[np.bool_],
-    mag: NDArray[np.float32],
-    polarity: int,
+    mask: NDArray[np.uint8],
+    gx: NDArray[np.int16],
+    grey: NDArray[np.uint8],
     u_offset: int,
     v_offset: int,
     params: ExtractionParams,
 ) -> list[Segment]:
-    """Line fits of the connected components of one polarity's edge points (vectorised)."""
-    m8 = mask.view(np.uint8)
-    n, labels = cv2.connectedComponents(m8, connectivity=8, ltype=cv2.CV_32S)
+    """Line fits of the connected components of the edge points, one chain per polarity.
+
+    One labelling for both polarities (a component that holds both, two edges of opposite sign
+    side by side, is split by sign into two chains).
+    """
+    n, labels = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
     if n <= 1:
         return []
-    points = cv2.findNonZero(m8).reshape(-1, 2)  # (column, row), far faster than np.nonzero
+    points = cv2.findNonZero(mask).reshape(-1, 2)  # (column, row), far faster than np.nonzero
     cc, rr = points[:, 0], points[:, 1]
-    lab = labels[rr, cc]
+    positive = gx[rr, cc] > 0
+    lab = 2 * labels[rr, cc] + positive
     order = np.argsort(lab, kind='stable')
     rr, cc, lab = rr[order], cc[order], lab[order]
     starts = np.concatenate([[0], np.flatnonzero(np.diff(lab)) + 1])
@@ -280,10 +306,15 @@ def _chains(
     tall = (bottom - top + 1) >= max(2, params.min_length // 2)
     if not tall.any():
         return []
+    keep = np.repeat(tall, np.diff(np.concatenate([starts, [len(rr)]])))
+    rr, cc, lab = rr[keep], cc[keep], lab[keep]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(lab)) + 1])
+    top = np.minimum.reduceat(rr, starts)
+    bottom = np.maximum.reduceat(rr, starts)
+    mag = np.abs(gx[rr[:, None], cc[:, None] + np.arange(-1, 2)[None, :]].astype(np.float32))
+    mag *= np.float32(1.0 / _SOBEL_GAIN)
     # Sub-pixel column: vertex of the parabola through (c-1, c, c+1) of |g|.
-    gl = mag[rr, cc - 1]
-    gc = mag[rr, cc]
-    gr = mag[rr, cc + 1]
+    gl, gc, gr = mag[:, 0], mag[:, 1], mag[:, 2]
     den = gl - 2.0 * gc + gr
     with np.errstate(divide='ignore', invalid='ignore'):
         delta = np.where(den < 0.0, 0.5 * (gl - gr) / den, 0.0)
@@ -296,13 +327,17 @@ def _chains(
     svv = np.add.reduceat(v * v, starts)
     suv = np.add.reduceat(u * v, starts)
     sg = np.add.reduceat(gc.astype(np.float64), starts)
+    wmax = grey.shape[1] - 1
+    side_l = np.add.reduceat(grey[rr, np.maximum(cc - 2, 0)].astype(np.float64), starts)
+    side_r = np.add.reduceat(grey[rr, np.minimum(cc + 2, wmax)].astype(np.float64), starts)
+    chain_sign = (lab[starts] % 2) == 1
     u_mean, v_mean = su / count, sv / count
     var_v = svv / count - v_mean * v_mean
     cov_uv = suv / count - u_mean * v_mean
     with np.errstate(divide='ignore', invalid='ignore'):
         slope = np.where(var_v > 1e-9, cov_uv / var_v, 0.0)
     out: list[Segment] = []
-    for k in np.flatnonzero(tall & (count >= 2)):
+    for k in np.flatnonzero(count >= 2):
         out.append(
             Segment(
                 u=float(u_mean[k]),
@@ -310,8 +345,10 @@ def _chains(
                 slope=float(slope[k]),
                 top=float(top[k] + v_offset),
                 bottom=float(bottom[k] + v_offset),
-                polarity=polarity,
+                polarity=1 if chain_sign[k] else -1,
                 strength=float(sg[k] / count[k]),
+                grey_left=float(side_l[k] / count[k]),
+                grey_right=float(side_r[k] / count[k]),
             )
         )
     return out
@@ -354,4 +391,6 @@ def _join(a: Segment, b: Segment) -> Segment:
         bottom=bottom,
         polarity=a.polarity,
         strength=(a.strength * la + b.strength * lb) / (la + lb),
+        grey_left=(a.grey_left * la + b.grey_left * lb) / (la + lb),
+        grey_right=(a.grey_right * la + b.grey_right * lb) / (la + lb),
     )

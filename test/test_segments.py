@@ -1,0 +1,247 @@
+"""Unit and property tests of the detector library: regions, extraction, matching, association."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from viewplan_ros import stereo
+from viewplan_ros.segment_association import (
+    DetectorConfig,
+    MapLandmark,
+    SegmentDetector,
+    camera_jacobian,
+    implied_pose,
+)
+from viewplan_ros.segment_matching import MatchParams, match_segments, similarity
+from viewplan_ros.segments import (
+    ExtractionParams,
+    ImageGeometry,
+    Segment,
+    extract_segments,
+    horizontal_gradient,
+    row_of,
+    search_region,
+)
+
+RIG = stereo.StereoRig(400.0, 0.15)
+GEOM = ImageGeometry.centred(640, 480, 1.0)
+
+
+def _edge_image(
+    u_edge: float, top: int, bottom: int, rng: np.random.Generator, contrast: float = 60.0
+) -> np.ndarray:
+    """A vertical step at continuous column ``u_edge`` (pixel centres at integers), rows
+    ``top..bottom``, area-sampled so the step has sub-pixel position, plus noise of 1 level."""
+    cols = np.arange(640, dtype=float)
+    frac = np.clip(cols + 0.5 - u_edge, 0.0, 1.0)  # fraction of pixel right of the edge
+    img = np.full((480, 640), 100.0)
+    img[top : bottom + 1] += contrast * frac[None, :]
+    img += rng.normal(0.0, 1.0, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def test_library_imports_no_rclpy() -> None:
+    """The detector modules are plain library code (STYLE.md rule 1)."""
+    code = (
+        'import sys\n'
+        'import viewplan_ros.segments, viewplan_ros.segment_matching\n'
+        'import viewplan_ros.segment_association, viewplan_ros.segment_evaluation\n'
+        'assert "rclpy" not in sys.modules, "rclpy imported"\n'
+    )
+    subprocess.run([sys.executable, '-c', code], check=True, timeout=60)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(20.0, 600.0), st.integers(10, 200), st.integers(60, 300), st.integers(0, 99))
+def test_extraction_subpixel_column_and_extent(u: float, top: int, length: int, seed: int) -> None:
+    """A step edge is found at its sub-pixel column (< 0.2 px), with its rows and polarity."""
+    bottom = min(top + length, 479)
+    img = _edge_image(u, top, bottom, np.random.default_rng(seed))
+    segs = extract_segments(img, (0, 639), (0, 479), ExtractionParams())
+    assert len(segs) == 1, segs
+    (s,) = segs
+    assert abs(s.column_at(0.5 * (top + bottom)) - u) < 0.2
+    assert abs(s.top - top) <= 1 and abs(s.bottom - bottom) <= 1
+    assert s.polarity == 1 and abs(s.slope) < 0.02
+    assert s.strength == pytest.approx(60.0, rel=0.1)
+
+
+def test_extraction_respects_the_window_and_threshold() -> None:
+    """Only edges inside the window count; weak edges are not edges; slanted lines are not."""
+    rng = np.random.default_rng(1)
+    img = _edge_image(300.4, 50, 400, rng)
+    assert extract_segments(img, (310, 400), (0, 479), ExtractionParams()) == []
+    assert len(extract_segments(img, (290, 310), (0, 479), ExtractionParams())) == 1
+    weak = _edge_image(300.4, 50, 400, rng, contrast=8.0)
+    assert extract_segments(weak, (0, 639), (0, 479), ExtractionParams(edge_threshold=20)) == []
+    slanted = np.full((480, 640), 100, np.uint8)
+    for v in range(480):
+        slanted[v, 100 + v // 2 :] = 180  # a 27-degree line (|du/dv| = 0.5)
+    assert extract_segments(slanted, (0, 639), (0, 479), ExtractionParams()) == []
+
+
+def test_horizontal_gradient_reads_in_grey_levels() -> None:
+    """The Sobel x operator, scaled so a step of c grey levels reads c."""
+    img = np.zeros((20, 20), np.uint8)
+    img[:, 10:] = 80
+    g = horizontal_gradient(img)
+    assert g[10, 9] == pytest.approx(80.0) and g[10, 10] == pytest.approx(80.0)
+    assert np.all(g[:, :8] == 0.0)
+
+
+def _seg(u: float, top: float, bottom: float, pol: int = 1) -> Segment:
+    return Segment(u, 0.5 * (top + bottom), 0.0, top, bottom, pol, 50.0, 100.0, 150.0)
+
+
+def test_similarity_terms() -> None:
+    """Identical segments score 1; polarity, no overlap and unequal contrast score 0."""
+    p = MatchParams()
+    assert similarity(_seg(10, 0, 100), _seg(5, 0, 100), p) == pytest.approx(1.0)
+    assert similarity(_seg(10, 0, 100), _seg(5, 0, 100, -1), p) == 0.0
+    assert similarity(_seg(10, 0, 100), _seg(5, 200, 300), p) == 0.0
+    half = similarity(_seg(10, 0, 100), _seg(5, 50, 100), p)
+    assert 0.0 < half < 1.0
+
+
+def test_dp_matching_keeps_order_and_disparity() -> None:
+    """DP pairs segments in column order within the disparity range, maximising similarity."""
+    p = MatchParams()
+    left = [_seg(100, 0, 200), _seg(150, 50, 250), _seg(220, 0, 100)]
+    right = [_seg(80, 0, 200), _seg(131, 50, 250), _seg(199, 0, 100)]
+    pairs = match_segments(left, right, (10.0, 30.0), p)
+    assert [(pr.left.u, pr.right.u) for pr in pairs] == [(100, 80), (150, 131), (220, 199)]
+    # a crossing assignment is impossible even if similar: ordering constraint
+    crossing = match_segments(
+        [_seg(100, 0, 200), _seg(150, 0, 200)], [_seg(145, 0, 200)], (-50.0, 50.0), p
+    )
+    assert len(crossing) == 1
+    # nothing in range
+    assert match_segments(left, right, (40.0, 60.0), p) == []
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.floats(-2.0, 2.0),
+    st.floats(1.0, 8.0),
+    st.floats(-3.0, 3.0),
+    st.floats(1.0, 8.0),
+    st.floats(-5.0, 5.0),
+    st.floats(-5.0, 5.0),
+    st.floats(-np.pi, np.pi),
+)
+def test_implied_pose_inverts_eq9(
+    ax: float, ay: float, bx: float, by: float, px: float, py: float, rho: float
+) -> None:
+    """Two landmarks seen at O_a, O_b from [p, rho] give back [p, rho] (Eq. 9 inverted)."""
+    o_a, o_b = np.array([ax, ay]), np.array([bx, by])
+    if np.hypot(*(o_b - o_a)) < 0.1:
+        return
+    r = stereo.rotation(rho)
+    p = np.array([px, py])
+    pose = implied_pose(o_a, o_b, r @ o_a + p, r @ o_b + p)
+    assert pose is not None
+    assert np.allclose(pose[:2], p, atol=1e-9)
+    assert abs((pose[2] - rho + np.pi) % (2 * np.pi) - np.pi) < 1e-9
+
+
+def test_camera_jacobian_matches_finite_differences() -> None:
+    """dO/d[x, y, rho] of Eq. (12), analytic against central differences."""
+    p = np.array([0.3, -0.2, 0.7])
+    lm = np.array([2.0, 1.5])
+
+    def o_of(q: np.ndarray) -> np.ndarray:
+        return stereo.rotation(q[2]).T @ (lm - q[:2])
+
+    num = np.column_stack([(o_of(p + e) - o_of(p - e)) / 2e-6 for e in np.eye(3) * 1e-6])
+    assert np.allclose(camera_jacobian(p, lm), num, atol=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(1.5, 6.0), st.floats(-1.5, 1.5), st.floats(0.0, 0.1), st.floats(0.0, 0.1))
+def test_region_contains_the_projection_and_rows(
+    depth: float, lateral: float, s_pos: float, s_ang: float
+) -> None:
+    """The region is centred on Eq. (13), 3 sigma wide per Eq. (14) + pixel noise, rows cover
+    z_min..z_max over its depth interval."""
+    x = np.array([0.0, 0.0, 0.0, 0.0])  # looking along +x: c_y = world x, c_x = -world y
+    lm = np.array([depth, -lateral])
+    cov = np.diag([s_pos**2, s_pos**2, s_ang**2, 0.0])
+    region = search_region(x, cov, lm, (0.2, 1.8), 7, RIG, GEOM, 1.0)
+    image = stereo.project(x, lm, RIG)
+    if region is None:
+        assert abs(image[0]) > 320 or abs(image[1]) > 320
+        return
+    assert np.allclose(region.image, image)
+    sig = np.sqrt(np.diag(stereo.projection_covariance(x, cov, lm, RIG)) + 1.0)
+    assert region.u_left[0] <= max(0, int(320 + image[0] - 3 * sig[0]) + 1)
+    assert region.u_left[1] >= min(639, int(320 + image[0] + 3 * sig[0]))
+    top, bottom = row_of(1.8, depth, GEOM, 400.0), row_of(0.2, depth, GEOM, 400.0)
+    assert region.rows[0] <= max(0.0, top) + 1 and region.rows[1] >= min(479.0, bottom) - 1
+    assert region.depth_range[0] <= depth <= region.depth_range[1]
+
+
+def _pair_image(views: list[tuple[float, float]], camera_x: float) -> np.ndarray:
+    """Landmark step edges at world points seen from the origin along +x (one camera)."""
+    rng = np.random.default_rng(int(camera_x * 1000) % 2**31)
+    img = np.full((480, 640), 90.0)
+    cols = np.arange(640, dtype=float)
+    for wx, wy in views:
+        cx, cy = -wy, wx
+        u = 320 + 400.0 * (cx - camera_x) / cy
+        top, bottom = int(np.ceil(240 - 400 * 0.8 / cy)), int(240 + 400 * 0.8 / cy)
+        frac = np.clip(cols + 0.5 - u, 0.0, 1.0)
+        img[top : bottom + 1] += 50.0 * frac[None, :] * (1 if int(u) % 2 else -1)
+    img += rng.normal(0.0, 1.0, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def test_detector_associates_a_pair_of_landmarks() -> None:
+    """Two landmarks in a synthetic pair: both associated, triangulated near the truth (Eq. 5),
+    with the Eq. (8) covariance; a map landmark out of view is not searched."""
+    world = [(3.0, 0.5), (4.0, -0.6)]
+    lms = [MapLandmark(i + 1, np.array(p), 0.2, 1.8) for i, p in enumerate(world)]
+    lms.append(MapLandmark(9, np.array([-3.0, 0.0]), 0.2, 1.8))  # behind the camera
+    det = SegmentDetector(lms, [], RIG, 1.0, DetectorConfig())
+    left = _pair_image(world, -0.15)
+    right = _pair_image(world, 0.15)
+    x_hat = np.array([0.02, -0.01, 0.01, 0.0])  # theta + phi = 0: looking along +x
+    cov = np.diag([0.05**2, 0.05**2, np.radians(2) ** 2, 0.0])
+    result = det.detect(left, right, x_hat, cov, GEOM)
+    assert {r.landmark_id for r in result.regions} == {1, 2}
+    got = {d.landmark_id: d for d in result.associated}
+    assert set(got) == {1, 2}, result
+    assert result.mode == 'pair'
+    for lid, (wx, wy) in zip((1, 2), world, strict=True):
+        d = got[lid]
+        assert np.allclose(d.o, [-wy, wx], atol=[0.02, 0.1])
+        expected = stereo.triangulation_covariance(np.array([d.xl, d.xr]), RIG, 1.0)
+        assert np.allclose(d.cov, expected)
+
+
+def test_detector_single_landmark_takes_the_nearest_segment() -> None:
+    """With one landmark in view the nearest segment in its region is taken."""
+    world = [(3.0, 0.3)]
+    lms = [MapLandmark(5, np.array(world[0]), 0.2, 1.8)]
+    det = SegmentDetector(lms, [], RIG, 1.0, DetectorConfig())
+    x_hat = np.array([0.0, 0.0, 0.0, 0.0])
+    cov = np.diag([0.03**2, 0.03**2, np.radians(1) ** 2, 0.0])
+    result = det.detect(_pair_image(world, -0.15), _pair_image(world, 0.15), x_hat, cov, GEOM)
+    assert result.mode == 'single'
+    assert [d.landmark_id for d in result.associated] == [5]
+
+
+def test_detector_rejects_garbage_images() -> None:
+    """Mismatched shapes are a ValueError; blank images give no detections."""
+    det = SegmentDetector([MapLandmark(1, np.array([3.0, 0.0]), 0.2, 1.8)], [], RIG, 1.0)
+    x = np.array([0.0, 0.0, 0.0, 0.0])
+    cov = np.eye(4) * 1e-3
+    with pytest.raises(ValueError):
+        det.detect(np.zeros((480, 640), np.uint8), np.zeros((480, 320), np.uint8), x, cov)
+    blank = np.full((480, 640), 128, np.uint8)
+    assert det.detect(blank, blank, x, cov).detections == []
