@@ -249,6 +249,36 @@ def ros_environment(
     return env
 
 
+# Fast DDS writers' default heartbeat period is 3 s. A reliable KEEP_LAST writer repairs a lost
+# sample only after a heartbeat, and at 20x real time a depth-4 image/camera_info writer has
+# overwritten it long before: measured with this package's IMAGE_QOS, 20 bursts of
+# (2 camera_info + 2 640x480 images) 0.15 s apart to the recorder lost camera_info samples in 3 of
+# 4 runs (up to 10 of 20) with the default, none in 4 runs with a 50 ms heartbeat.
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- written by viewplan-bringup: faster reliable repair for every writer (see bringup.py) -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <publisher profile_name="viewplan_default_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+    </times>
+  </publisher>
+</profiles>
+"""
+
+
+def fastdds_environment(env: dict[str, str], directory: Path) -> dict[str, str]:
+    """Add bringup's Fast DDS profile (:data:`FASTDDS_PROFILE`) unless the user has one or
+    another RMW is chosen."""
+    out = dict(env)
+    rmw = out.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    if rmw != 'rmw_fastrtps_cpp' or out.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
+        return out
+    path = directory / 'fastdds_profile.xml'
+    path.write_text(FASTDDS_PROFILE, encoding='utf-8')
+    out['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
+    return out
+
+
 def _float(v: float) -> str:
     return repr(float(v))
 
@@ -596,6 +626,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
     log_dir = Path(opts.log_dir or tempfile.mkdtemp(prefix='viewplan_bringup_'))
     log_dir.mkdir(parents=True, exist_ok=True)
+    env = fastdds_environment(env, log_dir)
+    for key in ('FASTRTPS_DEFAULT_PROFILES_FILE',):
+        if key in env:
+            os.environ[key] = env[key]
     scenario_path = str(Path(opts.scenario).resolve())
     pfile = str(Path(params_file).resolve()) if params_file is not None else None
     ns = ['-r', f'__ns:={opts.namespace}'] if opts.namespace else []
