@@ -2,6 +2,10 @@
 
     python -m viewplan_ros.evaluate_table [--runs 1000] [--baseline-runs 200] [--seed 0]
         [--scenarios FILE ...] [--spacings 1.0,0.8,...] [--out FILE.md] [--json FILE.json]
+    python -m viewplan_ros.evaluate_table --merge A.json B.json [--out FILE.md]
+
+(``--merge`` renders the tables from the ``--json`` files of several runs, e.g. two processes
+that each took some of the scenarios.)
 
 For every scenario (default: every ``config/scenarios/*.yaml``) it runs, with
 :func:`viewplan_ros.evaluate.evaluate` and the same seeds:
@@ -168,6 +172,10 @@ def markdown(all_rows: Sequence[dict], runs: int, baseline_runs: int, seed: int)
     return '\n'.join(out) + '\n'
 
 
+def _root() -> Path:
+    return Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run every scenario and print (or write) the tables."""
     parser = argparse.ArgumentParser(prog='python -m viewplan_ros.evaluate_table')
@@ -178,9 +186,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--spacings', default=','.join(f'{s:g}' for s in DEFAULT_SPACINGS))
     parser.add_argument('--out', help='write the Markdown here')
     parser.add_argument('--json', help='write the figures (no per_run) here')
+    parser.add_argument(
+        '--merge', nargs='*', metavar='JSON', help='render the tables from saved --json files'
+    )
     args = parser.parse_args(argv)
-    root = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
-    paths = args.scenarios or [str(p) for p in sorted(root.glob('*.yaml'))]
+    if args.merge:
+        merged = [row for f in args.merge for row in json.loads(Path(f).read_text())]
+        order = {p.stem: i for i, p in enumerate(sorted(_root().glob('*.yaml')))}
+        merged.sort(key=lambda r: order.get(r['scenario'], len(order)))
+        text = markdown(merged, args.runs, args.baseline_runs, args.seed)
+        if args.out:
+            Path(args.out).write_text(text, encoding='utf-8')
+        else:
+            print(text)
+        return 0
+    paths = args.scenarios or [str(p) for p in sorted(_root().glob('*.yaml'))]
     spacings = [float(s) for s in args.spacings.split(',') if s]
     all_rows = []
     for path in paths:

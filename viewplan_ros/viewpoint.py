@@ -583,9 +583,10 @@ class ViewpointPlanner:
         safe = np.flatnonzero(code == OK)
         if not len(safe) and self._near_goal(x):
             # final approach: the goal is not safely reachable by one arc; end on the trajectory's
-            # continuation inside the goal tolerance, as close to the goal as is safe
+            # continuation at most half the goal tolerance past the goal (the other half absorbs
+            # the travel error), as close to the goal as is safe
             res = self._evaluate(
-                x, cov, cand, first_only=False, past_goal=self.config.goal_tolerance
+                x, cov, cand, first_only=False, past_goal=0.5 * self.config.goal_tolerance
             )
             code = np.asarray(res['code'])
             reach_u = res['reach'].u  # type: ignore[attr-defined]
@@ -619,14 +620,23 @@ class ViewpointPlanner:
 
     def _turn_score(self, x: FloatArray, reach: _Reach, i: int) -> float | None:
         """Progress of a recovery turn: arc length gained minus the end's distance from the
-        trajectory; None if it gains nothing or does not end nearer the trajectory."""
+        trajectory; None if it gains nothing, does not end nearer the trajectory, or ends past
+        the goal outside half the goal tolerance."""
         i0 = self.table.nearest(x[:2])
         u0 = float(self.table.u[i0[0]])
         lat0 = abs(float(self.table.lateral(np.asarray(x[:2])[None], i0)[0]))
         j = self.table.nearest(reach.point[i][None])
         lat = abs(float(self.table.lateral(reach.point[i][None], j)[0]))
         gain = float(reach.u[i]) - u0
-        return None if gain <= 0.0 or lat >= lat0 else gain - lat
+        if gain <= 0.0 or lat >= lat0:
+            return None
+        past = float(reach.u[i]) > self.table.length
+        if (
+            past
+            and float(np.hypot(*(reach.point[i] - self.goal))) > 0.5 * self.config.goal_tolerance
+        ):
+            return None  # never turn past the goal, except into its tolerance
+        return gain - lat
 
     def _turn_arcs(self, x: FloatArray, s: FloatArray, turn: float) -> _Reach:
         """Arcs of constant steering ``turn`` and travels ``s`` from ``x``, as a _Reach."""
@@ -656,7 +666,7 @@ class ViewpointPlanner:
         if self._near_goal(x):
             best: tuple[float, dict[str, object]] | None = None
             for s_k in self.candidates:
-                tol = self.config.goal_tolerance
+                tol = 0.5 * self.config.goal_tolerance
                 code, info = self.check_step(x, cov, float(s_k), tol)
                 u = float(info['reach'].u[0])  # type: ignore[attr-defined]
                 if code == OK and u >= self.table.length - 1e-9 and (best is None or u < best[0]):
