@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from shapely.geometry import LineString, Polygon
+from shapely.geometry import LineString, Point, Polygon
 from shapely.prepared import prep
 
 from viewplan_ros import stereo
@@ -116,8 +116,9 @@ class DetectorConfig:
     ``pair_landmarks``: how many of the nearest landmarks with candidates form pairs;
     ``max_landmarks``: how many of the nearest landmarks predicted in view are searched;
     ``associate_border``: also report associations of landmarks whose search interval leaves an
-    image (the paper calls only those wholly inside visible, section 3.3; the others still
-    help to choose the pose hypothesis, but are not reported by default);
+    image (the paper calls only those wholly inside visible, section 3.3) or that an obstacle
+    may hide somewhere in their uncertainty (:meth:`SegmentDetector.maybe_occluded`); those
+    still help to choose the pose hypothesis, but are not reported by default;
     ``single_fallback``: with two or more landmarks in view and no pair passing the check, still
     take the best single candidate (off by default: that is where false associations come from).
     """
@@ -288,7 +289,15 @@ class SegmentDetector:
         self.rig = rig
         self.camera_height = camera_height
         self.config = config or DetectorConfig()
-        self._obstacles = [prep(Polygon(p)) for p in obstacles]
+        polys = [Polygon(p) for p in obstacles]
+        self._obstacles = [prep(p) for p in polys]
+        # the obstacles each landmark lies on (their own faces never "occlude" them sideways)
+        self._own = {
+            lm.id: {
+                i for i, poly in enumerate(polys) if poly.exterior.distance(Point(*lm.xy)) < 0.01
+            }
+            for lm in self.landmarks
+        }
 
     @classmethod
     def from_scenario(
@@ -325,6 +334,36 @@ class SegmentDetector:
         line = LineString([tuple(p), tuple(end)])
         return any(ob.intersects(line) for ob in self._obstacles)
 
+    def maybe_occluded(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
+        """Whether an obstacle may hide ``landmark`` anywhere in its predicted uncertainty.
+
+        The line of sight from the predicted camera position is widened into a thin triangle
+        whose half width at the landmark is its 3-sigma lateral uncertainty (the search
+        interval's half width, back-projected to the landmark's depth); the triangle stops 5 %
+        short of the landmark, and the obstacles the landmark lies on are left out of this test
+        (the central line of sight still checks them). At the predicted pose alone a
+        landmark next to an occluding edge looks visible, yet at the true pose an occluder's
+        edge can stand in its search region -- the most common false association otherwise.
+        """
+        if not self._obstacles:
+            return False
+        if self.occluded(x, landmark):
+            return True
+        p = np.asarray(x[:2], dtype=float)
+        rel = landmark.xy - p
+        dist = float(np.hypot(*rel))
+        if dist < 0.05:
+            return False
+        sigma_px = math.sqrt(max(float(region.cov[0, 0]), float(region.cov[1, 1])))
+        half = self.config.region_sigma * sigma_px * region.depth / self.rig.focal_length
+        normal = np.array([-rel[1], rel[0]]) / dist
+        tip = p + 0.95 * rel
+        tri = Polygon(
+            [tuple(p), tuple(tip + 0.95 * half * normal), tuple(tip - 0.95 * half * normal)]
+        )
+        own = self._own.get(landmark.id, set())
+        return any(ob.intersects(tri) for i, ob in enumerate(self._obstacles) if i not in own)
+
     def regions(
         self, x: FloatArray, cov: FloatArray, geometry: ImageGeometry
     ) -> list[tuple[MapLandmark, SearchRegion]]:
@@ -347,6 +386,8 @@ class SegmentDetector:
                 continue
             if cfg.check_occlusion and self.occluded(x, lm):
                 continue
+            if cfg.check_occlusion and region.inside and self.maybe_occluded(x, lm, region):
+                region = dataclasses.replace(region, inside=False)  # searched, not reported
             # Extra rows above and below, so that an edge longer than the landmark (a corner of
             # the room) shows that it overshoots the landmark's ends.
             f = self.rig.focal_length
