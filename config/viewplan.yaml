@@ -26,6 +26,25 @@ stereo_camera_sim:
 segment_detector:
   ros__parameters:
     use_sim_time: true
+    pan_joint: pan               # joint_states name of the head's pan joint ('' = fixed head)
+    sigma_pan_deg: 0.0           # std of the pan reading (the paper's sigma_psi = 0)
+    sigma_pixel: -1.0            # Eq. (6) pixel error [px]; negative = the scenario's
+    pose_stamp_tolerance: 0.75   # |pose stamp - capture stamp| accepted [s] (T/4)
+    pan_stamp_tolerance: 0.5     # gap to a pan reading at the capture [s]
+    pose_wait: 2.0               # wall time a pair waits for its prediction [s]
+    pair_timeout: 2.0            # wall time an image waits for its partner [s]
+    region_sigma: 3.0            # search region half width [sigma] (Eq. 14)
+    edge_threshold: 20.0         # smallest edge contrast [grey levels]
+    min_length: 12               # shortest vertical segment [px]
+    max_gap: 8                   # rows a segment may miss [px]
+    max_slope: 0.1               # largest |du/dv| of a vertical segment
+    min_similarity: 0.85         # stereo similarity (overlap, orientation, length) threshold
+    gate_chi2: 11.829            # candidate gate, chi-square 2 dof at 3 sigma
+    pair_gate_chi2: 14.156       # implied-pose gate, chi-square 3 dof at 3 sigma
+    extent_tolerance_px: 4.0     # segment ends vs the landmark's z range [px]
+    min_coverage: 0.6            # fraction of the landmark length a segment must cover
+    check_occlusion: true        # skip / do not report landmarks obstacles may hide
+    diagnostics_period: 1.0      # wall time between diagnostics [s]
 
 localizer:
   ros__parameters:
