@@ -7,7 +7,8 @@ pose drawn from it), the pair is rendered by ``sim_nodes.render`` and
 * our detector (horizontal derivative, segments in the search regions, DP stereo matching,
   triangulation, association) is timed per pair;
 * ``cv2.createLineSegmentDetector`` runs over both full frames, timed per pair; its *recall* is
-  the fraction of visible landmarks (whole extent in the image, and predicted in view) for which
+  the fraction of visible landmarks (whole extent in the image, and whose whole search interval
+  is predicted inside both images, the ones our detector reports) for which
   it returns, in both images, a segment within 10 degrees of vertical, within 3 px of the
   landmark's true column at the landmark's middle row, and covering at least half of its rows.
   LSD has no stereo matching or association: that is a generous test for it.
@@ -84,6 +85,8 @@ def run(quick: bool = False) -> list[Row]:
                 and abs(d.xr + geometry.cx_right - views[d.landmark_id].u_right) <= 3.0
             }
             for region in result.regions:
+                if not region.inside:  # not reported: wholly visible regions only (section 3.3)
+                    continue
                 v = views[region.landmark_id]
                 if not (v.visible and v.v_top >= 0.0 and v.v_bottom <= cam.image_height - 1):
                     continue
