@@ -306,6 +306,13 @@ def build_parser() -> argparse.ArgumentParser:
         '--exclude', nargs='*', default=[], metavar='TOPIC', help='topics not to record'
     )
     p.add_argument(
+        '--custom',
+        action='append',
+        default=[],
+        metavar='KEY=VALUE',
+        help="store KEY: VALUE in the bag's metadata custom_data (repeatable)",
+    )
+    p.add_argument(
         '--no-discovery',
         action='store_true',
         help="record only this package's topics (DESIGN.md), not others found in the graph",
@@ -330,6 +337,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     status = 0
     try:
         node = RecorderNode(opts.output, exclude=opts.exclude, discover=not opts.no_discovery)
+        for item in opts.custom:
+            key, sep, value = item.partition('=')
+            if not sep or not key:
+                raise ValueError(f'--custom {item!r}: expected KEY=VALUE')
+            node.bag.writer.set_custom_data(key, value)
         print(f'recording {opts.output}', flush=True)
         while not _stop_signal and rclpy.ok():
             rclpy.spin_once(node, timeout_sec=0.1)
