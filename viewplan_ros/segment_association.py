@@ -45,7 +45,7 @@ from shapely.geometry import LineString, Point, Polygon
 from shapely.prepared import prep
 
 from viewplan_ros import stereo
-from viewplan_ros.segment_matching import MatchParams, SegmentPair, match_segments
+from viewplan_ros.segment_matching import MatchParams, MatchTables, SegmentPair
 from viewplan_ros.segments import (
     ExtractionParams,
     ImageGeometry,
@@ -53,7 +53,7 @@ from viewplan_ros.segments import (
     Segment,
     extract_segments,
     row_of,
-    search_region,
+    search_regions,
 )
 from viewplan_ros.stereo import FloatArray, StereoRig
 
@@ -248,18 +248,19 @@ def _mahalanobis2(innov: FloatArray, cov: FloatArray) -> FloatArray:
     return np.where(det > 0.0, out, np.inf)
 
 
-def _inside(
-    segments: list[Segment], columns: tuple[int, int], rows: tuple[int, int]
-) -> list[Segment]:
-    """The segments whose line crosses ``columns`` within ``rows`` (overlapping them)."""
-    out = []
-    for seg in segments:
-        top, bottom = max(seg.top, rows[0]), min(seg.bottom, rows[1])
-        if bottom < top:
-            continue
-        if columns[0] <= seg.column_at(0.5 * (top + bottom)) <= columns[1]:
-            out.append(seg)
-    return out
+def _rows_and_columns(segments: list[Segment]) -> FloatArray:
+    """``(4, n)``: top, bottom, u at v_mid, slope of each segment (for :func:`_inside`)."""
+    return np.array(
+        [[g.top, g.bottom, g.u - g.slope * g.v_mid, g.slope] for g in segments], dtype=float
+    ).T.reshape(4, len(segments))
+
+
+def _inside(attr: FloatArray, columns: tuple[int, int], rows: tuple[int, int]) -> NDArray[np.int_]:
+    """Indices of the segments whose line crosses ``columns`` within ``rows`` (overlapping)."""
+    top = np.maximum(attr[0], rows[0])
+    bottom = np.minimum(attr[1], rows[1])
+    u = attr[2] + attr[3] * 0.5 * (top + bottom)
+    return np.flatnonzero((bottom >= top) & (u >= columns[0]) & (u <= columns[1]))
 
 
 # --- the detector -------------------------------------------------------------------------------
@@ -286,6 +287,9 @@ class SegmentDetector:
         config: DetectorConfig | None = None,
     ) -> None:
         self.landmarks = list(landmarks)
+        self._xy = np.array([lm.xy for lm in self.landmarks], dtype=float).reshape(-1, 2)
+        self._z = np.array([(lm.z_min, lm.z_max) for lm in self.landmarks]).reshape(-1, 2)
+        self._ids = [lm.id for lm in self.landmarks]
         self.rig = rig
         self.camera_height = camera_height
         self.config = config or DetectorConfig()
@@ -341,14 +345,13 @@ class SegmentDetector:
         whose half width at the landmark is its 3-sigma lateral uncertainty (the search
         interval's half width, back-projected to the landmark's depth); the triangle stops 5 %
         short of the landmark, and the obstacles the landmark lies on are left out of this test
-        (the central line of sight still checks them). At the predicted pose alone a
-        landmark next to an occluding edge looks visible, yet at the true pose an occluder's
-        edge can stand in its search region -- the most common false association otherwise.
+        (:meth:`occluded`, the central line of sight, checks them; call it first). At the
+        predicted pose alone a landmark next to an occluding edge looks visible, yet at the true
+        pose an occluder's edge can stand in its search region -- the most common false
+        association otherwise.
         """
         if not self._obstacles:
             return False
-        if self.occluded(x, landmark):
-            return True
         p = np.asarray(x[:2], dtype=float)
         rel = landmark.xy - p
         dist = float(np.hypot(*rel))
@@ -370,18 +373,18 @@ class SegmentDetector:
         """Search regions of the landmarks that can be seen from the predicted pose."""
         cfg = self.config
         out: list[tuple[MapLandmark, SearchRegion]] = []
-        for lm in self.landmarks:
-            region = search_region(
-                x,
-                cov,
-                lm.xy,
-                (lm.z_min, lm.z_max),
-                lm.id,
-                self.rig,
-                geometry,
-                cfg.sigma_pixel,
-                k=cfg.region_sigma,
-            )
+        found = search_regions(
+            x,
+            cov,
+            self._xy,
+            self._z,
+            self._ids,
+            self.rig,
+            geometry,
+            cfg.sigma_pixel,
+            k=cfg.region_sigma,
+        )
+        for lm, region in zip(self.landmarks, found, strict=True):
             if region is None:
                 continue
             if cfg.check_occlusion and self.occluded(x, lm):
@@ -450,9 +453,11 @@ class SegmentDetector:
         pairs: list[_Pair] = []
         seen: dict[tuple[int, int], int] = {}
         cands: dict[int, list[int]] = {}
+        tables = MatchTables(all_l, all_r, cfg.matching)
+        attr_l, attr_r = _rows_and_columns(all_l), _rows_and_columns(all_r)
         for lm, region in regions:
-            segs_l = _inside(all_l, region.u_left, region.rows)
-            segs_r = _inside(all_r, region.u_right, region.rows)
+            segs_l = _inside(attr_l, region.u_left, region.rows)
+            segs_r = _inside(attr_r, region.u_right, region.rows)
             sd = math.sqrt(max(region.cov[0, 0] + region.cov[1, 1] - 2.0 * region.cov[0, 1], 0.0))
             disparity = region.image[0] - region.image[1]
             # In columns: u_l - u_r = x_l - x_r + (cx_l - cx_r).
@@ -461,7 +466,7 @@ class SegmentDetector:
                 max(disparity - cfg.region_sigma * sd, 0.5) + shift,
                 disparity + cfg.region_sigma * sd + shift,
             )
-            matched = match_segments(segs_l, segs_r, d_range, cfg.matching)
+            matched = tables.match(segs_l, segs_r, d_range)
             ids: list[int] = []
             for sp in matched:
                 key = (id(sp.left), id(sp.right))

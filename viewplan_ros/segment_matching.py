@@ -84,6 +84,77 @@ def similarity(left: Segment, right: Segment, params: MatchParams) -> float:
     return params.w_overlap * overlap + params.w_orientation * orient + params.w_length * length
 
 
+class MatchTables:
+    """Similarity and disparity of every left/right pair of two segment lists, computed once.
+
+    The detector extracts segments once per image and matches them inside many search regions;
+    :meth:`match` runs the dynamic programming of :func:`match_segments` on a subset.
+    """
+
+    def __init__(self, left: list[Segment], right: list[Segment], params: MatchParams) -> None:
+        self.left, self.right, self.params = left, right, params
+        if not left or not right:
+            self.sim = np.zeros((len(left), len(right)))
+            self.disparity = np.zeros_like(self.sim)
+            self.v_mid = np.zeros_like(self.sim)
+            return
+        a = _attributes(left)[:, :, None]
+        b = _attributes(right)[:, None, :]
+        self.sim = _similarity_matrix(left, right, params)
+        self.sim[self.sim < params.min_similarity] = 0.0
+        # middle row of the overlap and the disparity u_l - u_r there, for every (i, j)
+        self.v_mid = 0.5 * (np.maximum(a[3], b[3]) + np.minimum(a[4], b[4]))
+        v = self.v_mid
+        self.disparity = (a[0] + a[2] * (v - a[1])) - (b[0] + b[2] * (v - b[1]))
+
+    def match(
+        self,
+        li: np.ndarray,
+        ri: np.ndarray,
+        disparity_range: tuple[float, float],
+    ) -> list[SegmentPair]:
+        """DP over the left segments ``li`` and right segments ``ri`` (indices, any order)."""
+        if len(li) == 0 or len(ri) == 0:
+            return []
+        li = li[np.argsort([self.left[k].u for k in li], kind='stable')]
+        ri = ri[np.argsort([self.right[k].u for k in ri], kind='stable')]
+        sim = self.sim[np.ix_(li, ri)].copy()
+        disparity = self.disparity[np.ix_(li, ri)]
+        d_lo, d_hi = disparity_range
+        sim[(disparity < d_lo) | (disparity > d_hi)] = 0.0
+        if not sim.any():
+            return []
+        n, m = len(li), len(ri)
+        # score[i][j]: best total over the first i left and j right segments; a pair adds its
+        # similarity. Plain lists: the tables are small and numpy element access is slower.
+        sl = sim.tolist()
+        score = [[0.0] * (m + 1) for _ in range(n + 1)]
+        for i in range(1, n + 1):
+            row, prev, sim_row = score[i], score[i - 1], sl[i - 1]
+            for j in range(1, m + 1):
+                best = prev[j] if prev[j] > row[j - 1] else row[j - 1]
+                s = sim_row[j - 1]
+                if s > 0.0 and prev[j - 1] + s > best:
+                    best = prev[j - 1] + s
+                row[j] = best
+        pairs: list[SegmentPair] = []
+        i, j = n, m
+        while i > 0 and j > 0:
+            s = sl[i - 1][j - 1]
+            if s > 0.0 and score[i][j] == score[i - 1][j - 1] + s:
+                a, b = int(li[i - 1]), int(ri[j - 1])
+                pairs.append(
+                    SegmentPair(self.left[a], self.right[b], float(s), float(self.v_mid[a, b]))
+                )
+                i, j = i - 1, j - 1
+            elif score[i][j] == score[i - 1][j]:
+                i -= 1
+            else:
+                j -= 1
+        pairs.reverse()
+        return pairs
+
+
 def match_segments(
     left: list[Segment],
     right: list[Segment],
@@ -95,52 +166,8 @@ def match_segments(
     ``left`` and ``right`` may come in any order; they are sorted by column here.
     ``disparity_range`` bounds ``u_l - u_r`` [px] (inclusive).
     """
-    if not left or not right:
-        return []
-    ls = sorted(left, key=lambda s: s.u)
-    rs = sorted(right, key=lambda s: s.u)
-    n, m = len(ls), len(rs)
-    d_lo, d_hi = disparity_range
-    sim = _similarity_matrix(ls, rs, params)
-    # overlap middle row and disparity of every (i, j)
-    a = _attributes(ls)[:, :, None]
-    b = _attributes(rs)[:, None, :]
-    top = np.maximum(a[3], b[3])
-    bottom = np.minimum(a[4], b[4])
-    v = 0.5 * (top + bottom)
-    disparity = (a[0] + a[2] * (v - a[1])) - (b[0] + b[2] * (v - b[1]))
-    sim[(disparity < d_lo) | (disparity > d_hi)] = 0.0
-    sim[sim < params.min_similarity] = 0.0
-    if not sim.any():
-        return []
-    # score[i][j]: best total over ls[:i] and rs[:j]; a pair adds its similarity. Plain lists:
-    # the tables are small and element access on numpy arrays is slower.
-    sl = sim.tolist()
-    score = [[0.0] * (m + 1) for _ in range(n + 1)]
-    for i in range(1, n + 1):
-        row, prev, sim_row = score[i], score[i - 1], sl[i - 1]
-        for j in range(1, m + 1):
-            best = prev[j] if prev[j] > row[j - 1] else row[j - 1]
-            s = sim_row[j - 1]
-            if s > 0.0 and prev[j - 1] + s > best:
-                best = prev[j - 1] + s
-            row[j] = best
-    pairs: list[SegmentPair] = []
-    i, j = n, m
-    while i > 0 and j > 0:
-        s = sl[i - 1][j - 1]
-        if s > 0.0 and score[i][j] == score[i - 1][j - 1] + s:
-            seg_l, seg_r = ls[i - 1], rs[j - 1]
-            v_mid = _overlap_mid(seg_l, seg_r)
-            assert v_mid is not None
-            pairs.append(SegmentPair(seg_l, seg_r, float(s), v_mid))
-            i, j = i - 1, j - 1
-        elif score[i][j] == score[i - 1][j]:
-            i -= 1
-        else:
-            j -= 1
-    pairs.reverse()
-    return pairs
+    tables = MatchTables(left, right, params)
+    return tables.match(np.arange(len(left)), np.arange(len(right)), disparity_range)
 
 
 def _attributes(segs: list[Segment]) -> np.ndarray:

@@ -138,51 +138,117 @@ def search_region(
     With ``inside_only`` a landmark whose ``k``-sigma column interval leaves either image gets no
     region: the paper's visibility rule (section 3.3).
     """
-    o = stereo.landmark_in_camera(x, landmark_xy)
-    if not o[1] > min_depth:
-        return None
-    image = stereo.project_camera(o, rig)  # Eq. (13)
-    cov_i = stereo.projection_covariance(x, cov, landmark_xy, rig)  # Eq. (14)
-    cov_i = cov_i + (sigma_pixel**2) * np.eye(2)  # Eq. (6)
-    sl, sr = np.sqrt(np.maximum(np.diag(cov_i), 0.0))
-    ul = (geometry.cx_left + image[0] - k * sl, geometry.cx_left + image[0] + k * sl)
-    ur = (geometry.cx_right + image[1] - k * sr, geometry.cx_right + image[1] + k * sr)
-    w = geometry.width
-    # section 3.3: visible only if the whole uncertainty area is in the image
-    inside = min(ul[0], ur[0]) >= -0.5 and max(ul[1], ur[1]) <= w - 0.5
-    if inside_only and not inside:
-        return None
-    u_left = (max(0, int(np.floor(ul[0]))), min(w - 1, int(np.ceil(ul[1]))))
-    u_right = (max(0, int(np.floor(ur[0]))), min(w - 1, int(np.ceil(ur[1]))))
-    if u_left[0] > u_left[1] or u_right[0] > u_right[1]:
-        return None
-    # Depth interval from the disparity D = x_l - x_r (Eq. 5: c_y = 2 a f / D).
-    disparity = image[0] - image[1]
-    sd = float(np.sqrt(max(cov_i[0, 0] + cov_i[1, 1] - 2.0 * cov_i[0, 1], 0.0)))
-    two_af = 2.0 * rig.half_baseline * rig.focal_length
-    d_hi = disparity + k * sd
-    d_lo = max(disparity - k * sd, two_af / 1e3)  # at most 1 km away
-    depths = (two_af / d_hi, two_af / d_lo)
-    f = rig.focal_length
-    vs = [row_of(z, c, geometry, f) for z in z_range for c in depths]
-    h = geometry.height
-    rows = (
-        max(0, int(np.floor(min(vs))) - row_margin),
-        min(h - 1, int(np.ceil(max(vs))) + row_margin),
-    )
-    if rows[0] >= rows[1]:
-        return None
-    return SearchRegion(
-        landmark_id=landmark_id,
-        image=image,
-        cov=cov_i,
-        u_left=u_left,
-        u_right=u_right,
-        rows=rows,
-        depth=float(o[1]),
-        depth_range=(float(depths[0]), float(depths[1])),
-        inside=inside,
-    )
+    return search_regions(
+        x,
+        cov,
+        np.asarray(landmark_xy, dtype=float).reshape(1, 2),
+        np.asarray(z_range, dtype=float).reshape(1, 2),
+        [landmark_id],
+        rig,
+        geometry,
+        sigma_pixel,
+        k,
+        row_margin,
+        min_depth,
+        inside_only,
+    )[0]
+
+
+def search_regions(
+    x: FloatArray,
+    cov: FloatArray,
+    landmarks_xy: FloatArray,
+    z_ranges: FloatArray,
+    landmark_ids: list[int],
+    rig: StereoRig,
+    geometry: ImageGeometry,
+    sigma_pixel: float,
+    k: float = 3.0,
+    row_margin: int = 0,
+    min_depth: float = 0.2,
+    inside_only: bool = False,
+) -> list[SearchRegion | None]:
+    """:func:`search_region` for ``n`` landmarks at once (``(n, 2)`` positions and z ranges).
+
+    Eq. (12)-(14) vectorised, with the Jacobian of :func:`stereo.projection_jacobian`::
+
+        dI/dO  = f / c_y^2 [[c_y, -(c_x + a)], [c_y, -(c_x - a)]]    [px/m]
+        dO/dp  = -R^T[rho],   dO/dtheta = dO/dphi = R'^T[rho] (L - p)
+    """
+    x = np.asarray(x, dtype=float)
+    rho = stereo.camera_angle(x)
+    c, s_ = np.cos(rho), np.sin(rho)
+    rel = np.asarray(landmarks_xy, dtype=float) - x[:2]
+    ox = c * rel[:, 0] + s_ * rel[:, 1]  # Eq. (12): O = R^T (L - p)
+    oy = -s_ * rel[:, 0] + c * rel[:, 1]
+    a, f = rig.half_baseline, rig.focal_length
+    n = len(rel)
+    ok = oy > min_depth
+    safe = np.where(ok, oy, 1.0)
+    image = np.stack([f * (ox + a) / safe, f * (ox - a) / safe], axis=1)  # Eq. (11), (13)
+    di = np.empty((n, 2, 2))
+    di[:, 0, 0] = di[:, 1, 0] = f / safe
+    di[:, 0, 1] = -f * (ox + a) / safe**2
+    di[:, 1, 1] = -f * (ox - a) / safe**2
+    do = np.zeros((n, 2, 4))
+    do[:, 0, 0], do[:, 0, 1] = -c, -s_
+    do[:, 1, 0], do[:, 1, 1] = s_, -c
+    do[:, 0, 2] = do[:, 0, 3] = -s_ * rel[:, 0] + c * rel[:, 1]
+    do[:, 1, 2] = do[:, 1, 3] = -c * rel[:, 0] - s_ * rel[:, 1]
+    jac = np.einsum('nij,njk->nik', di, do)
+    cov_i = np.einsum('nij,jk,nlk->nil', jac, np.asarray(cov, dtype=float), jac)  # Eq. (14)
+    cov_i[:, 0, 0] += sigma_pixel**2  # Eq. (6)
+    cov_i[:, 1, 1] += sigma_pixel**2
+    w, h = geometry.width, geometry.height
+    two_af = 2.0 * a * f
+    out: list[SearchRegion | None] = []
+    for i in range(n):
+        if not ok[i]:
+            out.append(None)
+            continue
+        ci = cov_i[i]
+        sl, sr = np.sqrt(max(ci[0, 0], 0.0)), np.sqrt(max(ci[1, 1], 0.0))
+        xl, xr = float(image[i, 0]), float(image[i, 1])
+        ul = (geometry.cx_left + xl - k * sl, geometry.cx_left + xl + k * sl)
+        ur = (geometry.cx_right + xr - k * sr, geometry.cx_right + xr + k * sr)
+        # section 3.3: visible only if the whole uncertainty area is in the image
+        inside = min(ul[0], ur[0]) >= -0.5 and max(ul[1], ur[1]) <= w - 0.5
+        if inside_only and not inside:
+            out.append(None)
+            continue
+        u_left = (max(0, int(np.floor(ul[0]))), min(w - 1, int(np.ceil(ul[1]))))
+        u_right = (max(0, int(np.floor(ur[0]))), min(w - 1, int(np.ceil(ur[1]))))
+        if u_left[0] > u_left[1] or u_right[0] > u_right[1]:
+            out.append(None)
+            continue
+        # Depth interval from the disparity D = x_l - x_r (Eq. 5: c_y = 2 a f / D).
+        disparity = xl - xr
+        sd = float(np.sqrt(max(ci[0, 0] + ci[1, 1] - 2.0 * ci[0, 1], 0.0)))
+        d_hi = disparity + k * sd
+        d_lo = max(disparity - k * sd, two_af / 1e3)  # at most 1 km away
+        depths = (two_af / d_hi, two_af / d_lo)
+        vs = [row_of(float(z), dep, geometry, f) for z in z_ranges[i] for dep in depths]
+        rows = (
+            max(0, int(np.floor(min(vs))) - row_margin),
+            min(h - 1, int(np.ceil(max(vs))) + row_margin),
+        )
+        if rows[0] >= rows[1]:
+            out.append(None)
+            continue
+        out.append(
+            SearchRegion(
+                landmark_id=int(landmark_ids[i]),
+                image=image[i].copy(),
+                cov=ci.copy(),
+                u_left=u_left,
+                u_right=u_right,
+                rows=rows,
+                depth=float(oy[i]),
+                depth_range=(float(depths[0]), float(depths[1])),
+                inside=inside,
+            )
+        )
+    return out
 
 
 # --- the horizontal differential operator -----------------------------------------------------
@@ -205,7 +271,9 @@ class ExtractionParams:
     ``min_length``: shortest segment kept [px]; ``max_gap``: rows a segment may miss and still be
     one segment [px]; ``max_column_jump``: largest column change between consecutive rows [px];
     ``max_vertical_ratio``: largest ``|dI/dv| / |dI/du|`` of an edge point; ``max_slope``: largest
-    ``|du/dv|`` of a segment (the camera has no roll: a vertical edge is a vertical line).
+    ``|du/dv|`` of a segment (the camera has no roll: a vertical edge is a vertical line);
+    ``row_step``: examine every ``row_step``-th row only (the derivatives are still computed at
+    full resolution); 2 halves the work, and a segment's ends are then known to +-1 row.
     """
 
     edge_threshold: float = 20.0
@@ -214,6 +282,7 @@ class ExtractionParams:
     max_column_jump: float = 1.0
     max_vertical_ratio: float = 0.5
     max_slope: float = 0.1
+    row_step: int = 2
 
 
 def extract_segments(
@@ -253,8 +322,9 @@ def extract_segments(
     patch = image[b0 : b1 + 1, a0 : a1 + 1]
     gx = cv2.Sobel(patch, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
     gy = cv2.Sobel(patch, cv2.CV_16S, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
-    gx = gx[v0 - b0 : v1 - b0 + 1]
-    gy = gy[v0 - b0 : v1 - b0 + 1]
+    step = max(int(params.row_step), 1)
+    gx = np.ascontiguousarray(gx[v0 - b0 : v1 - b0 + 1 : step])
+    gy = np.ascontiguousarray(gy[v0 - b0 : v1 - b0 + 1 : step])
     # Exact integer tests on |Sobel| (no rounding: ties only where the image has them).
     zero = np.zeros_like(gx)
     mag = cv2.absdiff(gx, zero)
@@ -275,7 +345,8 @@ def extract_segments(
     peak[:, -1] = 0
     if not cv2.countNonZero(peak):
         return []
-    return _merge(_chains(peak, gx, patch[v0 - b0 :], a0, v0, params), params)
+    grey = patch[v0 - b0 : v1 - b0 + 1 : step]
+    return _merge(_chains(peak, gx, grey, a0, v0, step, params), params)
 
 
 def _chains(
@@ -284,6 +355,7 @@ def _chains(
     grey: NDArray[np.uint8],
     u_offset: int,
     v_offset: int,
+    step: int,
     params: ExtractionParams,
 ) -> list[Segment]:
     """Line fits of the connected components of the edge points, one chain per polarity.
@@ -303,7 +375,7 @@ def _chains(
     starts = np.concatenate([[0], np.flatnonzero(np.diff(lab)) + 1])
     top = np.minimum.reduceat(rr, starts)
     bottom = np.maximum.reduceat(rr, starts)
-    tall = (bottom - top + 1) >= max(2, params.min_length // 2)
+    tall = (bottom - top) * step + 1 >= max(2, params.min_length // 2)
     if not tall.any():
         return []
     keep = np.repeat(tall, np.diff(np.concatenate([starts, [len(rr)]])))
@@ -319,7 +391,7 @@ def _chains(
     with np.errstate(divide='ignore', invalid='ignore'):
         delta = np.where(den < 0.0, 0.5 * (gl - gr) / den, 0.0)
     u = cc + u_offset + np.clip(delta, -0.5, 0.5)
-    v = (rr + v_offset).astype(np.float64)
+    v = (rr * step + v_offset).astype(np.float64)
     # Least squares u = u_mean + slope (v - v_mean) per component, from reduced sums.
     count = np.diff(np.concatenate([starts, [len(rr)]])).astype(np.float64)
     su = np.add.reduceat(u, starts)
@@ -343,8 +415,8 @@ def _chains(
                 u=float(u_mean[k]),
                 v_mid=float(v_mean[k]),
                 slope=float(slope[k]),
-                top=float(top[k] + v_offset),
-                bottom=float(bottom[k] + v_offset),
+                top=float(top[k] * step + v_offset),
+                bottom=float(bottom[k] * step + v_offset),
                 polarity=1 if chain_sign[k] else -1,
                 strength=float(sg[k] / count[k]),
                 grey_left=float(side_l[k] / count[k]),
