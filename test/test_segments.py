@@ -63,11 +63,14 @@ def test_extraction_subpixel_column_and_extent(u: float, top: int, length: int, 
     """A step edge is found at its sub-pixel column (< 0.2 px), with its rows and polarity."""
     bottom = min(top + length, 479)
     img = _edge_image(u, top, bottom, np.random.default_rng(seed))
-    segs = extract_segments(img, (0, 639), (0, 479), ExtractionParams())
+    params = ExtractionParams()
+    segs = extract_segments(img, (0, 639), (0, 479), params)
     assert len(segs) == 1, segs
     (s,) = segs
     assert abs(s.column_at(0.5 * (top + bottom)) - u) < 0.2
-    assert abs(s.top - top) <= 1 and abs(s.bottom - bottom) <= 1
+    # the rows next to the ends see the horizontal end edge too; rows are sampled every row_step
+    tol = params.row_step + 1
+    assert abs(s.top - top) <= tol and abs(s.bottom - bottom) <= tol
     assert s.polarity == 1 and abs(s.slope) < 0.02
     assert s.strength == pytest.approx(60.0, rel=0.1)
 

@@ -273,7 +273,7 @@ class ExtractionParams:
     ``max_vertical_ratio``: largest ``|dI/dv| / |dI/du|`` of an edge point; ``max_slope``: largest
     ``|du/dv|`` of a segment (the camera has no roll: a vertical edge is a vertical line);
     ``row_step``: examine every ``row_step``-th row only (the derivatives are still computed at
-    full resolution); 2 halves the work, and a segment's ends are then known to +-1 row.
+    full resolution); 2 halves the work, and a segment's ends are then known to +-2 rows.
     """
 
     edge_threshold: float = 20.0
