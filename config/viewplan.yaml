@@ -38,6 +38,7 @@ segment_detector:
     min_length: 12               # shortest vertical segment [px]
     max_gap: 8                   # rows a segment may miss [px]
     max_slope: 0.1               # largest |du/dv| of a vertical segment
+    row_step: 2                  # examine every 2nd row (derivatives at full resolution)
     min_similarity: 0.85         # stereo similarity (overlap, orientation, length) threshold
     gate_chi2: 11.829            # candidate gate, chi-square 2 dof at 3 sigma
     pair_gate_chi2: 14.156       # implied-pose gate, chi-square 3 dof at 3 sigma

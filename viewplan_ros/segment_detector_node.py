@@ -104,6 +104,7 @@ PARAMS = (
     Param('min_length', 12, 'shortest vertical segment [px]', 3, 1000),
     Param('max_gap', 8, 'rows a segment may miss and stay one segment [px]', 0, 100),
     Param('max_slope', 0.1, 'largest |du/dv| of a vertical segment', 0.0, 1.0),
+    Param('row_step', 2, 'examine every n-th image row (1: all; 2: half the work)', 1, 8),
     Param('min_similarity', 0.85, 'smallest stereo similarity of a match (0..1)', 0.0, 1.0),
     Param('gate_chi2', CHI2_3SIGMA_2DOF, 'candidate gate, chi-square 2 dof', 0.1, 1000.0),
     Param('pair_gate_chi2', CHI2_3SIGMA_3DOF, 'implied-pose gate, chi-square 3 dof', 0.1, 1000.0),
@@ -131,6 +132,7 @@ class DetectorParams:
     min_length: int
     max_gap: int
     max_slope: float
+    row_step: int
     min_similarity: float
     gate_chi2: float
     pair_gate_chi2: float
@@ -178,6 +180,7 @@ class SegmentDetectorNode(Node):
                 min_length=p.min_length,
                 max_gap=p.max_gap,
                 max_slope=p.max_slope,
+                row_step=p.row_step,
             ),
             matching=MatchParams(min_similarity=p.min_similarity),
             region_sigma=p.region_sigma,
