@@ -67,6 +67,7 @@ from viewplan_ros.run_summary import (
     CommandSample,
     PoseSample,
     RunLog,
+    ViewpointEllipses,
     plot_run,
     run_entry,
     status_line,
@@ -405,6 +406,8 @@ class EndState:
     sim_seen: bool = False
     planner_seen: bool = False
     notes: list[str] = field(default_factory=list)
+    captures: list[tuple[float, float, float, float]] = field(default_factory=list)  # t x y yaw
+    detections: dict[int, list[Any]] = field(default_factory=dict)  # stamp ns -> RosDetection
 
 
 def _diag_values(status: Any) -> dict[str, str]:
@@ -418,10 +421,11 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
     from nav_msgs.msg import Path as PathMsg
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from sensor_msgs.msg import JointState
+    from sensor_msgs.msg import JointState, PointCloud2
 
     from sim_nodes.base_sim_node import TRIGGER_QOS
-    from viewplan_ros import ros_convert
+    from viewplan_ros import ros_convert, ros_detections
+    from viewplan_ros.localizer import RosDetection
     from viewplan_ros.node_common import LATCHED_QOS, RELIABLE_QOS, TELEMETRY_QOS
 
     cycle_time = scenario.robot.cycle_time
@@ -443,6 +447,18 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
             self.create_subscription(
                 DiagnosticArray, 'diagnostics', self._on_diagnostics, TELEMETRY_QOS
             )
+            self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
+
+        def _on_detections(self, msg: PointCloud2) -> None:
+            try:
+                _stamp, rows = ros_detections.from_pointcloud2(msg)
+            except ValueError as exc:
+                end.notes.append(f'malformed detections: {exc}')
+                return
+            key = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            end.detections[key] = [
+                RosDetection(r.landmark_id, np.array([r.x, r.y]), np.asarray(r.cov)) for r in rows
+            ]
 
         def _on_command(self, msg: JointState) -> None:
             parsed = ros_convert.parse_command(msg)
@@ -467,7 +483,10 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
         def _on_trigger(self, msg: PoseStamped) -> None:
             t = ros_convert.from_time(msg.header.stamp)
             if not log.triggers or abs(log.triggers[-1][0] - t) > 1e-6:
-                log.triggers.append((t, msg.pose.position.x, msg.pose.position.y))
+                p = msg.pose
+                log.triggers.append((t, p.position.x, p.position.y))
+                yaw = ros_convert.quaternion_yaw(p.orientation)
+                end.captures.append((t, p.position.x, p.position.y, yaw))
 
         def _on_path(self, msg: PathMsg) -> None:
             log.trajectory = np.array(
@@ -501,6 +520,30 @@ def _int(value: str | None) -> int:
         return int(value) if value is not None else 0
     except ValueError:
         return 0
+
+
+def fig11_ellipses(log: RunLog, end: EndState) -> list[ViewpointEllipses] | None:
+    """Fig. 11's predicted (e2) and estimated (e3) ellipses at every viewpoint, from the
+    localizer library replayed on the run's detections and commands
+    (:func:`viewplan_ros.replay.replay`); None without detections."""
+    if not end.detections or not end.captures:
+        return None
+    from viewplan_ros.replay import Recording, ViewpointState, replay
+
+    rec = Recording(
+        log.scenario,
+        captures=sorted(end.captures),
+        truth_t=[t for t, *_ in log.truth],
+        truth_xyt=[(x, y, yaw) for _t, x, y, yaw in log.truth],
+        commands=[(c.stamp, c.u) for c in log.commands],
+        detections=end.detections,
+    )
+    states: list[ViewpointState] = []
+    replay(rec, 'recorded', states)
+    return [
+        ViewpointEllipses(s.stamp, s.x[:3], s.cov[:3, :3], s.prior_x[:3], s.prior_cov[:3, :3])
+        for s in states
+    ]
 
 
 # --- main --------------------------------------------------------------------------------------
@@ -824,6 +867,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         Path(opts.summary).write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
     if opts.plot:
         try:
+            log.ellipses = fig11_ellipses(log, end)
             plot_run(log, opts.plot)
         except Exception as exc:  # noqa: BLE001 - the summary matters more than the plot
             progress.message(f'bringup: plot failed: {exc}')

@@ -218,8 +218,25 @@ def _sigma3(cov: FloatArray) -> float:
     return ellipse_axes(np.asarray(cov)[:2, :2])[0]
 
 
-def replay(rec: Recording, detections: str = 'library') -> list[ViewpointError]:
-    """Replay the run; one :class:`ViewpointError` per captured viewpoint (see module text)."""
+@dataclass(frozen=True)
+class ViewpointState:
+    """The replayed localizer at one viewpoint: prediction (e2) and estimate after its own
+    observation (e3), ``[x, y, theta, phi]`` and 4x4 covariances."""
+
+    stamp: float
+    prior_x: FloatArray
+    prior_cov: FloatArray
+    x: FloatArray
+    cov: FloatArray
+
+
+def replay(
+    rec: Recording, detections: str = 'library', states: list[ViewpointState] | None = None
+) -> list[ViewpointError]:
+    """Replay the run; one :class:`ViewpointError` per captured viewpoint (see module text).
+
+    ``states``, if given, receives the :class:`ViewpointState` of every viewpoint.
+    """
     from viewplan_ros import ros_detections
     from viewplan_ros.localizer import LocalizerCore, RosDetection
 
@@ -287,6 +304,8 @@ def replay(rec: Recording, detections: str = 'library') -> list[ViewpointError]:
             outcome = core.on_detections(t, batch) if found is not None else 'no_detections'
         view = est.find(t)
         assert view is not None
+        if states is not None:
+            states.append(ViewpointState(t, prior_x, prior_cov, view.x.copy(), view.cov.copy()))
         truth = np.array([tx, ty])
         theta = rec.heading_at(t)
         err = view.x[:2] - truth

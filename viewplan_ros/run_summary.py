@@ -23,8 +23,12 @@ Definitions (per run):
     the robot's half width, :meth:`Scenario.obstacle_regions`); 0 after a collision, ``None`` in a
     map without obstacles.
 
-Ellipses in the plot, at each viewpoint k+1 (the ``pose`` the localizer publishes for k+1 is its
-e4 of Fig. 9, with the observation of k fused):
+Ellipses in the plot: when :attr:`RunLog.ellipses` is set (bringup sets it from the localizer
+library replayed on the run's ``detections`` and ``command``, :func:`viewplan_ros.replay.replay`),
+Fig. 11's pair at each viewpoint: *predicted* = the prior (e2, before that viewpoint's own
+observation), *estimated* = the posterior (e3, after it). Otherwise, from the published poses
+alone, at each viewpoint k+1 (the ``pose`` the localizer publishes for k+1 is its e4 of Fig. 9,
+with the observation of k fused):
 
 * *predicted* (outer, red): the ``pose`` of viewpoint k carried through the command U_k with
   Eq. (3), i.e. without the observation made at k; where the localizer published a prediction
@@ -93,6 +97,9 @@ class RunLog:
     collisions: int = 0
     viewpoint_counter: int = 0  # base_sim's own count, if it reported one
     outcome: str = 'running'
+    # per viewpoint, from the localizer library replayed on the run's detections (Fig. 11's
+    # predicted e2 and estimated e3); None: derived from the published poses instead
+    ellipses: list[ViewpointEllipses] | None = None
 
     @property
     def viewpoints(self) -> int:
@@ -314,7 +321,11 @@ def plot_run(log: RunLog, path: str | Path, title: str = '') -> None:
     if log.triggers:
         vp = np.array([(x, y) for _t, x, y in log.triggers])
         ax.plot(vp[:, 0], vp[:, 1], 'go', ms=3, mfc='none', label='viewpoints (true)')
-    ells = viewpoint_ellipses(sc, log.poses, log.commands)
+    ells = (
+        log.ellipses
+        if log.ellipses is not None
+        else viewpoint_ellipses(sc, log.poses, log.commands)
+    )
     for i, e in enumerate(ells):
         pairs = [(e.estimate, e.estimate_cov, 'tab:blue', 1.0)]
         if e.predicted is not None and e.predicted_cov is not None:
@@ -343,7 +354,7 @@ def plot_run(log: RunLog, path: str | Path, title: str = '') -> None:
     ax.set_xlabel('x [m]')
     ax.set_ylabel('y [m]')
     ax.set_title(title or f'{sc.name}: {log.viewpoints} viewpoints, {log.outcome}')
-    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.1), ncol=5, fontsize=8)
+    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.16), ncol=6, fontsize=8)
 
     # Fig. 12: speed and steps over (simulated) time, one step per cycle
     t0 = log.start_time or 0.0
