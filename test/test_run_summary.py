@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from viewplan_ros import motion
 from viewplan_ros.run_summary import (
@@ -26,13 +27,22 @@ from viewplan_ros.run_summary import (
     summarize,
     viewpoint_ellipses,
 )
-from viewplan_ros.scenario import Scenario, load_scenario
+from viewplan_ros.scenario import Scenario, parse_scenario
 
 
 @pytest.fixture
 def corridor(repo: Path) -> Scenario:
-    """corridor_8m: walls' obstacle regions end at |y| = 0.6 - 0.25 = 0.35 m."""
-    return load_scenario(repo / 'config' / 'scenarios' / 'corridor_8m.yaml')
+    """corridor_8m with its walls' faces at |y| = 0.6 m (this test's own geometry, whatever the
+    shipped file says): the obstacle regions end at |y| = 0.6 - 0.25 = 0.35 m."""
+    data = yaml.safe_load((repo / 'config' / 'scenarios' / 'corridor_8m.yaml').read_text())
+    data['robot']['half_width'] = 0.25
+    data['obstacles'] = [
+        [[-1, 0.6], [9, 0.6], [9, 0.9], [-1, 0.9]],
+        [[-1, -0.9], [9, -0.9], [9, -0.6], [-1, -0.6]],
+    ]
+    data['landmarks'] = [{'id': 1, 'x': 2.0, 'y': 0.6, 'z_min': 0.2, 'z_max': 1.8}]
+    data['start'], data['goal'] = {'x': 0, 'y': 0, 'theta_deg': 0}, {'x': 8, 'y': 0}
+    return parse_scenario(data, 'corridor_test')
 
 
 def _straight_log(sc: Scenario, y: float = 0.0, steps: int = 8) -> RunLog:
