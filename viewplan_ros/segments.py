@@ -25,6 +25,8 @@ from viewplan_ros.stereo import FloatArray, StereoRig
 # Sobel's 3x3 x-kernel answers 4 * (step height) to an ideal step edge; dividing by this makes the
 # gradient read in grey levels of contrast, so ``edge_threshold`` means what it says.
 _SOBEL_GAIN = 4.0
+# edge points farther than this from a chain's first line fit are left out of the second [px]
+_REFIT_PX = 0.75
 
 
 @dataclass(frozen=True)
@@ -392,22 +394,28 @@ def _chains(
         delta = np.where(den < 0.0, 0.5 * (gl - gr) / den, 0.0)
     u = cc + u_offset + np.clip(delta, -0.5, 0.5)
     v = (rr * step + v_offset).astype(np.float64)
-    # Least squares u = u_mean + slope (v - v_mean) per component, from reduced sums.
-    count = np.diff(np.concatenate([starts, [len(rr)]])).astype(np.float64)
-    su = np.add.reduceat(u, starts)
-    sv = np.add.reduceat(v, starts)
-    svv = np.add.reduceat(v * v, starts)
-    suv = np.add.reduceat(u * v, starts)
+    # Least squares u = u_mean + slope (v - v_mean) per component, from reduced sums; then once
+    # more without the points farther than ``_REFIT_PX`` from the first line (where a chain
+    # touches a slanted edge at its ends, those points would tilt and shift it).
+    group = np.repeat(np.arange(len(starts)), np.diff(np.concatenate([starts, [len(rr)]])))
+    weight = np.ones_like(u)
+    for _ in range(2):
+        count = np.add.reduceat(weight, starts)
+        safe = np.maximum(count, 1.0)
+        u_mean = np.add.reduceat(weight * u, starts) / safe
+        v_mean = np.add.reduceat(weight * v, starts) / safe
+        var_v = np.add.reduceat(weight * v * v, starts) / safe - v_mean * v_mean
+        cov_uv = np.add.reduceat(weight * u * v, starts) / safe - u_mean * v_mean
+        with np.errstate(divide='ignore', invalid='ignore'):
+            slope = np.where(var_v > 1e-9, cov_uv / var_v, 0.0)
+        resid = u - (u_mean[group] + slope[group] * (v - v_mean[group]))
+        weight = (np.abs(resid) <= _REFIT_PX).astype(np.float64)
     sg = np.add.reduceat(gc.astype(np.float64), starts)
+    n_all = np.diff(np.concatenate([starts, [len(rr)]])).astype(np.float64)
     wmax = grey.shape[1] - 1
     side_l = np.add.reduceat(grey[rr, np.maximum(cc - 2, 0)].astype(np.float64), starts)
     side_r = np.add.reduceat(grey[rr, np.minimum(cc + 2, wmax)].astype(np.float64), starts)
     chain_sign = (lab[starts] % 2) == 1
-    u_mean, v_mean = su / count, sv / count
-    var_v = svv / count - v_mean * v_mean
-    cov_uv = suv / count - u_mean * v_mean
-    with np.errstate(divide='ignore', invalid='ignore'):
-        slope = np.where(var_v > 1e-9, cov_uv / var_v, 0.0)
     out: list[Segment] = []
     for k in np.flatnonzero(count >= 2):
         out.append(
@@ -418,9 +426,9 @@ def _chains(
                 top=float(top[k] * step + v_offset),
                 bottom=float(bottom[k] * step + v_offset),
                 polarity=1 if chain_sign[k] else -1,
-                strength=float(sg[k] / count[k]),
-                grey_left=float(side_l[k] / count[k]),
-                grey_right=float(side_r[k] / count[k]),
+                strength=float(sg[k] / n_all[k]),
+                grey_left=float(side_l[k] / n_all[k]),
+                grey_right=float(side_r[k] / n_all[k]),
             )
         )
     return out
@@ -428,7 +436,12 @@ def _chains(
 
 def _merge(segments: list[Segment], params: ExtractionParams) -> list[Segment]:
     """Join collinear same-polarity pieces split by a short gap; drop the short ones."""
-    segments = sorted(segments, key=lambda s: (s.polarity, s.top))
+    # Only near-vertical pieces join: the staircase of a slanted edge next to a vertical one
+    # would otherwise shift and tilt it.
+    segments = sorted(
+        (s for s in segments if abs(s.slope) <= params.max_slope),
+        key=lambda s: (s.polarity, s.top),
+    )
     merged: list[Segment] = []
     for s in segments:
         for i, m in enumerate(merged):
