@@ -45,6 +45,7 @@ segment_detector:
     extent_tolerance_px: 4.0     # segment ends vs the landmark's z range [px]
     min_coverage: 0.6            # fraction of the landmark length a segment must cover
     check_occlusion: true        # skip / do not report landmarks obstacles may hide
+    max_range: 8.0               # landmarks farther than this are not reported [m]
     diagnostics_period: 1.0      # wall time between diagnostics [s]
 
 localizer:

@@ -40,10 +40,9 @@ def test_associations_inside_predicted_region(path: Path, record_property: objec
     assert report.recall >= 0.5, report.summary()
 
 
-# Measured with seed 11, 250 pairs (docs/detector.md): these two are not under the bar yet.
+# Measured with seed 11, 250 pairs (docs/detector.md): not under the bar yet.
 NOT_YET = {
     'gap_field': 'measured 1.6 %: crate and fence corners, one image takes an edge 3-6 px away',
-    'open_hall': 'measured 0.52 %: far rows of evenly spaced landmarks, shifted by one',
 }
 FALSE_CASES = [
     pytest.param(p, marks=pytest.mark.xfail(reason=NOT_YET[p.stem], strict=False))

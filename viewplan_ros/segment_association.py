@@ -119,6 +119,8 @@ class DetectorConfig:
     image (the paper calls only those wholly inside visible, section 3.3) or that an obstacle
     may hide somewhere in their uncertainty (:meth:`SegmentDetector.maybe_occluded`); those
     still help to choose the pose hypothesis, but are not reported by default;
+    ``max_range``: landmarks predicted farther than this are searched but not reported [m]
+    (at 8 m the depth standard deviation of Eq. 8 is already ~0.7 m with the paper's rig);
     ``single_fallback``: with two or more landmarks in view and no pair passing the check, still
     take the best single candidate (off by default: that is where false associations come from).
     """
@@ -137,6 +139,7 @@ class DetectorConfig:
     pair_landmarks: int = 5
     max_landmarks: int = 20
     associate_border: bool = False
+    max_range: float = 8.0
     single_fallback: bool = False
 
 
@@ -390,6 +393,8 @@ class SegmentDetector:
             if cfg.check_occlusion and self.occluded(x, lm):
                 continue
             if cfg.check_occlusion and region.inside and self.maybe_occluded(x, lm, region):
+                region = dataclasses.replace(region, inside=False)  # searched, not reported
+            if region.inside and region.depth > cfg.max_range:
                 region = dataclasses.replace(region, inside=False)  # searched, not reported
             # Extra rows above and below, so that an edge longer than the landmark (a corner of
             # the room) shows that it overshoots the landmark's ends.

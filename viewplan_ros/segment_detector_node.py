@@ -111,6 +111,7 @@ PARAMS = (
     Param('extent_tolerance_px', 4.0, 'segment ends vs landmark z range [px]', 0.0, 200.0),
     Param('min_coverage', 0.6, 'fraction of the landmark length a segment covers', 0.0, 1.0),
     Param('check_occlusion', True, 'skip landmarks hidden behind obstacles at the prediction'),
+    Param('max_range', 8.0, 'landmarks farther than this are not reported [m]', 0.5, 100.0),
     Param('diagnostics_period', 1.0, 'wall time between diagnostics [s]', 0.05, 3600.0),
 )
 
@@ -139,6 +140,7 @@ class DetectorParams:
     extent_tolerance_px: float
     min_coverage: float
     check_occlusion: bool
+    max_range: float
     diagnostics_period: float
 
 
@@ -190,6 +192,7 @@ class SegmentDetectorNode(Node):
             extent_tolerance_px=p.extent_tolerance_px,
             min_coverage=p.min_coverage,
             check_occlusion=p.check_occlusion,
+            max_range=p.max_range,
         )
         self.detector = SegmentDetector.from_scenario(self.scenario, config)
         self.size = (int(cam.image_height), int(cam.image_width))
