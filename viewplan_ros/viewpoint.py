@@ -43,6 +43,13 @@ the input ``U = [s, lambda, psi]`` that reaches it (3.2.2):
 The goal is the last viewpoint: the step that reaches it ends exactly on it; the plan reports
 ``status == 'goal'`` once the estimate lies within ``goal_tolerance`` of the goal.
 
+k. The paper's ellipse is the 3-sigma one; the default here is ``k_sigma = 4``. The simulator
+(DESIGN.md) draws every input independently from a Gaussian truncated at 3 sigma, so the truth
+reaches the corners of the input box, outside the joint 3-sigma ellipse, and Eq. (3) drops the
+s-lambda cross term that matters at those corners. Measured on corridor_8m over 1000 seeded
+runs: online collided in 10 of 600 runs with k = 3 (an earlier, narrower corridor), 1 of 1000
+with k = 3.5, none with k = 4 (docs/evaluation.md).
+
 Search. :meth:`ViewpointPlanner.plan` evaluates the same predicate on the same grid as the
 linear scan :meth:`ViewpointPlanner.plan_linear_scan` and returns its first passing candidate, so
 the answers are identical by construction (a test compares them): it first tries ``s_max`` alone
@@ -105,7 +112,7 @@ class PlannerConfig:
     ``goal_tolerance``: the goal counts as reached when the estimate is this close to it and no
     safe step ends on the goal point itself; ``goal_settle``: closer than this, no step is tried.
     ``k_sigma``: the k of the k-sigma ellipse of the worst positions and of the landmarks' image
-    areas (the paper's 3; 3.5 by default, see the module docstring).
+    areas (the paper's 3; 4 by default, see the module docstring).
     ``table_step``: spacing of the tabulated trajectory (the chord error of a 1 m radius arc
     sampled every 1 cm is 12 um).
     ``sweep_fractions``: fractions of the step at which the swept region is checked.
@@ -114,7 +121,7 @@ class PlannerConfig:
 
     s_min: float = 0.05
     s_step: float = 0.01
-    k_sigma: float = 3.5
+    k_sigma: float = 4.0
     goal_tolerance: float = 0.4
     goal_settle: float = 0.1
     table_step: float = 0.01
@@ -414,7 +421,10 @@ class ViewpointPlanner:
             ok = s[row_of, j] <= targets
         else:
             # largest j with sufmin[j] <= target (sufmin is non-decreasing along each row)
-            j = np.sum(sufmin[row_of] <= targets[:, None], axis=1) - 1
+            if len(st) == 1:
+                j = np.searchsorted(sufmin[0], targets, side='right') - 1
+            else:
+                j = np.sum(sufmin <= targets[:, None], axis=1) - 1
             ok = j >= 0
             j = np.maximum(j, 0)
         j1 = np.minimum(j + 1, w - 1)
