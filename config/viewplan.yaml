@@ -46,6 +46,7 @@ segment_detector:
     min_coverage: 0.6            # fraction of the landmark length a segment must cover
     check_occlusion: true        # skip / do not report landmarks obstacles may hide
     max_range: 8.0               # landmarks farther than this are not reported [m]
+    corner_margin_deg: 8.0       # corners seen near edge-on / by one camera: not reported
     diagnostics_period: 1.0      # wall time between diagnostics [s]
 
 localizer:

@@ -40,19 +40,7 @@ def test_associations_inside_predicted_region(path: Path, record_property: objec
     assert report.recall >= 0.5, report.summary()
 
 
-# Measured with seed 11, 250 pairs (docs/detector.md): not under the bar yet.
-NOT_YET = {
-    'gap_field': 'measured 1.6 %: crate and fence corners, one image takes an edge 3-6 px away',
-}
-FALSE_CASES = [
-    pytest.param(p, marks=pytest.mark.xfail(reason=NOT_YET[p.stem], strict=False))
-    if p.stem in NOT_YET
-    else p
-    for p in SCENARIOS
-]
-
-
-@pytest.mark.parametrize('path', FALSE_CASES, ids=[p.stem for p in SCENARIOS])
+@pytest.mark.parametrize('path', SCENARIOS, ids=[p.stem for p in SCENARIOS])
 def test_false_associations_below_half_a_percent(path: Path) -> None:
     """False associations (wrong landmark or distractor edge) < 0.5 % of the associations."""
     report = _report(path)

@@ -121,6 +121,8 @@ class DetectorConfig:
     still help to choose the pose hypothesis, but are not reported by default;
     ``max_range``: landmarks predicted farther than this are searched but not reported [m]
     (at 8 m the depth standard deviation of Eq. 8 is already ~0.7 m with the paper's rig);
+    ``corner_margin_deg``: a corner landmark is not reported when a face meeting there is seen
+    within this angle of edge-on, or from one camera only (:meth:`corner_unreliable`);
     ``single_fallback``: with two or more landmarks in view and no pair passing the check, still
     take the best single candidate (off by default: that is where false associations come from).
     """
@@ -140,6 +142,7 @@ class DetectorConfig:
     max_landmarks: int = 20
     associate_border: bool = False
     max_range: float = 8.0
+    corner_margin_deg: float = 8.0
     single_fallback: bool = False
 
 
@@ -297,6 +300,19 @@ class SegmentDetector:
         self.camera_height = camera_height
         self.config = config or DetectorConfig()
         polys = [Polygon(p) for p in obstacles]
+        # unit directions of the faces that meet at each corner landmark (from the vertex)
+        self._corner_faces: dict[int, list[FloatArray]] = {}
+        for lm in self.landmarks:
+            dirs: list[FloatArray] = []
+            for poly in obstacles:
+                pts = np.asarray(poly, dtype=float)
+                for k in range(len(pts)):
+                    if float(np.hypot(*(pts[k] - lm.xy))) <= CORNER_TOLERANCE:
+                        for nb in (pts[k - 1], pts[(k + 1) % len(pts)]):
+                            d = nb - pts[k]
+                            dirs.append(d / float(np.hypot(*d)))
+            if dirs:
+                self._corner_faces[lm.id] = dirs
         self._obstacles = [prep(p) for p in polys]
         # the obstacles each landmark lies on (their own faces never "occlude" them sideways)
         self._own = {
@@ -340,6 +356,36 @@ class SegmentDetector:
         end = landmark.xy - rel * (0.02 / dist)  # stop 2 cm short: the landmark is on a face
         line = LineString([tuple(p), tuple(end)])
         return any(ob.intersects(line) for ob in self._obstacles)
+
+    def corner_unreliable(self, x: FloatArray, landmark: MapLandmark) -> bool:
+        """Whether the two cameras may see a corner landmark differently.
+
+        At a convex corner one camera of the pair can see a face meeting there that the other
+        camera does not (its plane passes between them), or see it nearly edge-on: the corner is
+        then a face boundary in one image and a silhouette against the background in the other,
+        with another polarity, and the stereo match goes to a neighbouring edge. True if, for a
+        face at the corner, the cameras lie on different sides of its plane or within
+        ``corner_margin_deg`` of it.
+        """
+        faces = self._corner_faces.get(landmark.id)
+        if not faces:
+            return False
+        rho = stereo.camera_angle(np.asarray(x, dtype=float))
+        r = stereo.rotation(rho)
+        a = self.rig.half_baseline
+        cams = [x[:2] + r @ np.array([-a, 0.0]), x[:2] + r @ np.array([a, 0.0])]
+        limit = math.sin(math.radians(self.config.corner_margin_deg))
+        for e in faces:
+            sines = []
+            for c in cams:
+                rel = c - landmark.xy
+                dist = float(np.hypot(*rel))
+                if dist < 1e-6:
+                    return True
+                sines.append(float(e[0] * rel[1] - e[1] * rel[0]) / dist)
+            if sines[0] * sines[1] <= 0.0 or min(abs(v) for v in sines) < limit:
+                return True
+        return False
 
     def maybe_occluded(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
         """Whether an obstacle may hide ``landmark`` anywhere in its predicted uncertainty.
@@ -393,6 +439,8 @@ class SegmentDetector:
             if cfg.check_occlusion and self.occluded(x, lm):
                 continue
             if cfg.check_occlusion and region.inside and self.maybe_occluded(x, lm, region):
+                region = dataclasses.replace(region, inside=False)  # searched, not reported
+            if region.inside and self.corner_unreliable(x, lm):
                 region = dataclasses.replace(region, inside=False)  # searched, not reported
             if region.inside and region.depth > cfg.max_range:
                 region = dataclasses.replace(region, inside=False)  # searched, not reported

@@ -112,6 +112,13 @@ PARAMS = (
     Param('min_coverage', 0.6, 'fraction of the landmark length a segment covers', 0.0, 1.0),
     Param('check_occlusion', True, 'skip landmarks hidden behind obstacles at the prediction'),
     Param('max_range', 8.0, 'landmarks farther than this are not reported [m]', 0.5, 100.0),
+    Param(
+        'corner_margin_deg',
+        8.0,
+        'corner landmarks seen this close to edge-on (or by one camera) are not reported [deg]',
+        0.0,
+        45.0,
+    ),
     Param('diagnostics_period', 1.0, 'wall time between diagnostics [s]', 0.05, 3600.0),
 )
 
@@ -141,6 +148,7 @@ class DetectorParams:
     min_coverage: float
     check_occlusion: bool
     max_range: float
+    corner_margin_deg: float
     diagnostics_period: float
 
 
@@ -193,6 +201,7 @@ class SegmentDetectorNode(Node):
             min_coverage=p.min_coverage,
             check_occlusion=p.check_occlusion,
             max_range=p.max_range,
+            corner_margin_deg=p.corner_margin_deg,
         )
         self.detector = SegmentDetector.from_scenario(self.scenario, config)
         self.size = (int(cam.image_height), int(cam.image_width))
