@@ -635,7 +635,12 @@ def _on_signal(signum: int, _frame: FrameType | None) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the system on one scenario; see the module text. Returns the exit status."""
-    opts = build_parser().parse_args(argv)
+    args = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if '--ros-args' in args:  # `ros2 run ... --ros-args ...`: for bringup's own monitor node
+        i = args.index('--ros-args')
+        args, ros_args = args[:i], args[i + 1 :]
+    opts = build_parser().parse_args(args)
     err = sys.stderr
     # 1. validate everything before anything starts
     try:
@@ -712,7 +717,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     context = rclpy.Context()
     rclpy.init(
-        args=['bringup', '--ros-args', *ns],
+        args=['bringup', '--ros-args', *ns, *ros_args],
         context=context,
         signal_handler_options=SignalHandlerOptions.NO,
     )
@@ -769,9 +774,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not ns_name.startswith('/'):
                 ns_name = '/' + ns_name
             try:
-                return bool(monitor.get_subscriber_names_and_types_by_node(c.name, ns_name))
+                subs = monitor.get_subscriber_names_and_types_by_node(c.name, ns_name)
             except Exception:  # noqa: BLE001 - not in the graph yet
                 return False
+            # /clock (use_sim_time) and /parameter_events come with the node itself, before its
+            # constructor has built anything: wait for a subscription of its own
+            return any(name not in ('/clock', '/parameter_events') for name, _types in subs)
 
         def ready() -> bool:
             return all(subscribed(c) or c.returncode is not None for c in first)
