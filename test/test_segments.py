@@ -248,3 +248,18 @@ def test_detector_rejects_garbage_images() -> None:
         det.detect(np.zeros((480, 640), np.uint8), np.zeros((480, 320), np.uint8), x, cov)
     blank = np.full((480, 640), 128, np.uint8)
     assert det.detect(blank, blank, x, cov).detections == []
+
+
+def test_corner_seen_differently_by_the_two_cameras_is_flagged() -> None:
+    """A box corner seen with one face edge-on (or from one camera only) is unreliable; seen
+    squarely from the front diagonal it is not. Central occlusion hides the far corner."""
+    box = [(2.0, -0.5), (3.0, -0.5), (3.0, 0.5), (2.0, 0.5)]
+    corner = MapLandmark(1, np.array([2.0, 0.5]), 0.2, 1.8, corner=True)
+    far = MapLandmark(2, np.array([3.0, 0.5]), 0.2, 1.8, corner=True)
+    det = SegmentDetector([corner, far], [box], RIG, 1.0)
+    diagonal = np.array([1.0, 1.5, -np.pi / 4, 0.0])  # looking at the corner at 45 degrees
+    assert not det.corner_unreliable(diagonal, corner)
+    edge_on = np.array([0.0, 0.5, 0.0, 0.0])  # in the plane of the north face
+    assert det.corner_unreliable(edge_on, corner)
+    assert det.occluded(np.array([1.0, 0.0, 0.0, 0.0]), far)
+    assert not det.occluded(diagonal, corner)
