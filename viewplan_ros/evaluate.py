@@ -476,24 +476,36 @@ def plot_run(sim: Simulator, result: RunResult, path: str | Path, title: str = '
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     from matplotlib.patches import Ellipse
-    from matplotlib.patches import Polygon as MplPolygon
 
     fig, ax = plt.subplots(figsize=(11, 6))
 
-    def fill(geom: object, **kw: object) -> None:
+    def fill(geom: object, label: str | None = None, **kw: object) -> None:
+        from matplotlib.patches import PathPatch
+        from matplotlib.path import Path as MplPath
+
         for g in getattr(geom, 'geoms', [geom]):
             if g.is_empty or g.geom_type != 'Polygon':
                 continue
-            ax.add_patch(MplPolygon(np.asarray(g.exterior.coords), closed=True, **kw))
+            rings = [np.asarray(g.exterior.coords)] + [np.asarray(r.coords) for r in g.interiors]
+            verts = np.concatenate(rings)
+            codes = np.concatenate(
+                [
+                    [MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2) + [MplPath.CLOSEPOLY]
+                    for r in rings
+                ]
+            )
+            ax.add_patch(PathPatch(MplPath(verts, codes), label=label, **kw))
+            label = None
 
     pm = sim.map
-    fill(pm.enlarged_regions, facecolor='#fff2b3', edgecolor='none', label='enlarged region')
-    fill(pm.narrow_space, facecolor='#ffd9a0', edgecolor='none', label='narrow space')
-    fill(pm.obstacle_regions, facecolor='#f4b6b6', edgecolor='none', label='obstacle region')
+    fill(pm.enlarged_regions, 'enlarged region', facecolor='#fff2b3', edgecolor='none')
+    fill(pm.narrow_space, 'narrow space', facecolor='#f7c77e', edgecolor='none')
+    fill(pm.obstacle_regions, 'obstacle region', facecolor='#f4b6b6', edgecolor='none')
     for poly in sim.scenario.obstacle_polygons():
         fill(poly, facecolor='#555555', edgecolor='k')
     tb = sim.planner.table
-    ax.plot(tb.pts[:, 0], tb.pts[:, 1], 'b--', lw=1, label='target trajectory')
+    goal_pts = tb.pts[: tb.n_goal]
+    ax.plot(goal_pts[:, 0], goal_pts[:, 1], 'b--', lw=1, label='target trajectory')
     lm = sim.planner.landmarks.xy
     if len(lm):
         ax.plot(lm[:, 0], lm[:, 1], 'k^', ms=5, label='landmarks')
