@@ -581,6 +581,10 @@ def build_parser() -> argparse.ArgumentParser:
         help='threshold planner: bound on the 3-sigma semi-major axis [m] '
         f'(default {EvalConfig.threshold})',
     )
+    parser.add_argument(
+        '--k-sigma', type=float, default=PlannerConfig.k_sigma, metavar='K',
+        help=f'online planner: k of the k-sigma worst positions ({PlannerConfig.k_sigma:g})',
+    )  # fmt: skip
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     return parser
 
@@ -595,10 +599,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error('--spacing must be > 0')
     if not args.threshold > 0.0:
         parser.error('--threshold must be > 0')
+    if not args.k_sigma > 0.0:
+        parser.error('--k-sigma must be > 0')
     try:
         scenario = load_scenario(args.scenario)
         sim = Simulator(
-            scenario, config=EvalConfig(spacing=args.spacing, threshold=args.threshold)
+            scenario,
+            planner_config=PlannerConfig(k_sigma=args.k_sigma),
+            config=EvalConfig(spacing=args.spacing, threshold=args.threshold),
         )
     except ViewplanError as exc:
         print(f'viewplan-evaluate: error: {exc}', file=sys.stderr)
