@@ -40,9 +40,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
-from shapely.geometry import LineString, Point, Polygon
-from shapely.prepared import prep
+from shapely.geometry import Point, Polygon
 
 from viewplan_ros import stereo
 from viewplan_ros.segment_matching import MatchParams, MatchTables, SegmentPair
@@ -313,7 +313,14 @@ class SegmentDetector:
                             dirs.append(d / float(np.hypot(*d)))
             if dirs:
                 self._corner_faces[lm.id] = dirs
-        self._obstacles = [prep(p) for p in polys]
+        # vectorised predicates (shapely 2): all obstacles at once, prepared once
+        self._poly_array = np.array(polys, dtype=object)
+        for poly in self._poly_array:
+            shapely.prepare(poly)
+        self._union = shapely.union_all(self._poly_array) if len(polys) else None
+        if self._union is not None:
+            shapely.prepare(self._union)
+        self._lm_index = {lm.id: i for i, lm in enumerate(self.landmarks)}
         # the obstacles each landmark lies on (their own faces never "occlude" them sideways)
         self._own = {
             lm.id: {
@@ -321,6 +328,10 @@ class SegmentDetector:
             }
             for lm in self.landmarks
         }
+        self._own_mask = np.zeros((len(self.landmarks), len(polys)), dtype=bool)
+        for i, lm in enumerate(self.landmarks):
+            for k in self._own[lm.id]:
+                self._own_mask[i, k] = True
 
     @classmethod
     def from_scenario(
@@ -346,16 +357,21 @@ class SegmentDetector:
 
     def occluded(self, x: FloatArray, landmark: MapLandmark) -> bool:
         """Whether an obstacle hides ``landmark`` from the camera at ``x`` (line of sight)."""
-        if not self._obstacles:
-            return False
+        return bool(self._sight_blocked(x, landmark.xy.reshape(1, 2))[0])
+
+    def _sight_blocked(self, x: FloatArray, targets: FloatArray) -> NDArray[np.bool_]:
+        """Line of sight from ``x`` to each target, stopped 2 cm short, crosses an obstacle."""
+        n = len(targets)
+        if self._union is None or n == 0:
+            return np.zeros(n, dtype=bool)
         p = np.asarray(x[:2], dtype=float)
-        rel = landmark.xy - p
-        dist = float(np.hypot(*rel))
-        if dist < 0.05:
-            return False
-        end = landmark.xy - rel * (0.02 / dist)  # stop 2 cm short: the landmark is on a face
-        line = LineString([tuple(p), tuple(end)])
-        return any(ob.intersects(line) for ob in self._obstacles)
+        rel = targets - p
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        far = dist >= 0.05
+        safe = np.where(far, dist, 1.0)
+        ends = targets - rel * (0.02 / safe)[:, None]  # the landmark is on a face: stop short
+        lines = shapely.linestrings(np.stack([np.broadcast_to(p, ends.shape), ends], axis=1))
+        return far & shapely.intersects(lines, self._union)
 
     def corner_unreliable(self, x: FloatArray, landmark: MapLandmark) -> bool:
         """Whether the two cameras may see a corner landmark differently.
@@ -399,22 +415,33 @@ class SegmentDetector:
         pose an occluder's edge can stand in its search region -- the most common false
         association otherwise.
         """
-        if not self._obstacles:
-            return False
-        p = np.asarray(x[:2], dtype=float)
-        rel = landmark.xy - p
-        dist = float(np.hypot(*rel))
-        if dist < 0.05:
-            return False
         sigma_px = math.sqrt(max(float(region.cov[0, 0]), float(region.cov[1, 1])))
         half = self.config.region_sigma * sigma_px * region.depth / self.rig.focal_length
-        normal = np.array([-rel[1], rel[0]]) / dist
+        idx = np.array([self._lm_index[landmark.id]])
+        return bool(self._wedge_blocked(x, idx, np.array([half]))[0])
+
+    def _wedge_blocked(
+        self, x: FloatArray, idx: NDArray[np.int_], half: FloatArray
+    ) -> NDArray[np.bool_]:
+        """:meth:`maybe_occluded` for the landmarks ``idx`` with lateral half widths ``half``."""
+        n = len(idx)
+        if self._union is None or n == 0:
+            return np.zeros(n, dtype=bool)
+        p = np.asarray(x[:2], dtype=float)
+        rel = self._xy[idx] - p
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        far = dist >= 0.05
+        normal = np.stack([-rel[:, 1], rel[:, 0]], axis=1) / np.where(far, dist, 1.0)[:, None]
         tip = p + 0.95 * rel
-        tri = Polygon(
-            [tuple(p), tuple(tip + 0.95 * half * normal), tuple(tip - 0.95 * half * normal)]
+        w = (0.95 * np.maximum(half, 1e-6))[:, None] * normal
+        tri = np.stack(
+            [np.broadcast_to(p, tip.shape), tip + w, tip - w, np.broadcast_to(p, tip.shape)],
+            axis=1,
         )
-        own = self._own.get(landmark.id, set())
-        return any(ob.intersects(tri) for i, ob in enumerate(self._obstacles) if i not in own)
+        triangles = shapely.polygons(tri)
+        hit = shapely.intersects(triangles[:, None], self._poly_array[None, :])
+        hit &= ~self._own_mask[idx]
+        return far & hit.any(axis=1)
 
     def regions(
         self, x: FloatArray, cov: FloatArray, geometry: ImageGeometry
@@ -433,17 +460,33 @@ class SegmentDetector:
             cfg.sigma_pixel,
             k=cfg.region_sigma,
         )
-        for lm, region in zip(self.landmarks, found, strict=True):
-            if region is None:
-                continue
-            if cfg.check_occlusion and self.occluded(x, lm):
-                continue
-            if cfg.check_occlusion and region.inside and self.maybe_occluded(x, lm, region):
-                region = dataclasses.replace(region, inside=False)  # searched, not reported
+        live = [i for i, r in enumerate(found) if r is not None]
+        regs: dict[int, SearchRegion] = {i: r for i, r in enumerate(found) if r is not None}
+        if cfg.check_occlusion and live:
+            blocked = self._sight_blocked(x, self._xy[live])
+            live = [i for i, b in zip(live, blocked, strict=True) if not b]
+            inside = np.array([i for i in live if regs[i].inside], dtype=int)
+            if len(inside):
+                f = self.rig.focal_length
+                half = np.array(
+                    [
+                        cfg.region_sigma
+                        * math.sqrt(max(float(regs[i].cov[0, 0]), float(regs[i].cov[1, 1])))
+                        * regs[i].depth
+                        / f
+                        for i in inside
+                    ]
+                )
+                for i in inside[self._wedge_blocked(x, inside, half)]:
+                    regs[int(i)] = dataclasses.replace(regs[int(i)], inside=False)
+        for i in live:
+            lm, region = self.landmarks[i], regs[i]
+            # Searched but not reported: an obstacle within the lateral uncertainty (above), a
+            # corner the two cameras may see differently, a landmark beyond max_range.
             if region.inside and self.corner_unreliable(x, lm):
-                region = dataclasses.replace(region, inside=False)  # searched, not reported
+                region = dataclasses.replace(region, inside=False)
             if region.inside and region.depth > cfg.max_range:
-                region = dataclasses.replace(region, inside=False)  # searched, not reported
+                region = dataclasses.replace(region, inside=False)
             # Extra rows above and below, so that an edge longer than the landmark (a corner of
             # the room) shows that it overshoots the landmark's ends.
             f = self.rig.focal_length
