@@ -171,7 +171,9 @@ class BaseSimNode(Node):
         self.odom_pub = self.create_publisher(Odometry, 'odom', TELEMETRY_QOS)
         self.joint_pub = self.create_publisher(JointState, 'joint_states', TELEMETRY_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
-        self.create_subscription(JointState, 'command', self._on_command, RELIABLE_QOS)
+        self.command_sub = self.create_subscription(
+            JointState, 'command', self._on_command, RELIABLE_QOS
+        )
         refuse_changes_outside(self, lambda _n, _v: None, self._reread)
         # A steady clock: the tick must not depend on /clock, which this node itself publishes.
         self._timer = self.create_timer(
@@ -213,15 +215,24 @@ class BaseSimNode(Node):
     def _startup_due(self) -> bool:
         """Whether to trigger the start-up viewpoint now (see ``await_planner``)."""
         if self._ready_tick is None:
+            # Matched, not merely discovered: the graph learns of a reader before its writer
+            # is matched to it, and a trigger sent in between is lost to that reader. Every
+            # reader of the trigger and of joint_states (the detector needs the pan) must be
+            # matched, and a planner's command writer must be matched to us.
             if not (
-                self.count_publishers('command') > 0
+                self.command_sub.get_publisher_count() > 0
                 and self.count_subscribers('camera_trigger') > 0
+                and self._all_matched(self.trigger_pub, 'camera_trigger')
+                and self._all_matched(self.joint_pub, 'joint_states')
             ):
                 return False
             self._ready_tick = self._ticks
         return (
             self._ticks - self._ready_tick >= self.params.trigger_delay * self.params.publish_rate
         )
+
+    def _all_matched(self, publisher, topic: str) -> bool:
+        return publisher.get_subscription_count() >= self.count_subscribers(topic)
 
     def _on_command(self, msg: JointState) -> None:
         """Hand a command to the core; log what became of it."""
