@@ -29,7 +29,7 @@ TIMEOUT = 20.0
 
 def _start_recorder(bag: Path, env: dict[str, str], *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, '-m', 'viewplan_ros.recorder', '--output', str(bag), *extra],
+        [sys.executable, '-m', 'viewplan_ros.recorder_node', '--output', str(bag), *extra],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

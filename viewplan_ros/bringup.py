@@ -13,9 +13,9 @@
 2. Chooses the DDS domain and discovery range: ``ROS_DOMAIN_ID`` from the environment if set,
    else one derived from this process's id (1..100); discovery ``localhost`` unless
    ``--discovery subnet`` (or ``ROS_AUTOMATIC_DISCOVERY_RANGE`` in the environment) opens it.
-3. Starts, with ``--record``, the recorder (:mod:`viewplan_ros.recorder`) and waits until it has
-   subscribed; then every node as ``python -m MODULE --ros-args --params-file P -p scenario:=S
-   -p use_sim_time:=true`` (``base_sim`` with ``use_sim_time:=false``, ``seed`` and
+3. Starts, with ``--record``, the recorder (:mod:`viewplan_ros.recorder_node`) and waits until
+   it has subscribed; then every node as ``python -m MODULE --ros-args --params-file P
+   -p scenario:=S -p use_sim_time:=true`` (``base_sim`` with ``use_sim_time:=false``, ``seed`` and
    ``rate_factor``: it publishes ``/clock``). Each child's output goes to ``LOG_DIR/NAME.log``.
 4. Watches ``command``, ``pose``, ``ground_truth``, ``camera_trigger``, ``target_trajectory``
    and ``diagnostics`` with its own node and shows progress on stderr (one refreshed line on a
@@ -101,7 +101,7 @@ NODES: tuple[NodeSpec, ...] = (
     NodeSpec('localizer', 'viewplan_ros.localizer_node'),
     NodeSpec('planner', 'viewplan_ros.planner_node'),
 )
-RECORDER = NodeSpec('recorder', 'viewplan_ros.recorder', sim_time=False)
+RECORDER = NodeSpec('recorder', 'viewplan_ros.recorder_node', sim_time=False)
 NODE_NAMES = tuple(n.name for n in NODES)
 
 

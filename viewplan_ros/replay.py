@@ -114,7 +114,7 @@ def read_bag(bag: str | Path, scenario: Scenario | None = None) -> Recording:
 
     from viewplan_ros import ros_convert, ros_detections
     from viewplan_ros.localizer import RosDetection
-    from viewplan_ros.recorder import message_class
+    from viewplan_ros.recorder_node import message_class
 
     bag = Path(bag)
     rec = Recording(scenario if scenario is not None else bag_scenario(bag))

@@ -24,7 +24,7 @@ which the node calls from ``destroy_node`` and ``main`` calls on SIGINT, SIGTERM
 ``main`` installs its own handlers (rclpy's are disabled) so the signal only stops spinning and
 the bag is always closed from the main thread. Only SIGKILL leaves a bag without metadata.
 
-``python -m viewplan_ros.recorder --output DIR [--topics T ...] [--exclude T ...]
+``python -m viewplan_ros.recorder_node --output DIR [--topics T ...] [--exclude T ...]
 [--ros-args ...]`` runs it alone; ``viewplan-bringup --record DIR`` runs it as a child process.
 """
 
@@ -294,9 +294,9 @@ def _on_signal(signum: int, _frame: FrameType | None) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command line of ``python -m viewplan_ros.recorder``."""
+    """The command line of ``python -m viewplan_ros.recorder_node``."""
     p = argparse.ArgumentParser(
-        prog='python -m viewplan_ros.recorder',
+        prog='python -m viewplan_ros.recorder_node',
         description='Record every topic to a rosbag2 MCAP bag (rosbags writer).',
     )
     p.add_argument(
