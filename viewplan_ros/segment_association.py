@@ -23,8 +23,9 @@ covariance and the map, :meth:`SegmentDetector.detect`
    (see :meth:`SegmentDetector._associate`): with evenly spaced landmarks in view the closest
    pair is not always the right one. The other visible landmarks then take their nearest
    candidate as predicted from the chosen pose. If only one landmark is predicted in view (the
-   paper's "single landmark given"), it takes the segment nearest (Mahalanobis, in the image)
-   to its predicted position. With several in view and no pair passing, nothing is associated
+   paper's "single landmark given"), or only one landmark is left with candidates after the
+   checks above, it takes the segment nearest (Mahalanobis, in the image) to its predicted
+   position. With several in view and no pair passing, nothing is associated
    (``single_fallback`` changes that).
 
 Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
@@ -602,8 +603,18 @@ class SegmentDetector:
                 gated[lm.id] = keep
         result.candidates = sum(len(v) for v in gated.values())
 
+        # The paper's single-landmark rule applies when one landmark is left with candidates,
+        # not only when one was searched: near a wall end the other landmark of the pair is
+        # often a corner the two cameras see differently, or out of the image, and the landmark
+        # still in view must not be thrown away with it.
         assignment = self._associate(
-            pairs, gated, by_id, p_hat, cov3, result, single_given=len(regions) == 1
+            pairs,
+            gated,
+            by_id,
+            p_hat,
+            cov3,
+            result,
+            single_given=len(regions) == 1 or len(gated) == 1,
         )
         if not cfg.associate_border:
             inside = {r.landmark_id for _, r in regions if r.inside}
