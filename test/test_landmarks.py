@@ -96,15 +96,17 @@ def test_single_when_no_pair_fits_one_image() -> None:
 
 
 def test_pan_limit_and_uncertainty_make_it_invisible() -> None:
-    """Behind the pan limit, or with a 3-sigma image area wider than the image: nothing."""
+    """Behind the pan limit: nothing; with a 3-sigma image area wider than the image: not
+    visible, and only the partly-visible fallback looks at it."""
     sc = _scenario([], [(-3.0, 0.0)], pan_limit_deg=90)
     assert LandmarkPlanner(sc).select(np.zeros(4), np.eye(4) * 1e-6).ids == ()
     sc2 = _scenario([], [(3.0, 0.0)])
     lp = LandmarkPlanner(sc2)
     assert lp.select(np.zeros(4), np.diag([1e-4, 1e-4, 1e-5, 0.0])).ids == (1,)
     huge = np.diag([1e-4, 1e-4, 0.5**2, 0.0])  # heading 3-sigma of 86 deg
-    empty = lp.select(np.zeros(4), huge)
-    assert empty.ids == () and empty.pan is None
+    assert not lp.visible(np.zeros(4), huge, lp.xy, np.zeros(1)).any()
+    part = lp.select(np.zeros(4), huge)  # the fallback: its predicted columns are in the image
+    assert part.ids == (1,) and part.reason == 'nearest partly visible landmark'
 
 
 def test_occlusion_by_an_obstacle_but_not_by_its_own_face() -> None:

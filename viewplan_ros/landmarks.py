@@ -2,8 +2,10 @@
 
 From the landmark candidates the planner selects the *nearest pair* that is *visible* from the
 predicted viewpoint, else the *nearest single* landmark; the head is panned to the centre of the
-pair (the mean of the two bearings) or to the landmark. With nothing visible the step is planned
-with motion-only uncertainty (the viewpoint planner never relies on an observation anyway).
+pair (the mean of the two bearings) or to the landmark. Beyond the paper, with nothing visible in
+that sense, the nearest landmark whose predicted image columns are in both images is looked at
+(its k-sigma area only partly inside); with not even that, nothing is observed and the step is
+planned with motion-only uncertainty (the viewpoint planner never relies on an observation).
 
 Visible means, for the predicted state ``X`` with predicted covariance ``Sigma`` (e2 of Fig. 9):
 
@@ -184,7 +186,26 @@ class LandmarkPlanner:
             return LandmarkChoice(
                 (int(self.ids[idx[m]]),), pts[[m]], float(pan1[m]), 'nearest visible landmark'
             )
+        # beyond the paper: nothing is visible with its whole k-sigma area; look at the nearest
+        # landmark whose predicted columns are in both images (the detector may still find it,
+        # and standing still without any observation could never shrink the uncertainty)
+        part = self._in_image(x, pts, pan1)
+        if part.any():
+            m = int(np.argmax(part))
+            return LandmarkChoice(
+                (int(self.ids[idx[m]]),),
+                pts[[m]],
+                float(pan1[m]),
+                'nearest partly visible landmark',
+            )
         return LandmarkChoice((), empty, None, 'no landmark visible with its 3-sigma area')
+
+    def _in_image(
+        self, x: FloatArray, landmarks: FloatArray, pans: FloatArray
+    ) -> NDArray[np.bool_]:
+        cy, xl, xr, _, _ = image_columns_and_sigma(x, np.zeros((4, 4)), landmarks, pans, self.rig)
+        w = self.half_width_px
+        return (cy > 0.0) & (np.abs(xl) <= w) & (np.abs(xr) <= w)
 
     def positions_of(self, ids: Sequence[int]) -> FloatArray:
         """Map positions (n, 2) of the landmarks with these ids."""

@@ -111,8 +111,9 @@ class PlannerConfig:
     ``s_step``: the decrement of 3.2.2 step (2); also the resolution of the answer.
     ``goal_tolerance``: the goal counts as reached when the estimate is this close to it and no
     safe step ends on the goal point itself; ``goal_settle``: closer than this, no step is tried.
-    ``k_sigma``: the k of the k-sigma ellipse of the worst positions and of the landmarks' image
-    areas (the paper's 3; 4 by default, see the module docstring).
+    ``k_sigma``: the k of the k-sigma ellipse of the worst positions (the paper's 3; 4 by
+    default, see the module docstring); ``visibility_k_sigma``: the k of the landmarks' image
+    areas in the visibility test of 3.3 (the paper's 3).
     ``table_step``: spacing of the tabulated trajectory (the chord error of a 1 m radius arc
     sampled every 1 cm is 12 um).
     ``sweep_fractions``: fractions of the step at which the swept region is checked.
@@ -122,6 +123,7 @@ class PlannerConfig:
     s_min: float = 0.05
     s_step: float = 0.01
     k_sigma: float = 4.0
+    visibility_k_sigma: float = 3.0
     goal_tolerance: float = 0.4
     goal_settle: float = 0.1
     table_step: float = 0.01
@@ -330,7 +332,7 @@ class ViewpointPlanner:
         self.s_max = float(scenario.robot.s_max)
         self.lam_max = float(scenario.robot.max_steering)
         self.goal = np.array(scenario.goal, dtype=float)
-        self.landmarks = LandmarkPlanner(scenario, k_sigma=self.config.k_sigma)
+        self.landmarks = LandmarkPlanner(scenario, k_sigma=self.config.visibility_k_sigma)
         self.table = _Table(trajectory, self.config.table_step, 2.0 * self.s_max)
         cfg = self.config
         n = int(math.floor((self.s_max - cfg.s_min) / cfg.s_step + 1e-9)) + 1
