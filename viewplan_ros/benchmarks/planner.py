@@ -121,18 +121,24 @@ def run(quick: bool = False) -> list[Row]:
     sc = load_scenario(SCENARIOS / 'corridor_8m.yaml')
     sim = Simulator(sc, TargetTrajectory.straight((sc.start.x, sc.start.y), sc.goal))
     states = _states(sim, 2 if quick else 10)
+    c0 = time.process_time()
     t = _cycle_times(sim.planner, states, 1 if quick else 3) * 1e3
+    cpu = (time.process_time() - c0) * 1e3 / len(t)
     med, p99 = float(np.median(t)), float(np.percentile(t, 99))
     rows.append(Row(SECTION, 'planning cycle, corridor_8m, median', med, 'ms', '<= 2', med <= 2))
     rows.append(Row(SECTION, 'planning cycle, corridor_8m, p99', p99, 'ms', '<= 10', p99 <= 10))
+    # wall time suffers from other processes on a shared machine; CPU time much less so
+    rows.append(Row(SECTION, 'planning cycle, corridor_8m, mean CPU time', cpu, 'ms'))
 
     n = 10 if quick else 100
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         sim.run('online', run_seed(7, i))
     rate = n / (time.perf_counter() - t0)
+    cpu_rate = n / (time.process_time() - c0)
     rows.append(Row(SECTION, 'evaluate throughput, corridor_8m online', rate, 'runs/s', '>= 20',
                     rate >= 20))  # fmt: skip
+    rows.append(Row(SECTION, 'evaluate throughput per CPU second', cpu_rate, 'runs/s'))
 
     for scen in (open_stretch(), load_scenario(SCENARIOS / 'open_hall.yaml')):
         osim = Simulator(scen)
