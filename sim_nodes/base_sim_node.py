@@ -101,6 +101,14 @@ PARAMS = (
         read_only=True,
     ),
     Param(
+        'await_nodes',
+        [''],
+        'with await_planner: node names that must be on the graph (their readers then matched) '
+        'before the start-up viewpoint, e.g. [stereo_camera_sim, segment_detector]; a reader '
+        'the base has not discovered yet cannot be waited for otherwise',
+        read_only=True,
+    ),
+    Param(
         'collision_step',
         0.02,
         'arc length between collision checks [m] (the entry point is then bisected)',
@@ -131,6 +139,7 @@ class BaseSimParams:
     start_time: float
     trigger_delay: float
     await_planner: bool
+    await_nodes: list[str]
     collision_step: float
     goal_tolerance: float
     diagnostic_period: float
@@ -219,8 +228,10 @@ class BaseSimNode(Node):
             # is matched to it, and a trigger sent in between is lost to that reader. Every
             # reader of the trigger and of joint_states (the detector needs the pan) must be
             # matched, and a planner's command writer must be matched to us.
+            present = {name for name, _ns in self.get_node_names_and_namespaces()}
             if not (
-                self.command_sub.get_publisher_count() > 0
+                all(n in present for n in self.params.await_nodes if n)
+                and self.command_sub.get_publisher_count() > 0
                 and self.count_subscribers('camera_trigger') > 0
                 and self._all_matched(self.trigger_pub, 'camera_trigger')
                 and self._all_matched(self.joint_pub, 'joint_states')

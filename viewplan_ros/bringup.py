@@ -292,8 +292,9 @@ def node_command(
     rate: float | None = None,
     namespace: str | None = None,
     python: str = sys.executable,
+    await_nodes: Sequence[str] = (),
 ) -> list[str]:
-    """The command line of one node process."""
+    """The command line of one node process (``await_nodes``: see base_sim's parameter)."""
     cmd = [python, '-m', spec.module, '--ros-args']
     if params_file:
         cmd += ['--params-file', params_file]
@@ -303,6 +304,9 @@ def node_command(
             cmd += ['-p', f'seed:={int(seed)}']
         if rate is not None:
             cmd += ['-p', f'rate_factor:={_float(rate)}']
+        if await_nodes:
+            # the start-up trigger waits until base_sim itself has discovered these nodes
+            cmd += ['-p', f'await_nodes:=[{",".join(await_nodes)}]']
     if namespace:
         cmd += ['-r', f'__ns:={namespace}']
     return cmd
@@ -702,8 +706,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             ],
             log_dir / 'recorder.log',
         )
+    started = [s.name for s in specs if s.name != 'base_sim']
     for spec in specs:
-        cmd = node_command(spec, scenario_path, pfile, opts.seed, opts.rate, opts.namespace)
+        cmd = node_command(
+            spec, scenario_path, pfile, opts.seed, opts.rate, opts.namespace, await_nodes=started
+        )
         children.append(Child(spec.name, cmd, log_dir / f'{spec.name}.log'))
 
     import rclpy
