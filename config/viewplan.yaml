@@ -1,7 +1,7 @@
 # One parameter file for every node (`--ros-args --params-file config/viewplan.yaml`).
 # Each node reads its own section; the scenario file is passed separately (parameter `scenario`).
 # Every parameter is documented in the README ("Parameters") and declared with a range.
-base_sim:
+/**/base_sim:
   ros__parameters:
     use_sim_time: false       # base_sim owns simulated time and publishes /clock (true refused)
     rate_factor: 20.0         # simulated seconds per real second [0.01, 1000]
@@ -14,7 +14,7 @@ base_sim:
     goal_tolerance: 0.3       # m, true distance from the goal that counts as reached
     diagnostic_period: 1.0    # real s between periodic diagnostics (events publish at once)
 
-stereo_camera_sim:
+/**/stereo_camera_sim:
   ros__parameters:
     use_sim_time: true        # stamps come from the trigger; the clock is only for diagnostics
     seed: 1                   # pixel-noise generator
@@ -23,7 +23,7 @@ stereo_camera_sim:
     pole_radius: 0.02         # m, a landmark in free space is drawn as a pole
     frame_id: stereo_camera_optical
 
-segment_detector:
+/**/segment_detector:
   ros__parameters:
     use_sim_time: true
     pan_joint: pan               # joint_states name of the head's pan joint ('' = fixed head)
@@ -49,10 +49,10 @@ segment_detector:
     corner_margin_deg: 8.0       # corners seen near edge-on / by one camera: not reported
     diagnostics_period: 1.0      # wall time between diagnostics [s]
 
-localizer:
+/**/localizer:
   ros__parameters:
     use_sim_time: true
 
-planner:
+/**/planner:
   ros__parameters:
     use_sim_time: true

@@ -106,8 +106,10 @@ def test_bad_params_file_is_refused(
 def test_repository_params_file_is_valid(repo: Path) -> None:
     """config/viewplan.yaml passes the same validation (every section is a known node)."""
     sections = validate_params_file(repo / 'config' / 'viewplan.yaml')
-    assert set(sections) <= {*bringup.NODE_NAMES, 'recorder', '/**'}
-    assert sections['base_sim']['use_sim_time'] is False
+    # keys are `/**/NODE`, so the file applies under any namespace (-r __ns:=/robot1)
+    assert {k.removeprefix('/**/') for k in sections} <= {*bringup.NODE_NAMES, 'recorder'}
+    assert all(k.startswith('/**/') for k in sections)
+    assert sections['/**/base_sim']['use_sim_time'] is False
 
 
 def test_missing_node_module_is_refused_by_name(
@@ -203,7 +205,7 @@ def _kill(proc: subprocess.Popen[str]) -> None:
 def _no_planner_params(repo: Path, tmp_path: Path) -> Path:
     """The repository's parameter file with base_sim not waiting for a planner to start."""
     params = yaml.safe_load((repo / 'config' / 'viewplan.yaml').read_text())
-    params['base_sim']['ros__parameters']['await_planner'] = False
+    params['/**/base_sim']['ros__parameters']['await_planner'] = False
     out = tmp_path / 'params.yaml'
     out.write_text(yaml.safe_dump(params))
     return out
