@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+from ros_harness import probe_node
+from sensor_msgs.msg import Image
 
 from viewplan_ros import bringup
 from viewplan_ros.bringup import (
@@ -23,6 +25,7 @@ from viewplan_ros.bringup import (
     ros_environment,
     validate_params_file,
 )
+from viewplan_ros.node_common import IMAGE_QOS
 
 TIMEOUT = 60.0
 
@@ -233,7 +236,13 @@ def test_sigterm_stops_children_closes_bag_and_prints_summary(
         _line, head = _wait_line(proc, r'viewpoints +1 ', TIMEOUT)
         pids = [int(p) for p in re.findall(r'started \S+ \(pid (\d+)\)', head)]
         assert len(pids) == 3  # recorder, camera, base
-        time.sleep(1.0)  # the camera renders its pair
+        # the camera renders its pair once it has discovered base_sim, which under load can
+        # take seconds: wait for the pair itself (transient local, so a late probe gets it)
+        with probe_node(ros_env) as (node, spin_until):
+            images: list[Image] = []
+            node.create_subscription(Image, 'stereo/right/image_raw', images.append, IMAGE_QOS)
+            assert spin_until(lambda: images, TIMEOUT), 'the camera rendered no pair'
+        time.sleep(1.0)  # and the recorder, subscribed since before, has written it
         proc.send_signal(signal.SIGTERM)
         code, out, err = _finish(proc)
     finally:

@@ -51,10 +51,15 @@ LATCHED_QOS = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
     history=HistoryPolicy.KEEP_LAST,
 )
-# Images: one pair per viewpoint, reliable so no viewpoint loses its observation; depth 4 keeps a
-# pair or two while the detector is busy.
+# Images and camera_info: one pair per viewpoint, reliable so no viewpoint loses its
+# observation; transient local so a reader that matches late (DDS discovery under load, a
+# restarted detector, the recorder) still gets the newest pairs; depth 4 keeps a pair or two
+# while the detector is busy. Volatile readers (ros2 topic echo, RViz) stay compatible.
 IMAGE_QOS = QoSProfile(
-    depth=4, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+    depth=4,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
 )
 # High-rate telemetry (odom, joint states, ground truth, diagnostics): the latest is what matters.
 TELEMETRY_QOS = QoSProfile(

@@ -73,14 +73,15 @@ class TopicSpec:
 
 
 # The topics of DESIGN.md ("Topics"), subscribed before any node starts. Transient local ones
-# are those whose publishers offer TRANSIENT_LOCAL (node_common.LATCHED_QOS, base_sim's trigger).
+# are those whose publishers offer TRANSIENT_LOCAL (node_common.LATCHED_QOS and IMAGE_QOS,
+# base_sim's trigger).
 SYSTEM_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec('command', 'sensor_msgs/msg/JointState'),
     TopicSpec('camera_trigger', 'geometry_msgs/msg/PoseStamped', latched=True),
-    TopicSpec('stereo/left/image_raw', 'sensor_msgs/msg/Image'),
-    TopicSpec('stereo/right/image_raw', 'sensor_msgs/msg/Image'),
-    TopicSpec('stereo/left/camera_info', 'sensor_msgs/msg/CameraInfo'),
-    TopicSpec('stereo/right/camera_info', 'sensor_msgs/msg/CameraInfo'),
+    TopicSpec('stereo/left/image_raw', 'sensor_msgs/msg/Image', latched=True),
+    TopicSpec('stereo/right/image_raw', 'sensor_msgs/msg/Image', latched=True),
+    TopicSpec('stereo/left/camera_info', 'sensor_msgs/msg/CameraInfo', latched=True),
+    TopicSpec('stereo/right/camera_info', 'sensor_msgs/msg/CameraInfo', latched=True),
     TopicSpec('detections', 'sensor_msgs/msg/PointCloud2'),
     TopicSpec('pose', 'geometry_msgs/msg/PoseWithCovarianceStamped', latched=True),
     TopicSpec('target_trajectory', 'nav_msgs/msg/Path', latched=True),
