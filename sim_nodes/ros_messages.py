@@ -12,45 +12,28 @@ import array
 import math
 
 import numpy as np
-from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped, Quaternion
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from numpy.typing import NDArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
-from std_msgs.msg import Header
 
+from viewplan_ros.ros_convert import (
+    BASE_FRAME,
+    MAP_FRAME,
+    from_time,
+    header,
+    quaternion_yaw,
+    to_time,
+    yaw_quaternion,
+)
 from viewplan_ros.scenario import Camera
 
-MAP_FRAME = 'map'
 ODOM_FRAME = 'odom'
-BASE_FRAME = 'base_link'
 
-
-def to_time(t: float) -> Time:
-    """Seconds (simulated) to ``builtin_interfaces/Time``."""
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def from_time(stamp: Time) -> float:
-    """``builtin_interfaces/Time`` to seconds."""
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
-def header(t: float, frame: str) -> Header:
-    """A header stamped ``t`` [s] in ``frame``."""
-    return Header(stamp=to_time(t), frame_id=frame)
-
-
-def yaw_quaternion(yaw: float) -> Quaternion:
-    """Rotation about z by ``yaw`` [rad]."""
-    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
-
-
-def quaternion_yaw(q: Quaternion) -> float:
-    """Yaw [rad] of a rotation about z (the planar part of any quaternion)."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+# Time, headers and planar rotations are the package's shared conversions
+# (viewplan_ros.ros_convert), re-exported here for the simulator's modules and tests.
+REEXPORTED = (from_time, header, quaternion_yaw, to_time, yaw_quaternion, BASE_FRAME, MAP_FRAME)
 
 
 def clock(t: float) -> Clock:
