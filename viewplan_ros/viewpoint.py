@@ -589,10 +589,15 @@ class ViewpointPlanner:
         cand = self.candidates
         # open space: s_max alone is usually safe (one evaluation)
         res = self._evaluate(x, cov, cand[:1])
-        if res['code'][0] != OK and len(cand) > 1:  # type: ignore[index]
-            res = self._evaluate(x, cov, cand)
-        code = np.asarray(res['code'])
-        safe = np.flatnonzero(code == OK)
+        first = int(res['code'][0])  # type: ignore[index]
+        if first != OK and len(cand) > 1:
+            # the rest (s_max already failed; a repeat of it would fail the same way)
+            res = self._evaluate(x, cov, cand[1:])
+            code = np.concatenate([[first], np.asarray(res['code'])])
+            safe = np.flatnonzero(np.asarray(res['code']) == OK)
+        else:
+            code = np.asarray(res['code'])
+            safe = np.flatnonzero(code == OK)
         if not len(safe) and self._near_goal(x):
             # final approach: the goal is not safely reachable by one arc; end on the trajectory's
             # continuation at most half the goal tolerance past the goal (the other half absorbs
