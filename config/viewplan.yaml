@@ -11,7 +11,8 @@
     trigger_delay: 1.0        # real s before the start-up viewpoint is triggered (DDS discovery)
     await_planner: true       # start-up viewpoint waits for a command publisher + trigger subscriber
     collision_step: 0.02      # m of arc between collision checks (entry point then bisected)
-    goal_tolerance: 0.3       # m, true distance from the goal that counts as reached
+    goal_tolerance: 0.5       # m, true distance counted as reached: the planner stops within 0.4 m of
+                              # its estimate, plus the estimate error
     diagnostic_period: 1.0    # real s between periodic diagnostics (events publish at once)
 
 /**/stereo_camera_sim:

@@ -53,6 +53,9 @@ from viewplan_ros.viewpoint import PlannerConfig, ViewpointPlanner
 # The viewpoints and ellipses accumulate over a run: latched so RViz joining late sees them all.
 MARKER_QOS = LATCHED_QOS
 
+# The library's defaults are the node's defaults: one source for the evaluated configuration.
+_DEFAULT = PlannerConfig()
+
 PARAMS = (
     Param(
         'scenario',
@@ -62,7 +65,7 @@ PARAMS = (
     ),
     Param(
         's_min',
-        0.05,
+        _DEFAULT.s_min,
         'Shortest step worth commanding; below it the plan is a stop [m].',
         0.001,
         10.0,
@@ -70,17 +73,44 @@ PARAMS = (
     ),
     Param(
         's_step',
-        0.01,
+        _DEFAULT.s_step,
         'Decrement of the step length in the viewpoint search (3.2.2) [m].',
         0.001,
         1.0,
         read_only=True,
     ),
     Param(
+        'k_sigma',
+        _DEFAULT.k_sigma,
+        'Ellipse (k-sigma) whose worst positions must be safe; 4 '
+        'covers inputs truncated at 3 sigma each (see docs/evaluation.md).',
+        1.0,
+        10.0,
+        read_only=True,
+    ),
+    Param(
+        'visibility_k_sigma',
+        _DEFAULT.visibility_k_sigma,
+        'k-sigma projected uncertainty '
+        'that must lie inside the image for a landmark to count as visible (3.3).',
+        1.0,
+        10.0,
+        read_only=True,
+    ),
+    Param(
         'goal_tolerance',
-        0.3,
-        'The goal is reached when the estimate is this close [m].',
+        _DEFAULT.goal_tolerance,
+        'The goal is reached when the estimate is '
+        'this close and no safe step onto the goal remains [m].',
         0.01,
+        10.0,
+        read_only=True,
+    ),
+    Param(
+        'goal_settle',
+        _DEFAULT.goal_settle,
+        'The goal is reached at once when the estimate is this close [m].',
+        0.0,
         10.0,
         read_only=True,
     ),
@@ -110,7 +140,10 @@ class PlannerParams:
     scenario: str
     s_min: float
     s_step: float
+    k_sigma: float
+    visibility_k_sigma: float
     goal_tolerance: float
+    goal_settle: float
     stale_age: float
     max_consecutive_stops: int
     publish_markers: bool
@@ -128,7 +161,12 @@ class PlannerNode(Node):
         self.map = PlanningMap.from_scenario(self.scenario)
         self.trajectory = plan_target_trajectory(self.scenario, self.map)  # PlanningError exits
         config = PlannerConfig(
-            s_min=self.p.s_min, s_step=self.p.s_step, goal_tolerance=self.p.goal_tolerance
+            s_min=self.p.s_min,
+            s_step=self.p.s_step,
+            k_sigma=self.p.k_sigma,
+            visibility_k_sigma=self.p.visibility_k_sigma,
+            goal_tolerance=self.p.goal_tolerance,
+            goal_settle=self.p.goal_settle,
         )
         self.planner = ViewpointPlanner(self.scenario, self.trajectory, config, self.map)
         self.cycle_time = self.scenario.robot.cycle_time
