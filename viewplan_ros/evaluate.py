@@ -56,7 +56,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry import LineString, Point
 
-from viewplan_ros import ekf, motion, stereo
+from viewplan_ros import ekf, motion, run_summary, stereo
 from viewplan_ros.errors import ViewplanError
 from viewplan_ros.scenario import Scenario, load_scenario
 from viewplan_ros.trajectory import TargetTrajectory, plan_target_trajectory
@@ -65,15 +65,9 @@ from viewplan_ros.viewpoint import Plan, PlannerConfig, ViewpointPlanner, arc_po
 FloatArray = NDArray[np.float64]
 
 PLANNERS = ('online', 'offline', 'fixed', 'threshold')
-RUN_FIELDS = (
-    'reached_goal',
-    'collisions',
-    'viewpoints',
-    'time_to_goal_s',
-    'path_length_m',
-    'min_clearance_m',
-)
-SUMMARY_FIELDS = ('scenario', 'planner', 'runs', *RUN_FIELDS, 'per_run')
+# the summary JSON of DESIGN.md, shared with viewplan-bringup (one definition of its fields)
+RUN_FIELDS = run_summary.RUN_FIELDS
+SUMMARY_FIELDS = run_summary.SUMMARY_FIELDS
 
 
 @dataclass(frozen=True)
@@ -448,21 +442,8 @@ def evaluate(
 
 def summarize(scenario: str, kind: str, results: Sequence[RunResult]) -> dict[str, object]:
     """The summary JSON of DESIGN.md: means over runs (time to goal: over the runs that got
-    there), min_clearance_m the smallest over all runs."""
-    n = len(results)
-    times = [r.time_to_goal_s for r in results if r.time_to_goal_s is not None]
-    return {
-        'scenario': scenario,
-        'planner': kind,
-        'runs': n,
-        'reached_goal': int(sum(r.reached_goal for r in results)),
-        'collisions': int(sum(r.collisions for r in results)),
-        'viewpoints': float(np.mean([r.viewpoints for r in results])) if n else 0.0,
-        'time_to_goal_s': float(np.mean(times)) if times else None,
-        'path_length_m': float(np.mean([r.path_length_m for r in results])) if n else 0.0,
-        'min_clearance_m': float(min(r.min_clearance_m for r in results)) if n else None,
-        'per_run': [r.as_dict() for r in results],
-    }
+    there), min_clearance_m the smallest over all runs (:func:`run_summary.summarize`)."""
+    return run_summary.summarize(scenario, [r.as_dict() for r in results], kind)
 
 
 # --- plot ------------------------------------------------------------------------------------
