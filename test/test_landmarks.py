@@ -135,3 +135,32 @@ def test_centre_pan_clips_to_the_limit() -> None:
     assert centre_pan(x, np.array([[1.0, 1.0], [1.0, -1.0]]), 1.0) == pytest.approx(0.0)
     assert centre_pan(x, np.array([[0.0, 1.0]]), 0.5) == pytest.approx(0.5)
     assert centre_pan(x, np.zeros((0, 2)), 0.5) is None
+
+
+@pytest.mark.parametrize('name', ['lab_13m', 'gap_field', 'doorway_turn'])
+def test_planner_never_aims_at_a_corner_the_detector_would_not_report(name, repo) -> None:
+    """Every landmark chosen (section 3.3) passes the detector's own corner rule, with the head
+    turned to centre it, on poses sampled along the target trajectory."""
+    from viewplan_ros.landmarks import LandmarkPlanner
+    from viewplan_ros.scenario import load_scenario
+    from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
+    from viewplan_ros.trajectory import plan_target_trajectory
+
+    scenario = load_scenario(repo / 'config' / 'scenarios' / f'{name}.yaml')
+    planner = LandmarkPlanner(scenario)
+    detector = SegmentDetector.from_scenario(scenario, DetectorConfig())
+    by_id = {lm.id: lm for lm in detector.landmarks}
+    traj = plan_target_trajectory(scenario)
+    rng = np.random.default_rng(5)
+    cov = np.diag([0.05**2, 0.05**2, np.radians(2.0) ** 2, 0.0])
+    corners_seen = 0
+    for s in np.linspace(0.0, traj.length, 60):
+        p = traj.point(float(s)) + rng.normal(0.0, 0.05, 2)
+        x = np.array([p[0], p[1], traj.tangent(float(s)), 0.0])
+        choice = planner.select(x, cov)
+        for lid, xy in zip(choice.ids, choice.positions, strict=True):
+            view = np.arctan2(xy[1] - x[1], xy[0] - x[0])
+            state = np.array([x[0], x[1], view, 0.0])
+            corners_seen += lid in detector._corner_faces
+            assert not detector.corner_unreliable(state, by_id[lid]), (name, s, lid)
+    assert corners_seen > 0 or name == 'doorway_turn'  # the rule had corners to judge

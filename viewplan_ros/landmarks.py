@@ -25,6 +25,7 @@ query), so the cost does not grow with the size of the map.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -34,6 +35,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 from shapely.strtree import STRtree
 
+from viewplan_ros.corners import CORNER_MARGIN_DEG, cameras, corner_faces, corner_unreliable
 from viewplan_ros.scenario import Scenario
 from viewplan_ros.stereo import StereoRig
 
@@ -102,7 +104,13 @@ def image_columns_and_sigma(
 class LandmarkPlanner:
     """Section 3.3 for one scenario: nearest visible pair, else nearest visible landmark."""
 
-    def __init__(self, scenario: Scenario, max_candidates: int = 12, k_sigma: float = 3.0) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        max_candidates: int = 12,
+        k_sigma: float = 3.0,
+        corner_margin_deg: float = CORNER_MARGIN_DEG,
+    ) -> None:
         self.rig = scenario.camera.rig
         self.half_width_px = 0.5 * scenario.camera.image_width - 0.5
         self.pan_limit = float(scenario.camera.pan_limit)
@@ -111,6 +119,13 @@ class LandmarkPlanner:
         self.xy = np.array([[lm.x, lm.y] for lm in scenario.landmarks], dtype=float).reshape(-1, 2)
         self.max_candidates = int(max_candidates)
         self._kd = cKDTree(self.xy) if len(self.xy) else None
+        # beyond the paper: a corner the two cameras would see differently is not chosen, by the
+        # detector's own rule (viewplan_ros.corners), so the planner never aims at a landmark
+        # the detector will not report
+        self.corner_margin_deg = float(corner_margin_deg)
+        self._corner_faces = corner_faces(
+            {int(i): xy for i, xy in zip(self.ids, self.xy, strict=True)}, scenario.obstacles
+        )
         self._obstacles = scenario.obstacle_polygons()
         self._tree = STRtree(self._obstacles) if self._obstacles else None
 
@@ -130,6 +145,19 @@ class LandmarkPlanner:
         lines = shapely.linestrings(coords)
         hit = self._tree.query(lines, predicate='intersects')
         out[np.unique(hit[0])] = True
+        return out
+
+    def unreliable_corners(self, x: FloatArray, idx: NDArray[np.int_]) -> NDArray[np.bool_]:
+        """Which landmarks ``self.xy[idx]`` are corners the cameras would see differently, with
+        the head turned to centre each one (:func:`viewplan_ros.corners.corner_unreliable`)."""
+        out = np.zeros(len(idx), dtype=bool)
+        for j, i in enumerate(np.asarray(idx).tolist()):
+            faces = self._corner_faces.get(int(self.ids[i]))
+            if faces:
+                p = self.xy[i]
+                view = math.atan2(p[1] - x[1], p[0] - x[0])
+                cams = cameras(x[:2], view, self.rig.half_baseline)
+                out[j] = corner_unreliable(cams, p, faces, self.corner_margin_deg)
         return out
 
     def visible(
@@ -152,7 +180,7 @@ class LandmarkPlanner:
         dist, idx = self._kd.query(np.asarray(x[:2], dtype=float), k=k)
         dist = np.atleast_1d(dist)
         idx = np.atleast_1d(idx)
-        keep = ~self.occluded(x, self.xy[idx])
+        keep = ~self.occluded(x, self.xy[idx]) & ~self.unreliable_corners(x, idx)
         idx, dist = idx[keep], dist[keep]
         if not len(idx):
             return LandmarkChoice((), empty, None, 'every nearby landmark is occluded')

@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 from shapely.geometry import Point, Polygon
 
 from viewplan_ros import stereo
+from viewplan_ros.corners import CORNER_TOLERANCE, cameras, corner_faces, corner_unreliable
 from viewplan_ros.segment_matching import MatchParams, MatchTables, SegmentPair
 from viewplan_ros.segments import (
     ExtractionParams,
@@ -61,8 +62,6 @@ from viewplan_ros.stereo import FloatArray, StereoRig
 # chi-square quantiles at the 3-sigma probability 0.9973 for 2 and 3 degrees of freedom.
 CHI2_3SIGMA_2DOF = 11.829
 CHI2_3SIGMA_3DOF = 14.156
-# a landmark this close to a polygon vertex is a corner [m]
-CORNER_TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
@@ -302,18 +301,7 @@ class SegmentDetector:
         self.config = config or DetectorConfig()
         polys = [Polygon(p) for p in obstacles]
         # unit directions of the faces that meet at each corner landmark (from the vertex)
-        self._corner_faces: dict[int, list[FloatArray]] = {}
-        for lm in self.landmarks:
-            dirs: list[FloatArray] = []
-            for poly in obstacles:
-                pts = np.asarray(poly, dtype=float)
-                for k in range(len(pts)):
-                    if float(np.hypot(*(pts[k] - lm.xy))) <= CORNER_TOLERANCE:
-                        for nb in (pts[k - 1], pts[(k + 1) % len(pts)]):
-                            d = nb - pts[k]
-                            dirs.append(d / float(np.hypot(*d)))
-            if dirs:
-                self._corner_faces[lm.id] = dirs
+        self._corner_faces = corner_faces({lm.id: lm.xy for lm in self.landmarks}, obstacles)
         # vectorised predicates (shapely 2): all obstacles at once, prepared once
         self._poly_array = np.array(polys, dtype=object)
         for poly in self._poly_array:
@@ -387,22 +375,9 @@ class SegmentDetector:
         faces = self._corner_faces.get(landmark.id)
         if not faces:
             return False
-        rho = stereo.camera_angle(np.asarray(x, dtype=float))
-        r = stereo.rotation(rho)
-        a = self.rig.half_baseline
-        cams = [x[:2] + r @ np.array([-a, 0.0]), x[:2] + r @ np.array([a, 0.0])]
-        limit = math.sin(math.radians(self.config.corner_margin_deg))
-        for e in faces:
-            sines = []
-            for c in cams:
-                rel = c - landmark.xy
-                dist = float(np.hypot(*rel))
-                if dist < 1e-6:
-                    return True
-                sines.append(float(e[0] * rel[1] - e[1] * rel[0]) / dist)
-            if sines[0] * sines[1] <= 0.0 or min(abs(v) for v in sines) < limit:
-                return True
-        return False
+        view = float(x[2] + x[3])
+        cams = cameras(x[:2], view, self.rig.half_baseline)
+        return corner_unreliable(cams, landmark.xy, faces, self.config.corner_margin_deg)
 
     def maybe_occluded(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
         """Whether an obstacle may hide ``landmark`` anywhere in its predicted uncertainty.
