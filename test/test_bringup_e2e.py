@@ -64,6 +64,15 @@ def test_corridor_reaches_goal_and_bag_matches_summary(
                 assert m.velocity[2] == pytest.approx(psi / 3.0)
     n = run['viewpoints']
     assert n >= 3
+    # the DDS system takes as many viewpoints as the same library code in viewplan-evaluate,
+    # within that Monte Carlo's spread (seeds differ: the two draw their noise differently)
+    from viewplan_ros.evaluate import Simulator, evaluate
+    from viewplan_ros.scenario import load_scenario
+
+    _summary, results = evaluate(Simulator(load_scenario(scenario)), 'online', 30, seed=0)
+    counts_mc = [r.viewpoints for r in results if r.reached_goal]
+    assert len(counts_mc) >= 28
+    assert min(counts_mc) - 1 <= n <= max(counts_mc) + 1, (n, sorted(counts_mc))
     assert counts['/camera_trigger'] == n
     assert counts['/stereo/left/image_raw'] == counts['/stereo/right/image_raw'] == n
     assert counts['/stereo/left/camera_info'] == counts['/stereo/right/camera_info'] == n
