@@ -10,7 +10,7 @@ import pytest
 
 from viewplan_ros import stereo
 from viewplan_ros.landmarks import LandmarkPlanner, centre_pan, image_columns_and_sigma
-from viewplan_ros.scenario import load_scenario, parse_scenario
+from viewplan_ros.scenario import load_scenario, paper_settings, parse_scenario
 
 CORRIDOR = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 
@@ -19,28 +19,7 @@ def _scenario(obstacles: list, landmarks: list, pan_limit_deg: float = 90.0):  #
     return parse_scenario(
         {
             'name': 't',
-            'robot': {
-                'half_width': 0.25,
-                'wheelbase': 0.5,
-                'max_steering_deg': 30,
-                's_max': 1.0,
-                'cycle_time': 3.0,
-            },
-            'camera': {
-                'focal_length_px': 400,
-                'baseline': 0.3,
-                'image_width': 640,
-                'image_height': 480,
-                'height': 1.0,
-                'pan_limit_deg': pan_limit_deg,
-            },
-            'noise': {
-                'sigma_s': 0.1,
-                'sigma_steering_deg': 3,
-                'sigma_pan_deg': 0,
-                'sigma_pixel': 1,
-                'truncate_sigma': 3,
-            },
+            **paper_settings(camera={'pan_limit_deg': pan_limit_deg}),
             'start': {'x': 0, 'y': 0, 'theta_deg': 0},
             'goal': {'x': 8, 'y': 0},
             'obstacles': obstacles,

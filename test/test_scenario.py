@@ -134,3 +134,13 @@ def test_unreadable_and_invalid_yaml(tmp_path: Path) -> None:
         load_scenario(tmp_path / 'nope.yaml')
     with pytest.raises(ScenarioError, match='line 2'):
         load_scenario(write(tmp_path, 'name: x\n- item\n'))
+
+
+def test_paper_settings_match_the_shipped_corridor() -> None:
+    """paper_settings() is section 3.2.3's setup, the same as corridor_8m's robot/camera/noise."""
+    from viewplan_ros.scenario import paper_settings
+
+    settings = paper_settings()
+    assert {k: BASE[k] for k in ('robot', 'camera', 'noise')} == settings
+    assert paper_settings(noise={'sigma_pan_deg': 2})['noise']['sigma_pan_deg'] == 2
+    assert paper_settings()['noise']['sigma_pan_deg'] == 0  # fresh mappings every call

@@ -25,34 +25,13 @@ from sim_nodes.base_core import (
     arc_states,
 )
 from viewplan_ros import motion
-from viewplan_ros.scenario import Scenario, parse_scenario
+from viewplan_ros.scenario import Scenario, paper_settings, parse_scenario
 
 NAMES = ['travel', 'steering', 'pan']
 
 OPEN: dict[str, Any] = {
     'name': 'open_test',
-    'robot': {
-        'half_width': 0.25,
-        'wheelbase': 0.5,
-        'max_steering_deg': 30,
-        's_max': 1.0,
-        'cycle_time': 3.0,
-    },
-    'camera': {
-        'focal_length_px': 400,
-        'baseline': 0.3,
-        'image_width': 640,
-        'image_height': 480,
-        'height': 1.0,
-        'pan_limit_deg': 90,
-    },
-    'noise': {
-        'sigma_s': 0.1,
-        'sigma_steering_deg': 3,
-        'sigma_pan_deg': 2,
-        'sigma_pixel': 1,
-        'truncate_sigma': 3,
-    },
+    **paper_settings(noise={'sigma_pan_deg': 2}),
     'start': {'x': 0.0, 'y': 0.0, 'theta_deg': 0},
     'goal': {'x': 3.0, 'y': 0.0},
     'obstacles': [],

@@ -27,32 +27,11 @@ from sim_nodes.base_sim_node import TRIGGER_QOS
 from sim_nodes.render import StereoRenderer
 from sim_nodes.ros_messages import from_time, quaternion_yaw, to_time
 from viewplan_ros.node_common import IMAGE_QOS, RELIABLE_QOS, TELEMETRY_QOS
-from viewplan_ros.scenario import load_scenario
+from viewplan_ros.scenario import load_scenario, paper_settings
 
 SCENARIO: dict[str, Any] = {
     'name': 'sim_nodes_test',
-    'robot': {
-        'half_width': 0.25,
-        'wheelbase': 0.5,
-        'max_steering_deg': 30,
-        's_max': 1.0,
-        'cycle_time': 3.0,
-    },
-    'camera': {
-        'focal_length_px': 400,
-        'baseline': 0.3,
-        'image_width': 640,
-        'image_height': 480,
-        'height': 1.0,
-        'pan_limit_deg': 90,
-    },
-    'noise': {
-        'sigma_s': 0.1,
-        'sigma_steering_deg': 3,
-        'sigma_pan_deg': 0,
-        'sigma_pixel': 1,
-        'truncate_sigma': 3,
-    },
+    **paper_settings(),
     'start': {'x': 0.0, 'y': 0.0, 'theta_deg': 0},
     'goal': {'x': 8.0, 'y': 0.0},
     'obstacles': [

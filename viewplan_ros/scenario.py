@@ -204,6 +204,44 @@ _NOISE = {'sigma_s', 'sigma_steering_deg', 'sigma_pan_deg', 'sigma_pixel', 'trun
 _LANDMARK = {'id', 'x', 'y', 'z_min', 'z_max'}
 
 
+def paper_settings(
+    robot: Mapping[str, Any] | None = None,
+    camera: Mapping[str, Any] | None = None,
+    noise: Mapping[str, Any] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """The ``robot``, ``camera`` and ``noise`` sections of the paper's simulation (section
+    3.2.3: s_max 1 m, sigma_s 0.1 m, 3 deg steering, 0 pan, 1 px), as scenario-file mappings
+    for building scenarios in code (tests, benchmarks, generated maps); the arguments override
+    single keys of each section."""
+    return {
+        'robot': {
+            'half_width': 0.25,
+            'wheelbase': 0.5,
+            'max_steering_deg': 30,
+            's_max': 1.0,
+            'cycle_time': 3.0,
+            **(robot or {}),
+        },
+        'camera': {
+            'focal_length_px': 400,
+            'baseline': 0.3,
+            'image_width': 640,
+            'image_height': 480,
+            'height': 1.0,
+            'pan_limit_deg': 90,
+            **(camera or {}),
+        },
+        'noise': {
+            'sigma_s': 0.1,
+            'sigma_steering_deg': 3,
+            'sigma_pan_deg': 0,
+            'sigma_pixel': 1,
+            'truncate_sigma': 3,
+            **(noise or {}),
+        },
+    }
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario file; raise ScenarioError naming file, key and problem."""
     p = str(path)

@@ -21,7 +21,7 @@ import numpy as np
 from viewplan_ros import motion
 from viewplan_ros.benchmarks import Row, time_calls
 from viewplan_ros.evaluate import Simulator, run_seed
-from viewplan_ros.scenario import Scenario, load_scenario, parse_scenario
+from viewplan_ros.scenario import Scenario, load_scenario, paper_settings, parse_scenario
 from viewplan_ros.trajectory import TargetTrajectory
 from viewplan_ros.viewpoint import ViewpointPlanner
 
@@ -33,28 +33,7 @@ def _base(name: str, obstacles: list, landmarks: list, goal: tuple[float, float]
     return parse_scenario(
         {
             'name': name,
-            'robot': {
-                'half_width': 0.25,
-                'wheelbase': 0.5,
-                'max_steering_deg': 30,
-                's_max': 1.0,
-                'cycle_time': 3.0,
-            },
-            'camera': {
-                'focal_length_px': 400,
-                'baseline': 0.3,
-                'image_width': 640,
-                'image_height': 480,
-                'height': 1.0,
-                'pan_limit_deg': 90,
-            },
-            'noise': {
-                'sigma_s': 0.1,
-                'sigma_steering_deg': 3,
-                'sigma_pan_deg': 0,
-                'sigma_pixel': 1,
-                'truncate_sigma': 3,
-            },
+            **paper_settings(),
             'start': {'x': 0, 'y': 0, 'theta_deg': 0},
             'goal': {'x': goal[0], 'y': goal[1]},
             'obstacles': obstacles,
