@@ -25,14 +25,17 @@ REPO = Path(__file__).resolve().parents[1]
 @contextmanager
 def probe_node(env: dict[str, str], name: str = 'test_probe') -> Iterator[tuple[Node, Callable]]:
     """A node in its own context on ``env``'s domain; yields ``(node, spin_until)``."""
-    saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
-    os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+    keys = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION')
+    saved = {k: os.environ.get(k) for k in keys}
+    for k in keys:
+        if k in env:
+            os.environ[k] = env[k]
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node(name, context=ctx)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
+    node.executor_for_test = executor  # type: ignore[attr-defined]  # for tests that spin it
 
     def spin_until(predicate: Callable[[], bool], timeout: float) -> bool:
         end = time.monotonic() + timeout

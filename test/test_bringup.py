@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-from ros_harness import probe_node
 from sensor_msgs.msg import Image
 
 from viewplan_ros import bringup
@@ -26,6 +25,8 @@ from viewplan_ros.bringup import (
     validate_params_file,
 )
 from viewplan_ros.node_common import IMAGE_QOS
+
+from ros_harness import probe_node
 
 TIMEOUT = 60.0
 

@@ -10,10 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
@@ -23,27 +21,17 @@ from viewplan_ros import ros_convert, ros_detections
 from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, TELEMETRY_QOS
 from viewplan_ros.scenario import load_scenario
 
+from ros_harness import probe_node
+
 SCENARIO = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 TIMEOUT = 20.0  # s real: process start-up plus discovery
 
 
 @pytest.fixture
-def test_node(ros_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> Iterator[Node]:
+def test_node(ros_env: dict[str, str]) -> Iterator[Node]:
     """A test-side node on the child's isolated domain, in a private rclpy context."""
-    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION'):
-        monkeypatch.setenv(key, ros_env[key])
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node('detector_test', context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    node.executor_for_test = executor  # type: ignore[attr-defined]
-    try:
+    with probe_node(ros_env, 'detector_test') as (node, _spin_until):
         yield node
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
 
 
 @pytest.fixture

@@ -6,12 +6,13 @@ from types import SimpleNamespace
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from ros_harness import REPO, describe, node_process, probe_node
 from sensor_msgs.msg import JointState, PointCloud2
 
 from viewplan_ros import ros_convert, ros_detections, stereo
 from viewplan_ros.node_common import LATCHED_QOS, RELIABLE_QOS
 from viewplan_ros.scenario import load_scenario
+
+from ros_harness import REPO, describe, node_process, probe_node
 
 SCENARIO_PATH = REPO / 'config' / 'scenarios' / 'corridor_8m.yaml'
 SCENARIO = load_scenario(SCENARIO_PATH)

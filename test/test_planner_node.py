@@ -7,12 +7,13 @@ import math
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Path
-from ros_harness import REPO, describe, node_process, probe_node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from viewplan_ros import ros_convert
 from viewplan_ros.node_common import LATCHED_QOS, RELIABLE_QOS
+
+from ros_harness import REPO, describe, node_process, probe_node
 
 SCENARIO = REPO / 'config' / 'scenarios' / 'corridor_8m.yaml'
 

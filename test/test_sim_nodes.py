@@ -18,7 +18,6 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -28,6 +27,8 @@ from sim_nodes.render import StereoRenderer
 from sim_nodes.ros_messages import from_time, quaternion_yaw, to_time
 from viewplan_ros.node_common import IMAGE_QOS, RELIABLE_QOS, TELEMETRY_QOS
 from viewplan_ros.scenario import load_scenario, paper_settings
+
+from ros_harness import probe_node
 
 SCENARIO: dict[str, Any] = {
     'name': 'sim_nodes_test',
@@ -56,22 +57,10 @@ def scenario_file(tmp_path: Path) -> Path:
 
 
 @pytest.fixture
-def test_node(ros_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> Iterator[Node]:
-    """A test-side node on the children's isolated domain, in a private rclpy context."""
-    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION'):
-        monkeypatch.setenv(key, ros_env[key])
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node('sim_nodes_test', context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    node.executor_for_test = executor  # type: ignore[attr-defined]
-    try:
+def test_node(ros_env: dict[str, str]) -> Iterator[Node]:
+    """A test-side node on the child's isolated domain, in a private rclpy context."""
+    with probe_node(ros_env, 'sim_nodes_test') as (node, _spin_until):
         yield node
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
 
 
 class Children:
