@@ -173,3 +173,18 @@ def test_run_summary_imports_no_rclpy() -> None:
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == 'False'
+
+
+def test_base_sim_figures_win_over_late_samples(corridor: Scenario) -> None:
+    """When base_sim reported its true travel and clearance, the summary uses them: the
+    monitor's ground_truth samples may start after the robot has already moved."""
+    log = RunLog(corridor)
+    for i in range(5):  # samples from x = 3 m on: the first 3 m were missed
+        log.truth.append((float(i), 3.0 + i, 0.0, 0.0))
+    plain = run_entry(log)
+    log.sim_path_length = 7.0
+    log.sim_min_clearance = 0.05
+    e = run_entry(log)
+    assert plain['path_length_m'] == pytest.approx(4.0)
+    assert e['path_length_m'] == 7.0
+    assert e['min_clearance_m'] == pytest.approx(min(0.05, plain['min_clearance_m']))

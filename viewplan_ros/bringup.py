@@ -280,6 +280,15 @@ def fastdds_environment(env: dict[str, str], directory: Path) -> dict[str, str]:
     return out
 
 
+def _float_or(text: object, default: float | None) -> float | None:
+    """A diagnostics value as a finite float, else ``default``."""
+    try:
+        v = float(str(text))
+    except ValueError:
+        return default
+    return v if math.isfinite(v) else default
+
+
 def _float(v: float) -> str:
     return repr(float(v))
 
@@ -407,6 +416,8 @@ class EndState:
     collisions: int = 0
     no_safe_step: str | None = None
     sim_viewpoints: int = 0
+    sim_path_length: float | None = None  # base_sim's true travel over the whole run [m]
+    sim_min_clearance: float | None = None  # base_sim's smallest true clearance [m]
     sim_seen: bool = False
     planner_seen: bool = False
     notes: list[str] = field(default_factory=list)
@@ -505,6 +516,10 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
                     end.sim_seen = True
                     end.collisions = max(end.collisions, _int(v.get('collisions')))
                     end.sim_viewpoints = max(end.sim_viewpoints, _int(v.get('viewpoints')))
+                    end.sim_path_length = _float_or(v.get('path_length'), end.sim_path_length)
+                    end.sim_min_clearance = _float_or(
+                        v.get('min_clearance'), end.sim_min_clearance
+                    )
                     if v.get('goal_reached') == 'True':
                         end.sim_goal = True
                         if v.get('goal_time'):
@@ -865,6 +880,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     log.goal_time = end.sim_goal_time
     log.collisions = end.collisions
     log.viewpoint_counter = end.sim_viewpoints
+    log.sim_path_length = end.sim_path_length
+    log.sim_min_clearance = end.sim_min_clearance
     entry = run_entry(log)
     log.outcome = reason if reason != 'goal' or entry['reached_goal'] else 'goal (planner only)'
     summary = summarize(scenario.name, [entry])

@@ -96,6 +96,10 @@ class RunLog:
     goal_time: float | None = None
     collisions: int = 0
     viewpoint_counter: int = 0  # base_sim's own count, if it reported one
+    # base_sim's own true figures over the whole run, if it reported them: a subscriber's
+    # ground_truth samples can start late (DDS discovery) and miss the first metres
+    sim_path_length: float | None = None
+    sim_min_clearance: float | None = None
     outcome: str = 'running'
     # per viewpoint, from the localizer library replayed on the run's detections (Fig. 11's
     # predicted e2 and estimated e3); None: derived from the published poses instead
@@ -151,6 +155,10 @@ def run_entry(log: RunLog) -> dict[str, object]:
         else None
     )
     clearance = min_clearance(log.scenario, xy)
+    if log.sim_min_clearance is not None:
+        clearance = (
+            log.sim_min_clearance if clearance is None else min(clearance, log.sim_min_clearance)
+        )
     if log.collisions and clearance is not None:
         clearance = 0.0
     return {
@@ -158,7 +166,9 @@ def run_entry(log: RunLog) -> dict[str, object]:
         'collisions': int(log.collisions),
         'viewpoints': int(log.viewpoints),
         'time_to_goal_s': time_to_goal,
-        'path_length_m': path_length(xy),
+        'path_length_m': (
+            log.sim_path_length if log.sim_path_length is not None else path_length(xy)
+        ),
         'min_clearance_m': clearance,
     }
 
