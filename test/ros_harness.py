@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -23,8 +24,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @contextmanager
-def probe_node(env: dict[str, str], name: str = 'test_probe') -> Iterator[tuple[Node, Callable]]:
-    """A node in its own context on ``env``'s domain; yields ``(node, spin_until)``."""
+def private_context(env: dict[str, str]) -> Iterator[rclpy.Context]:
+    """A private rclpy context on ``env``'s domain and discovery range (set before init, and
+    restored after), for nodes made in the test process."""
     keys = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION')
     saved = {k: os.environ.get(k) for k in keys}
     for k in keys:
@@ -32,30 +34,60 @@ def probe_node(env: dict[str, str], name: str = 'test_probe') -> Iterator[tuple[
             os.environ[k] = env[k]
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
-    node = rclpy.create_node(name, context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    node.executor_for_test = executor  # type: ignore[attr-defined]  # for tests that spin it
-
-    def spin_until(predicate: Callable[[], bool], timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            executor.spin_once(timeout_sec=0.05)
-        return predicate()
-
     try:
-        yield node, spin_until
+        yield ctx
     finally:
-        executor.shutdown()
-        node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@contextmanager
+def probe_node(env: dict[str, str], name: str = 'test_probe') -> Iterator[tuple[Node, Callable]]:
+    """A node in its own context on ``env``'s domain; yields ``(node, spin_until)``."""
+    with private_context(env) as ctx:
+        node = rclpy.create_node(name, context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        node.executor_for_test = executor  # type: ignore[attr-defined]  # for spin_until below
+
+        def spin(predicate: Callable[[], bool], timeout: float) -> bool:
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                if predicate():
+                    return True
+                executor.spin_once(timeout_sec=0.05)
+            return predicate()
+
+        try:
+            yield node, spin
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+
+
+def spin_until(
+    node: Node, done: Callable[[], bool], timeout: float, what: str, details: Callable[[], str]
+) -> None:
+    """Spin a :func:`probe_node` until ``done()``; after ``timeout`` real seconds fail the test
+    with ``what`` it waited for and ``details()`` (the children's logs)."""
+    executor = node.executor_for_test  # type: ignore[attr-defined]
+    end = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > end:
+            pytest.fail(f'timed out after {timeout} s waiting for {what}\n{details()}')
+        executor.spin_once(timeout_sec=0.05)
+
+
+def spin_for(node: Node, seconds: float) -> None:
+    """Spin a :func:`probe_node` for ``seconds`` real seconds."""
+    executor = node.executor_for_test  # type: ignore[attr-defined]
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
 
 
 @contextmanager

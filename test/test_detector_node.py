@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +20,7 @@ from viewplan_ros import ros_convert, ros_detections
 from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, TELEMETRY_QOS
 from viewplan_ros.scenario import load_scenario
 
-from ros_harness import probe_node
+from ros_harness import probe_node, spin_for, spin_until
 
 SCENARIO = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 TIMEOUT = 20.0  # s real: process start-up plus discovery
@@ -57,24 +56,6 @@ def detector(ros_env: dict[str, str], tmp_path: Path) -> Iterator[tuple[subproce
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=5)
-
-
-def spin_until(node: Node, done: Callable[[], bool], timeout: float, what: str, log: Path) -> None:
-    """Spin until ``done()``, failing after ``timeout`` real seconds with the child's log."""
-    executor = node.executor_for_test  # type: ignore[attr-defined]
-    end = time.monotonic() + timeout
-    while not done():
-        if time.monotonic() > end:
-            pytest.fail(f'timed out after {timeout} s waiting for {what}\n{log.read_text()}')
-        executor.spin_once(timeout_sec=0.05)
-
-
-def spin_for(node: Node, seconds: float) -> None:
-    """Spin the test node for ``seconds`` real seconds."""
-    executor = node.executor_for_test  # type: ignore[attr-defined]
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.02)
 
 
 def _stamp(t: float) -> Time:
@@ -119,7 +100,7 @@ def test_detections_over_dds(test_node: Node, detector: tuple[subprocess.Popen, 
         ),
         TIMEOUT,
         'the detector to subscribe',
-        log,
+        log.read_text,
     )
 
     t_cap = 12.345678901
@@ -136,7 +117,7 @@ def test_detections_over_dds(test_node: Node, detector: tuple[subprocess.Popen, 
     spin_for(test_node, 0.5)
     left_pub.publish(mono8(t_cap, 'stereo_camera', left))
     right_pub.publish(mono8(t_cap, 'stereo_camera', right))
-    spin_until(test_node, lambda: bool(got), TIMEOUT, 'detections', log)
+    spin_until(test_node, lambda: bool(got), TIMEOUT, 'detections', log.read_text)
 
     msg = got[0]
     assert msg.header.frame_id == 'stereo_camera'
@@ -179,7 +160,7 @@ def test_detections_over_dds(test_node: Node, detector: tuple[subprocess.Popen, 
         missing = int(d['no_prediction']) + int(d['no_pan'])
         return int(d['bad_image']) >= 1 and int(d['unpaired']) >= 1 and missing >= 1
 
-    spin_until(test_node, counted, TIMEOUT, 'bad input in diagnostics', log)
+    spin_until(test_node, counted, TIMEOUT, 'bad input in diagnostics', log.read_text)
     assert int(diags[-1]['pairs_processed']) == 1
     assert int(diags[-1]['errors']) == 0
 
@@ -190,7 +171,7 @@ def test_detections_over_dds(test_node: Node, detector: tuple[subprocess.Popen, 
     spin_for(test_node, 0.5)  # the prediction is there before the images, as in a real cycle
     left_pub.publish(mono8(t2, 'stereo_camera', left))
     right_pub.publish(mono8(t2, 'stereo_camera', right))
-    spin_until(test_node, lambda: len(got) >= 2, TIMEOUT, 'the second detections', log)
+    spin_until(test_node, lambda: len(got) >= 2, TIMEOUT, 'the second detections', log.read_text)
     assert ros_detections.from_pointcloud2(got[-1])[0] == pytest.approx(t2, abs=1e-9)
     assert proc.poll() is None
 

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,8 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 
 from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
+
+from ros_harness import private_context
 
 TIMEOUT = 20.0
 
@@ -57,16 +60,10 @@ def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGINT) -> tuple[int, s
 
 
 @pytest.fixture
-def ros_context(ros_env: dict[str, str], monkeypatch: pytest.MonkeyPatch):  # noqa: ANN201
+def ros_context(ros_env: dict[str, str]) -> Iterator[rclpy.Context]:
     """A private rclpy context on the test's own domain (set before init)."""
-    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION'):
-        monkeypatch.setenv(key, ros_env[key])
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
+    with private_context(ros_env) as ctx:
         yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])

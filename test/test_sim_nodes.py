@@ -7,7 +7,7 @@ import math
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,8 @@ from sim_nodes.ros_messages import from_time, quaternion_yaw, to_time
 from viewplan_ros.node_common import IMAGE_QOS, RELIABLE_QOS, TELEMETRY_QOS
 from viewplan_ros.scenario import load_scenario, paper_settings
 
-from ros_harness import probe_node
+from ros_harness import private_context as harness_context
+from ros_harness import probe_node, spin_for, spin_until
 
 SCENARIO: dict[str, Any] = {
     'name': 'sim_nodes_test',
@@ -108,24 +109,6 @@ def children(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Children]:
         kids.stop()
 
 
-def spin_until(node: Node, done: Callable[[], bool], timeout: float, what: str, kids: Any) -> None:
-    """Spin the test node until ``done()`` or fail after ``timeout`` real seconds."""
-    executor = node.executor_for_test  # type: ignore[attr-defined]
-    end = time.monotonic() + timeout
-    while not done():
-        if time.monotonic() > end:
-            pytest.fail(f'timed out after {timeout} s waiting for {what}\n{kids.logs()}')
-        executor.spin_once(timeout_sec=0.05)
-
-
-def spin_for(node: Node, seconds: float) -> None:
-    """Spin the test node for ``seconds`` real seconds."""
-    executor = node.executor_for_test  # type: ignore[attr-defined]
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.02)
-
-
 class Recorder:
     """Keeps every message of a topic with its wall arrival time."""
 
@@ -182,7 +165,7 @@ def test_base_and_camera_over_dds(
         ),
         TIMEOUT,
         'the camera',
-        children,
+        children.logs,
     )
     spin_for(n, 0.5)
     children.start(
@@ -202,7 +185,7 @@ def test_base_and_camera_over_dds(
         lambda: all(len(r.msgs) >= 1 for r in (left, right, linfo, rinfo)),
         TIMEOUT,
         'pair',
-        children,
+        children.logs,
     )
     t0 = from_time(trig.msgs[0].header.stamp)
     for rec in (left, right, linfo, rinfo):
@@ -226,7 +209,11 @@ def test_base_and_camera_over_dds(
     # --- one commanded cycle
     cmd_pub.publish(command(0.5, 0.0, 0.0, t0))
     spin_until(
-        n, lambda: len(left.msgs) >= 2 and len(right.msgs) >= 2, TIMEOUT, 'second pair', children
+        n,
+        lambda: len(left.msgs) >= 2 and len(right.msgs) >= 2,
+        TIMEOUT,
+        'second pair',
+        children.logs,
     )
     assert len(trig.msgs) == 2
     t1 = from_time(trig.msgs[1].header.stamp)
@@ -254,7 +241,7 @@ def test_base_and_camera_over_dds(
         lambda: any(diag_values(m).get('refused') == '1' for m in diags.msgs),
         TIMEOUT,
         'refusal diagnostics',
-        children,
+        children.logs,
     )
     d = next(m for m in diags.msgs if diag_values(m).get('refused') == '1')
     assert diag_values(d)['mode'] == 'stopped' and d.status[0].level == bytes([2])
@@ -289,7 +276,7 @@ def test_collision_over_dds(test_node: Node, children: Children, scenario_file: 
     truth = Recorder(n, PoseStamped, 'ground_truth', TELEMETRY_QOS)
     diags = Recorder(n, DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
     cmd_pub = n.create_publisher(JointState, 'command', RELIABLE_QOS)
-    spin_until(n, lambda: len(trig.msgs) >= 1, TIMEOUT, 'start-up trigger', children)
+    spin_until(n, lambda: len(trig.msgs) >= 1, TIMEOUT, 'start-up trigger', children.logs)
     t0 = from_time(trig.msgs[0].header.stamp)
     cmd_pub.publish(command(1.0, math.radians(30), 0.0, t0))
     spin_until(
@@ -297,7 +284,7 @@ def test_collision_over_dds(test_node: Node, children: Children, scenario_file: 
         lambda: any(diag_values(m).get('collisions') == '1' for m in diags.msgs),
         TIMEOUT,
         'collision diagnostics',
-        children,
+        children.logs,
     )
     d = diag_values(next(m for m in diags.msgs if diag_values(m).get('collisions') == '1'))
     fields = dict(item.split('=') for item in d['collision'].split())
@@ -356,16 +343,10 @@ def test_out_of_range_parameter_is_refused(ros_env: dict[str, str], scenario_fil
 
 
 @pytest.fixture
-def private_context(ros_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> Iterator[Any]:
+def private_context(ros_env: dict[str, str]) -> Iterator[Any]:
     """A private rclpy context on an isolated domain, for nodes constructed in this process."""
-    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION'):
-        monkeypatch.setenv(key, ros_env[key])
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
+    with harness_context(ros_env) as ctx:
         yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def test_each_tick_advances_rate_factor_over_publish_rate(
