@@ -13,15 +13,21 @@ SCENARIOS = REPO / 'config' / 'scenarios'
 
 # Domain ids 0..232 are valid; spread test processes over 100..199 by pid so that concurrent test
 # runs on one machine (two CI jobs, a developer's run) rarely meet, and localhost-only discovery
-# keeps all traffic on this machine.
-_domains = itertools.count((os.getpid() % 50) * 2)
+# keeps all traffic on this machine. VIEWPLAN_TEST_DOMAINS=LO-HI pins a run to its own range, for
+# developers who run several test sessions side by side.
+_range = os.environ.get('VIEWPLAN_TEST_DOMAINS', '')
+if _range:
+    _lo, _hi = (int(v) for v in _range.split('-'))
+else:
+    _lo, _hi = 100, 199
+_domains = itertools.count((os.getpid() % 50) * 2 if not _range else 0)
 
 
 @pytest.fixture
 def ros_env() -> dict[str, str]:
     """Environment for a child ROS process on its own domain, discovering only localhost."""
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(100 + next(_domains) % 100)
+    env['ROS_DOMAIN_ID'] = str(_lo + next(_domains) % (_hi - _lo + 1))
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     env['PYTHONUNBUFFERED'] = '1'
