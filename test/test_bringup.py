@@ -312,3 +312,22 @@ def test_respawn_restarts_a_dead_child(
         _kill(proc)
     assert code == 1
     assert 'ended: child_died: stereo_camera_sim exited with code -9' in err
+
+
+def test_nodes_option_refuses_unknown_names(
+    tmp_path: Path, repo: Path, capsys: pytest.CaptureFixture[str], no_children: list[object]
+) -> None:
+    """--nodes takes known node names, comma-separated; anything else: exit 2, nothing started."""
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    with pytest.raises(SystemExit) as exc:
+        bringup.main(['--scenario', str(scenario), '--nodes', 'base_sim,bogus'])
+    assert exc.value.code == 2
+    assert 'unknown node bogus' in capsys.readouterr().err
+    code = bringup.main(['--scenario', str(scenario), '--nodes', 'base_sim', '--only', 'base_sim'])
+    assert code == 2
+    assert _one_error_line(capsys.readouterr().err) == (
+        'error: --only and --nodes: give one of them'
+    )
+    assert bringup.build_parser().parse_args(
+        ['--scenario', 's', '--nodes', 'base_sim, stereo_camera_sim']
+    ).nodes == ['base_sim', 'stereo_camera_sim']

@@ -5,6 +5,7 @@
     viewplan-bringup --scenario FILE [--params FILE] [--record DIR] [--summary FILE.json]
                      [--plot FILE.png] [--seed N] [--rate FACTOR] [--timeout S] [--respawn [N]]
                      [--discovery {localhost,subnet}] [--namespace NS] [--log-dir DIR]
+                     [--nodes NAME,NAME,...]
 
 1. Validates the scenario (:func:`viewplan_ros.scenario.load_scenario`) and the parameter file
    (``node_name: ros__parameters: {...}`` sections, parameter names, types and ranges against
@@ -35,6 +36,18 @@
    Then it stops every child (SIGINT; SIGTERM, then SIGKILL, after a grace period; the recorder
    last, so the bag gets every node's last messages and is closed with its metadata), writes the
    summary and the plot, and prints the summary.
+
+Split runs, ``--nodes NAME,NAME,...`` (e.g. ``--nodes base_sim,stereo_camera_sim``): start only
+these nodes; the others are expected to run elsewhere on the same ROS domain (another bringup
+with the complementary ``--nodes``, on another machine or network namespace). Everything else
+works as usual: the monitor watches the domain's topics, so every end reason applies (the
+planner's ``goal_reached`` and ``no_safe_step`` arrive over DDS from wherever it runs), and the
+start-up wait covers the nodes not started here as well: before starting ``base_sim`` bringup
+waits up to ``NODES_READY_S`` for every other node of the system to be in the graph with its
+subscriptions, and ``base_sim`` gets all of them in ``await_nodes`` (it holds the start-up
+viewpoint until it has discovered them, however late they come). A run without ``base_sim``
+here waits for nothing: its nodes subscribe and wait for the trigger. (``--only NODE ...`` is the
+older debugging form: it starts only these nodes and waits only for them.)
 
 Exit status: 0 only when the goal was reached without collision; 1 for every other end; 2 for
 invalid input (scenario, parameter file, a missing node module), before anything started.
@@ -611,7 +624,26 @@ def build_parser() -> argparse.ArgumentParser:
         metavar='NODE',
         help='debugging: start only these nodes (start the others yourself)',
     )
+    p.add_argument(
+        '--nodes',
+        type=_node_list,
+        metavar='NAME,NAME,...',
+        help='start only these nodes (comma-separated); the others run elsewhere on the same '
+        'domain, and the start-up wait covers them too',
+    )
     return p
+
+
+def _node_list(text: str) -> list[str]:
+    """``--nodes``: a comma-separated list of known node names, at least one."""
+    names = [n.strip() for n in text.split(',') if n.strip()]
+    unknown = [n for n in names if n not in NODE_NAMES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f'unknown node {", ".join(unknown) or "(none given)"} '
+            f'(expected some of {",".join(NODE_NAMES)})'
+        )
+    return names
 
 
 class _Progress:
@@ -667,7 +699,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f'error: {exc}', file=err)
         return EXIT_INVALID
-    specs = [n for n in NODES if opts.only is None or n.name in opts.only]
+    if opts.only is not None and opts.nodes is not None:
+        print('error: --only and --nodes: give one of them', file=err)
+        return EXIT_INVALID
+    chosen = opts.nodes if opts.nodes is not None else opts.only
+    specs = [n for n in NODES if chosen is None or n.name in chosen]
+    # the nodes base_sim waits for: with --nodes also those running elsewhere
+    expected = [n.name for n in (NODES if opts.nodes is not None else specs)]
     missing = missing_modules([*specs, *([RECORDER] if opts.record else [])])
     if missing:
         names = ', '.join(f'{m.name} ({m.module})' for m in missing)
@@ -721,10 +759,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             ],
             log_dir / 'recorder.log',
         )
-    started = [s.name for s in specs if s.name != 'base_sim']
+    awaited = [name for name in expected if name != 'base_sim']
     for spec in specs:
         cmd = node_command(
-            spec, scenario_path, pfile, opts.seed, opts.rate, opts.namespace, await_nodes=started
+            spec, scenario_path, pfile, opts.seed, opts.rate, opts.namespace, await_nodes=awaited
         )
         children.append(Child(spec.name, cmd, log_dir / f'{spec.name}.log'))
 
@@ -791,23 +829,31 @@ def main(argv: Sequence[str] | None = None) -> int:
             c.start(env)
             progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
 
-        def subscribed(c: Child) -> bool:
+        def subscribed(name: str) -> bool:
             ns_name = opts.namespace or '/'
             if not ns_name.startswith('/'):
                 ns_name = '/' + ns_name
             try:
-                subs = monitor.get_subscriber_names_and_types_by_node(c.name, ns_name)
+                subs = monitor.get_subscriber_names_and_types_by_node(name, ns_name)
             except Exception:  # noqa: BLE001 - not in the graph yet
                 return False
             # /clock (use_sim_time) and /parameter_events come with the node itself, before its
             # constructor has built anything: wait for a subscription of its own
             return any(name not in ('/clock', '/parameter_events') for name, _types in subs)
 
-        def ready() -> bool:
-            return all(subscribed(c) or c.returncode is not None for c in first)
+        # with --nodes, the nodes started elsewhere are waited for as well (before base_sim)
+        elsewhere = [n for n in awaited if n not in {c.name for c in children}] if last else []
 
-        if first and not spin_for(NODES_READY_S, ready):
-            late = ', '.join(c.name for c in first if not subscribed(c))
+        def ready() -> bool:
+            return all(subscribed(c.name) or c.returncode is not None for c in first) and all(
+                subscribed(n) for n in elsewhere
+            )
+
+        if (first or elsewhere) and not spin_for(NODES_READY_S, ready):
+            late = ', '.join(
+                [c.name for c in first if not subscribed(c.name)]
+                + [f'{n} (elsewhere)' for n in elsewhere if not subscribed(n)]
+            )
             progress.message(f'bringup: warning: not subscribed after {NODES_READY_S:g} s: {late}')
         spin_for(1.0)
         for c in last:
