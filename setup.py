@@ -18,6 +18,7 @@ EXECUTABLES = {
     'segment_detector': 'viewplan_ros.segment_detector_node:main',
     'localizer': 'viewplan_ros.localizer_node:main',
     'planner': 'viewplan_ros.planner_node:main',
+    'fault_relay': 'viewplan_ros.fault_relay_node:main',
     'bringup': 'viewplan_ros.bringup:main',
     # command-line tools (also `ros2 run viewplan_ros viewplan-<name>`)
     'viewplan-bringup': 'viewplan_ros.bringup:main',

@@ -57,3 +57,17 @@
 /**/planner:
   ros__parameters:
     use_sim_time: true
+
+# Only started by `viewplan-bringup --faults SPEC` (which sets these from SPEC): seeded faults
+# between the detector (remapped to detections_raw) and the localizer. Default: no fault.
+/**/fault_relay:
+  ros__parameters:
+    use_sim_time: true        # delays count simulated cycles
+    drop: 0.0                 # probability a detection batch is dropped
+    delay: 0                  # longest delay [cycles]; 0: none
+    delay_prob: 0.3           # probability a batch is delayed (when delay >= 1)
+    dup: 0.0                  # probability a batch is sent twice
+    reorder: 0.0              # probability a batch is swapped with the next one
+    nan: 0.0                  # probability one field of one point is NaN
+    seed: 0                   # fault generator
+    diagnostics_period: 1.0   # wall s between diagnostics (also after every batch sent)

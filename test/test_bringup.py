@@ -111,7 +111,7 @@ def test_repository_params_file_is_valid(repo: Path) -> None:
     """config/viewplan.yaml passes the same validation (every section is a known node)."""
     sections = validate_params_file(repo / 'config' / 'viewplan.yaml')
     # keys are `/**/NODE`, so the file applies under any namespace (-r __ns:=/robot1)
-    assert {k.removeprefix('/**/') for k in sections} <= {*bringup.NODE_NAMES, 'recorder'}
+    assert {k.removeprefix('/**/') for k in sections} <= {*bringup.NODE_NAMES, 'recorder', 'fault_relay'}
     assert all(k.startswith('/**/') for k in sections)
     assert sections['/**/base_sim']['use_sim_time'] is False
 
@@ -331,3 +331,35 @@ def test_nodes_option_refuses_unknown_names(
     assert bringup.build_parser().parse_args(
         ['--scenario', 's', '--nodes', 'base_sim, stereo_camera_sim']
     ).nodes == ['base_sim', 'stereo_camera_sim']
+
+
+def test_bad_fault_spec_exits_2_before_anything_starts(
+    repo: Path, capsys: pytest.CaptureFixture[str], no_children: list[object]
+) -> None:
+    """--faults is parsed before any process starts: a bad spec is one error line, exit 2."""
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    code = bringup.main(['--scenario', str(scenario), '--faults', 'drop=0.3,jitter=2'])
+    assert code == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith("error: --faults: 'jitter': unknown fault")
+
+
+def test_fault_arguments_remap_the_detector_and_configure_the_relay() -> None:
+    """--faults: the detector publishes detections_raw; the relay gets the spec and the seed."""
+    from viewplan_ros.faults import parse_spec
+
+    extra = bringup.fault_arguments(parse_spec('drop=0.3,delay=2,nan=0.05'), 7)
+    assert extra['segment_detector'] == ['-r', 'detections:=detections_raw']
+    relay = extra['fault_relay']
+    assert relay[1::2] == [
+        'drop:=0.3',
+        'delay:=2',
+        'delay_prob:=0.3',
+        'dup:=0.0',
+        'reorder:=0.0',
+        'nan:=0.05',
+        'seed:=7',
+    ]
+    # the relay's section of the shipped parameter file is valid (names, types, ranges)
+    shipped = Path(bringup.__file__).parents[1] / 'config' / 'viewplan.yaml'
+    assert '/**/fault_relay' in validate_params_file(shipped)

@@ -76,6 +76,7 @@ import numpy as np
 import yaml
 
 from viewplan_ros.errors import ParameterError, ScenarioError
+from viewplan_ros.faults import FaultSpec, parse_spec
 from viewplan_ros.run_summary import (
     CommandSample,
     PoseSample,
@@ -115,6 +116,8 @@ NODES: tuple[NodeSpec, ...] = (
     NodeSpec('planner', 'viewplan_ros.planner_node'),
 )
 RECORDER = NodeSpec('recorder', 'viewplan_ros.recorder_node', sim_time=False)
+# started only with --faults, between the detector (remapped to detections_raw) and the localizer
+RELAY = NodeSpec('fault_relay', 'viewplan_ros.fault_relay_node')
 NODE_NAMES = tuple(n.name for n in NODES)
 
 
@@ -196,8 +199,8 @@ def validate_params_file(path: str | Path, check_names: bool = True) -> dict[str
             f'{p}: expected a mapping of node names to {{ros__parameters: ...}}, '
             f'got {type(data).__name__}'
         )
-    known = {*NODE_NAMES, RECORDER.name}
-    specs = {n.name: n for n in NODES}
+    known = {*NODE_NAMES, RECORDER.name, RELAY.name}
+    specs = {n.name: n for n in (*NODES, RELAY)}
     out: dict[str, dict[str, Any]] = {}
     for key, section in data.items():
         node = str(key).rstrip('/').rsplit('/', 1)[-1] if key != '/**' else '/**'
@@ -315,8 +318,10 @@ def node_command(
     namespace: str | None = None,
     python: str = sys.executable,
     await_nodes: Sequence[str] = (),
+    extra: Sequence[str] = (),
 ) -> list[str]:
-    """The command line of one node process (``await_nodes``: see base_sim's parameter)."""
+    """The command line of one node process (``await_nodes``: see base_sim's parameter;
+    ``extra``: more ROS arguments, e.g. ``-p name:=value`` or ``-r from:=to``)."""
     cmd = [python, '-m', spec.module, '--ros-args']
     if params_file:
         cmd += ['--params-file', params_file]
@@ -329,9 +334,21 @@ def node_command(
         if await_nodes:
             # the start-up trigger waits until base_sim itself has discovered these nodes
             cmd += ['-p', f'await_nodes:=[{",".join(await_nodes)}]']
+    cmd += list(extra)
     if namespace:
         cmd += ['-r', f'__ns:={namespace}']
     return cmd
+
+
+def fault_arguments(spec: FaultSpec, seed: int) -> dict[str, list[str]]:
+    """``--faults``: the extra ROS arguments of the detector (its output renamed
+    ``detections_raw``) and of the fault relay (the spec as parameters)."""
+    relay = []
+    for name in ('drop', 'delay', 'delay_prob', 'dup', 'reorder', 'nan'):
+        v = getattr(spec, name)
+        relay += ['-p', f'{name}:={int(v) if name == "delay" else _float(v)}']
+    relay += ['-p', f'seed:={int(seed)}']
+    return {'segment_detector': ['-r', 'detections:=detections_raw'], RELAY.name: relay}
 
 
 # --- process supervision -----------------------------------------------------------------------
@@ -434,6 +451,7 @@ class EndState:
     sim_seen: bool = False
     planner_seen: bool = False
     notes: list[str] = field(default_factory=list)
+    diagnostics: dict[str, dict[str, Any]] = field(default_factory=dict)  # node -> last values
     captures: list[tuple[float, float, float, float]] = field(default_factory=list)  # t x y yaw
     detections: dict[int, list[Any]] = field(default_factory=dict)  # stamp ns -> RosDetection
 
@@ -525,6 +543,7 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
             for st in msg.status:
                 name = st.name.rsplit('/', 1)[-1]
                 v = _diag_values(st)
+                end.diagnostics[name] = {k: _number_or_text(x) for k, x in v.items()}
                 if name == 'base_sim':
                     end.sim_seen = True
                     end.collisions = max(end.collisions, _int(v.get('collisions')))
@@ -545,6 +564,19 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
                         end.no_safe_step = v.get('reason') or st.message or 'no safe step'
 
     return MonitorNode()
+
+
+def _number_or_text(text: str) -> int | float | str:
+    """A diagnostics value as an int or float when it reads as one (for the summary JSON)."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        v = float(text)
+    except ValueError:
+        return text
+    return v if math.isfinite(v) else text
 
 
 def _int(value: str | None) -> int:
@@ -625,6 +657,15 @@ def build_parser() -> argparse.ArgumentParser:
         help='debugging: start only these nodes (start the others yourself)',
     )
     p.add_argument(
+        '--faults',
+        metavar='SPEC',
+        help='inject seeded faults between detector and localizer through a fault_relay node, '
+        'e.g. drop=0.3,delay=2,delay_prob=0.3,dup=0.1,reorder=0.1,nan=0.05',
+    )
+    p.add_argument(
+        '--fault-seed', type=int, default=0, metavar='N', help="the fault relay's seed (0)"
+    )
+    p.add_argument(
         '--nodes',
         type=_node_list,
         metavar='NAME,NAME,...',
@@ -702,10 +743,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     if opts.only is not None and opts.nodes is not None:
         print('error: --only and --nodes: give one of them', file=err)
         return EXIT_INVALID
+    faults: FaultSpec | None = None
+    if opts.faults is not None:
+        try:
+            faults = parse_spec(opts.faults)
+        except ValueError as exc:
+            print(f'error: --faults: {exc}', file=err)
+            return EXIT_INVALID
+        if not 0 <= opts.fault_seed < 2**31:
+            print(f'error: --fault-seed: must lie in 0..2^31-1, got {opts.fault_seed}', file=err)
+            return EXIT_INVALID
+    system = (*NODES, RELAY) if faults is not None else NODES
     chosen = opts.nodes if opts.nodes is not None else opts.only
-    specs = [n for n in NODES if chosen is None or n.name in chosen]
+    if chosen is not None and faults is not None and 'segment_detector' in chosen:
+        chosen = [*chosen, RELAY.name]  # the relay runs where the detector runs
+    specs = [n for n in system if chosen is None or n.name in chosen]
     # the nodes base_sim waits for: with --nodes also those running elsewhere
-    expected = [n.name for n in (NODES if opts.nodes is not None else specs)]
+    expected = [n.name for n in (system if opts.nodes is not None else specs)]
+    extra = fault_arguments(faults, opts.fault_seed) if faults is not None else {}
     missing = missing_modules([*specs, *([RECORDER] if opts.record else [])])
     if missing:
         names = ', '.join(f'{m.name} ({m.module})' for m in missing)
@@ -762,7 +817,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     awaited = [name for name in expected if name != 'base_sim']
     for spec in specs:
         cmd = node_command(
-            spec, scenario_path, pfile, opts.seed, opts.rate, opts.namespace, await_nodes=awaited
+            spec,
+            scenario_path,
+            pfile,
+            opts.seed,
+            opts.rate,
+            opts.namespace,
+            await_nodes=awaited,
+            extra=extra.get(spec.name, ()),
         )
         children.append(Child(spec.name, cmd, log_dir / f'{spec.name}.log'))
 
@@ -931,6 +993,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     entry = run_entry(log)
     log.outcome = reason if reason != 'goal' or entry['reached_goal'] else 'goal (planner only)'
     summary = summarize(scenario.name, [entry])
+    # every node's last diagnostics (counters of faults seen, commands, ...), by node name
+    summary['node_diagnostics'] = {k: end.diagnostics[k] for k in sorted(end.diagnostics)}
     if reason == 'goal' and not entry['reached_goal']:
         detail = 'the planner reports the goal, base_sim (true pose) does not'
     progress.message(f'bringup: ended: {reason}' + (f': {detail}' if detail else ''))

@@ -149,7 +149,9 @@ class LocalizerNode(Node):
             second_order=p.second_order,
         )
         self.core = LocalizerCore(load_scenario(p.scenario), config)
-        self.malformed = {'command': 0, 'detections': 0}
+        # detection messages refused while parsing: a NaN/inf number (counted with the filter's
+        # non_finite batches), or anything else wrong with the cloud (malformed_detections)
+        self.malformed = {'command': 0, 'detections': 0, 'non_finite': 0}
         self.published = 0
         self.started = False
         self.add_post_set_parameters_callback(self._on_params)
@@ -194,14 +196,18 @@ class LocalizerNode(Node):
         try:
             stamp, rows = ros_detections.from_pointcloud2(msg)
         except ValueError as exc:
-            self.malformed['detections'] += 1
+            # ros_detections says 'non-finite' for a NaN or infinite field of a point
+            kind = 'non_finite' if 'non-finite' in str(exc) else 'detections'
+            self.malformed[kind] += 1
             self.get_logger().warning(f'detections ignored: {exc}')
+            self._diagnose()
             return
         batch = [RosDetection(r.landmark_id, np.array([r.x, r.y]), r.cov) for r in rows]
         outcome = self.core.on_detections(stamp, batch)
         if outcome not in ('fused', 'fused_late', 'empty'):
             self.get_logger().warning(f'detections stamped {stamp:.3f} s ignored: {outcome}')
         self._tick()
+        self._diagnose()  # at most one batch per cycle: the last diagnostics hold every batch
 
     def _tick(self) -> None:
         now = self._now()
@@ -218,8 +224,10 @@ class LocalizerNode(Node):
         self.published += 1
 
     def _diagnose(self) -> None:
+        core = self.core.counters()
         counters = {
-            **self.core.counters(),
+            **core,
+            'non_finite': core.get('non_finite', 0) + self.malformed['non_finite'],
             'published': self.published,
             'malformed_command': self.malformed['command'],
             'malformed_detections': self.malformed['detections'],
