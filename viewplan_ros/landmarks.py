@@ -147,6 +147,16 @@ class LandmarkPlanner:
         out[np.unique(hit[0])] = True
         return out
 
+    def _ellipse_points(self, x: FloatArray, cov: FloatArray) -> list[FloatArray]:
+        """The ends of the principal axes of the k-sigma position ellipse of ``(x, cov)``
+        (none when the ellipse is smaller than 1 mm)."""
+        w, v = np.linalg.eigh(np.asarray(cov, dtype=float)[:2, :2])
+        half = self.k_sigma * np.sqrt(np.clip(w, 0.0, None))
+        if not half.max() > 1e-3:
+            return []
+        c = np.asarray(x[:2], dtype=float)
+        return [c + sgn * h * v[:, j] for j, h in enumerate(half) for sgn in (1.0, -1.0)]
+
     def unreliable_corners(self, x: FloatArray, idx: NDArray[np.int_]) -> NDArray[np.bool_]:
         """Which landmarks ``self.xy[idx]`` are corners the cameras would see differently, with
         the head turned to centre each one (:func:`viewplan_ros.corners.corner_unreliable`)."""
@@ -180,7 +190,17 @@ class LandmarkPlanner:
         dist, idx = self._kd.query(np.asarray(x[:2], dtype=float), k=k)
         dist = np.atleast_1d(dist)
         idx = np.atleast_1d(idx)
-        keep = ~self.occluded(x, self.xy[idx]) & ~self.unreliable_corners(x, idx)
+        reliable = ~self.unreliable_corners(x, idx)
+        clear = ~self.occluded(x, self.xy[idx])
+        # beyond the paper: a landmark must be in sight from the whole k-sigma position ellipse,
+        # not only from its mean (a landmark seen at a grazing angle along the face it lies on
+        # is hidden from half of the ellipse; picked from the mean, a robot that stops to
+        # observe it would see nothing, cycle after cycle); only if no landmark is in sight
+        # from the whole ellipse does the mean alone decide
+        robust = clear.copy()
+        for p in self._ellipse_points(x, cov):
+            robust &= ~self.occluded(p, self.xy[idx])
+        keep = reliable & (robust if (reliable & robust).any() else clear)
         idx, dist = idx[keep], dist[keep]
         if not len(idx):
             return LandmarkChoice((), empty, None, 'every nearby landmark is occluded')

@@ -255,6 +255,25 @@ def worst_positions_many(
     return mean_xy + off, mean_xy - off
 
 
+# points of the k-sigma ellipse ring of a step's end (16 and the closing point)
+_RING = np.linspace(0.0, 2.0 * np.pi, 17)
+
+
+def ellipse_rings(mean_xy: FloatArray, cov_xy: FloatArray, k: float) -> FloatArray:
+    """Closed polylines (n, 17, 2) on the k-sigma ellipses of the (n, 2, 2) ``cov_xy`` around
+    ``mean_xy`` (n, 2): ``mean + k L [cos t, sin t]`` with ``L`` the Cholesky factor."""
+    a = cov_xy[:, 0, 0]
+    b = cov_xy[:, 0, 1]
+    c = cov_xy[:, 1, 1]
+    l11 = np.sqrt(np.clip(a, 0.0, None))
+    l21 = np.where(l11 > 0.0, b / np.where(l11 > 0.0, l11, 1.0), 0.0)
+    l22 = np.sqrt(np.clip(c - l21 * l21, 0.0, None))
+    cu, su = np.cos(_RING)[None, :], np.sin(_RING)[None, :]
+    ox = k * l11[:, None] * cu
+    oy = k * (l21[:, None] * cu + l22[:, None] * su)
+    return np.stack([mean_xy[:, 0:1] + ox, mean_xy[:, 1:2] + oy], axis=-1)
+
+
 # --- the trajectory as a table ----------------------------------------------------------------
 
 
@@ -506,8 +525,9 @@ class ViewpointPlanner:
             lf = np.concatenate([lf.reshape(nf, n, 2), wl[live][None]]).transpose(1, 0, 2)
             rf = np.concatenate([rf.reshape(nf, n, 2), wr[live][None]]).transpose(1, 0, 2)
             arcs = arc_points(np.broadcast_to(pose, (n, 3)), lam[live], s[live], line_fr, self.d)
-            hit = self._lines_collide(lf, rf, arcs)
-            swept = hit[:n] | hit[n : 2 * n] | hit[2 * n :]
+            rings = ellipse_rings(mean_v[live, :2], cov_v[live, :2, :2], cfg.k_sigma)
+            hit = self._lines_collide(lf, rf, arcs, rings)
+            swept = hit[:n] | hit[n : 2 * n] | hit[2 * n : 3 * n] | hit[3 * n :]
             code[live[swept]] = SWEPT_COLLIDES
             # step 4: recovery trajectories from both worst positions
             live = live[~swept]
@@ -758,7 +778,8 @@ class ViewpointPlanner:
             np.linspace(0, 1, cfg.arc_samples),
             self.d,
         )[0]
-        for line in (left_line, right_line, arc):
+        ring = ellipse_rings(mean[None, :2], cov_v[None, :2, :2], cfg.k_sigma)[0]
+        for line in (left_line, right_line, arc, ring):
             if regions.intersects(LineString(line)):
                 return SWEPT_COLLIDES, info
         sig_th = math.sqrt(max(float(cov_v[2, 2]), 0.0))
