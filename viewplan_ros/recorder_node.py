@@ -19,10 +19,20 @@ offer then (rosbag2's ``offered_qos_profiles``, which ``ros2 bag play`` uses to 
 publishers: a latched topic is replayed latched). Messages carry their receive time on this
 node's clock (the system clock unless ``use_sim_time`` is set), as ``ros2 bag record`` does.
 
-Ending: :class:`BagRecorder` writes ``metadata.yaml`` and the MCAP summary on :meth:`close`,
-which the node calls from ``destroy_node`` and ``main`` calls on SIGINT, SIGTERM, and any error;
-``main`` installs its own handlers (rclpy's are disabled) so the signal only stops spinning and
-the bag is always closed from the main thread. Only SIGKILL leaves a bag without metadata.
+Reliable topics are subscribed *keep all*: a message the recorder's DDS reader has
+acknowledged stays queued until the callback has written it (a keep-last queue would drop the
+oldest when the recorder falls behind, after the publisher had been told it was delivered).
+
+Ending: SIGINT and SIGTERM are caught by ``main`` (rclpy's handlers are disabled) as its first
+step, and a signal only asks the spin loop to stop. The recorder then *drains*: it keeps
+writing until no message has arrived for :data:`QUIET_S`, at most :data:`DRAIN_S` (a second
+signal ends the drain at once), so what was published before the signal and is still queued or
+in flight reaches the bag. Then :class:`BagRecorder` writes the MCAP summary and
+``metadata.yaml`` (:meth:`BagRecorder.close`, also called from ``destroy_node`` and on any error),
+always from the main thread. A signal that arrives before the bag was opened ends the recorder
+without a bag directory (it had subscribed to nothing yet); one during Python's own start-up,
+before ``main`` runs, does the same with Python's default behaviour. Only SIGKILL leaves a bag
+without metadata.
 
 ``python -m viewplan_ros.recorder_node --output DIR [--topics T ...] [--exclude T ...]
 [--ros-args ...]`` runs it alone; ``viewplan-bringup --record DIR`` runs it as a child process.
@@ -34,6 +44,7 @@ import argparse
 import importlib
 import signal
 import sys
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +52,7 @@ from types import FrameType
 from typing import Any
 
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -58,9 +70,13 @@ from rosbags.typesys import Stores, get_typestore
 
 BAG_VERSION = 9
 
-# Subscriber queue depth: deep enough that a burst (an image pair, a diagnostics burst) waits
-# while a callback writes, never dropped by the recorder's own queue.
+# Subscriber queue depth of best-effort topics (reliable ones are keep-all): deep enough that a
+# burst (an image pair, a diagnostics burst) waits while a callback writes.
 RECORD_DEPTH = 100
+# After a stop signal: write on until the subscriptions have been quiet this long [s] ...
+QUIET_S = 0.3
+# ... but at most this long [s] (well inside viewplan-bringup's 5 s grace before SIGTERM).
+DRAIN_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -123,7 +139,8 @@ def matching_qos(publishers: Sequence[TopicEndpointInfo]) -> QoSProfile:
     """A subscription QoS compatible with every publisher in ``publishers``.
 
     Reliable only if every publisher is (a reliable reader does not match a best-effort writer);
-    transient local only if every publisher is (likewise for durability). Keep-last, deep.
+    transient local only if every publisher is (likewise for durability). Reliable: keep-all
+    (nothing acknowledged is dropped before it is written); best effort: keep-last, deep.
     """
     profiles = [p.qos_profile for p in publishers]
     reliable = bool(profiles) and all(
@@ -134,17 +151,18 @@ def matching_qos(publishers: Sequence[TopicEndpointInfo]) -> QoSProfile:
     )
     return QoSProfile(
         depth=RECORD_DEPTH,
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
 
 
 def spec_qos(spec: TopicSpec) -> QoSProfile:
-    """The subscription QoS of a topic known in advance (all of this package's are reliable)."""
+    """The subscription QoS of a topic known in advance (all of this package's are reliable):
+    reliable, keep-all."""
     return QoSProfile(
         depth=RECORD_DEPTH,
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.latched else DurabilityPolicy.VOLATILE,
     )
@@ -165,6 +183,7 @@ class BagRecorder:
         self._connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.types: dict[str, str] = {}
+        self.total = 0
         self.closed = False
 
     def knows(self, msgtype: str) -> bool:
@@ -191,6 +210,7 @@ class BagRecorder:
             return
         self.writer.write(self._connections[topic], int(timestamp_ns), data)
         self.counts[topic] += 1
+        self.total += 1
 
     def close(self) -> None:
         """Finish the MCAP file and write ``metadata.yaml``; safe to call more than once."""
@@ -321,9 +341,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def drain(node: RecorderNode, executor: SingleThreadedExecutor, signals: list[int]) -> None:
+    """After a stop signal: write until quiet for :data:`QUIET_S`, at most :data:`DRAIN_S`, or
+    until a second signal."""
+    first = len(signals)
+    start = last = time.monotonic()
+    seen = node.bag.total
+    while len(signals) <= first and rclpy.ok(context=executor.context):
+        now = time.monotonic()
+        if now - last >= QUIET_S or now - start >= DRAIN_S:
+            return
+        executor.spin_once(timeout_sec=0.02)
+        if node.bag.total != seen:
+            seen, last = node.bag.total, time.monotonic()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Record until SIGINT or SIGTERM, then close the bag; exit 0 if the bag was closed."""
-    args_all = list(sys.argv[1:] if argv is None else argv)
+    """Record until SIGINT or SIGTERM, drain, close the bag; exit 0 if the bag was closed."""
+    del _stop_signal[:]
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _run(list(sys.argv[1:] if argv is None else argv))
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _run(args_all: list[str]) -> int:
     ros_args: list[str] = []
     if '--ros-args' in args_all:
         i = args_all.index('--ros-args')
@@ -333,23 +377,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'error: {opts.output} exists already; a bag directory must be new', file=sys.stderr)
         return 2
     rclpy.init(args=['recorder', *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     node: RecorderNode | None = None
+    executor: SingleThreadedExecutor | None = None
     status = 0
     try:
+        if _stop_signal:  # stopped before anything was subscribed: no bag at all
+            print(
+                f'recorder: stopped by {signal.Signals(_stop_signal[0]).name} before recording '
+                f'started; no bag written to {opts.output}',
+                file=sys.stderr,
+                flush=True,
+            )
+            return 0
         node = RecorderNode(opts.output, exclude=opts.exclude, discover=not opts.no_discovery)
         for item in opts.custom:
             key, sep, value = item.partition('=')
             if not sep or not key:
                 raise ValueError(f'--custom {item!r}: expected KEY=VALUE')
             node.bag.writer.set_custom_data(key, value)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
         print(f'recording {opts.output}', flush=True)
         while not _stop_signal and rclpy.ok():
-            rclpy.spin_once(node, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
+        if _stop_signal:
+            drain(node, executor, _stop_signal)
     except Exception as exc:  # noqa: BLE001 - any failure must still close the bag
         print(f'error: recorder: {exc}', file=sys.stderr)
         status = 1
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
         if node is not None:
             counts = node.counts
             node.destroy_node()  # closes the bag
@@ -359,8 +417,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-        for s, h in previous.items():
-            signal.signal(s, h)
         rclpy.try_shutdown()
     return status
 

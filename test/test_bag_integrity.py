@@ -1,0 +1,348 @@
+"""Bag integrity when recording is stopped by SIGINT or SIGTERM at a random (seeded) moment.
+
+Each run starts the recorder (alone, or through ``viewplan-bringup --record``), publishes from
+this process on reliable topics while remembering exactly what it published and whether the
+recorder's subscription had matched by then, and sends a signal at a moment drawn from a seeded
+generator: during start-up (possibly before the bag exists) or while it writes. Then:
+
+* a bag exists unless the signal came before the recorder had matched anything, and it opens
+  with ``rosbags.rosbag2.Reader``;
+* ``metadata.yaml``'s message counts (per topic and in total) equal the messages in the MCAP;
+* every message published on a reliable topic after the recorder matched and before the signal
+  is in the bag, exactly once, unchanged; nothing is in the bag that was not published.
+
+Through bringup, the test also subscribes as a witness: every message it received on a reliable
+system topic before the signal must be in the bag too.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import Image, JointState, PointCloud2
+from std_msgs.msg import String
+
+from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
+
+from ros_harness import private_context
+
+SEED = 20261213
+RECORDER_RUNS = 8  # interruptions of the recorder alone
+BRINGUP_RUNS = 2  # interruptions of viewplan-bringup --record
+BRINGUP_EXIT_S = 40.0  # bringup stops its nodes and then the recorder within this [s]
+EXIT_TIMEOUT = 20.0  # a signalled recorder must have closed its bag and exited by then [s]
+TICK = 0.002  # publishing period of the fast topics [s]
+AFTER_S = 1.0  # publishing goes on this long after the signal [s]
+
+
+def _plan() -> list[tuple[str, int, float]]:
+    """(phase, signal, delay) of every recorder run, drawn once from :data:`SEED`.
+
+    ``startup``: the delay counts from the recorder's start (so the signal may come while it
+    imports, opens the bag or subscribes); ``writing``: from the moment every publisher matched.
+    """
+    rng = np.random.default_rng(SEED)
+    runs = []
+    for i in range(RECORDER_RUNS):
+        phase = 'startup' if i % 2 == 0 else 'writing'
+        sig = (signal.SIGINT, signal.SIGTERM)[int(rng.integers(2))]
+        delay = float(rng.uniform(0.0, 2.5) if phase == 'startup' else rng.uniform(0.0, 1.5))
+        runs.append((phase, int(sig), round(delay, 3)))
+    return runs
+
+
+@dataclass
+class Published:
+    """What the test published: per topic, sequence number -> (published before the signal,
+    the recorder's subscription had matched)."""
+
+    owed: dict[str, set[int]] = field(default_factory=lambda: defaultdict(set))
+    sent: dict[str, set[int]] = field(default_factory=lambda: defaultdict(set))
+
+
+class Publisher:
+    """Reliable publishers with a sequence number in every message; knows what it sent."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.pubs = {
+            '/command': node.create_publisher(JointState, 'command', RELIABLE_QOS),
+            '/integrity_probe': node.create_publisher(String, 'integrity_probe', RELIABLE_QOS),
+            '/stereo/left/image_raw': node.create_publisher(
+                Image, 'stereo/left/image_raw', IMAGE_QOS
+            ),
+            '/pose': node.create_publisher(PoseWithCovarianceStamped, 'pose', LATCHED_QOS),
+        }
+        self.every = {'/command': 1, '/integrity_probe': 1, '/stereo/left/image_raw': 25}
+        self.every['/pose'] = 10
+        self.matched: dict[str, bool] = dict.fromkeys(self.pubs, False)
+        self.record = Published()
+        self.tick = 0
+        self.seq: Counter[str] = Counter()
+        self.signalled = False
+
+    def all_matched(self) -> bool:
+        return all(self._matched(t) for t in self.pubs)
+
+    def _matched(self, topic: str) -> bool:
+        if not self.matched[topic]:
+            self.matched[topic] = self.pubs[topic].get_subscription_count() > 0
+        return self.matched[topic]
+
+    def step(self) -> None:
+        """One tick: publish what is due, remembering for each whether it is owed."""
+        for topic, pub in self.pubs.items():
+            if self.tick % self.every[topic]:
+                continue
+            seq = self.seq[topic]
+            self.seq[topic] += 1
+            owed = self._matched(topic) and not self.signalled
+            pub.publish(_message(topic, seq))
+            self.record.sent[topic].add(seq)
+            if owed:
+                self.record.owed[topic].add(seq)
+        self.tick += 1
+
+
+def _message(topic: str, seq: int) -> object:
+    if topic == '/command':
+        return JointState(name=['travel', 'steering', 'pan'], position=[float(seq), 0.0, 0.0])
+    if topic == '/integrity_probe':
+        return String(data=str(seq))
+    if topic == '/stereo/left/image_raw':
+        img = Image(height=120, width=160, encoding='mono8', step=160)
+        img.header.frame_id = str(seq)
+        img.data = bytes([seq % 256]) * (120 * 160)
+        return img
+    msg = PoseWithCovarianceStamped()
+    msg.pose.pose.position.x = float(seq)
+    return msg
+
+
+def _sequence(typestore: object, topic: str, msgtype: str, raw: bytes) -> int:
+    m = typestore.deserialize_cdr(raw, msgtype)  # type: ignore[attr-defined]
+    if topic == '/command':
+        return int(m.position[0])
+    if topic == '/integrity_probe':
+        return int(m.data)
+    if topic == '/stereo/left/image_raw':
+        assert bytes(m.data) == bytes([int(m.header.frame_id) % 256]) * (m.height * m.width)
+        return int(m.header.frame_id)
+    return int(m.pose.pose.position.x)
+
+
+def read_bag(bag: Path) -> dict[str, list[tuple[str, bytes]]]:
+    """Open the bag with rosbags, check metadata.yaml against the MCAP, return its messages
+    (``{topic: [(msgtype, raw), ...]}``)."""
+    out: dict[str, list[tuple[str, bytes]]] = defaultdict(list)
+    with Reader(bag) as reader:
+        for conn, _t, raw in reader.messages():
+            out[conn.topic].append((conn.msgtype, bytes(raw)))
+        assert reader.message_count == sum(len(v) for v in out.values())
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    by_topic = {
+        t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']
+    }
+    assert {t: n for t, n in by_topic.items() if n} == {t: len(v) for t, v in out.items()}
+    assert meta['message_count'] == sum(len(v) for v in out.values())
+    return out
+
+
+def _stop_process(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+@pytest.mark.parametrize(('phase', 'sig', 'delay'), _plan())
+def test_recorder_interrupted(
+    tmp_path: Path, ros_env: dict[str, str], phase: str, sig: int, delay: float
+) -> None:
+    """The recorder alone, signalled at a seeded moment of start-up or writing."""
+    bag = tmp_path / 'bag'
+    with private_context(ros_env) as ctx:
+        node = rclpy.create_node('integrity_publisher', context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        pub = Publisher(node)
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'viewplan_ros.recorder_node', '--output', str(bag)],
+            env=ros_env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            start = time.monotonic()
+            if phase == 'writing':
+                while not pub.all_matched():
+                    assert time.monotonic() - start < EXIT_TIMEOUT, 'recorder never matched'
+                    assert proc.poll() is None, proc.communicate()
+                    pub.step()
+                    executor.spin_once(timeout_sec=TICK)
+                start = time.monotonic()
+            while time.monotonic() - start < delay:
+                pub.step()
+                executor.spin_once(timeout_sec=TICK)
+            pub.signalled = True
+            proc.send_signal(sig)
+            stopped = time.monotonic()
+            while proc.poll() is None and time.monotonic() - stopped < EXIT_TIMEOUT:
+                if time.monotonic() - stopped < AFTER_S:
+                    pub.step()  # traffic goes on while the recorder drains
+                executor.spin_once(timeout_sec=TICK)
+            assert proc.poll() is not None, f'recorder still running {EXIT_TIMEOUT} s after signal'
+            _out, err = proc.communicate(timeout=5)
+        finally:
+            _stop_process(proc)
+            executor.shutdown()
+            node.destroy_node()
+
+    if not bag.exists():
+        # stopped before the bag was opened: then the recorder had subscribed to nothing
+        assert not any(pub.record.owed.values()), f'no bag, but publishers had matched: {err}'
+        print(f'integrity: {phase} {signal.Signals(sig).name} +{delay} s: no bag (before start)')
+        return
+    assert proc.returncode == 0, err
+    figures = check_bag(bag, pub.record)
+    print(f'integrity: {phase} {signal.Signals(sig).name} +{delay} s: {figures}')
+
+
+def check_bag(bag: Path, record: Published) -> dict[str, int]:
+    """The bag against what was published: opens, metadata matches, nothing owed is missing.
+
+    Owed: published before the signal, after the publisher matched the recorder's subscription,
+    and not before the first message of that topic in the bag. (Discovery is two-sided: between
+    the publisher matching the recorder and the recorder matching the publisher, a volatile
+    topic's messages are not delivered; ROS 2 promises nothing before both sides have matched.
+    Every topic that had matched before the signal must have reached the bag, though: the
+    publishers go on after the signal, while the recorder drains.)
+    """
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    content = read_bag(bag)
+    figures = Counter(topics=0, in_bag=0, owed=0, missing=0, before_match=0)
+    for topic, sent in record.sent.items():
+        seqs = [_sequence(typestore, topic, m, raw) for m, raw in content.get(topic, [])]
+        assert len(seqs) == len(set(seqs)), f'{topic}: duplicates'
+        assert set(seqs) <= sent, f'{topic}: messages never published'
+        matched = record.owed[topic]
+        if not matched:
+            continue
+        assert seqs, f'{topic}: matched before the signal, but nothing in the bag'
+        owed = {q for q in matched if q >= min(seqs)}
+        missing = owed - set(seqs)
+        figures['topics'] += 1
+        figures['in_bag'] += len(seqs)
+        figures['owed'] += len(owed)
+        figures['missing'] += len(missing)
+        figures['before_match'] += len(matched) - len(owed)
+        assert not missing, f'{topic}: {len(missing)} of {len(owed)} missing: {sorted(missing)}'
+    return dict(figures)
+
+
+@pytest.mark.parametrize('run', range(BRINGUP_RUNS))
+def test_bringup_record_interrupted(
+    tmp_path: Path, repo: Path, ros_env: dict[str, str], run: int
+) -> None:
+    """``viewplan-bringup --record`` signalled mid-run: the bag is complete up to the signal.
+
+    A witness node subscribes to the system's reliable topics (raw); whatever it received before
+    the signal was published before it, so it must be in the bag byte for byte.
+    """
+    rng = np.random.default_rng([SEED, run])
+    sig = (signal.SIGINT, signal.SIGTERM)[run % 2]
+    # run 0: during start-up, a moment after bringup started the recorder (while it and the nodes
+    # start); run 1: while driving, a moment after the k-th command (counted by the witness).
+    # Counted from events, so the moment's phase does not depend on the machine's load.
+    delay = float(rng.uniform(0.0, 2.0) if run % 2 == 0 else rng.uniform(0.0, 0.5))
+    after_commands = 0 if run % 2 == 0 else int(rng.integers(2, 10))
+    bag = tmp_path / 'bag'
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    cmd = [sys.executable, '-m', 'viewplan_ros.bringup', '--scenario', str(scenario)]
+    cmd += ['--record', str(bag), '--seed', '0', '--timeout', '60']
+    cmd += ['--log-dir', str(tmp_path / 'logs')]
+    witnessed: dict[str, list[bytes]] = defaultdict(list)
+    topics = {
+        '/command': (JointState, RELIABLE_QOS),
+        '/detections': (PointCloud2, RELIABLE_QOS),
+        '/pose': (PoseWithCovarianceStamped, LATCHED_QOS),
+        '/camera_trigger': (PoseStamped, IMAGE_QOS),
+    }
+    with private_context(ros_env) as ctx:
+        node = rclpy.create_node('integrity_witness', context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        for topic, (cls, qos) in topics.items():
+            node.create_subscription(
+                cls, topic, lambda raw, t=topic: witnessed[t].append(bytes(raw)), qos, raw=True
+            )
+        pub = Publisher(node)
+        pub.every = {'/integrity_probe': 5}
+        pub.pubs = {'/integrity_probe': pub.pubs['/integrity_probe']}
+        pub.matched = {'/integrity_probe': False}
+        with (
+            (tmp_path / 'bringup.out').open('w') as out,
+            (tmp_path / 'bringup.err').open('w') as e,
+        ):
+            proc = subprocess.Popen(cmd, env=ros_env, cwd=tmp_path, stdout=out, stderr=e)
+        try:
+            start = time.monotonic()
+            while proc.poll() is None and not (
+                'started recorder' in (tmp_path / 'bringup.err').read_text(errors='replace')
+                and len(witnessed['/command']) >= after_commands
+            ):
+                assert time.monotonic() - start < BRINGUP_EXIT_S, 'no recorder, or no commands'
+                pub.step()
+                executor.spin_once(timeout_sec=TICK)
+            start = time.monotonic()
+            while time.monotonic() - start < delay and proc.poll() is None:
+                pub.step()
+                executor.spin_once(timeout_sec=TICK)
+            assert proc.poll() is None, 'bringup ended before the signal'
+            before = {t: len(v) for t, v in witnessed.items()}
+            pub.signalled = True
+            proc.send_signal(sig)
+            stopped = time.monotonic()
+            while proc.poll() is None and time.monotonic() - stopped < BRINGUP_EXIT_S:
+                pub.step()  # the probe goes on (owing nothing) until the recorder has stopped
+                executor.spin_once(timeout_sec=TICK)
+            assert proc.poll() is not None, (
+                f'bringup still running {BRINGUP_EXIT_S} s after signal'
+            )
+        finally:
+            _stop_process(proc)
+            executor.shutdown()
+            node.destroy_node()
+
+    err = (tmp_path / 'bringup.err').read_text(errors='replace')
+    if not bag.is_dir():  # acceptable only if the recorder had not subscribed to anything yet
+        assert not any(before.values()) and not any(pub.record.owed.values()), err[-2000:]
+        print(f'integrity: bringup {signal.Signals(sig).name} at start-up: no bag (before start)')
+        return
+    content = read_bag(bag)
+    for topic, n in before.items():
+        in_bag = {raw for _m, raw in content.get(topic, [])}
+        missing = [raw for raw in witnessed[topic][:n] if raw not in in_bag]
+        assert not missing, f'{topic}: {len(missing)} of {n} witnessed messages missing'
+    figures = check_bag(bag, pub.record)
+    print(
+        f'integrity: bringup {signal.Signals(sig).name} {after_commands} commands +{delay:.2f} s: '
+        f'{sum(len(v) for v in content.values())} messages on {len(content)} topics in the bag; '
+        f'witnessed before the signal {sum(before.values())} ({before}), none missing; '
+        f'probe {figures}'
+    )
