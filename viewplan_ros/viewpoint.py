@@ -70,6 +70,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 from shapely.geometry import LineString, Point
 
+from viewplan_ros.dubins import sample, shortest_path
 from viewplan_ros.landmarks import LandmarkChoice, LandmarkPlanner
 from viewplan_ros.motion import MotionNoise, predict, worst_positions
 from viewplan_ros.regions import PlanningMap
@@ -85,6 +86,18 @@ WORST_IN_REGION = 2  # a worst position lies in an obstacle region (3.2.2 step 2
 SWEPT_COLLIDES = 3  # the swept region of the step touches an obstacle region
 RECOVERY_COLLIDES = 5  # a recovery trajectory touches an obstacle region (3.2.2 step 3)
 UNKNOWN = -1  # not evaluated (a larger candidate already passed)
+
+# Re-join manoeuvre (see ViewpointPlanner._rejoin): Dubins paths of the rear axle with this
+# multiple of the smallest rear radius d / tan(lambda_max) (the rest of the steering range is
+# left for the corrections of later cycles), to trajectory points this far [m] ahead of the
+# robot's projection, or to the goal with the final tangent or one of REJOIN_GOAL_HEADINGS
+# evenly spaced headings (the goal asks for no heading).
+REJOIN_RADIUS_FACTOR = 1.25
+REJOIN_AHEAD = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
+REJOIN_GOAL_HEADINGS = 8
+REJOIN_NEAR_PENALTY = 3.0
+# steering values of the last approach to the goal disc (ViewpointPlanner._approach_goal)
+APPROACH_STEERINGS = 13
 
 # survivors of the cheap checks whose swept region and recovery are checked together
 SURVIVOR_BATCH = 6
@@ -580,6 +593,11 @@ class ViewpointPlanner:
         if dist <= self.config.goal_settle:
             return self._stop(x, cov, 'goal', f'the estimate is {dist:.3f} m from the goal')
         if self.project(x) >= self.table.length - 1e-9 and dist > self.config.goal_tolerance:
+            # beyond the paper: loop back to the goal (the re-join manoeuvre) rather than stand
+            # there for ever
+            back = self._approach_goal(x, cov) or self._rejoin(x, cov, goal_only=True)
+            if back is not None:
+                return back
             return self._stop(
                 x, cov, 'stop', f'passed the goal outside the tolerance ({dist:.3f} m from it)'
             )
@@ -605,7 +623,7 @@ class ViewpointPlanner:
         """The farthest safe step from the estimate ``(x, cov)`` and the landmarks to observe."""
         return self._with_goal(x, cov, self._search)
 
-    def _search(self, x: FloatArray, cov: FloatArray) -> Plan:
+    def _search(self, x: FloatArray, cov: FloatArray, fallback: bool = True) -> Plan:
         cand = self.candidates
         # open space: s_max alone is usually safe (one evaluation)
         res = self._evaluate(x, cov, cand[:1])
@@ -629,6 +647,10 @@ class ViewpointPlanner:
             reach_u = res['reach'].u  # type: ignore[attr-defined]
             ok = np.flatnonzero((code == OK) & (reach_u >= self.table.length - 1e-9))
             safe = ok[np.argsort(reach_u[ok], kind='stable')]
+        if not len(safe) and self._near_goal(x):
+            closer = self._approach_goal(x, cov)
+            if closer is not None:
+                return closer
         if not len(safe):
             # recovery turn: no arc onto the trajectory is safe; try fixed steering towards it,
             # accepted only if it ends nearer the trajectory than the robot is now
@@ -644,7 +666,139 @@ class ViewpointPlanner:
                 return self._step(x, best[1], best[2], recovery=True)
         if len(safe):
             return self._step(x, res, int(safe[0]))
+        if fallback:
+            alt = self._fallback(x, cov, lambda c: self._search(x, c, fallback=False))
+            if alt is not None:
+                return alt
         return self._stop(x, cov, 'stop', self._stop_reason(code))
+
+    def _approach_goal(self, x: FloatArray, cov: FloatArray) -> Plan | None:
+        """Beyond the paper, the last approach to the goal *disc*: when no safe arc ends on
+        the goal (or on the trajectory's continuation within half the tolerance past it), the
+        safe constant-steering arc (:data:`APPROACH_STEERINGS` steering values over the whole
+        range, travels on the candidate grid) whose end comes nearest the goal, if that is at
+        least 1 cm nearer than the estimate is now; None otherwise. The goal asks for no
+        heading, and the goal rule accepts the estimate anywhere within ``goal_tolerance``: a
+        robot that arrives beside the goal, or passes it, a little outside the tolerance
+        cannot end on the goal point itself (it lies inside the turning circle), but it can
+        come nearer."""
+        dist0 = self.goal_distance(x)
+        best: tuple[float, dict[str, object], int] | None = None
+        s_all = self.candidates
+        for lam in np.linspace(-self.lam_max, self.lam_max, APPROACH_STEERINGS):
+            ends = arc_points(
+                np.asarray(x[:3])[None], np.array([lam]), np.array([1.0]), s_all, self.d
+            )
+            gap = np.hypot(*(ends[0] - self.goal).T)
+            order = np.argsort(gap, kind='stable')
+            order = order[gap[order] < dist0 - 0.01]
+            if best is not None:
+                order = order[gap[order] < best[0]]
+            if not len(order):
+                continue
+            res = self._evaluate(x, cov, s_all[order], turn=float(lam))
+            ok = np.flatnonzero(np.asarray(res['code']) == OK)
+            if len(ok):
+                best = (float(gap[order[ok[0]]]), res, int(ok[0]))
+        if best is None:
+            return None
+        return self._step(x, best[1], best[2], reason='approach to the goal disc')
+
+    def _fallback(self, x: FloatArray, cov: FloatArray, search: object) -> Plan | None:
+        """After a failed search: the re-join manoeuvre, but only when a perfect estimate
+        would not help either (the same search with a zero covariance finds no step): then the
+        failure is geometric (a pose from which no single arc rejoins the trajectory), and
+        standing still to observe could never end it. Otherwise None: stop and observe."""
+        ideal = np.zeros_like(np.asarray(cov, dtype=float))
+        if search(ideal).status == 'step':  # type: ignore[operator]
+            return None
+        return self._rejoin(x, cov)
+
+    def _path_clearance(self, start: FloatArray, pieces: list, radius: float) -> float:
+        """Smallest distance [m] of the front wheel's path along a rear-axle Dubins path from
+        the obstacle regions (0 if it touches one)."""
+        if not len(self.map.components):
+            return math.inf
+        poses = sample(start, pieces, radius, 0.05)
+        front = poses[:, :2] + self.d * np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
+        return float(shapely.distance(self._regions, LineString(front)))
+
+    def _rejoin(self, x: FloatArray, cov: FloatArray, goal_only: bool = False) -> Plan | None:
+        """Beyond the paper, the re-join manoeuvre: the first piece of the shortest Dubins path
+        (:mod:`viewplan_ros.dubins`, planned for the rear axle, which moves along the body
+        heading) from the estimate onto the target trajectory with its tangent, a few metres
+        ahead (:data:`REJOIN_AHEAD`), or onto the goal (with ``goal_only``, the goal alone),
+        commanded as one constant-steering step of at most ``s_max`` that passes every check
+        of a normal step (worst positions, swept region and end ellipse, recovery
+        trajectories). Paths are tried by their length plus the trajectory left after them;
+        None if no first piece is safe. A robot that lags or overshoots a curve, or passes the
+        goal beside it, reaches poses from which no single arc rejoins the trajectory: the
+        paper's planner then stops for ever."""
+        d = self.d
+        radius = REJOIN_RADIUS_FACTOR * d / math.tan(self.lam_max)
+        lam_r = math.atan(d / radius)
+        th = float(x[2])
+        start = np.array([x[0] - d * math.cos(th), x[1] - d * math.sin(th), th])
+        length = self.table.length
+        u0 = self.project(x)
+        targets: list[tuple[float, float]] = []
+        if not goal_only:
+            targets += [(u0 + a, float(self.table.tangent_at(np.array([u0 + a]))[0]))
+                        for a in REJOIN_AHEAD if u0 + a < length]  # fmt: skip
+        h_goal = float(self.table.tan[self.table.n_goal - 1])
+        targets += [
+            (length, h_goal + 2.0 * math.pi * j / REJOIN_GOAL_HEADINGS)
+            for j in range(REJOIN_GOAL_HEADINGS)
+        ]
+        if goal_only or self._near_goal(x):
+            # the goal asks for no heading and the goal rule accepts half the tolerance around
+            # it: the goal and points on that circle, with the headings along the trajectory
+            # and from the robot towards them
+            r_g = 0.5 * self.config.goal_tolerance
+            for j in range(REJOIN_GOAL_HEADINGS):
+                a = 2.0 * math.pi * j / REJOIN_GOAL_HEADINGS
+                g = self.goal + r_g * np.array([math.cos(a), math.sin(a)])
+                h_to = math.atan2(g[1] - x[1], g[0] - x[0])
+                targets += [(length, h_goal, g), (length, h_to, g)]  # type: ignore[list-item]
+        paths = []
+        for target in targets:
+            u, h = target[0], target[1]
+            q = target[2] if len(target) > 2 else self.trajectory.point(min(u, length))  # type: ignore[misc]
+            rear = np.array([q[0] - d * math.cos(h), q[1] - d * math.sin(h), h])
+            pieces = shortest_path(start, rear, radius)
+            if pieces:
+                paths.append((sum(p[1] for p in pieces) + length - u, pieces))
+        # a path into an obstacle region is never begun; one that comes within the safety
+        # margin of one costs REJOIN_NEAR_PENALTY [m] more (it may lead where no step is safe)
+        scored = []
+        for cost, pieces in paths:
+            clear = self._path_clearance(start, pieces, radius)
+            if clear > 0.0:
+                near = clear < self.map.safety_margin
+                scored.append((cost + (REJOIN_NEAR_PENALTY if near else 0.0), pieces))
+        scored.sort(key=lambda p: p[0])
+        tried: set[tuple[int, float]] = set()
+        for _, pieces in scored:
+            first = next(
+                ((t, ln) for t, ln in pieces if ln / math.cos(t * lam_r) >= self.config.s_min),
+                None,
+            )
+            if first is None:
+                continue
+            lam = first[0] * lam_r
+            s_top = min(first[1] / math.cos(lam), self.s_max)
+            key = (first[0], round(s_top, 2))
+            if key in tried:
+                continue
+            tried.add(key)
+            cand = self.candidates[self.candidates <= s_top + 1e-9]
+            if not len(cand):
+                continue
+            res = self._evaluate(x, cov, cand, turn=lam)
+            ok = np.flatnonzero(np.asarray(res['code']) == OK)
+            if len(ok):
+                return self._step(x, res, int(ok[0]), reason='re-join manoeuvre')
+        return None
 
     def _recovery_turns(self, x: FloatArray) -> tuple[float, ...]:
         """Steering angles of the recovery turn: full and half steering towards the trajectory
@@ -693,7 +847,7 @@ class ViewpointPlanner:
         """
         return self._with_goal(x, cov, self._search_linear)
 
-    def _search_linear(self, x: FloatArray, cov: FloatArray) -> Plan:
+    def _search_linear(self, x: FloatArray, cov: FloatArray, fallback: bool = True) -> Plan:
         codes = []
         for s_k in self.candidates:
             code, info = self.check_step(x, cov, float(s_k))
@@ -710,6 +864,10 @@ class ViewpointPlanner:
                     best = (u, info)
             if best is not None:
                 return self._step(x, self._single(best[1]), 0)
+        if self._near_goal(x):
+            closer = self._approach_goal(x, cov)
+            if closer is not None:
+                return closer
         best_t: tuple[float, dict[str, object]] | None = None
         for turn in self._recovery_turns(x):
             for s_k in self.candidates:
@@ -721,6 +879,10 @@ class ViewpointPlanner:
                     break
         if best_t is not None:
             return self._step(x, self._single(best_t[1]), 0, recovery=True)
+        if fallback:
+            alt = self._fallback(x, cov, lambda c: self._search_linear(x, c, fallback=False))
+            if alt is not None:
+                return alt
         return self._stop(x, cov, 'stop', self._stop_reason(np.array(codes)))
 
     @staticmethod
@@ -847,7 +1009,14 @@ class ViewpointPlanner:
             f'(at s_max: {first}; at s_min: {last})'
         )
 
-    def _step(self, x: FloatArray, res: dict[str, object], i: int, recovery: bool = False) -> Plan:
+    def _step(
+        self,
+        x: FloatArray,
+        res: dict[str, object],
+        i: int,
+        recovery: bool = False,
+        reason: str | None = None,
+    ) -> Plan:
         reach: _Reach = res['reach']  # type: ignore[assignment]
         mean = np.array(res['mean'][i], dtype=float)  # type: ignore[index]
         cov_v = np.array(res['cov'][i], dtype=float)  # type: ignore[index]
@@ -857,11 +1026,13 @@ class ViewpointPlanner:
         worst = np.array([res['left'][i], res['right'][i]], dtype=float)  # type: ignore[index]
         s = float(reach.s[i])
         goal = bool(reach.u[i] >= self.table.length - 1e-9)  # on the goal or past it, in tolerance
-        reason = 'safe step to the goal' if goal else 'farthest safe step'
+        why = 'safe step to the goal' if goal else 'farthest safe step'
         if s < self.s_max - 1e-9 and not goal:
-            reason = 'farthest safe step (shortened by uncertainty)'
+            why = 'farthest safe step (shortened by uncertainty)'
         if recovery:
-            reason = 'recovery turn: no safe arc onto the trajectory, fixed steering towards it'
+            why = 'recovery turn: no safe arc onto the trajectory, fixed steering towards it'
+        if reason is not None:
+            why = reason
         return Plan(
             status='step',
             s=s,
@@ -871,7 +1042,7 @@ class ViewpointPlanner:
             predicted_cov=cov_v,
             worst_positions=worst,
             landmarks=choice.ids,
-            reason=f'{reason}; landmarks: {choice.reason}',
+            reason=f'{why}; landmarks: {choice.reason}',
             u=float(reach.u[i]),
             landmark_choice=choice,
         )
