@@ -124,7 +124,11 @@ class DetectorConfig:
     ``corner_margin_deg``: a corner landmark is not reported when a face meeting there is seen
     within this angle of edge-on, or from one camera only (:meth:`corner_unreliable`);
     ``single_fallback``: with two or more landmarks in view and no pair passing the check, still
-    take the best single candidate (off by default: that is where false associations come from).
+    take the best single candidate (off by default: that is where false associations come from);
+    ``report_from_pair``: when a landmark pair was associated, judge the reporting rules of
+    section 3.3 (window inside both images, occlusion within the lateral uncertainty, corners,
+    range) again from the pose the pair implies, fused with the prediction, for the landmarks
+    the predicted pose alone would not report.
     """
 
     extraction: ExtractionParams = field(default_factory=ExtractionParams)
@@ -144,6 +148,7 @@ class DetectorConfig:
     max_range: float = 8.0
     corner_margin_deg: float = 8.0
     single_fallback: bool = False
+    report_from_pair: bool = True
 
 
 @dataclass
@@ -162,6 +167,10 @@ class DetectionResult:
     ambiguous: int = 0
     mode: str = 'none'
     implied_pose: FloatArray | None = None
+    implied_cov: FloatArray | None = None
+    pair_landmarks: tuple[int, int] | None = None
+    support: int = 0
+    reported: list[int] = field(default_factory=list)
 
     @property
     def associated(self) -> list[Detection]:
@@ -267,6 +276,14 @@ def _inside(attr: FloatArray, columns: tuple[int, int], rows: tuple[int, int]) -
     bottom = np.minimum(attr[1], rows[1])
     u = attr[2] + attr[3] * 0.5 * (top + bottom)
     return np.flatnonzero((bottom >= top) & (u >= columns[0]) & (u <= columns[1]))
+
+
+def _inside_many(attr: FloatArray, columns: FloatArray, rows: FloatArray) -> NDArray[np.bool_]:
+    """:func:`_inside` for ``r`` windows at once (``(r, 2)`` columns and rows): ``(r, n)``."""
+    top = np.maximum(attr[0][None, :], rows[:, 0:1])
+    bottom = np.minimum(attr[1][None, :], rows[:, 1:2])
+    u = attr[2][None, :] + attr[3][None, :] * 0.5 * (top + bottom)
+    return (bottom >= top) & (u >= columns[:, 0:1]) & (u <= columns[:, 1:2])
 
 
 # --- the detector -------------------------------------------------------------------------------
@@ -419,6 +436,59 @@ class SegmentDetector:
         hit &= ~self._own_mask[idx]
         return far & hit.any(axis=1)
 
+    def _visible_from(
+        self,
+        pose: FloatArray,
+        cov3: FloatArray,
+        phi: float,
+        landmark_ids: list[int],
+        geometry: ImageGeometry,
+    ) -> set[int]:
+        """Which of ``landmark_ids`` the reporting rules of :meth:`regions` pass from the camera
+        pose ``[x, y, rho]`` with covariance ``cov3`` (the pose a landmark pair implies, fused
+        with the prediction): whole window in both images, no obstacle on the line of sight or
+        within the lateral uncertainty, corner rule, ``max_range``."""
+        if not landmark_ids:
+            return set()
+        cfg = self.config
+        x4 = np.array([pose[0], pose[1], pose[2] + 0.5 * math.pi - phi, phi])
+        cov4 = np.zeros((4, 4))
+        cov4[:3, :3] = cov3
+        idx = np.array([self._lm_index[i] for i in landmark_ids], dtype=int)
+        found = search_regions(
+            x4,
+            cov4,
+            self._xy[idx],
+            self._z[idx],
+            [self._ids[i] for i in idx],
+            self.rig,
+            geometry,
+            cfg.sigma_pixel,
+            k=cfg.region_sigma,
+        )
+        ok = np.array([r is not None and r.inside and r.depth <= cfg.max_range for r in found])
+        if cfg.check_occlusion and ok.any():
+            ok &= ~self._sight_blocked(x4, self._xy[idx])
+            half = np.array(
+                [
+                    cfg.region_sigma
+                    * math.sqrt(max(float(r.cov[0, 0]), float(r.cov[1, 1])))
+                    * r.depth
+                    / self.rig.focal_length
+                    if r is not None
+                    else 0.0
+                    for r in found
+                ]
+            )
+            live = np.flatnonzero(ok)
+            ok[live[self._wedge_blocked(x4, idx[live], half[live])]] = False
+        out = set()
+        for k in np.flatnonzero(ok).tolist():
+            lm = self.landmarks[int(idx[k])]
+            if not self.corner_unreliable(x4, lm):
+                out.add(lm.id)
+        return out
+
     def regions(
         self, x: FloatArray, cov: FloatArray, geometry: ImageGeometry
     ) -> list[tuple[MapLandmark, SearchRegion]]:
@@ -455,24 +525,25 @@ class SegmentDetector:
                 )
                 for i in inside[self._wedge_blocked(x, inside, half)]:
                     regs[int(i)] = dataclasses.replace(regs[int(i)], inside=False)
+        f = self.rig.focal_length
         for i in live:
             lm, region = self.landmarks[i], regs[i]
             # Searched but not reported: an obstacle within the lateral uncertainty (above), a
             # corner the two cameras may see differently, a landmark beyond max_range.
-            if region.inside and self.corner_unreliable(x, lm):
-                region = dataclasses.replace(region, inside=False)
-            if region.inside and region.depth > cfg.max_range:
-                region = dataclasses.replace(region, inside=False)
+            inside = region.inside
+            if inside and region.depth > cfg.max_range:
+                inside = False
+            if inside and self.corner_unreliable(x, lm):
+                inside = False
             # Extra rows above and below, so that an edge longer than the landmark (a corner of
             # the room) shows that it overshoots the landmark's ends.
-            f = self.rig.focal_length
             length = (lm.z_max - lm.z_min) * f / region.depth_range[0]
             margin = int(math.ceil(2.0 * self._extent_tolerance(length))) + 2
             rows = (
                 max(0, region.rows[0] - margin),
                 min(geometry.height - 1, region.rows[1] + margin),
             )
-            out.append((lm, dataclasses.replace(region, rows=rows)))
+            out.append((lm, dataclasses.replace(region, rows=rows, inside=inside)))
         # The nearest ones only: far landmarks cost as much to search and say little (their
         # triangulation covariance grows with depth^2, Eq. 8).
         out.sort(key=lambda item: item[1].depth)
@@ -526,10 +597,19 @@ class SegmentDetector:
         seen: dict[tuple[int, int], int] = {}
         cands: dict[int, list[int]] = {}
         tables = MatchTables(all_l, all_r, cfg.matching)
-        attr_l, attr_r = _rows_and_columns(all_l), _rows_and_columns(all_r)
-        for lm, region in regions:
-            segs_l = _inside(attr_l, region.u_left, region.rows)
-            segs_r = _inside(attr_r, region.u_right, region.rows)
+        rows_arr = np.array([r.rows for _, r in regions], dtype=float)
+        in_l = _inside_many(
+            _rows_and_columns(all_l), np.array([r.u_left for _, r in regions], float), rows_arr
+        )
+        in_r = _inside_many(
+            _rows_and_columns(all_r), np.array([r.u_right for _, r in regions], float), rows_arr
+        )
+        for k, (lm, region) in enumerate(regions):
+            segs_l = np.flatnonzero(in_l[k])
+            segs_r = np.flatnonzero(in_r[k])
+            if not len(segs_l) or not len(segs_r):
+                cands[lm.id] = []
+                continue
             sd = math.sqrt(max(region.cov[0, 0] + region.cov[1, 1] - 2.0 * region.cov[0, 1], 0.0))
             disparity = region.image[0] - region.image[1]
             # In columns: u_l - u_r = x_l - x_r + (cx_l - cx_r).
@@ -560,22 +640,28 @@ class SegmentDetector:
         p_hat, cov3 = heading_state(x, cov)
         gated: dict[int, list[tuple[int, float]]] = {}
         by_id = {lm.id: lm for lm, _ in regions}
-        for lm, region in regions:
-            keep: list[tuple[int, float]] = []
-            inv = np.linalg.inv(region.cov)
-            for idx in cands[lm.id]:
-                pr = pairs[idx]
-                innov = np.array([pr.xl, pr.xr]) - region.image
-                d2 = float(innov @ inv @ innov)
-                if not d2 <= cfg.gate_chi2:
-                    result.rejected_gate += 1
-                    continue
-                if not self._extent_ok(pr, lm, geometry):
+        # All (region, candidate) combinations at once for the gate; the extent check (a few
+        # rows of arithmetic) only for the ones that pass it.
+        flat = [(k, idx) for k, (lm, _) in enumerate(regions) for idx in cands[lm.id]]
+        if flat:
+            rk = np.array([k for k, _ in flat], dtype=np.intp)
+            pk = np.array([idx for _, idx in flat], dtype=np.intp)
+            inv = np.linalg.inv(np.array([r.cov for _, r in regions]))[rk]
+            image = np.array([r.image for _, r in regions])[rk]
+            meas = np.array([[pr.xl, pr.xr] for pr in pairs])[pk]
+            e = meas - image
+            t0 = e[:, 0] * inv[:, 0, 0] + e[:, 1] * inv[:, 1, 0]
+            t1 = e[:, 0] * inv[:, 0, 1] + e[:, 1] * inv[:, 1, 1]
+            d2_all = t0 * e[:, 0] + t1 * e[:, 1]
+            passed = d2_all <= cfg.gate_chi2
+            result.rejected_gate += int(np.count_nonzero(~passed))
+            for j in np.flatnonzero(passed).tolist():
+                lm = regions[int(rk[j])][0]
+                idx = int(pk[j])
+                if not self._extent_ok(pairs[idx], lm, geometry):
                     result.rejected_extent += 1
                     continue
-                keep.append((idx, d2))
-            if keep:
-                gated[lm.id] = keep
+                gated.setdefault(lm.id, []).append((idx, float(d2_all[j])))
         result.candidates = sum(len(v) for v in gated.values())
 
         # The paper's single-landmark rule applies when one landmark is left with candidates,
@@ -593,7 +679,26 @@ class SegmentDetector:
         )
         if not cfg.associate_border:
             inside = {r.landmark_id for _, r in regions if r.inside}
+            if (
+                cfg.report_from_pair
+                and result.mode == 'pair'
+                and result.implied_cov is not None
+                and result.pair_landmarks is not None
+                and (result.support >= 1 or inside.intersection(result.pair_landmarks))
+            ):
+                # Section 3.3's visibility again, from the pose the pair established: with a
+                # large predicted uncertainty the predicted windows leave the image or reach an
+                # occluding edge, although the landmark is plainly in view. Only when a third
+                # landmark supports the pair or one of the pair is reported anyway, and not for
+                # corners (measured: those are where the false associations came from).
+                extra = sorted(v for v in set(assignment.values()) - inside if not by_id[v].corner)
+                inside |= self._visible_from(
+                    result.implied_pose, result.implied_cov, float(x[3]), extra, geometry
+                )
+            result.reported = sorted(inside)
             assignment = {k: v for k, v in assignment.items() if v in inside}
+        else:
+            result.reported = sorted(r.landmark_id for _, r in regions)
         for idx, pr in enumerate(pairs):
             result.detections.append(
                 Detection(
@@ -658,7 +763,8 @@ class SegmentDetector:
         the number of other landmarks with a candidate inside the gate where the fused pose
         puts them (in the image, Eq. 11 and 14). Hypotheses are ranked by support, then by
         cost = the paper's distance (Mahalanobis, implied vs predicted) plus each other
-        landmark's best squared image distance capped at the gate.
+        landmark's best squared image distance capped at the gate. All hypotheses are
+        evaluated at once (numpy over the stack of candidate pairs).
         """
         cfg = self.config
         ids = sorted(gated, key=lambda lid: float(np.hypot(*(by_id[lid].xy - p_hat[:2]))))
@@ -670,50 +776,35 @@ class SegmentDetector:
         c_i = np.array([[pairs[i].xl, pairs[i].xr] for i in c_idx])
         c_l = np.array([by_id[int(lid)].xy for lid in c_lid])
         ids_arr = np.array(ids)
-        starts = np.concatenate([[0], np.cumsum([len(gated[lid]) for lid in ids])[:-1]])
-        pair_ids = ids[: cfg.pair_landmarks]
-        info = np.linalg.inv(cov3 + 1e-12 * np.eye(3))
-        best: tuple[tuple[int, float], int, int, int, int, FloatArray, FloatArray] | None = None
-        for ai, la in enumerate(pair_ids):
-            for lb in pair_ids[ai + 1 :]:
-                l_a, l_b = by_id[la].xy, by_id[lb].xy
+        sizes = [len(gated[lid]) for lid in ids]
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+        # Every hypothesis (landmark a, landmark b, candidate of a, candidate of b), in the
+        # order of the nested loops over the nearest ``pair_landmarks`` landmarks.
+        n_pair = min(cfg.pair_landmarks, len(ids))
+        hyp: list[tuple[int, int, int, int]] = []
+        for ai in range(n_pair):
+            for bi in range(ai + 1, n_pair):
+                l_a, l_b = by_id[ids[ai]].xy, by_id[ids[bi]].xy
                 if float(np.hypot(*(l_b - l_a))) < cfg.min_pair_separation:
                     continue
-                for ia, _ in gated[la]:
-                    for ib, _ in gated[lb]:
-                        if ia == ib:
-                            continue
-                        pa, pb = pairs[ia], pairs[ib]
-                        pose = implied_pose(pa.o, pb.o, l_a, l_b)
-                        if pose is None:
-                            continue
-                        c_imp = _implied_cov(pa.o, pb.o, pa.cov, pb.cov, pose)
-                        diff = pose - p_hat
-                        diff[2] = _wrap(float(diff[2]))
-                        d2 = float(diff @ np.linalg.solve(cov3 + c_imp, diff))
-                        if not d2 <= cfg.pair_gate_chi2:
-                            result.rejected_pairs += 1
-                            continue
-                        # Fuse with the prediction: the support check then uses the pose
-                        # both agree on, so a loose far pair cannot explain everything.
-                        c_f = np.linalg.inv(info + np.linalg.inv(c_imp + 1e-12 * np.eye(3)))
-                        pose_f = p_hat + c_f @ (np.linalg.solve(c_imp + 1e-12 * np.eye(3), diff))
-                        d2_all = self._support(pose_f, c_f, c_i, c_l, return_d2=True)
-                        d2_all[(c_idx == ia) | (c_idx == ib)] = np.inf
-                        per_lm = np.minimum.reduceat(d2_all, starts)
-                        mask = (ids_arr != la) & (ids_arr != lb)
-                        support = int(np.count_nonzero(per_lm[mask] <= cfg.gate_chi2))
-                        cost = d2 + float(np.minimum(per_lm[mask], cfg.gate_chi2).sum())
-                        key = (-support, cost)
-                        if best is None or key < best[0]:
-                            best = (key, la, lb, ia, ib, pose_f, c_f)
+                for ka in range(starts[ai], starts[ai] + sizes[ai]):
+                    for kb in range(starts[bi], starts[bi] + sizes[bi]):
+                        if c_idx[ka] != c_idx[kb]:
+                            hyp.append((ai, bi, ka, kb))
         assignment: dict[int, int] = {}
+        best = self._best_hypothesis(
+            hyp, pairs, c_idx, c_i, c_l, ids_arr, starts, p_hat, cov3, result
+        )
         if best is not None:
-            _, la, lb, ia, ib, pose, c_imp = best
+            ai, bi, ka, kb, pose, c_imp = best
+            la, lb = ids[ai], ids[bi]
+            result.pair_landmarks = (la, lb)
+            ia, ib = int(c_idx[ka]), int(c_idx[kb])
             assignment[ia] = la
             assignment[ib] = lb
             result.mode = 'pair'
             result.implied_pose = pose
+            result.implied_cov = c_imp
             # The other landmarks, as seen from the chosen pose: a landmark and a candidate are
             # associated when each is the other's nearest (mutual nearest neighbours inside the
             # gate), so two far landmarks a few pixels apart are not swapped by a greedy order.
@@ -742,6 +833,129 @@ class SegmentDetector:
             assignment[idx] = lid
             result.mode = 'single'
         return assignment
+
+    def _best_hypothesis(
+        self,
+        hyp: list[tuple[int, int, int, int]],
+        pairs: list[_Pair],
+        c_idx: NDArray[np.int_],
+        c_i: FloatArray,
+        c_l: FloatArray,
+        ids_arr: NDArray[np.int_],
+        starts: NDArray[np.intp],
+        p_hat: FloatArray,
+        cov3: FloatArray,
+        result: DetectionResult,
+    ) -> tuple[int, int, int, int, FloatArray, FloatArray] | None:
+        """The best pose hypothesis of :meth:`_associate`: ``(a, b, ka, kb, pose, cov)`` with
+        ``a, b`` indices into the landmark list, ``ka, kb`` into the candidate arrays and the
+        pose fused with the prediction; None if every hypothesis fails the implied-pose check.
+        """
+        cfg = self.config
+        if not hyp:
+            return None
+        h = np.array(hyp, dtype=np.intp)
+        ka, kb = h[:, 2], h[:, 3]
+        pa = [pairs[int(i)] for i in c_idx[ka]]
+        pb = [pairs[int(i)] for i in c_idx[kb]]
+        o_a = np.array([p.o for p in pa])
+        o_b = np.array([p.o for p in pb])
+        cov_a = np.array([p.cov for p in pa])
+        cov_b = np.array([p.cov for p in pb])
+        l_a, l_b = c_l[ka], c_l[kb]
+        # implied_pose, vectorised: L_b - L_a = R[rho] (O_b - O_a), p = mean of L - R[rho] O
+        do = o_b - o_a
+        dl = l_b - l_a
+        r2 = np.einsum('ni,ni->n', do, do)
+        valid = r2 >= 1e-12
+        rho = np.arctan2(dl[:, 1], dl[:, 0]) - np.arctan2(do[:, 1], do[:, 0])
+        c, s_ = np.cos(rho), np.sin(rho)
+        rot = np.stack([np.stack([c, -s_], 1), np.stack([s_, c], 1)], 1)
+        p = 0.5 * (
+            (l_a - np.einsum('nij,nj->ni', rot, o_a)) + (l_b - np.einsum('nij,nj->ni', rot, o_b))
+        )
+        pose = np.concatenate([p, rho[:, None]], axis=1)
+        # _implied_cov, vectorised
+        g_b = np.stack([do[:, 1], -do[:, 0]], 1) / np.where(valid, r2, 1.0)[:, None]
+        drot = np.stack([np.stack([-s_, -c], 1), np.stack([c, -s_], 1)], 1)
+        dr_m = np.einsum('nij,nj->ni', drot, 0.5 * (o_a + o_b))
+        jac = np.empty((len(h), 3, 4))
+        jac[:, 2, :2] = -g_b
+        jac[:, 2, 2:] = g_b
+        jac[:, :2, :2] = -0.5 * rot + dr_m[:, :, None] * g_b[:, None, :]
+        jac[:, :2, 2:] = -0.5 * rot - dr_m[:, :, None] * g_b[:, None, :]
+        c_imp = np.einsum('nij,njk,nlk->nil', jac[:, :, :2], cov_a, jac[:, :, :2])
+        c_imp += np.einsum('nij,njk,nlk->nil', jac[:, :, 2:], cov_b, jac[:, :, 2:])
+        diff = pose - p_hat
+        diff[:, 2] = (diff[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        d2 = np.einsum('ni,ni->n', diff, np.linalg.solve(cov3 + c_imp, diff[:, :, None])[:, :, 0])
+        ok = valid & (d2 <= cfg.pair_gate_chi2)
+        result.rejected_pairs += int(np.count_nonzero(valid & ~ok))
+        keep = np.flatnonzero(ok)
+        if not len(keep):
+            return None
+        # Fuse with the prediction: the support check then uses the pose both agree on, so a
+        # loose far pair cannot explain everything.
+        eps = 1e-12 * np.eye(3)
+        info = np.linalg.inv(cov3 + eps)
+        ci = c_imp[keep] + eps
+        c_f = np.linalg.inv(info + np.linalg.inv(ci))
+        pose_f = p_hat + np.einsum(
+            'nij,nj->ni', c_f, np.linalg.solve(ci, diff[keep][:, :, None])[:, :, 0]
+        )
+        d2_all = self._support_many(pose_f, c_f, c_i, c_l)
+        hk = h[keep]
+        own = (c_idx[None, :] == c_idx[hk[:, 2]][:, None]) | (
+            c_idx[None, :] == c_idx[hk[:, 3]][:, None]
+        )
+        d2_all[own] = np.inf
+        per_lm = np.minimum.reduceat(d2_all, starts, axis=1)
+        lm_idx = np.arange(len(ids_arr))
+        mask = (lm_idx[None, :] != hk[:, 0:1]) & (lm_idx[None, :] != hk[:, 1:2])
+        support = np.count_nonzero(mask & (per_lm <= cfg.gate_chi2), axis=1)
+        cost = d2[keep] + np.where(mask, np.minimum(per_lm, cfg.gate_chi2), 0.0).sum(axis=1)
+        k = int(np.lexsort((np.arange(len(keep)), cost, -support))[0])
+        a, b, kka, kkb = (int(v) for v in hk[k])
+        result.support = int(support[k])
+        return a, b, kka, kkb, pose_f[k], c_f[k]
+
+    def _support_many(
+        self, pose: FloatArray, c_imp: FloatArray, c_i: FloatArray, c_l: FloatArray
+    ) -> FloatArray:
+        """:meth:`_support` distances for a stack of poses ``(h, 3)`` and covariances
+        ``(h, 3, 3)`` against every candidate at once: ``(h, m)``."""
+        c, s_ = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
+        rel_x = c_l[None, :, 0] - pose[:, 0:1]
+        rel_y = c_l[None, :, 1] - pose[:, 1:2]
+        ox = c * rel_x + s_ * rel_y  # Eq. (12)
+        oy = -s_ * rel_x + c * rel_y
+        a, f = self.rig.half_baseline, self.rig.focal_length
+        front = oy > 0.0
+        oy_s = np.where(front, oy, 1.0)
+        xl_p, xr_p = f * (ox + a) / oy_s, f * (ox - a) / oy_s  # Eq. (11)
+        shape = ox.shape
+        hj = np.empty((*shape, 2, 3))
+        hj[..., 0, 0] = -np.broadcast_to(c, shape)
+        hj[..., 0, 1] = -np.broadcast_to(s_, shape)
+        hj[..., 1, 0] = np.broadcast_to(s_, shape)
+        hj[..., 1, 1] = -np.broadcast_to(c, shape)
+        hj[..., 0, 2] = oy
+        hj[..., 1, 2] = -ox
+        di = np.empty((*shape, 2, 2))
+        di[..., 0, 0] = di[..., 1, 0] = f / oy_s
+        di[..., 0, 1] = -xl_p / oy_s
+        di[..., 1, 1] = -xr_p / oy_s
+        j = np.einsum('hmij,hmjk->hmik', di, hj)
+        s_mat = np.einsum('hmij,hjk,hmlk->hmil', j, c_imp, j)
+        s_mat[..., 0, 0] += self.config.sigma_pixel**2
+        s_mat[..., 1, 1] += self.config.sigma_pixel**2
+        ex = c_i[None, :, 0] - xl_p
+        ey = c_i[None, :, 1] - xr_p
+        sa, sb, sd = s_mat[..., 0, 0], s_mat[..., 0, 1], s_mat[..., 1, 1]
+        det = sa * sd - sb * sb
+        with np.errstate(divide='ignore', invalid='ignore'):
+            d2 = (sd * ex * ex - 2.0 * sb * ex * ey + sa * ey * ey) / det
+        return np.where(front & (det > 0.0), d2, np.inf)
 
     def _support(
         self,

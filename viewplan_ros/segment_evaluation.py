@@ -36,6 +36,13 @@ from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
 from viewplan_ros.segments import ImageGeometry
 
 FloatArray = np.ndarray
+# bins of the predicted position 3-sigma (semi-major axis of the x-y ellipse) [m]
+UNCERTAINTY_BINS = (0.0, 0.2, 0.4, 0.8)
+
+
+def position_3sigma(cov: FloatArray) -> float:
+    """Semi-major axis of the 3-sigma ellipse of the x-y block of ``cov`` [m]."""
+    return 3.0 * math.sqrt(max(float(np.linalg.eigvalsh(np.asarray(cov)[:2, :2])[-1]), 0.0))
 
 
 @dataclass
@@ -52,8 +59,14 @@ class EvaluationReport:
     found: int = 0
     truth_checked: int = 0
     truth_in_region: int = 0
+    in_view: int = 0
+    in_view_found: int = 0
+    frames_in_view: int = 0
+    frames_found: int = 0
     times: list[float] = field(default_factory=list)
     false_examples: list[str] = field(default_factory=list)
+    # per pair: position 3-sigma [m], visible, found, associated, false, in view, in view found
+    per_pair: list[tuple[float, int, int, int, int, int, int]] = field(default_factory=list)
 
     @property
     def in_region_rate(self) -> float:
@@ -71,9 +84,46 @@ class EvaluationReport:
         return self.found / self.visible if self.visible else float('nan')
 
     @property
+    def recall_in_view(self) -> float:
+        """Fraction of the searched landmarks wholly in view in both images (whatever the
+        reporting rules say) that were correctly associated."""
+        return self.in_view_found / self.in_view if self.in_view else float('nan')
+
+    @property
+    def frames_found_rate(self) -> float:
+        """Fraction of the pairs with a searched landmark wholly in view that got at least one
+        correct association (a pair with none leaves the robot without an update)."""
+        return self.frames_found / self.frames_in_view if self.frames_in_view else float('nan')
+
+    @property
     def truth_in_region_rate(self) -> float:
         """Fraction of visible landmarks whose true columns are inside the predicted region."""
         return self.truth_in_region / self.truth_checked if self.truth_checked else float('nan')
+
+    def by_uncertainty(self, edges: tuple[float, ...] = UNCERTAINTY_BINS) -> list[UncertaintyBin]:
+        """The counts per bin of position 3-sigma ``[edges[i], edges[i+1])`` [m] (the last
+        bin is open above)."""
+        out = []
+        hi_edges = (*edges[1:], math.inf)
+        for lo, hi in zip(edges, hi_edges, strict=True):
+            rows = [r for r in self.per_pair if lo <= r[0] < hi]
+            sums = [int(sum(r[k] for r in rows)) for k in range(1, 7)]
+            frames = sum(1 for r in rows if r[5] > 0)
+            frames_found = sum(1 for r in rows if r[5] > 0 and r[6] > 0)
+            out.append(UncertaintyBin(lo, hi, len(rows), *sums, frames, frames_found))
+        return out
+
+    def uncertainty_table(self, edges: tuple[float, ...] = UNCERTAINTY_BINS) -> str:
+        """Recall, in-view recall, pairs with an association and false rate per bin."""
+        lines = []
+        for b in self.by_uncertainty(edges):
+            lines.append(
+                f'{self.scenario} 3sigma {b.lo:.1f}-{b.hi:.1f} m ({b.pairs} pairs): '
+                f'recall={_rate(b.found, b.visible)} in_view={_rate(b.in_view_found, b.in_view)} '
+                f'pairs_found={_rate(b.frames_found, b.frames_in_view)} '
+                f'false={_rate(b.false, b.associated, 4)}'
+            )
+        return '\n'.join(lines)
 
     def summary(self) -> str:
         """One line with the figures."""
@@ -82,29 +132,69 @@ class EvaluationReport:
             f'{self.scenario}: pairs={self.pairs} associated={self.associated} '
             f'in3sigma={self.in_region_rate:.4f} false={self.false_rate:.4f} '
             f'recall={self.recall:.3f} ({self.found}/{self.visible}) '
+            f'in_view={self.recall_in_view:.3f} ({self.in_view_found}/{self.in_view}) '
+            f'pairs_found={self.frames_found_rate:.3f} '
             f'truth_in_region={self.truth_in_region_rate:.4f} '
             f'detect_ms median={np.median(t):.2f} p95={np.percentile(t, 95):.2f}'
         )
 
 
-def predicted_covariance(rng: np.random.Generator, scenario: object) -> FloatArray:
-    """A covariance predicted through one step (Eq. 3) from a small post-update covariance."""
-    s = float(rng.uniform(0.3, scenario.robot.s_max))  # type: ignore[attr-defined]
-    lam = float(rng.uniform(-0.15, 0.15))
-    cov0 = np.diag([0.03**2, 0.03**2, math.radians(1.5) ** 2, scenario.noise.sigma_pan**2])  # type: ignore[attr-defined]
-    x0 = np.zeros(4)
-    _, cov = motion.predict(
-        x0,
-        cov0,
-        np.array([s, lam, 0.0]),
-        scenario.robot.wheelbase,  # type: ignore[attr-defined]
-        scenario.motion_noise,  # type: ignore[attr-defined]
-    )
+@dataclass(frozen=True)
+class UncertaintyBin:
+    """Counts of the pairs whose predicted position 3-sigma lies in ``[lo, hi)`` [m]."""
+
+    lo: float
+    hi: float
+    pairs: int
+    visible: int
+    found: int
+    associated: int
+    false: int
+    in_view: int
+    in_view_found: int
+    frames_in_view: int
+    frames_found: int
+
+
+def _rate(num: int, den: int, digits: int = 3) -> str:
+    return f'{num / den:.{digits}f} ({num}/{den})' if den else 'nan (0/0)'
+
+
+def predicted_covariance(
+    rng: np.random.Generator, scenario: object, wide: bool = False
+) -> FloatArray:
+    """A covariance predicted through one step (Eq. 3) from a small post-update covariance.
+
+    With ``wide``, the prior is drawn from a range (position sigma 1-8 cm, heading sigma
+    0.5-3 deg) and predicted through zero to three steps of random length: the predicted
+    position 3-sigma then spans about 0.03-1.2 m, as between fusions in a narrow passage.
+    """
+    robot = scenario.robot  # type: ignore[attr-defined]
+    sigma_pan = scenario.noise.sigma_pan  # type: ignore[attr-defined]
+    if wide:
+        sp = float(rng.uniform(0.01, 0.08))
+        sh = math.radians(float(rng.uniform(0.5, 3.0)))
+        cov = np.diag([sp**2, sp**2, sh**2, sigma_pan**2])
+        steps = int(rng.integers(0, 4))
+    else:
+        cov = np.diag([0.03**2, 0.03**2, math.radians(1.5) ** 2, sigma_pan**2])
+        steps = 1
+    x = np.zeros(4)
+    for _ in range(steps):
+        s = float(rng.uniform(0.3, robot.s_max))
+        lam = float(rng.uniform(-0.15, 0.15))
+        x, cov = motion.predict(
+            x,
+            cov,
+            np.array([s, lam, 0.0]),
+            robot.wheelbase,
+            scenario.motion_noise,  # type: ignore[attr-defined]
+        )
     return cov
 
 
 def sample_viewpoints(
-    scenario: object, n: int, rng: np.random.Generator
+    scenario: object, n: int, rng: np.random.Generator, wide: bool = False
 ) -> list[tuple[FloatArray, FloatArray]]:
     """``n`` predicted viewpoints ``(x_hat, cov)`` in free space, looking at a landmark.
 
@@ -132,7 +222,7 @@ def sample_viewpoints(
         view = math.atan2(rel[k, 1], rel[k, 0]) + float(rng.normal(0.0, 0.15))
         phi = float(rng.uniform(-min(pan_limit, 0.8), min(pan_limit, 0.8)))
         theta = view - phi
-        cov = predicted_covariance(rng, scenario)
+        cov = predicted_covariance(rng, scenario, wide)
         out.append((np.array([p[0], p[1], theta, phi]), cov))
     return out
 
@@ -143,27 +233,37 @@ def evaluate(
     seed: int = 0,
     config: DetectorConfig | None = None,
     match_tolerance_px: float = 3.0,
+    wide: bool = False,
+    detector: object | None = None,
 ) -> EvaluationReport:
-    """Run the detector on ``n`` rendered pairs and score it (see the module docstring)."""
+    """Run the detector on ``n`` rendered pairs and score it (see the module docstring).
+
+    ``wide``: predicted covariances from :func:`predicted_covariance` with ``wide=True`` (for
+    recall against the size of the uncertainty, :meth:`EvaluationReport.by_uncertainty`);
+    ``detector``: a ready detector with ``detect`` (default: a :class:`SegmentDetector` for the
+    scenario with ``config``).
+    """
     from sim_nodes import render  # the simulator's renderer: same geometry as the camera node
 
     rng = np.random.default_rng(seed)
     cam = scenario.camera  # type: ignore[attr-defined]
     if config is None:
         config = DetectorConfig(sigma_pixel=float(scenario.noise.sigma_pixel))  # type: ignore[attr-defined]
-    detector = SegmentDetector.from_scenario(scenario, config)
+    if detector is None:
+        detector = SegmentDetector.from_scenario(scenario, config)
     geometry = ImageGeometry.centred(cam.image_width, cam.image_height, cam.height)
     rig = cam.rig
     report = EvaluationReport(scenario=scenario.name)  # type: ignore[attr-defined]
     by_id = {lm.id: lm for lm in scenario.landmarks}  # type: ignore[attr-defined]
-    for x_hat, cov in sample_viewpoints(scenario, n, rng):
+    for x_hat, cov in sample_viewpoints(scenario, n, rng, wide):
         x_true = rng.multivariate_normal(x_hat, cov + 1e-12 * np.eye(4))
         left, right = render.render_pair(scenario, x_true, rng)
         views = {v.id: v for v in render.landmark_views(scenario, x_true)}
         t0 = time.perf_counter()
-        result = detector.detect(left, right, x_hat, cov, geometry)
+        result = detector.detect(left, right, x_hat, cov, geometry)  # type: ignore[attr-defined]
         report.times.append(time.perf_counter() - t0)
         report.pairs += 1
+        before = (report.visible, report.found, report.associated, report.false)
         searched = {r.landmark_id for r in result.regions if r.inside or config.associate_border}
         correct_ids: set[int] = set()
         for d in result.associated:
@@ -213,4 +313,18 @@ def evaluate(
             report.visible += 1
             if lid in correct_ids:
                 report.found += 1
+        # in view: searched, wholly visible in both images, whatever the reporting rules say
+        in_view = in_view_found = 0
+        for region in result.regions:
+            v = views[region.landmark_id]
+            if v.visible and v.v_top >= 0.0 and v.v_bottom <= cam.image_height - 1:
+                in_view += 1
+                in_view_found += region.landmark_id in correct_ids
+        report.in_view += in_view
+        report.in_view_found += in_view_found
+        report.frames_in_view += in_view > 0
+        report.frames_found += in_view > 0 and in_view_found > 0
+        after = (report.visible, report.found, report.associated, report.false)
+        counts = tuple(int(b - a) for a, b in zip(before, after, strict=True))
+        report.per_pair.append((position_3sigma(cov), *counts, in_view, in_view_found))
     return report

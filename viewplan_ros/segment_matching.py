@@ -93,6 +93,8 @@ class MatchTables:
 
     def __init__(self, left: list[Segment], right: list[Segment], params: MatchParams) -> None:
         self.left, self.right, self.params = left, right, params
+        self._u_left = np.array([g.u for g in left], dtype=float)
+        self._u_right = np.array([g.u for g in right], dtype=float)
         if not left or not right:
             self.sim = np.zeros((len(left), len(right)))
             self.disparity = np.zeros_like(self.sim)
@@ -116,10 +118,10 @@ class MatchTables:
         """DP over the left segments ``li`` and right segments ``ri`` (indices, any order)."""
         if len(li) == 0 or len(ri) == 0:
             return []
-        li = li[np.argsort([self.left[k].u for k in li], kind='stable')]
-        ri = ri[np.argsort([self.right[k].u for k in ri], kind='stable')]
-        sim = self.sim[np.ix_(li, ri)].copy()
-        disparity = self.disparity[np.ix_(li, ri)]
+        li = li[np.argsort(self._u_left[li], kind='stable')]
+        ri = ri[np.argsort(self._u_right[ri], kind='stable')]
+        sim = self.sim[li][:, ri]
+        disparity = self.disparity[li][:, ri]
         d_lo, d_hi = disparity_range
         sim[(disparity < d_lo) | (disparity > d_hi)] = 0.0
         if not sim.any():

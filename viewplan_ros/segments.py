@@ -203,52 +203,50 @@ def search_regions(
     cov_i[:, 1, 1] += sigma_pixel**2
     w, h = geometry.width, geometry.height
     two_af = 2.0 * a * f
-    out: list[SearchRegion | None] = []
-    for i in range(n):
-        if not ok[i]:
-            out.append(None)
-            continue
-        ci = cov_i[i]
-        sl, sr = np.sqrt(max(ci[0, 0], 0.0)), np.sqrt(max(ci[1, 1], 0.0))
-        xl, xr = float(image[i, 0]), float(image[i, 1])
-        ul = (geometry.cx_left + xl - k * sl, geometry.cx_left + xl + k * sl)
-        ur = (geometry.cx_right + xr - k * sr, geometry.cx_right + xr + k * sr)
-        # section 3.3: visible only if the whole uncertainty area is in the image
-        inside = min(ul[0], ur[0]) >= -0.5 and max(ul[1], ur[1]) <= w - 0.5
-        if inside_only and not inside:
-            out.append(None)
-            continue
-        u_left = (max(0, int(np.floor(ul[0]))), min(w - 1, int(np.ceil(ul[1]))))
-        u_right = (max(0, int(np.floor(ur[0]))), min(w - 1, int(np.ceil(ur[1]))))
-        if u_left[0] > u_left[1] or u_right[0] > u_right[1]:
-            out.append(None)
-            continue
-        # Depth interval from the disparity D = x_l - x_r (Eq. 5: c_y = 2 a f / D).
-        disparity = xl - xr
-        sd = float(np.sqrt(max(ci[0, 0] + ci[1, 1] - 2.0 * ci[0, 1], 0.0)))
-        d_hi = disparity + k * sd
-        d_lo = max(disparity - k * sd, two_af / 1e3)  # at most 1 km away
-        depths = (two_af / d_hi, two_af / d_lo)
-        vs = [row_of(float(z), dep, geometry, f) for z in z_ranges[i] for dep in depths]
-        rows = (
-            max(0, int(np.floor(min(vs))) - row_margin),
-            min(h - 1, int(np.ceil(max(vs))) + row_margin),
+    # Everything below per landmark at once; SearchRegion objects only for the ones kept.
+    sl = np.sqrt(np.maximum(cov_i[:, 0, 0], 0.0))
+    sr = np.sqrt(np.maximum(cov_i[:, 1, 1], 0.0))
+    xl, xr = image[:, 0], image[:, 1]
+    ul_lo, ul_hi = geometry.cx_left + xl - k * sl, geometry.cx_left + xl + k * sl
+    ur_lo, ur_hi = geometry.cx_right + xr - k * sr, geometry.cx_right + xr + k * sr
+    # section 3.3: visible only if the whole uncertainty area is in the image
+    inside = (np.minimum(ul_lo, ur_lo) >= -0.5) & (np.maximum(ul_hi, ur_hi) <= w - 0.5)
+    with np.errstate(invalid='ignore'):
+        ul0 = np.maximum(0, np.floor(ul_lo))
+        ul1 = np.minimum(w - 1, np.ceil(ul_hi))
+        ur0 = np.maximum(0, np.floor(ur_lo))
+        ur1 = np.minimum(w - 1, np.ceil(ur_hi))
+    keep = ok & (ul0 <= ul1) & (ur0 <= ur1)
+    if inside_only:
+        keep &= inside
+    # Depth interval from the disparity D = x_l - x_r (Eq. 5: c_y = 2 a f / D).
+    disparity = xl - xr
+    sd = np.sqrt(np.maximum(cov_i[:, 0, 0] + cov_i[:, 1, 1] - 2.0 * cov_i[:, 0, 1], 0.0))
+    d_hi = disparity + k * sd
+    d_lo = np.maximum(disparity - k * sd, two_af / 1e3)  # at most 1 km away
+    with np.errstate(divide='ignore', invalid='ignore'):
+        near, far = two_af / d_hi, two_af / d_lo
+        # rows of z_min, z_max at both ends of the depth interval (row_of, vectorised)
+        z = np.asarray(z_ranges, dtype=float).reshape(n, 2)
+        hgt = z - geometry.camera_height
+        vs = np.concatenate(
+            [geometry.cy - f * hgt / near[:, None], geometry.cy - f * hgt / far[:, None]], axis=1
         )
-        if rows[0] >= rows[1]:
-            out.append(None)
-            continue
-        out.append(
-            SearchRegion(
-                landmark_id=int(landmark_ids[i]),
-                image=image[i].copy(),
-                cov=ci.copy(),
-                u_left=u_left,
-                u_right=u_right,
-                rows=rows,
-                depth=float(oy[i]),
-                depth_range=(float(depths[0]), float(depths[1])),
-                inside=inside,
-            )
+        r0 = np.maximum(0, np.floor(vs.min(axis=1)) - row_margin)
+        r1 = np.minimum(h - 1, np.ceil(vs.max(axis=1)) + row_margin)
+    keep &= r0 < r1
+    out: list[SearchRegion | None] = [None] * n
+    for i in np.flatnonzero(keep).tolist():
+        out[i] = SearchRegion(
+            landmark_id=int(landmark_ids[i]),
+            image=image[i].copy(),
+            cov=cov_i[i].copy(),
+            u_left=(int(ul0[i]), int(ul1[i])),
+            u_right=(int(ur0[i]), int(ur1[i])),
+            rows=(int(r0[i]), int(r1[i])),
+            depth=float(oy[i]),
+            depth_range=(float(near[i]), float(far[i])),
+            inside=bool(inside[i]),
         )
     return out
 
@@ -297,12 +295,13 @@ def extract_segments(
 
     1. The horizontal differential operator (3x3 Sobel in x, in grey levels of step contrast)
        over the window plus one pixel of context.
-    2. Edge points: per row, local maxima of ``|dI/du|`` along the row (a 1x3 dilation) of at
-       least ``edge_threshold``. Points whose vertical derivative exceeds ``max_vertical_ratio``
-       times the horizontal one are dropped: they belong to slanted edges (the floor line, the
-       wall tops), which would otherwise join a vertical edge where they meet it.
-    3. Chains: 8-connected components of the edge points of one polarity (a vertical edge gives
-       one maximum per row; in the next row it is at most one column away). Components shorter
+    2. Edge points: per row, local maxima of ``|dI/du|`` along the row (not smaller than either
+       neighbour) of at least ``edge_threshold``. Points whose vertical derivative (3x3 Sobel in
+       y) exceeds ``max_vertical_ratio`` times the horizontal one are dropped: they belong to
+       slanted edges (the floor line, the wall tops), which would otherwise join a vertical edge
+       where they meet it.
+    3. Chains: 8-connected components of the edge points (a vertical edge gives one maximum per
+       row; in the next row it is at most one column away), split by polarity. Chains shorter
        than half of ``min_length`` rows are dropped.
     4. Each remaining chain becomes a line ``u = u_mid + slope (v - v_mid)`` by least squares over
        its points, each at the sub-pixel column of the parabola through the maximum and its two
@@ -310,8 +309,9 @@ def extract_segments(
        are merged; chains shorter than ``min_length`` rows or steeper than ``max_slope`` are
        dropped.
 
-    The per-pixel work runs in OpenCV on 8/16-bit images; floating point is only used at the
-    edge points.
+    The per-pixel work (the x derivative, the threshold, the labelling) runs in OpenCV on
+    8/16-bit images; everything else -- the maxima test, the y derivative, the slant test, the
+    line fits -- only at the few percent of pixels above the threshold, in numpy.
     """
     h, w = image.shape
     u0, u1 = max(columns[0], 0), min(columns[1], w - 1)
@@ -322,37 +322,57 @@ def extract_segments(
     a0, a1 = max(u0 - 1, 0), min(u1 + 1, w - 1)
     b0, b1 = max(v0 - 1, 0), min(v1 + 1, h - 1)
     patch = image[b0 : b1 + 1, a0 : a1 + 1]
-    gx = cv2.Sobel(patch, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
-    gy = cv2.Sobel(patch, cv2.CV_16S, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
     step = max(int(params.row_step), 1)
-    gx = np.ascontiguousarray(gx[v0 - b0 : v1 - b0 + 1 : step])
-    gy = np.ascontiguousarray(gy[v0 - b0 : v1 - b0 + 1 : step])
-    # Exact integer tests on |Sobel| (no rounding: ties only where the image has them).
-    zero = np.zeros_like(gx)
-    mag = cv2.absdiff(gx, zero)
-    local_max = cv2.dilate(mag, np.ones((1, 3), np.uint8))
-    peak = cv2.compare(mag, local_max, cv2.CMP_GE)
-    threshold = float(params.edge_threshold * _SOBEL_GAIN)
-    peak = cv2.bitwise_and(peak, cv2.compare(mag, threshold, cv2.CMP_GE))
-    # |dI/dv| <= ratio |dI/du|
-    ratio = max(params.max_vertical_ratio, 1e-6)
-    gy_scaled = cv2.addWeighted(
-        cv2.absdiff(gy, zero), 1.0 / ratio, zero, 0.0, 0.0, dtype=cv2.CV_16S
+    gx = np.ascontiguousarray(
+        cv2.Sobel(patch, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)[
+            v0 - b0 : v1 - b0 + 1 : step
+        ]
     )
-    peak = cv2.bitwise_and(peak, cv2.compare(gy_scaled, mag, cv2.CMP_LE))
-    # only the requested columns (the context columns are for the tests)
-    peak[:, : u0 - a0 + (1 if u0 == a0 else 0)] = 0
-    peak[:, u1 - a0 + (0 if u1 == a1 else 1) :] = 0
-    peak[:, 0] = 0
-    peak[:, -1] = 0
-    if not cv2.countNonZero(peak):
+    n_rows, n_cols = gx.shape
+    # Candidates: |Sobel x| >= threshold (exact integer tests, no rounding) in the requested
+    # columns only; the context columns (and the patch's outer ones) serve the tests.
+    c_lo = max(u0 - a0 + (1 if u0 == a0 else 0), 1)
+    c_hi = min(u1 - a0 + (0 if u1 == a1 else 1), n_cols - 1)
+    if c_hi <= c_lo:
+        return []
+    mag = np.abs(gx)
+    threshold = float(params.edge_threshold * _SOBEL_GAIN)
+    cand = cv2.compare(mag[:, c_lo:c_hi], threshold, cv2.CMP_GE)
+    points = cv2.findNonZero(cand)
+    if points is None:
+        return []
+    points = points.reshape(-1, 2)  # (column, row), row-major order
+    flat = points[:, 1].astype(np.intp) * n_cols + (points[:, 0] + c_lo)
+    magf = mag.ravel()
+    m = magf[flat]
+    # local maxima along the row
+    keep = (m >= magf[flat - 1]) & (m >= magf[flat + 1])
+    flat = flat[keep]
+    if not len(flat):
+        return []
+    # |dI/dv| <= ratio |dI/du|: Sobel y at the remaining points only (rows replicated at the
+    # image border, as cv2.Sobel's BORDER_REPLICATE)
+    rr, cc = np.divmod(flat, n_cols)
+    prow = rr * step + v0
+    below = np.minimum(prow + 1, b1) * w + (cc + a0)
+    above = np.maximum(prow - 1, b0) * w + (cc + a0)
+    pf = (image if image.flags.c_contiguous else np.ascontiguousarray(image)).ravel()
+    diff = pf[below].astype(np.int32) - pf[above]
+    diff = 2 * diff + (pf[below - 1].astype(np.int32) - pf[above - 1])
+    diff += pf[below + 1].astype(np.int32) - pf[above + 1]
+    ratio = max(params.max_vertical_ratio, 1e-6)
+    gy_scaled = np.minimum(np.rint(np.abs(diff) * (1.0 / ratio)), 32767.0)
+    steep = gy_scaled <= magf[flat]
+    flat = flat[steep]
+    if not len(flat):
         return []
     grey = patch[v0 - b0 : v1 - b0 + 1 : step]
-    return _merge(_chains(peak, gx, grey, a0, v0, step, params), params)
+    return _merge(_chains(flat, (n_rows, n_cols), gx, grey, a0, v0, step, params), params)
 
 
 def _chains(
-    mask: NDArray[np.uint8],
+    flat: NDArray[np.intp],
+    shape: tuple[int, int],
     gx: NDArray[np.int16],
     grey: NDArray[np.uint8],
     u_offset: int,
@@ -360,32 +380,41 @@ def _chains(
     step: int,
     params: ExtractionParams,
 ) -> list[Segment]:
-    """Line fits of the connected components of the edge points, one chain per polarity.
+    """Line fits of the connected components of the edge points ``flat`` (row-major indices
+    into ``gx``, ascending), one chain per polarity.
 
     One labelling for both polarities (a component that holds both, two edges of opposite sign
     side by side, is split by sign into two chains).
     """
-    n, labels = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
+    n_rows, n_cols = shape
+    mask = np.zeros(n_rows * n_cols, np.uint8)
+    mask[flat] = 1
+    n, labels = cv2.connectedComponents(
+        mask.reshape(n_rows, n_cols), connectivity=8, ltype=cv2.CV_32S
+    )
     if n <= 1:
         return []
-    points = cv2.findNonZero(mask).reshape(-1, 2)  # (column, row), far faster than np.nonzero
-    cc, rr = points[:, 0], points[:, 1]
-    positive = gx[rr, cc] > 0
-    lab = 2 * labels[rr, cc] + positive
-    order = np.argsort(lab, kind='stable')
-    rr, cc, lab = rr[order], cc[order], lab[order]
-    starts = np.concatenate([[0], np.flatnonzero(np.diff(lab)) + 1])
-    top = np.minimum.reduceat(rr, starts)
-    bottom = np.maximum.reduceat(rr, starts)
+    gxf = gx.ravel()
+    lab = 2 * labels.ravel()[flat] + (gxf[flat] > 0)
+    rr = flat // n_cols
+    # Row span of every (component, sign) first, so that the short ones -- most of them: texture
+    # and noise -- are dropped before any sorting or fitting.
+    top = np.full(2 * n + 2, n_rows, dtype=np.intp)
+    bottom = np.full(2 * n + 2, -1, dtype=np.intp)
+    np.minimum.at(top, lab, rr)
+    np.maximum.at(bottom, lab, rr)
     tall = (bottom - top) * step + 1 >= max(2, params.min_length // 2)
-    if not tall.any():
+    keep = tall[lab]
+    if not keep.any():
         return []
-    keep = np.repeat(tall, np.diff(np.concatenate([starts, [len(rr)]])))
-    rr, cc, lab = rr[keep], cc[keep], lab[keep]
+    flat, lab = flat[keep], lab[keep]
+    order = np.argsort(lab, kind='stable')
+    flat, lab = flat[order], lab[order]
+    rr, cc = np.divmod(flat, n_cols)
     starts = np.concatenate([[0], np.flatnonzero(np.diff(lab)) + 1])
-    top = np.minimum.reduceat(rr, starts)
-    bottom = np.maximum.reduceat(rr, starts)
-    mag = np.abs(gx[rr[:, None], cc[:, None] + np.arange(-1, 2)[None, :]].astype(np.float32))
+    sizes = np.diff(np.append(starts, len(lab)))
+    top, bottom = top[lab[starts]], bottom[lab[starts]]
+    mag = np.abs(gxf[flat[:, None] + np.arange(-1, 2)[None, :]].astype(np.float32))
     mag *= np.float32(1.0 / _SOBEL_GAIN)
     # Sub-pixel column: vertex of the parabola through (c-1, c, c+1) of |g|.
     gl, gc, gr = mag[:, 0], mag[:, 1], mag[:, 2]
@@ -397,7 +426,7 @@ def _chains(
     # Least squares u = u_mean + slope (v - v_mean) per component, from reduced sums; then once
     # more without the points farther than ``_REFIT_PX`` from the first line (where a chain
     # touches a slanted edge at its ends, those points would tilt and shift it).
-    group = np.repeat(np.arange(len(starts)), np.diff(np.concatenate([starts, [len(rr)]])))
+    group = np.repeat(np.arange(len(starts)), sizes)
     weight = np.ones_like(u)
     for _ in range(2):
         count = np.add.reduceat(weight, starts)
@@ -411,13 +440,13 @@ def _chains(
         resid = u - (u_mean[group] + slope[group] * (v - v_mean[group]))
         weight = (np.abs(resid) <= _REFIT_PX).astype(np.float64)
     sg = np.add.reduceat(gc.astype(np.float64), starts)
-    n_all = np.diff(np.concatenate([starts, [len(rr)]])).astype(np.float64)
+    n_all = sizes.astype(np.float64)
     wmax = grey.shape[1] - 1
     side_l = np.add.reduceat(grey[rr, np.maximum(cc - 2, 0)].astype(np.float64), starts)
     side_r = np.add.reduceat(grey[rr, np.minimum(cc + 2, wmax)].astype(np.float64), starts)
     chain_sign = (lab[starts] % 2) == 1
     out: list[Segment] = []
-    for k in np.flatnonzero(count >= 2):
+    for k in np.flatnonzero(count >= 2).tolist():
         out.append(
             Segment(
                 u=float(u_mean[k]),
