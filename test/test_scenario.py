@@ -108,7 +108,7 @@ CASES = {
         'goal',
         'inside the obstacle region',
     ),
-    'not a mapping': ([1, 2, 3], '', 'expected a mapping'),
+    'not a mapping': ([1, 2, 3], '(top level)', 'expected a mapping'),
     'empty name': (mutate(('name',), ''), 'name', 'non-empty string'),
     'infinite': (mutate(('goal', 'x'), float('inf')), 'goal.x', 'finite'),
 }

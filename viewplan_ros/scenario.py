@@ -118,6 +118,19 @@ class Scenario:
         return [p.buffer(self.robot.half_width) for p in self.obstacle_polygons()]
 
 
+# Upper bounds: a number beyond these is a typo, not a map (and would overflow, or allocate
+# gigabytes, downstream). Coordinates and angles are bounded by MAX_MAGNITUDE.
+MAX_MAGNITUDE = 1.0e6  # |x|, |y| [m], angles [deg]
+MAX_LENGTH = 100.0  # robot and camera dimensions, s_max, sigma_s [m]
+MAX_CYCLE_TIME = 3600.0  # [s]
+MAX_FOCAL_LENGTH = 1.0e5  # [px]
+MAX_IMAGE_SIZE = 8192  # [px] per side
+MAX_SIGMA_DEG = 90.0  # steering and pan noise [deg]
+MAX_SIGMA_PIXEL = 1000.0  # [px]
+MAX_TRUNCATE_SIGMA = 100.0
+MAX_HEIGHT = 1000.0  # landmark z [m]
+MAX_LANDMARK_ID = 2**31 - 1  # int32 in the detections message
+
 # --- validation helpers ----------------------------------------------------------------------
 
 
@@ -135,7 +148,7 @@ class _Reader:
             raise self.fail(
                 key, f'expected a mapping with keys {sorted(keys)}, got {_kind(value)}'
             )
-        unknown = sorted(str(k) for k in value if k not in keys)
+        unknown = sorted(_key_text(k) for k in value if k not in keys)
         if unknown:
             raise self.fail(_join(key, unknown[0]), f'unknown key (allowed: {sorted(keys)})')
         missing = sorted(keys - set(value))
@@ -149,27 +162,33 @@ class _Reader:
         key: str,
         check: Callable[[float], bool] | None = None,
         requirement: str = '',
+        limit: float = MAX_MAGNITUDE,
     ) -> float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.fail(key, f'expected a number, got {_kind(value)}')
-        v = float(value)
-        if not math.isfinite(v):
+        try:
+            v = float(value)
+        except OverflowError:
+            v = math.inf if value > 0 else -math.inf
+        if math.isnan(v) or (math.isinf(v) and isinstance(value, float)):
             raise self.fail(key, f'expected a finite number, got {value!r}')
+        if not abs(v) <= limit:
+            raise self.fail(key, f'must lie within +-{limit:g}, got {_short(value)}')
         if check is not None and not check(v):
             raise self.fail(key, f'must be {requirement}, got {value!r}')
         return v
 
-    def positive(self, value: Any, key: str) -> float:
-        return self.number(value, key, lambda v: v > 0.0, '> 0')
+    def positive(self, value: Any, key: str, limit: float = MAX_MAGNITUDE) -> float:
+        return self.number(value, key, lambda v: v > 0.0, '> 0', limit)
 
-    def non_negative(self, value: Any, key: str) -> float:
-        return self.number(value, key, lambda v: v >= 0.0, '>= 0')
+    def non_negative(self, value: Any, key: str, limit: float = MAX_MAGNITUDE) -> float:
+        return self.number(value, key, lambda v: v >= 0.0, '>= 0', limit)
 
-    def integer(self, value: Any, key: str, minimum: int) -> int:
+    def integer(self, value: Any, key: str, minimum: int, maximum: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(key, f'expected an integer, got {_kind(value)}')
-        if value < minimum:
-            raise self.fail(key, f'must be >= {minimum}, got {value!r}')
+        if not minimum <= value <= maximum:
+            raise self.fail(key, f'must be in [{minimum}, {maximum}], got {_short(value)}')
         return value
 
     def sequence(self, value: Any, key: str, min_len: int = 0) -> list[Any]:
@@ -181,20 +200,45 @@ class _Reader:
 
 
 def _kind(value: Any) -> str:
-    return 'null' if value is None else f'{type(value).__name__} {value!r}'[:80]
+    return 'null' if value is None else f'{type(value).__name__} {_short(value)}'
+
+
+def _short(value: Any, width: int = 60) -> str:
+    """``repr(value)`` on one line, cut to ``width`` characters (huge integers included)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**30:
+        return f'an integer of {len(str(abs(value)))} digits'
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 3] + '...'
+
+
+def _key_text(key: Any) -> str:
+    """A mapping key as it appears in a message: plain names as they are, anything else quoted."""
+    if isinstance(key, str) and key.isprintable() and key.strip() == key and 0 < len(key) <= 40:
+        return key
+    return _short(key, 40)
 
 
 def _collinear(pts: list[tuple[float, float]]) -> bool:
-    """All vertices on one line (a degenerate polygon rather than a crossing one)."""
+    """All vertices on one line, to rounding (a degenerate polygon rather than a crossing one)."""
     x0, y0 = pts[0]
+    scale = max(max(abs(x - x0), abs(y - y0)) for x, y in pts)
+    tol = _DEGENERATE * scale * scale
     return all(
-        abs((x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)) < 1e-12
+        abs((x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)) <= tol
         for (x1, y1), (x2, y2) in zip(pts[1:], pts[2:], strict=False)
     )
 
 
+# A polygon whose area is below this fraction of its perimeter squared is a line, to rounding
+# (a 10 m wall 1 cm thick has 2.5e-4).
+_DEGENERATE = 1e-9
+
+
 def _join(key: str, sub: str) -> str:
-    return f'{key}.{sub}' if key else sub
+    return f'{key}.{sub}' if key and key != TOP_KEY else sub
+
+
+TOP_KEY = '(top level)'  # the key named when the document itself is wrong
 
 
 _TOP = {'name', 'robot', 'camera', 'noise', 'start', 'goal', 'obstacles', 'landmarks'}
@@ -242,27 +286,65 @@ def paper_settings(
     }
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a repeated mapping key (the last one would win silently)
+    and reports a value it cannot construct (a 13th month, ``!!int 0x``) as a YAML error at its
+    line, instead of letting ValueError escape."""
+
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        try:
+            return super().construct_object(node, deep=deep)
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise yaml.constructor.ConstructorError(
+                None, None, f'cannot read {node.value!r:.40}: {exc}', node.start_mark
+            ) from None
+
+    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict[Any, Any]:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                if isinstance(key_node, yaml.ScalarNode):
+                    key = self.construct_object(key_node, deep=deep)
+                    if key in seen:
+                        raise yaml.constructor.ConstructorError(
+                            None, None, f'repeated key {_key_text(key)}', key_node.start_mark
+                        )
+                    seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario file; raise ScenarioError naming file, key and problem."""
     p = str(path)
     try:
-        text = Path(path).read_text(encoding='utf-8')
+        raw = Path(path).read_bytes()
     except OSError as exc:
         raise ScenarioError(p, '(file)', f'cannot read: {exc.strerror or exc}') from None
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            p, '(file)', f'not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})'
+        ) from None
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 -- a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f'line {mark.line + 1}, column {mark.column + 1}' if mark else 'somewhere'
         problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        problem = ' '.join(str(problem).split())
         raise ScenarioError(p, '(yaml)', f'not valid YAML at {where}: {problem}') from None
+    except RecursionError:
+        raise ScenarioError(p, '(yaml)', 'not valid YAML: nested too deeply') from None
     return parse_scenario(data, p)
 
 
 def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
     """Validate an already-parsed scenario mapping (see :func:`load_scenario`)."""
     r = _Reader(path)
-    top = r.mapping(data, '', _TOP)
+    if data is None:
+        raise r.fail(TOP_KEY, f'the file is empty (expected a mapping with keys {sorted(_TOP)})')
+    top = r.mapping(data, TOP_KEY, _TOP)
 
     name = top['name']
     if not isinstance(name, str) or not name.strip():
@@ -270,8 +352,8 @@ def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
 
     rb = r.mapping(top['robot'], 'robot', _ROBOT)
     robot = Robot(
-        half_width=r.positive(rb['half_width'], 'robot.half_width'),
-        wheelbase=r.positive(rb['wheelbase'], 'robot.wheelbase'),
+        half_width=r.positive(rb['half_width'], 'robot.half_width', MAX_LENGTH),
+        wheelbase=r.positive(rb['wheelbase'], 'robot.wheelbase', MAX_LENGTH),
         max_steering=math.radians(
             r.number(
                 rb['max_steering_deg'],
@@ -280,17 +362,19 @@ def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
                 'in (0, 90)',
             )
         ),
-        s_max=r.positive(rb['s_max'], 'robot.s_max'),
-        cycle_time=r.positive(rb['cycle_time'], 'robot.cycle_time'),
+        s_max=r.positive(rb['s_max'], 'robot.s_max', MAX_LENGTH),
+        cycle_time=r.positive(rb['cycle_time'], 'robot.cycle_time', MAX_CYCLE_TIME),
     )
 
     cm = r.mapping(top['camera'], 'camera', _CAMERA)
     camera = Camera(
-        focal_length_px=r.positive(cm['focal_length_px'], 'camera.focal_length_px'),
-        baseline=r.positive(cm['baseline'], 'camera.baseline'),
-        image_width=r.integer(cm['image_width'], 'camera.image_width', 16),
-        image_height=r.integer(cm['image_height'], 'camera.image_height', 16),
-        height=r.positive(cm['height'], 'camera.height'),
+        focal_length_px=r.positive(
+            cm['focal_length_px'], 'camera.focal_length_px', MAX_FOCAL_LENGTH
+        ),
+        baseline=r.positive(cm['baseline'], 'camera.baseline', MAX_LENGTH),
+        image_width=r.integer(cm['image_width'], 'camera.image_width', 16, MAX_IMAGE_SIZE),
+        image_height=r.integer(cm['image_height'], 'camera.image_height', 16, MAX_IMAGE_SIZE),
+        height=r.positive(cm['height'], 'camera.height', MAX_LENGTH),
         pan_limit=math.radians(
             r.number(
                 cm['pan_limit_deg'], 'camera.pan_limit_deg', lambda v: 0 <= v <= 180, 'in [0, 180]'
@@ -301,13 +385,17 @@ def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
     nz = r.mapping(top['noise'], 'noise', _NOISE)
     trunc = nz['truncate_sigma']
     noise = Noise(
-        sigma_s=r.non_negative(nz['sigma_s'], 'noise.sigma_s'),
+        sigma_s=r.non_negative(nz['sigma_s'], 'noise.sigma_s', MAX_LENGTH),
         sigma_steering=math.radians(
-            r.non_negative(nz['sigma_steering_deg'], 'noise.sigma_steering_deg')
+            r.non_negative(nz['sigma_steering_deg'], 'noise.sigma_steering_deg', MAX_SIGMA_DEG)
         ),
-        sigma_pan=math.radians(r.non_negative(nz['sigma_pan_deg'], 'noise.sigma_pan_deg')),
-        sigma_pixel=r.non_negative(nz['sigma_pixel'], 'noise.sigma_pixel'),
-        truncate_sigma=None if trunc is None else r.positive(trunc, 'noise.truncate_sigma'),
+        sigma_pan=math.radians(
+            r.non_negative(nz['sigma_pan_deg'], 'noise.sigma_pan_deg', MAX_SIGMA_DEG)
+        ),
+        sigma_pixel=r.non_negative(nz['sigma_pixel'], 'noise.sigma_pixel', MAX_SIGMA_PIXEL),
+        truncate_sigma=None
+        if trunc is None
+        else r.positive(trunc, 'noise.truncate_sigma', MAX_TRUNCATE_SIGMA),
     )
 
     st = r.mapping(top['start'], 'start', {'x', 'y', 'theta_deg'})
@@ -331,12 +419,15 @@ def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
                 raise r.fail(vk, f'expected a vertex [x, y], got {len(pair)} values')
             pts.append((r.number(pair[0], vk + '[0]'), r.number(pair[1], vk + '[1]')))
         shape = Polygon(pts)
-        if abs(shape.area) <= 0.0 and _collinear(pts):
+        degenerate = not shape.area > _DEGENERATE * shape.length**2
+        if degenerate and _collinear(pts):
             raise r.fail(key, 'polygon has zero area (collinear or repeated vertices)')
         if not shape.is_valid:
             from shapely.validation import explain_validity
 
             raise r.fail(key, f'polygon is not simple: {explain_validity(shape)}')
+        if degenerate:
+            raise r.fail(key, f'polygon has almost zero area ({shape.area:.3g} m^2)')
         obstacles.append(tuple(pts))
 
     landmarks: list[Landmark] = []
@@ -344,13 +435,17 @@ def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
     for i, lm in enumerate(r.sequence(top['landmarks'], 'landmarks')):
         key = f'landmarks[{i}]'
         m = r.mapping(lm, key, _LANDMARK)
-        lid = r.integer(m['id'], key + '.id', 0)
+        lid = r.integer(m['id'], key + '.id', 0, MAX_LANDMARK_ID)
         if lid in seen:
             raise r.fail(key + '.id', f'landmark id {lid} already used by landmarks[{seen[lid]}]')
         seen[lid] = i
-        z_min = r.non_negative(m['z_min'], key + '.z_min')
+        z_min = r.non_negative(m['z_min'], key + '.z_min', MAX_HEIGHT)
         z_max = r.number(
-            m['z_max'], key + '.z_max', lambda v, lo=z_min: v > lo, f'> z_min ({z_min})'
+            m['z_max'],
+            key + '.z_max',
+            lambda v, lo=z_min: v > lo,
+            f'> z_min ({z_min})',
+            MAX_HEIGHT,
         )
         landmarks.append(
             Landmark(lid, r.number(m['x'], key + '.x'), r.number(m['y'], key + '.y'), z_min, z_max)
