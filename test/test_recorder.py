@@ -184,3 +184,24 @@ def test_recorder_refuses_existing_directory(tmp_path: Path, ros_env: dict[str, 
     assert proc.returncode == 2
     assert err.strip().startswith('error: ') and 'exists already' in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_reliable_subscriptions_keep_all() -> None:
+    """Reliable topics are recorded keep-all (an acknowledged message is never dropped from the
+    recorder's queue before it is written); best-effort ones keep-last, deep."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from viewplan_ros.recorder_node import SYSTEM_TOPICS, matching_qos, spec_qos
+
+    assert all(spec_qos(s).history == HistoryPolicy.KEEP_ALL for s in SYSTEM_TOPICS)
+
+    class Info:  # the one field matching_qos reads of a TopicEndpointInfo
+        def __init__(self, qos: QoSProfile) -> None:
+            self.qos_profile = qos
+
+    reliable = Info(RELIABLE_QOS)
+    best_effort = Info(QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+    assert matching_qos([reliable]).history == HistoryPolicy.KEEP_ALL  # type: ignore[list-item]
+    mixed = matching_qos([reliable, best_effort])  # type: ignore[list-item]
+    assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert mixed.history == HistoryPolicy.KEEP_LAST and mixed.depth >= 100
