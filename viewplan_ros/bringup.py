@@ -97,6 +97,7 @@ GRACE_S = 5.0  # after SIGINT, before SIGTERM; and again before SIGKILL
 RECORDER_READY_S = 20.0  # how long to wait for the recorder's subscriptions
 NODES_READY_S = 30.0  # how long to wait for the nodes' subscriptions before starting base_sim
 SETTLE_S = 1.0  # wall seconds after the end event to let final messages arrive
+DRAIN_S = 30.0  # after a child died for good: wall seconds to watch for the robot to stop
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,7 @@ RECORDER = NodeSpec('recorder', 'viewplan_ros.recorder_node', sim_time=False)
 # started only with --faults, between the detector (remapped to detections_raw) and the localizer
 RELAY = NodeSpec('fault_relay', 'viewplan_ros.fault_relay_node')
 NODE_NAMES = tuple(n.name for n in NODES)
+HANDOVER_NODES = ('localizer', 'planner')  # given a state_file: a restart resumes from it
 
 
 # --- validation (no ROS) -----------------------------------------------------------------------
@@ -452,6 +454,38 @@ class EndState:
     planner_seen: bool = False
     notes: list[str] = field(default_factory=list)
     diagnostics: dict[str, dict[str, Any]] = field(default_factory=dict)  # node -> last values
+    sim_mode: str = ''  # base_sim's mode: waiting, moving, stopped
+    sim_time: float = 0.0  # base_sim's simulated time at its last diagnostics [s]
+    waiting_since: float | None = None  # sim time the base began waiting at this viewpoint
+    died: dict[str, Any] | None = None  # the child that died for good, for the summary
+
+    def on_sim_mode(self, mode: str, sim_time: float | None, viewpoints: int) -> None:
+        """Track how long (simulated time) the base has been waiting at one viewpoint."""
+        if sim_time is None:
+            return
+        if mode != 'waiting' or self.sim_mode != 'waiting' or viewpoints != self.sim_viewpoints:
+            self.waiting_since = sim_time if mode == 'waiting' else None
+        self.sim_mode, self.sim_time = mode, sim_time
+
+    def waited(self, seconds: float) -> bool:
+        """The base has been waiting at one viewpoint for ``seconds`` of simulated time."""
+        return (
+            self.sim_mode == 'waiting'
+            and self.waiting_since is not None
+            and self.sim_time - self.waiting_since >= seconds
+        )
+
+    def stopped_at(self, log: RunLog) -> str:
+        """Where the robot is: the last true pose (base_sim's ground_truth) and its mode."""
+        if not log.truth:
+            return 'no true pose received'
+        t, x, y, yaw = log.truth[-1]
+        mode = f', {self.sim_mode}' if self.sim_mode else ''
+        return (
+            f'robot at x={x:.3f} m y={y:.3f} m yaw={math.degrees(yaw):.1f} deg (true pose, '
+            f'base_sim, t={t:.1f} s{mode}) after {self.sim_viewpoints} viewpoints'
+        )
+
     captures: list[tuple[float, float, float, float]] = field(default_factory=list)  # t x y yaw
     detections: dict[int, list[Any]] = field(default_factory=dict)  # stamp ns -> RosDetection
 
@@ -546,6 +580,11 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
                 end.diagnostics[name] = {k: _number_or_text(x) for k, x in v.items()}
                 if name == 'base_sim':
                     end.sim_seen = True
+                    end.on_sim_mode(
+                        v.get('mode', ''),
+                        _float_or(v.get('sim_time'), None),
+                        _int(v.get('viewpoints')),
+                    )
                     end.collisions = max(end.collisions, _int(v.get('collisions')))
                     end.sim_viewpoints = max(end.sim_viewpoints, _int(v.get('viewpoints')))
                     end.sim_path_length = _float_or(v.get('path_length'), end.sim_path_length)
@@ -815,6 +854,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             log_dir / 'recorder.log',
         )
     awaited = [name for name in expected if name != 'base_sim']
+    # restart hand-over files of the localizer and the planner (see their modules), fresh per run
+    state_dir = log_dir / 'state'
+    state_dir.mkdir(exist_ok=True)
+    for name in HANDOVER_NODES:
+        for old in (state_dir / f'{name}.json', state_dir / f'{name}.json.tmp'):
+            old.unlink(missing_ok=True)
+        extra[name] = [*extra.get(name, []), '-p', f'state_file:={state_dir / f"{name}.json"}']
     for spec in specs:
         cmd = node_command(
             spec,
@@ -923,6 +969,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
 
         settle_until: float | None = None
+        died: Child | None = None  # the first child that died for good (no restart left)
+        died_code: int | None = None
+        drain_until = 0.0
         while True:
             if _signals:
                 reason = 'interrupted'
@@ -934,7 +983,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             dead = [
                 c
                 for c in [*children, *([recorder] if recorder else [])]
-                if c.returncode is not None
+                if c.returncode is not None and not c.reported
             ]
             if dead and settle_until is None:
                 c = dead[0]
@@ -947,13 +996,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                     c.log.close()
                     c.start(env)
                     continue
-                reason = 'child_died'
-                detail = f'{c.name} exited with code {c.returncode}'
-                tail = c.tail()
-                if tail:
-                    detail += f'; last output:\n{tail}'
                 c.reported = True
-                break
+                if died is None:
+                    died, died_code = c, c.returncode
+                    if c is recorder or c.name == 'base_sim':
+                        break  # nothing left to watch: the simulator (or the bag) is gone
+                    # watch on until the robot has stopped (see the module text)
+                    drain_until = now + DRAIN_S
+                    progress.message(
+                        f'{c.name} exited with code {c.returncode}; watching where the robot stops'
+                    )
+                else:
+                    end.notes.append(f'{c.name} exited with code {c.returncode} as well')
             if settle_until is None:
                 if end.collisions > 0:
                     reason, detail = 'collision', f'{end.collisions} collision(s) (base_sim)'
@@ -963,6 +1017,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     end.sim_goal and 'planner' not in {c.name for c in children}
                 ):
                     reason = 'goal'
+                elif died is not None and end.waited(2.0 * scenario.robot.cycle_time):
+                    reason, detail = 'stopped', 'waiting for a command'
+                    break  # the waiting base's diagnostics are the last word
+                elif died is not None and now > drain_until:
+                    reason, detail = 'still_moving', f'still moving after {DRAIN_S:g} s wall'
+                    break
                 elif now - t0 > opts.timeout:
                     reason, detail = 'timeout', f'{opts.timeout:g} s wall'
                     break
@@ -971,6 +1031,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                 settle_until = now + SETTLE_S  # let base_sim's last diagnostics and truth arrive
             elif now >= settle_until:
                 break
+        if died is not None:
+            # the run ends child_died whatever followed; the detail says what did
+            after = {
+                'stopped': 'then the base stopped at a viewpoint, waiting for a command',
+                'still_moving': f'the base was still moving {DRAIN_S:g} s later',
+                'goal': 'the planner then reported the goal',
+                'collision': f'then a collision: {detail}',
+                'no_safe_step': f'then the planner found no safe step: {detail}',
+                'timeout': f'then the run timed out ({detail})',
+                'interrupted': f'then the run was interrupted ({detail})',
+            }.get(reason, reason)
+            where = end.stopped_at(log)
+            detail = f'{died.name} exited with code {died_code}; {after}; {where}'
+            end.died = {'node': died.name, 'exit_code': died_code, 'then': reason}
+            tail = died.tail()
+            if tail:
+                detail += f'; last output:\n{tail}'
+            reason = 'child_died'
     except RuntimeError as exc:
         reason, detail = 'failed', str(exc)
     finally:
@@ -995,6 +1073,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary = summarize(scenario.name, [entry])
     # every node's last diagnostics (counters of faults seen, commands, ...), by node name
     summary['node_diagnostics'] = {k: end.diagnostics[k] for k in sorted(end.diagnostics)}
+    if end.died is not None:
+        stop = log.truth[-1] if log.truth else None
+        summary['child_died'] = {
+            **end.died,
+            'viewpoints': end.sim_viewpoints,
+            'base_mode': end.sim_mode,
+            'true_pose': None if stop is None else [stop[1], stop[2], stop[3]],
+        }
     if reason == 'goal' and not entry['reached_goal']:
         detail = 'the planner reports the goal, base_sim (true pose) does not'
     progress.message(f'bringup: ended: {reason}' + (f': {detail}' if detail else ''))

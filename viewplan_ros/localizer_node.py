@@ -4,12 +4,30 @@ Subscribes ``command`` (the input executed from each viewpoint), ``detections`` 
 landmarks, stamped with the image capture time) and ``camera_trigger`` (its stamp only: the
 capture instants); publishes ``pose`` (transient local) for the
 newest viewpoint by the rule of :mod:`viewplan_ros.localizer`, and ``diagnostics``. Malformed,
-non-finite, late beyond the history, duplicate and out-of-order inputs are counted and ignored.
+non-finite, late beyond the history, duplicate and out-of-order inputs are counted and ignored;
+``diagnostics`` is published periodically and after every detection batch, so its last message
+counts every batch received.
+
+Restart hand-over (``state_file``, set by ``viewplan-bringup``): every estimate published on
+``pose`` is also written to this JSON file (viewpoint number, stamp, state, covariance, whether
+the stamp is a capture instant; written to a temporary file and renamed, so it is always whole).
+A localizer that starts and finds the file resumes from that estimate
+(:meth:`~viewplan_ros.localizer.LocalizerCore.resume`) instead of the scenario's start pose,
+and logs it. (``pose`` is transient local, but DDS keeps that history in the writer: it dies
+with the process, so a restarted localizer cannot read its own last pose back from DDS.) The
+command leaving that viewpoint comes from the planner's transient-local ``command`` history:
+a resumed localizer subscribes ``command`` with transient-local durability to get it (it then
+matches only transient-local publishers such as the planner; a fresh one subscribes volatile,
+matching any publisher). Without
+``state_file`` (the default ``''``) a restarted localizer starts from the start pose again.
 """
 
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -30,6 +48,7 @@ from viewplan_ros.node_common import (
     diagnostic_array,
     run_node,
 )
+from viewplan_ros.planner_node import COMMAND_QOS
 from viewplan_ros.scenario import load_scenario
 
 PARAMS = (
@@ -111,6 +130,13 @@ PARAMS = (
         60.0,
         read_only=True,
     ),
+    Param(
+        'state_file',
+        '',
+        'Restart hand-over: write each published estimate here and resume from it when '
+        "starting with the file present ('' = none).",
+        read_only=True,
+    ),
 )
 
 
@@ -128,6 +154,7 @@ class LocalizerParams:
     accept_out_of_order: bool
     second_order: bool
     diagnostics_period: float
+    state_file: str
 
 
 class LocalizerNode(Node):
@@ -149,6 +176,10 @@ class LocalizerNode(Node):
             second_order=p.second_order,
         )
         self.core = LocalizerCore(load_scenario(p.scenario), config)
+        self.state_file = Path(p.state_file) if p.state_file else None
+        self.resumed = 0
+        if self.state_file is not None and self.state_file.exists():
+            self._resume(self.state_file)
         # detection messages refused while parsing: a NaN/inf number (counted with the filter's
         # non_finite batches), or anything else wrong with the cloud (malformed_detections)
         self.malformed = {'command': 0, 'detections': 0, 'non_finite': 0}
@@ -158,7 +189,9 @@ class LocalizerNode(Node):
 
         self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose', LATCHED_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
-        self.create_subscription(JointState, 'command', self._on_command, RELIABLE_QOS)
+        # resumed: transient local, to get the commands missed while down (see above)
+        command_qos = COMMAND_QOS if self.resumed else RELIABLE_QOS
+        self.create_subscription(JointState, 'command', self._on_command, command_qos)
         self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
         # only the trigger's stamp is used (the capture instant); its pose is the simulator's truth
         self.create_subscription(PoseStamped, 'camera_trigger', self._on_trigger, LATCHED_QOS)
@@ -222,6 +255,29 @@ class LocalizerNode(Node):
     def _publish(self, e: Estimate) -> None:
         self.pose_pub.publish(ros_convert.pose_message(e.stamp, e.x, e.cov))
         self.published += 1
+        if self.state_file is not None:
+            write_state(self.state_file, e)
+
+    def _resume(self, path: Path) -> None:
+        try:
+            state = json.loads(path.read_text(encoding='utf-8'))
+            self.core.resume(
+                int(state['index']),
+                float(state['stamp']),
+                np.array(state['x'], dtype=float),
+                np.array(state['cov'], dtype=float),
+                bool(state['anchored']),
+            )
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            self.get_logger().error(
+                f'state_file {path}: cannot resume ({exc}); starting from the start pose'
+            )
+            return
+        self.resumed = 1
+        self.get_logger().warning(
+            f'resumed from {path}: viewpoint {state["index"]} at {state["stamp"]:.3f} s, '
+            f'x = {state["x"][0]:.3f} m, y = {state["x"][1]:.3f} m'
+        )
 
     def _diagnose(self) -> None:
         core = self.core.counters()
@@ -229,13 +285,27 @@ class LocalizerNode(Node):
             **core,
             'non_finite': core.get('non_finite', 0) + self.malformed['non_finite'],
             'published': self.published,
+            'resumed': self.resumed,
             'malformed_command': self.malformed['command'],
             'malformed_detections': self.malformed['detections'],
         }
-        est = self.core.estimator
-        if est is not None:
-            counters['viewpoint'] = est.latest.index
+        if self.core.viewpoint is not None:
+            counters['viewpoint'] = self.core.viewpoint
         self.diag_pub.publish(diagnostic_array(self, counters))
+
+
+def write_state(path: Path, e: Estimate) -> None:
+    """The hand-over file of ``state_file``: written whole (temporary file, then renamed)."""
+    state = {
+        'index': int(e.index),
+        'stamp': float(e.stamp),
+        'x': [float(v) for v in e.x],
+        'cov': [[float(v) for v in row] for row in e.cov],
+        'anchored': bool(e.anchored),
+    }
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(json.dumps(state), encoding='utf-8')
+    os.replace(tmp, path)
 
 
 def main(args=None) -> int:

@@ -10,10 +10,27 @@ the command that leaves that viewpoint, stamped with the viewpoint's capture tim
 * No safe step: a stop command (``s = 0``, the pan of the landmark plan) so the robot observes
   again where it stands; after ``max_consecutive_stops`` of them it gives up and reports
   ``no_safe_step`` with the reason. It never commands an unsafe step.
-* A stale estimate (a pose not newer than the one last planned from, or, after the first
-  command, older than ``stale_age`` seconds) is refused and counted: a plan is only ever made
-  from the newest state. The start pose is exempt: the robot has not moved, and DDS discovery
-  can delay the first pose by seconds of simulated time.
+* A pose not newer than the one last planned from is refused and counted (``stale_poses``):
+  at most one command leaves a viewpoint, and a plan is only ever made from the newest state.
+* A pose newer than that but, after the first command, older than ``stale_age`` seconds (the
+  localizer or this planner was down, or far behind, while the base waited at that viewpoint)
+  is not planned from either: the planner commands a stop (``s = 0``, no pan change) stamped
+  with it, so the base stays where it is for a cycle and captures a fresh image there, and plans
+  from the estimate that follows (counted ``stale_poses`` and ``observe_stops``). The start pose
+  is exempt: the robot has not moved, and DDS discovery can delay the first pose by seconds of
+  simulated time. The base executes only commands newer than the last one, so nothing ever
+  drives on a plan made from a superseded estimate.
+
+Restart hand-over (``state_file``, set by ``viewplan-bringup``): before each command is
+published, the planner writes the stamp it plans from, the pan angle it keeps and its state to
+this JSON file (a temporary file, then renamed). A planner that starts and finds the file
+resumes from it: it refuses the latched ``pose`` if that viewpoint was already commanded (so it
+never issues a second command for one viewpoint), treats the next one by the rules above (after
+a restart it is usually older than ``stale_age``: a stop, then a fresh plan), and keeps the pan.
+Written before publishing: a planner killed in between would wait for a newer pose rather than
+issue a command twice. ``command`` is published reliable and transient local (depth 10), so a
+restarted localizer gets the commands it missed; readers that are volatile (base_sim) see no
+difference.
 
 The pan angle ``phi`` is not part of a base pose: the planner keeps it as the sum of the pan
 increments it commanded, which is exact when the pan servo is (``sigma_pan = 0``, the paper's
@@ -22,8 +39,11 @@ setting); with a noisy pan the localizer's estimate would have to be carried too
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 from dataclasses import dataclass
+from pathlib import Path as FilePath
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -31,6 +51,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -38,7 +59,6 @@ from viewplan_ros import ros_convert, ros_markers
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.node_common import (
     LATCHED_QOS,
-    RELIABLE_QOS,
     TELEMETRY_QOS,
     Param,
     declare_parameters,
@@ -52,6 +72,14 @@ from viewplan_ros.viewpoint import PlannerConfig, ViewpointPlanner
 
 # The viewpoints and ellipses accumulate over a run: latched so RViz joining late sees them all.
 MARKER_QOS = LATCHED_QOS
+# Commands: reliable like RELIABLE_QOS, and transient local so that a restarted localizer gets
+# the commands it missed (a volatile reader, base_sim, matches it and gets only new ones).
+COMMAND_QOS = QoSProfile(
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+)
 
 # The library's defaults are the node's defaults: one source for the evaluated configuration.
 _DEFAULT = PlannerConfig()
@@ -130,6 +158,13 @@ PARAMS = (
         1000,
     ),
     Param('publish_markers', True, 'Publish viewpoints and 3-sigma ellipses on markers.'),
+    Param(
+        'state_file',
+        '',
+        'Restart hand-over: the last planned stamp, pan and state, written before each '
+        "command; resumed from when starting with the file present ('' = none).",
+        read_only=True,
+    ),
 )
 
 
@@ -147,6 +182,7 @@ class PlannerParams:
     stale_age: float
     max_consecutive_stops: int
     publish_markers: bool
+    state_file: str
 
 
 class PlannerNode(Node):
@@ -177,13 +213,25 @@ class PlannerNode(Node):
         self.last_stamp: float | None = None
         self.state = 'running'
         self.reason = ''
-        self.counts = {'plans': 0, 'steps': 0, 'stops': 0, 'stale_poses': 0, 'malformed_poses': 0}
+        self.counts = {
+            'plans': 0,
+            'steps': 0,
+            'stops': 0,
+            'observe_stops': 0,
+            'stale_poses': 0,
+            'malformed_poses': 0,
+            'resumed': 0,
+        }
         self.consecutive_stops = 0
+        self.commanded = False  # a command has left (here or, resumed, before the restart)
+        self.state_file = FilePath(self.p.state_file) if self.p.state_file else None
+        if self.state_file is not None and self.state_file.exists():
+            self._resume(self.state_file)
         self.viewpoints: list[np.ndarray] = []
         self.predicted: list[tuple[np.ndarray, np.ndarray]] = []
         self.estimated: list[tuple[np.ndarray, np.ndarray]] = []
 
-        self.command_pub = self.create_publisher(JointState, 'command', RELIABLE_QOS)
+        self.command_pub = self.create_publisher(JointState, 'command', COMMAND_QOS)
         self.path_pub = self.create_publisher(Path, 'target_trajectory', LATCHED_QOS)
         self.map_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
@@ -220,12 +268,16 @@ class PlannerNode(Node):
         if self.last_stamp is not None and stamp <= self.last_stamp + 1e-6:
             self.counts['stale_poses'] += 1  # already planned from this viewpoint (or older)
             return
-        if self.last_stamp is not None and now - stamp > self.stale_age:
+        if self.commanded and now - stamp > self.stale_age:
             self.counts['stale_poses'] += 1
+            self.counts['observe_stops'] += 1
             self.get_logger().warning(
-                f'pose stamped {stamp:.3f} s refused: {now - stamp:.2f} s old (stale_age '
-                f'{self.stale_age:g} s)'
+                f'pose stamped {stamp:.3f} s not planned from: {now - stamp:.2f} s old '
+                f'(stale_age {self.stale_age:g} s); stopping to observe afresh'
             )
+            self.last_stamp = stamp
+            self._command(stamp, np.zeros(3))
+            self._diagnose()
             return
         self.last_stamp = stamp
         x = np.array([xyt[0], xyt[1], xyt[2], self.phi])
@@ -237,6 +289,7 @@ class PlannerNode(Node):
         if plan.status == 'goal':
             self.state = 'goal_reached'
             self.reason = plan.reason
+            self._save()
             self.get_logger().info(f'goal reached at ({x[0]:.2f}, {x[1]:.2f}): {plan.reason}')
         elif plan.status == 'step':
             self.consecutive_stops = 0
@@ -250,6 +303,7 @@ class PlannerNode(Node):
             self.reason = plan.reason
             if self.consecutive_stops > self.p.max_consecutive_stops:
                 self.state = 'no_safe_step'
+                self._save()
                 self.get_logger().error(
                     f'no safe step from ({x[0]:.2f}, {x[1]:.2f}): {plan.reason}; giving up'
                 )
@@ -265,8 +319,50 @@ class PlannerNode(Node):
         self._diagnose()
 
     def _command(self, stamp: float, u: np.ndarray) -> None:
-        self.command_pub.publish(ros_convert.command_message(stamp, u, self.cycle_time))
         self.phi += float(u[2])
+        self.commanded = True
+        self._save()  # before publishing: see the module text
+        self.command_pub.publish(ros_convert.command_message(stamp, u, self.cycle_time))
+
+    def _save(self) -> None:
+        """Write the hand-over file (``state_file``), whole."""
+        if self.state_file is None:
+            return
+        state = {
+            'last_stamp': self.last_stamp,
+            'phi': self.phi,
+            'state': self.state,
+            'reason': self.reason,
+            'consecutive_stops': self.consecutive_stops,
+            'commanded': self.commanded,
+        }
+        tmp = self.state_file.with_name(self.state_file.name + '.tmp')
+        tmp.write_text(json.dumps(state), encoding='utf-8')
+        os.replace(tmp, self.state_file)
+
+    def _resume(self, path: FilePath) -> None:
+        """Take over a previous instance's state from its hand-over file."""
+        try:
+            state = json.loads(path.read_text(encoding='utf-8'))
+            last = state['last_stamp']
+            last_stamp = None if last is None else float(last)
+            phi = float(state['phi'])
+            mode = str(state['state'])
+            if mode not in ('running', 'goal_reached', 'no_safe_step'):
+                raise ValueError(f'unknown state {mode!r}')
+            if not np.isfinite(phi) or (last_stamp is not None and not np.isfinite(last_stamp)):
+                raise ValueError('non-finite stamp or pan')
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            self.get_logger().error(f'state_file {path}: cannot resume ({exc}); starting afresh')
+            return
+        self.last_stamp, self.phi, self.state = last_stamp, phi, mode
+        self.reason = str(state.get('reason', ''))
+        self.consecutive_stops = int(state.get('consecutive_stops', 0))
+        self.commanded = bool(state.get('commanded', last_stamp is not None))
+        self.counts['resumed'] = 1
+        self.get_logger().warning(
+            f'resumed from {path}: last planned from {last_stamp}, pan {phi:.4f} rad, {mode}'
+        )
 
     def _diagnose(self) -> None:
         level = 0 if self.state in ('running', 'goal_reached') else 2
