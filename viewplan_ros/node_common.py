@@ -36,7 +36,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
-from viewplan_ros.errors import ViewplanError
+from viewplan_ros.errors import ParameterError, ViewplanError
 
 # --- QoS profiles -----------------------------------------------------------------------------
 
@@ -92,9 +92,16 @@ T = TypeVar('T')
 def declare_parameters(node: Node, params: Sequence[Param], into: type[T]) -> T:
     """Declare ``params`` on ``node`` and return them as an instance of the dataclass ``into``.
 
-    The dataclass's fields must be named like the parameters. rclpy enforces the ranges: a value
-    outside one, or of another type, is refused at start-up and at run time with a reason.
+    The dataclass's fields must be named like the parameters. rclpy enforces the types, the
+    ranges and ``read_only``: a value outside its range, or of another type, is refused at start-up
+    (a :class:`~viewplan_ros.errors.ParameterError` naming the node, the parameter and the reason,
+    which :func:`run_node` prints as one line) and at run time (``SetParametersResult`` with the
+    reason; the old value stays). On top of that every node refuses, at start-up and at run time,
+    a non-finite number in any parameter, and at run time a change of ``use_sim_time`` (the
+    node's timers and stamps were set up for one clock). A start-up override that names no
+    declared parameter (a typo) is logged as a warning.
     """
+    _install_common_checks(node)
     values: dict[str, Any] = {}
     for p in params:
         descriptor = ParameterDescriptor(description=p.description, read_only=p.read_only)
@@ -110,9 +117,90 @@ def declare_parameters(node: Node, params: Sequence[Param], into: type[T]) -> T:
                 descriptor.floating_point_range = [
                     FloatingPointRange(from_value=float(p.low), to_value=float(p.high), step=0.0)
                 ]
-        values[p.name] = node.declare_parameter(p.name, p.default, descriptor).value
+        try:
+            values[p.name] = node.declare_parameter(p.name, p.default, descriptor).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise ParameterError(_startup_refusal(node, p, exc)) from None
+    overrides = getattr(node, '_parameter_overrides', {})
+    declared = {p.name for p in params}
+    typos = sorted(
+        n for n in overrides if n not in declared and n not in _BUILTIN and '.' not in n
+    )
+    if typos:
+        node.get_logger().warning(
+            f'ignored parameter(s) {typos}: not parameters of this node '
+            f'(it has {sorted(declared)})'
+        )
     names = {f.name for f in dataclasses.fields(into)}  # type: ignore[arg-type]
     return into(**{k: v for k, v in values.items() if k in names})
+
+
+# Parameters rclpy declares itself (use_sim_time) or reads from overrides (the type description
+# service); qos_overrides.* and other dotted names are left alone.
+_BUILTIN = {'use_sim_time', 'start_type_description_service'}
+_TYPE_NAMES = {bool: 'a bool', int: 'an integer', float: 'a float', str: 'a string'}
+_LIST_NAMES = {bool: 'bools', int: 'integers', float: 'floats', str: 'strings'}
+
+
+def _type_name(value: Any) -> str:
+    if isinstance(value, list | tuple):
+        inner = {_LIST_NAMES.get(type(v), type(v).__name__) for v in value}
+        return f'a list of {" and ".join(sorted(inner)) or "nothing"}'
+    return _TYPE_NAMES.get(type(value), type(value).__name__)
+
+
+def _startup_refusal(node: Node, p: Param, exc: Exception) -> str:
+    """One line: node, parameter, what was given and why it is refused."""
+    given = getattr(node, '_parameter_overrides', {}).get(p.name)
+    value = given.value if given is not None else None
+    where = f'{node.get_name()}: parameter {p.name}'
+    if isinstance(exc, InvalidParameterTypeException):
+        hint = ''
+        if isinstance(p.default, float) and isinstance(value, int) and not isinstance(value, bool):
+            hint = f' (write {float(value)!r})'
+        return (
+            f'{where}: expected {_type_name(p.default)} like the default {p.default!r}, '
+            f'got {_type_name(value)} {value!r}{hint}'
+        )
+    if isinstance(value, float) and not math.isfinite(value):
+        return f'{where}: {value!r} is not a finite number'
+    if p.low is not None and p.high is not None and not isinstance(p.default, bool):
+        return f'{where}: {value!r} is outside its range [{p.low:g}, {p.high:g}]'
+    reason = str(exc).split('Reason: ', 1)[-1]
+    return f'{where}: {value!r} refused: {reason}'
+
+
+def _install_common_checks(node: Node) -> None:
+    """The checks every node makes on every parameter change (see declare_parameters)."""
+    if getattr(node, '_viewplan_checks', False):
+        return
+    node._viewplan_checks = True  # type: ignore[attr-defined]
+
+    def callback(changes: list[rclpy.parameter.Parameter]) -> SetParametersResult:
+        for change in changes:
+            reason = _non_finite(change.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=f'{change.name}: {reason}')
+            # rclpy declared use_sim_time before this callback existed: this is a run-time change
+            if change.name == 'use_sim_time':
+                return SetParametersResult(
+                    successful=False,
+                    reason='use_sim_time: fixed at start-up (the node set up its clock, timers '
+                    'and stamps for one time source); restart the node to change it',
+                )
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(callback)
+
+
+def _non_finite(value: Any) -> str:
+    if isinstance(value, float) and not math.isfinite(value):
+        return f'{value!r} is not a finite number'
+    if isinstance(value, list | tuple) and any(
+        isinstance(v, float) and not math.isfinite(v) for v in value
+    ):
+        return f'{list(value)!r} holds a number that is not finite'
+    return ''
 
 
 def refuse_changes_outside(

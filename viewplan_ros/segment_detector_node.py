@@ -37,6 +37,7 @@ no prediction or no pan reading, a detector failure) is counted and logged, neve
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 import time
 from collections import deque
@@ -76,7 +77,7 @@ from viewplan_ros.segments import ExtractionParams, ImageGeometry
 # camera_info: the latest matters, and a late joiner should still get one.
 CAMERA_INFO_QOS = IMAGE_QOS
 
-PARAMS = (
+_PARAMS = (
     Param('scenario', '', 'scenario file: the map (landmarks, obstacles), camera and noise'),
     Param('pan_joint', 'pan', "pan joint in joint_states; '' for a fixed head (phi = 0)"),
     Param('sigma_pan_deg', 0.0, 'standard deviation of the pan reading [deg]', 0.0, 30.0),
@@ -121,6 +122,9 @@ PARAMS = (
     ),
     Param('diagnostics_period', 1.0, 'wall time between diagnostics [s]', 0.05, 3600.0),
 )
+# The detector is built from these once, at start-up: all read-only, so that `ros2 param set`
+# is refused with that reason instead of succeeding and changing nothing.
+PARAMS = tuple(dataclasses.replace(p, read_only=True) for p in _PARAMS)
 
 
 @dataclass(frozen=True)
