@@ -85,6 +85,7 @@ UNREACHABLE = 1  # no trajectory point reachable by one arc within the steering 
 WORST_IN_REGION = 2  # a worst position lies in an obstacle region (3.2.2 step 2)
 SWEPT_COLLIDES = 3  # the swept region of the step touches an obstacle region
 RECOVERY_COLLIDES = 5  # a recovery trajectory touches an obstacle region (3.2.2 step 3)
+GOAL_IMPRECISE = 6  # a step onto the goal whose predicted error exceeds goal_landing
 UNKNOWN = -1  # not evaluated (a larger candidate already passed)
 
 # Re-join manoeuvre (see ViewpointPlanner._rejoin): Dubins paths of the rear axle with this
@@ -107,6 +108,7 @@ FAILURE_TEXT = {
     WORST_IN_REGION: 'a worst position lies in an obstacle region',
     SWEPT_COLLIDES: 'the swept 3-sigma region of the step touches an obstacle region',
     RECOVERY_COLLIDES: 'a recovery trajectory touches an obstacle region',
+    GOAL_IMPRECISE: 'the step onto the goal would land outside goal_landing (3 sigma)',
 }
 
 _SERIES = 1e-3
@@ -139,6 +141,7 @@ class PlannerConfig:
     visibility_k_sigma: float = 3.0
     goal_tolerance: float = 0.4
     goal_settle: float = 0.1
+    goal_landing: float = 0.2
     table_step: float = 0.01
     sweep_fractions: tuple[float, ...] = (0.0, 1.0 / 3.0, 2.0 / 3.0)
     arc_samples: int = 12
@@ -266,6 +269,12 @@ def worst_positions_many(
     off = k * sn / np.where(spread > 0.0, spread, 1.0)[..., None]
     off = np.where((spread > 0.0)[..., None], off, 0.0)
     return mean_xy + off, mean_xy - off
+
+
+def _semi_major(cov_xy: FloatArray) -> FloatArray:
+    """Semi-major axes [m] of the 3-sigma ellipses of the (n, 2, 2) covariances."""
+    a, b, c = cov_xy[:, 0, 0], cov_xy[:, 0, 1], cov_xy[:, 1, 1]
+    return 3.0 * np.sqrt(np.clip(0.5 * (a + c) + np.sqrt((0.5 * (a - c)) ** 2 + b * b), 0.0, None))
 
 
 # points of the k-sigma ellipse ring of a step's end (16 and the closing point)
@@ -518,6 +527,11 @@ class ViewpointPlanner:
         wl, wr = worst_positions_many(mean_v[:, :2], cov_v[:, :2, :2], tan_v, cfg.k_sigma)
         bad = self._points_collide(np.concatenate([wl, wr]))
         code = np.where((code == OK) & (bad[:k] | bad[k:]), WORST_IN_REGION, code)
+        # landing at the goal: the 3-sigma ellipse's semi-major axis within goal_landing
+        onto = reach.u >= self.table.length - cfg.goal_tolerance
+        if onto.any():
+            loose = onto & (_semi_major(cov_v[:, :2, :2]) > cfg.goal_landing)
+            code = np.where((code == OK) & loose, GOAL_IMPRECISE, code)
         # identical steps (several candidates that all reach the goal) are checked once
         same = np.zeros(k, dtype=bool)
         same[1:] = np.abs(np.diff(s)) < 1e-12
@@ -647,10 +661,6 @@ class ViewpointPlanner:
             reach_u = res['reach'].u  # type: ignore[attr-defined]
             ok = np.flatnonzero((code == OK) & (reach_u >= self.table.length - 1e-9))
             safe = ok[np.argsort(reach_u[ok], kind='stable')]
-        if not len(safe) and self._near_goal(x):
-            closer = self._approach_goal(x, cov)
-            if closer is not None:
-                return closer
         if not len(safe):
             # recovery turn: no arc onto the trajectory is safe; try fixed steering towards it,
             # accepted only if it ends nearer the trajectory than the robot is now
@@ -712,6 +722,10 @@ class ViewpointPlanner:
         ideal = np.zeros_like(np.asarray(cov, dtype=float))
         if search(ideal).status == 'step':  # type: ignore[operator]
             return None
+        if self._near_goal(x):
+            closer = self._approach_goal(x, cov)
+            if closer is not None:
+                return closer
         return self._rejoin(x, cov)
 
     def _path_clearance(self, start: FloatArray, pieces: list, radius: float) -> float:
@@ -864,10 +878,6 @@ class ViewpointPlanner:
                     best = (u, info)
             if best is not None:
                 return self._step(x, self._single(best[1]), 0)
-        if self._near_goal(x):
-            closer = self._approach_goal(x, cov)
-            if closer is not None:
-                return closer
         best_t: tuple[float, dict[str, object]] | None = None
         for turn in self._recovery_turns(x):
             for s_k in self.candidates:
@@ -923,6 +933,10 @@ class ViewpointPlanner:
         regions = self._regions
         if regions.intersects(Point(wl)) or regions.intersects(Point(wr)):
             return WORST_IN_REGION, info
+        if reach.u[0] >= self.table.length - cfg.goal_tolerance and (
+            _semi_major(cov_v[None, :2, :2])[0] > cfg.goal_landing
+        ):
+            return GOAL_IMPRECISE, info
         left_line, right_line = [], []
         for f in cfg.sweep_fractions:
             m_f, c_f = predict(x, cov, np.array([f * s, lam, 0.0]), self.d, self.noise)
