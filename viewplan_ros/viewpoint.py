@@ -108,7 +108,7 @@ FAILURE_TEXT = {
     WORST_IN_REGION: 'a worst position lies in an obstacle region',
     SWEPT_COLLIDES: 'the swept 3-sigma region of the step touches an obstacle region',
     RECOVERY_COLLIDES: 'a recovery trajectory touches an obstacle region',
-    GOAL_IMPRECISE: 'the step onto the goal would land outside goal_landing (3 sigma)',
+    GOAL_IMPRECISE: 'the step would land near the goal with a lateral error above goal_landing',
 }
 
 _SERIES = 1e-3
@@ -271,10 +271,12 @@ def worst_positions_many(
     return mean_xy + off, mean_xy - off
 
 
-def _semi_major(cov_xy: FloatArray) -> FloatArray:
-    """Semi-major axes [m] of the 3-sigma ellipses of the (n, 2, 2) covariances."""
-    a, b, c = cov_xy[:, 0, 0], cov_xy[:, 0, 1], cov_xy[:, 1, 1]
-    return 3.0 * np.sqrt(np.clip(0.5 * (a + c) + np.sqrt((0.5 * (a - c)) ** 2 + b * b), 0.0, None))
+def _lateral_3sigma(cov_xy: FloatArray, direction: FloatArray) -> FloatArray:
+    """3-sigma position errors [m] across the directions ``direction`` (n,) of the (n, 2, 2)
+    covariances (along the normal of the trajectory)."""
+    nx, ny = -np.sin(direction), np.cos(direction)
+    var = cov_xy[:, 0, 0] * nx * nx + 2.0 * cov_xy[:, 0, 1] * nx * ny + cov_xy[:, 1, 1] * ny * ny
+    return 3.0 * np.sqrt(np.clip(var, 0.0, None))
 
 
 # points of the k-sigma ellipse ring of a step's end (16 and the closing point)
@@ -530,7 +532,7 @@ class ViewpointPlanner:
         # landing at the goal: the 3-sigma ellipse's semi-major axis within goal_landing
         onto = reach.u >= self.table.length - cfg.goal_tolerance
         if onto.any():
-            loose = onto & (_semi_major(cov_v[:, :2, :2]) > cfg.goal_landing)
+            loose = onto & (_lateral_3sigma(cov_v[:, :2, :2], tan_v) > cfg.goal_landing)
             code = np.where((code == OK) & loose, GOAL_IMPRECISE, code)
         # identical steps (several candidates that all reach the goal) are checked once
         same = np.zeros(k, dtype=bool)
@@ -934,7 +936,7 @@ class ViewpointPlanner:
         if regions.intersects(Point(wl)) or regions.intersects(Point(wr)):
             return WORST_IN_REGION, info
         if reach.u[0] >= self.table.length - cfg.goal_tolerance and (
-            _semi_major(cov_v[None, :2, :2])[0] > cfg.goal_landing
+            _lateral_3sigma(cov_v[None, :2, :2], np.array([tan]))[0] > cfg.goal_landing
         ):
             return GOAL_IMPRECISE, info
         left_line, right_line = [], []
