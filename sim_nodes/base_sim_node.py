@@ -48,6 +48,7 @@ from sim_nodes.base_core import (
     Mode,
     Refusal,
     Viewpoint,
+    validate_command,
 )
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.node_common import (
@@ -59,6 +60,7 @@ from viewplan_ros.node_common import (
     refuse_changes_outside,
     run_node,
 )
+from viewplan_ros.ros_convert import parse_command
 from viewplan_ros.scenario import load_scenario
 
 # /clock: only the newest time matters; reliable so that a reliable subscriber also matches
@@ -173,6 +175,8 @@ class BaseSimNode(Node):
         self._last_diag_tick = 0
         self._last_collision: Collision | None = None
         self._last_refusal = ''
+        self._malformed = 0
+        self._last_malformed = ''
 
         self.clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self.trigger_pub = self.create_publisher(PoseStamped, 'camera_trigger', TRIGGER_QOS)
@@ -246,18 +250,52 @@ class BaseSimNode(Node):
         return publisher.get_subscription_count() >= self.count_subscribers(topic)
 
     def _on_command(self, msg: JointState) -> None:
-        """Hand a command to the core; log what became of it."""
+        """Hand a command to the core; log what became of it.
+
+        A command the base cannot execute is counted (``malformed``, the reason in
+        ``last_malformed``) and ignored, and the base carries on: it finishes the cycle it is in
+        and waits at the next viewpoint for a good command, so bad input never moves it and never
+        stops it for good. Malformed: what :func:`viewplan_ros.ros_convert.parse_command` refuses
+        (missing, repeated or unknown joints, lengths that differ, non-finite values, negative
+        travel), a command beyond the robot's limits (:func:`sim_nodes.base_core.
+        validate_command`: s_max, max_steering, the resulting pan), and a stamp more than two
+        cycles ahead of simulated time (it would make every later command look stale). A stamp
+        not after the last command's is the core's ``stale``.
+        """
+        parsed = parse_command(msg)
+        problem = parsed if isinstance(parsed, str) else ''
+        if not problem:
+            stamp, u = parsed
+            problem = validate_command(u, self._pan_at_start(), self.scenario)
+            ahead = stamp - self.core.time
+            if not problem and ahead > 2.0 * self.core.cycle_time:
+                problem = f'stamp {stamp:.6f} s is {ahead:.3f} s ahead of simulated time'
+        if problem:
+            self._malformed += 1
+            self._last_malformed = problem
+            self.get_logger().warning(f'command ignored: {problem}')
+            self._publish_diagnostics()
+            return
         stamp = rm.from_time(msg.header.stamp)
         outcome = self.core.submit(list(msg.name), list(msg.position), stamp)
         log = self.get_logger()
         if outcome.status == 'stale':
             log.warning(f'ignored a stale command: {outcome.reason}')
+            self._publish_diagnostics()
         elif outcome.status == 'refused' and not outcome.events:
             log.error(f'command refused: {outcome.reason}')
             self._publish_diagnostics()
         elif outcome.status == 'pending':
             log.debug(f'command stamped {stamp:.3f} s pending for the next viewpoint')
         self._handle(list(outcome.events))
+
+    def _pan_at_start(self) -> float:
+        """The commanded pan where a command received now would start: now if the base waits,
+        else at the end of the current cycle."""
+        odom, _ = self.core.odometry()
+        # pan_rate is 0 while the base waits; while it moves, the rest of this cycle's increment
+        remaining = (1.0 - self.core.tau) * self.core.cycle_time
+        return float(odom[3]) + self.core.pan_rate * remaining
 
     # --- output -------------------------------------------------------------------------------
 
@@ -330,6 +368,8 @@ class BaseSimNode(Node):
             'stale': c.stale,
             'refused': c.refused,
             'last_refusal': self._last_refusal,
+            'malformed': self._malformed,
+            'last_malformed': self._last_malformed,
             'collisions': c.collisions,
             'collision': ''
             if self._last_collision is None

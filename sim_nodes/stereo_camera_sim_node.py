@@ -7,7 +7,7 @@ stamp:
 
 * ``stereo/left/image_raw``, ``stereo/right/image_raw`` (sensor_msgs/Image, mono8);
 * ``stereo/left/camera_info``, ``stereo/right/camera_info`` (rectified, right ``P[3] = -f 2a``);
-* ``diagnostics`` (pairs published, render time).
+* ``diagnostics`` (pairs published, render time, bad and stale triggers ignored).
 
 The stamps come from the trigger, not from this node's clock, so the node works with or without
 ``use_sim_time``.
@@ -15,6 +15,7 @@ The stamps come from the trigger, not from this node's clock, so the node works 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -114,6 +115,10 @@ class StereoCameraSimNode(Node):
         self.rng = np.random.default_rng(self.params.seed)
         self.pairs = 0
         self.last_render_ms = 0.0
+        self.last_stamp: float | None = None
+        self.bad_triggers = 0
+        self.stale_triggers = 0
+        self.last_problem = ''
         self.left_pub = self.create_publisher(Image, 'stereo/left/image_raw', IMAGE_QOS)
         self.right_pub = self.create_publisher(Image, 'stereo/right/image_raw', IMAGE_QOS)
         self.left_info_pub = self.create_publisher(
@@ -132,8 +137,44 @@ class StereoCameraSimNode(Node):
         )
 
     def _on_trigger(self, msg: PoseStamped) -> None:
-        """Render the pair from the trigger's true head pose; publish it with its stamp."""
+        """Render the pair from the trigger's true head pose; publish it with its stamp.
+
+        A trigger with a non-finite position or orientation, or an orientation that is not a
+        unit quaternion, is counted (``bad_triggers``) and ignored; so is one stamped at or
+        before the last rendered one (``stale_triggers``: a repeated or out-of-order trigger)."""
         t = rm.from_time(msg.header.stamp)
+        p, q = msg.pose.position, msg.pose.orientation
+        values = [p.x, p.y, q.x, q.y, q.z, q.w]
+        problem = ''
+        if not all(math.isfinite(v) for v in values):
+            problem = f'non-finite pose {values}'
+        elif abs(math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w) - 1.0) > 1e-3:
+            problem = f'orientation ({q.x}, {q.y}, {q.z}, {q.w}) is not a unit quaternion'
+        elif self.last_stamp is not None and t <= self.last_stamp:
+            self.stale_triggers += 1
+            problem = f'stamp {t:.6f} s not after the last trigger ({self.last_stamp:.6f} s)'
+        else:
+            self._render(msg, t)
+        if problem:
+            if not problem.startswith('stamp'):
+                self.bad_triggers += 1
+            self.last_problem = problem
+            self.get_logger().warning(f'camera_trigger ignored: {problem}')
+        arr = diagnostic_array(
+            self,
+            {
+                'pairs': self.pairs,
+                'last_stamp': '' if self.last_stamp is None else f'{self.last_stamp:.6f}',
+                'render_ms': f'{self.last_render_ms:.3f}',
+                'bad_triggers': self.bad_triggers,
+                'stale_triggers': self.stale_triggers,
+                'last_problem': self.last_problem,
+            },
+        )
+        arr.header.stamp = msg.header.stamp
+        self.diag_pub.publish(arr)
+
+    def _render(self, msg: PoseStamped, t: float) -> None:
         p = msg.pose.position
         state = np.array([p.x, p.y, rm.quaternion_yaw(msg.pose.orientation), 0.0])
         t0 = time.perf_counter()
@@ -145,16 +186,7 @@ class StereoCameraSimNode(Node):
         self.left_pub.publish(rm.mono8(t, frame, left))
         self.right_pub.publish(rm.mono8(t, frame, right))
         self.pairs += 1
-        arr = diagnostic_array(
-            self,
-            {
-                'pairs': self.pairs,
-                'last_stamp': f'{t:.6f}',
-                'render_ms': f'{self.last_render_ms:.3f}',
-            },
-        )
-        arr.header.stamp = msg.header.stamp
-        self.diag_pub.publish(arr)
+        self.last_stamp = t
 
 
 def main(args: list[str] | None = None) -> int:

@@ -32,6 +32,7 @@ def _detection(lid: int, cx: float, cy: float, seed: int) -> Detection:
             st.integers(0, 1000),
         ),
         max_size=12,
+        unique_by=lambda t: t[0] if t[0] >= 0 else object(),  # one report per landmark
     ),
     st.integers(0, 2**31 - 1),
     st.integers(0, 999_999_999),
@@ -95,6 +96,9 @@ def test_reads_float32_and_reordered_fields() -> None:
         (lambda m: setattr(m, 'data', bytes(m.data)[:-5]), 'data bytes'),
         (lambda m: setattr(m.fields[0], 'datatype', 99), 'unknown datatype'),
         (lambda m: setattr(m.fields[0], 'offset', 1000), 'overruns'),
+        (lambda m: setattr(m, 'data', bytes(m.data) + b'\0'), 'data bytes'),  # step mismatch
+        (lambda m: setattr(m, 'point_step', 0), 'point_step 0'),
+        (lambda m: (setattr(m, 'height', 2), setattr(m, 'width', 1)), 'data bytes'),
     ],
 )
 def test_malformed_raises_value_error(break_it, match: str) -> None:
@@ -112,6 +116,22 @@ def test_non_finite_point_is_refused() -> None:
     msg = ros_detections.to_pointcloud2(2.0, [bad])
     with pytest.raises(ValueError, match='non-finite'):
         ros_detections.from_pointcloud2(msg)
+
+
+def test_bad_covariance_and_repeated_landmark_are_refused() -> None:
+    """A covariance that is not positive semi-definite, and one landmark reported twice, are
+    malformed."""
+    d = _detection(1, 0.0, 3.0, 1)
+    bad = Detection(1, d.o, np.array([[1e-4, 1e-3], [1e-3, 1e-4]]), d.xl, d.xr, 0, 1, 1, 1)
+    with pytest.raises(ValueError, match='positive semi-definite'):
+        ros_detections.from_pointcloud2(ros_detections.to_pointcloud2(2.0, [bad]))
+    with pytest.raises(ValueError, match='reported twice'):
+        ros_detections.from_pointcloud2(ros_detections.to_pointcloud2(2.0, [d, d]))
+    unassociated = Detection(-1, d.o, d.cov, d.xl, d.xr, 0, 1, 1, 1)
+    _, rows = ros_detections.from_pointcloud2(
+        ros_detections.to_pointcloud2(2.0, [unassociated, unassociated])
+    )
+    assert len(rows) == 2  # unassociated segments may repeat
 
 
 def test_empty_cloud() -> None:

@@ -137,8 +137,9 @@ def command(s: float, steering: float, pan: float, stamp: float) -> JointState:
 def test_base_and_camera_over_dds(
     test_node: Node, children: Children, scenario_file: Path
 ) -> None:
-    """Namespaced base and camera: the start-up pair, one commanded cycle, waiting, a refused
-    command that stops the base, and simulated time at the rate factor."""
+    """Namespaced base and camera: the start-up pair, one commanded cycle, waiting, a command
+    beyond the limits ignored (the base stays put, then executes the next good one), and
+    simulated time at the rate factor."""
     ns = '/robot1'
     rate = 10.0
     common = ['-r', f'__ns:={ns}', '-p', f'scenario:={scenario_file}']
@@ -234,22 +235,23 @@ def test_base_and_camera_over_dds(
     poses = {(m.pose.position.x, m.pose.position.y) for m in truth.msgs[k:]}
     assert len(truth.msgs) - k >= 10 and poses == {(x1.x, x1.y)}
 
-    # --- a refused command: diagnostics say so and the base stays put
+    # --- a command beyond the limits: counted as malformed and ignored (the base stays put, no
+    # latched fault), and the next good command is executed
     cmd_pub.publish(command(2.0, 0.0, 0.0, t1))  # s > s_max
     spin_until(
         n,
-        lambda: any(diag_values(m).get('refused') == '1' for m in diags.msgs),
+        lambda: any(diag_values(m).get('malformed') == '1' for m in diags.msgs),
         TIMEOUT,
-        'refusal diagnostics',
+        'malformed-command diagnostics',
         children.logs,
     )
-    d = next(m for m in diags.msgs if diag_values(m).get('refused') == '1')
-    assert diag_values(d)['mode'] == 'stopped' and d.status[0].level == bytes([2])
-    assert 's_max' in d.status[0].message
-    cmd_pub.publish(command(0.5, 0.0, 0.0, t1 + 10.0))
+    d = diag_values(next(m for m in diags.msgs if diag_values(m).get('malformed') == '1'))
+    assert d['mode'] == 'waiting' and d['refused'] == '0' and 's_max' in d['last_malformed']
     k = len(truth.msgs)
     spin_for(n, 0.6)
     assert {(m.pose.position.x, m.pose.position.y) for m in truth.msgs[k:]} == {(x1.x, x1.y)}
+    cmd_pub.publish(command(0.3, 0.0, 0.0, t1))
+    spin_until(n, lambda: len(trig.msgs) >= 3, TIMEOUT, 'third viewpoint', children.logs)
 
     # --- simulated time advanced at the rate factor
     sim = np.array([from_time(m.clock) for m in clock.msgs])

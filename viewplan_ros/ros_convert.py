@@ -75,20 +75,31 @@ def command_message(stamp: float, u: FloatArray, cycle_time: float) -> JointStat
 def parse_command(msg: JointState) -> tuple[float, FloatArray] | str:
     """``(stamp, u)`` from a ``command``, or the reason it is malformed.
 
-    The joints are looked up by name, so their order does not matter; a missing joint, a
-    repeated one, or a non-finite value is malformed.
+    The joints are looked up by name, so their order does not matter. Malformed: a missing,
+    repeated or unknown joint, a ``position`` (or a non-empty ``velocity``/``effort``) whose
+    length differs from ``name``, a non-finite value, a negative travel (the base never
+    reverses).
     """
     names = list(msg.name)
     if len(set(names)) != len(names):
         return f'repeated joint names {names}'
     if len(msg.position) != len(names):
         return f'{len(names)} names but {len(msg.position)} positions'
+    for field in ('velocity', 'effort'):
+        n = len(getattr(msg, field))
+        if n not in (0, len(names)):
+            return f'{len(names)} names but {n} {field} values'
     missing = [j for j in COMMAND_JOINTS if j not in names]
     if missing:
         return f'missing joints {missing} (got {names})'
+    unknown = [j for j in names if j not in COMMAND_JOINTS]
+    if unknown:
+        return f'unknown joints {unknown} (a command has {list(COMMAND_JOINTS)})'
     u = np.array([msg.position[names.index(j)] for j in COMMAND_JOINTS], dtype=float)
     if not np.all(np.isfinite(u)):
         return f'non-finite position {u.tolist()}'
+    if u[0] < 0.0:
+        return f'negative travel s = {u[0]:g} m'
     return from_time(msg.header.stamp), u
 
 
@@ -109,15 +120,42 @@ def pose_message(stamp: float, x: FloatArray, cov: FloatArray) -> PoseWithCovari
 
 
 def parse_pose(msg: PoseWithCovarianceStamped) -> tuple[float, FloatArray, FloatArray] | str:
-    """``(stamp, [x, y, theta], 3x3 covariance)`` from a ``pose``, or why it is malformed."""
+    """``(stamp, [x, y, theta], 3x3 covariance)`` from a ``pose``, or why it is malformed.
+
+    Malformed: a non-finite position, orientation or covariance; an orientation that is not a
+    unit quaternion (to 1e-3, so a float32 producer passes); an (x, y, yaw) covariance block that
+    is not symmetric positive semi-definite (to rounding)."""
     p = msg.pose.pose
-    xyt = np.array([p.position.x, p.position.y, quaternion_yaw(p.orientation)])
+    q = p.orientation
+    quat = np.array([q.x, q.y, q.z, q.w], dtype=float)
     c6 = np.asarray(msg.pose.covariance, dtype=float)
     if c6.size != 36:
         return f'covariance has {c6.size} entries, not 36'
-    c6 = c6.reshape(6, 6)
+    position = np.array([p.position.x, p.position.y], dtype=float)
+    if not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat))):
+        return 'non-finite pose'
+    if not np.all(np.isfinite(c6)):
+        return 'non-finite covariance'
+    norm = float(np.linalg.norm(quat))
+    if abs(norm - 1.0) > 1e-3:
+        return f'orientation is not a unit quaternion (norm {norm:.6g})'
+    xyt = np.array([position[0], position[1], quaternion_yaw(q)])
     idx = [0, 1, 5]
-    cov = c6[np.ix_(idx, idx)]
-    if not (np.all(np.isfinite(xyt)) and np.all(np.isfinite(cov))):
-        return 'non-finite pose or covariance'
+    cov = c6.reshape(6, 6)[np.ix_(idx, idx)]
+    problem = psd_problem(cov)
+    if problem:
+        return f'(x, y, yaw) covariance {problem}'
     return from_time(msg.header.stamp), xyt, cov
+
+
+def psd_problem(cov: FloatArray) -> str:
+    """Why ``cov`` is not a covariance matrix (symmetric positive semi-definite, to rounding);
+    ``''`` if it is one."""
+    cov = np.asarray(cov, dtype=float)
+    scale = max(float(np.max(np.abs(cov))), 1e-300)
+    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12 * scale):
+        return 'is not symmetric'
+    low = float(np.min(np.linalg.eigvalsh(0.5 * (cov + cov.T))))
+    if low < -1e-9 * scale:
+        return f'is not positive semi-definite (eigenvalue {low:.3g})'
+    return ''

@@ -33,6 +33,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
 from viewplan_ros import stereo
+from viewplan_ros.ros_convert import psd_problem
 from viewplan_ros.segment_association import Detection
 
 CAMERA_FRAME = 'stereo_camera'
@@ -108,8 +109,10 @@ def from_pointcloud2(msg: PointCloud2) -> tuple[float, list[DetectionRow]]:
     raw = bytes(msg.data)
     if n and step <= 0:
         raise ValueError(f'point_step {step} for {n} points')
-    if len(raw) < n * step:
+    if len(raw) != n * step:
         raise ValueError(f'{len(raw)} data bytes for {n} points of {step} bytes')
+    if int(msg.height) > 1 and int(msg.row_step) != int(msg.width) * step:
+        raise ValueError(f'row_step {msg.row_step} is not width {msg.width} x point_step {step}')
     order = '>' if msg.is_bigendian else '<'
     columns: dict[str, NDArray[np.generic]] = {}
     for name in needed:
@@ -132,6 +135,11 @@ def from_pointcloud2(msg: PointCloud2) -> tuple[float, list[DetectionRow]]:
             raise ValueError(f'point {i} has a non-finite value {vals}')
         x, y, cxx, cxy, cyy, xl, xr = vals
         cov = np.array([[cxx, cxy], [cxy, cyy]])
-        rows.append(DetectionRow(int(columns['landmark_id'][i]), x, y, cov, xl, xr))
+        if problem := psd_problem(cov):
+            raise ValueError(f'point {i}: covariance {problem}')
+        lid = int(columns['landmark_id'][i])
+        if lid >= 0 and any(r.landmark_id == lid for r in rows):
+            raise ValueError(f'point {i}: landmark {lid} reported twice')
+        rows.append(DetectionRow(lid, x, y, cov, xl, xr))
     stamp = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
     return stamp, rows

@@ -170,10 +170,28 @@ def decode_mono8(msg: Image) -> NDArray[np.uint8] | str:
     if step < w:
         return f'step {step} < width {w}'
     data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
-    if data.size < step * h:
-        return f'{data.size} bytes for {h} rows of {step}'
-    img = data[: step * h].reshape(h, step)[:, :w]
+    if data.size != step * h:
+        return f'{data.size} bytes for {h} rows of step {step}'
+    img = data.reshape(h, step)[:, :w]
     return np.ascontiguousarray(img)
+
+
+def camera_info_problem(msg: CameraInfo, width: int, height: int) -> str:
+    """Why a rectified ``camera_info`` cannot be used for a ``width`` x ``height`` camera, or
+    ``''``: K must be finite with positive focal lengths and the principal point inside the
+    image; a size, when given (non-zero), must be the scenario's."""
+    k = list(msg.k)
+    if len(k) != 9 or not all(math.isfinite(v) for v in k):
+        return f'K {k} is not 9 finite numbers'
+    if k[0] <= 0.0 or k[4] <= 0.0:
+        return f'focal lengths K[0] = {k[0]}, K[4] = {k[4]} must be > 0'
+    if not (0.0 <= k[2] <= width and 0.0 <= k[5] <= height):
+        return f'principal point ({k[2]}, {k[5]}) outside the {width}x{height} image'
+    if (msg.width or msg.height) and (msg.width, msg.height) != (width, height):
+        return f'size {msg.width}x{msg.height}, the scenario camera is {width}x{height}'
+    if not all(math.isfinite(v) for v in msg.p):
+        return 'P is not finite'
+    return ''
 
 
 class SegmentDetectorNode(Node):
@@ -211,6 +229,7 @@ class SegmentDetectorNode(Node):
         self.size = (int(cam.image_height), int(cam.image_width))
 
         self.images: dict[int, dict[str, Any]] = {}  # stamp ns -> side -> (array, wall time)
+        self._paired: deque[int] = deque(maxlen=256)  # stamps of the pairs already formed
         self.pending: list[tuple[int, Any, NDArray[np.uint8], NDArray[np.uint8], float]] = []
         self.poses: deque[tuple[float, NDArray[np.float64], NDArray[np.float64]]] = deque(
             maxlen=32
@@ -228,8 +247,12 @@ class SegmentDetectorNode(Node):
             'no_prediction': 0,
             'no_pan': 0,
             'bad_image': 0,
+            'duplicate_image': 0,
             'bad_pose': 0,
+            'bad_camera_info': 0,
             'camera_info_mismatch': 0,
+            'bad_joint_states': 0,
+            'no_pan_joint': 0,
             'errors': 0,
             'last_mode': '',
             'last_detect_ms': 0.0,
@@ -293,18 +316,27 @@ class SegmentDetectorNode(Node):
             )
             return
         key = _stamp_ns(msg)
-        slot = self.images.setdefault(key, {})
+        slot = self.images.get(key, {})
+        if key in self._paired or side in slot:
+            self.counters['duplicate_image'] += 1
+            self._warn('duplicate', f'{side} image stamped {key * 1e-9:.3f} s again: ignored')
+            return
+        self.images[key] = slot
         slot[side] = (img, time.monotonic(), msg.header.stamp)
         if 'left' in slot and 'right' in slot:
             del self.images[key]
+            self._paired.append(key)
             left, _, stamp = slot['left']
             right = slot['right'][0]
             self.pending.append((key, stamp, left, right, time.monotonic()))
             self._drain()
 
     def _on_info(self, side: str, msg: CameraInfo) -> None:
-        if len(msg.k) != 9 or not all(math.isfinite(v) for v in msg.k) or msg.k[0] <= 0.0:
-            self._warn('bad_info', f'{side} camera_info ignored: bad K')
+        problem = camera_info_problem(msg, self.scenario.camera.image_width,
+                                      self.scenario.camera.image_height)  # fmt: skip
+        if problem:
+            self.counters['bad_camera_info'] += 1
+            self._warn('bad_info', f'{side} camera_info ignored: {problem}')
             return
         f = float(self.scenario.camera.focal_length_px)
         if abs(msg.k[0] - f) > 1e-3 * f:
@@ -333,9 +365,19 @@ class SegmentDetectorNode(Node):
     def _on_joints(self, msg: JointState) -> None:
         names = list(msg.name)
         if self.params.pan_joint not in names:
+            self.counters['no_pan_joint'] += 1  # another joint group, perhaps: not an error
             return
         i = names.index(self.params.pan_joint)
-        if i >= len(msg.position) or not math.isfinite(msg.position[i]):
+        problem = ''
+        if len(msg.position) != len(names):
+            problem = f'{len(names)} names but {len(msg.position)} positions'
+        elif names.count(self.params.pan_joint) > 1:
+            problem = f'joint {self.params.pan_joint} repeated'
+        elif not math.isfinite(msg.position[i]):
+            problem = f'non-finite {self.params.pan_joint} {msg.position[i]}'
+        if problem:
+            self.counters['bad_joint_states'] += 1
+            self._warn('bad_joints', f'joint_states ignored: {problem}')
             return
         t = ros_convert.from_time(msg.header.stamp)
         k = bisect.bisect_left(self.pan_t, t)
