@@ -109,3 +109,64 @@ def test_unassociated_and_unknown_detections_are_counted() -> None:
     counts = c.counters()
     assert counts['unassociated'] == 1 and counts['unknown_landmarks'] == 1
     assert counts['fused'] == 1
+
+
+def _run_cycles(c: LocalizerCore, n: int, u: np.ndarray) -> list:
+    """n cycles of: capture, detections of that viewpoint, command; every estimate published."""
+    published = []
+    for k in range(n):
+        t = k * T
+        assert c.on_capture(t)
+        x = c.estimator.latest.x  # type: ignore[union-attr]
+        c.on_detections(t, detections_from(x, nearest_ids(x)))
+        e = c.due(t + 0.1)
+        if e is not None:
+            published.append(e)
+        assert c.on_command(t + 0.1, u)
+        e = c.due(t + 0.2)
+        if e is not None:
+            published.append(e)
+    return published
+
+
+def test_resume_continues_from_the_last_published_estimate() -> None:
+    """A restarted localizer resumed from its last estimate: viewpoints numbered on, nothing
+    republished, old commands skipped, the command leaving the resumed viewpoint predicted from
+    its stamp (not its late receipt), and an early capture kept for the next viewpoint."""
+    u = np.array([0.5, 0.0, 0.0])
+    first = core()
+    last = _run_cycles(first, 3, u)[-1]
+    assert last.index == 3 and last.anchored is False  # predicted for viewpoint 3
+    resumed = core()
+    resumed.resume(last.index, last.stamp, last.x, last.cov, last.anchored)
+    assert resumed.viewpoint == 3
+    assert resumed.due(100.0) is None  # the planner has it already
+    # the latched trigger of viewpoint 3 (a capture instant) anchors it
+    assert resumed.on_capture(last.stamp + 0.2)
+    # the transient-local command history: two old commands, then the one leaving viewpoint 3
+    assert resumed.on_command(0.1, u) and resumed.on_command(T + 0.1, u)
+    assert resumed.counters()['old_commands'] == 2
+    assert resumed.on_command(last.stamp + 0.2, u, received=200.0)
+    nxt = resumed.due(200.0)
+    assert nxt is not None and nxt.index == 4 and not nxt.fused
+    assert nxt.stamp == pytest.approx(last.stamp + 0.2 + T)  # not 200 + T
+    np.testing.assert_allclose(nxt.x[0], last.x[0] + 0.5, atol=1e-9)
+    assert np.trace(nxt.cov[:2, :2]) > np.trace(last.cov[:2, :2])
+
+
+def test_resume_keeps_a_capture_that_comes_before_its_command() -> None:
+    """After a restart the latched trigger of the next viewpoint may come before the command
+    leading there: it anchors that viewpoint when the command comes, not counted unmatched."""
+    c = core()
+    x = np.array([1.0, 0.0, 0.0, 0.0])
+    c.resume(2, 10.0, x, np.diag([1e-4, 1e-4, 1e-5, 0.0]), anchored=True)
+    assert c.on_capture(13.7)  # viewpoint 3 captured (the base waited 0.7 s for U_2)
+    assert c.on_command(10.0, np.array([0.4, 0.0, 0.0]), received=50.0)
+    e = c.due(50.0)
+    assert e is not None and e.index == 3 and e.stamp == pytest.approx(13.7)
+    counts = c.counters()
+    assert counts['early_captures'] == 1 and counts['unmatched_captures'] == 0
+    with pytest.raises(ValueError, match='already'):
+        c.resume(2, 10.0, x, np.eye(4))
+    with pytest.raises(ValueError, match='not finite'):
+        core().resume(2, 10.0, np.array([np.nan, 0, 0, 0]), np.eye(4))

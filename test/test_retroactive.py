@@ -171,3 +171,21 @@ def test_history_must_hold_two() -> None:
     """A history shorter than two viewpoints could not fold anything in."""
     with pytest.raises(ValueError, match='history'):
         estimator(history=1)
+
+
+def test_capture_before_the_predicted_receipt_arrival_still_anchors() -> None:
+    """A waiting base starts a command on its own receipt; this node may receive it later, so
+    the prediction (its receipt + T) can be after the real capture: the capture still anchors
+    the viewpoint, as long as it is not before the arrival without a wait."""
+    est = estimator()
+    assert est.anchor(0.0)
+    # the base waited at viewpoint 0 and got U_0 at 40.0; this node got it 2.5 s later
+    assert est.apply_command(0.0, np.array([0.5, 0.0, 0.0]), received=42.5)
+    assert est.latest.stamp == pytest.approx(45.5)
+    assert est.anchor(43.0)  # the real capture: 40.0 + T
+    assert est.latest.stamp == pytest.approx(43.0) and est.latest.anchored
+    assert est.counters.unmatched_captures == 0
+    est2 = estimator()
+    assert est2.anchor(0.0)
+    assert est2.apply_command(0.0, np.array([0.5, 0.0, 0.0]), received=42.5)
+    assert not est2.anchor(1.0)  # before any possible arrival (T after the command): no

@@ -816,6 +816,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ParameterError as exc:
         print(f'error: {exc}', file=err)
         return EXIT_INVALID
+    if opts.namespace is not None:
+        # rcl wants a fully qualified namespace: 'robot1' means '/robot1'
+        ns_text = '/' + opts.namespace.strip('/')
+        parts = ns_text[1:].split('/')
+        if not all(part and (part[0].isalpha() or part[0] == '_') for part in parts) or not all(
+            ch.isalnum() or ch in '_/' for ch in ns_text
+        ):
+            print(
+                f'error: --namespace: {opts.namespace!r} is not a ROS namespace (letters, digits '
+                "and '_', each part starting with a letter or '_', parts separated by '/')",
+                file=err,
+            )
+            return EXIT_INVALID
+        opts.namespace = ns_text
     if opts.record and Path(opts.record).exists():
         print(f'error: --record: {opts.record} exists already (a bag must be new)', file=err)
         return EXIT_INVALID

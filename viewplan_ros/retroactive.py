@@ -70,6 +70,7 @@ class Viewpoint:
     command: FloatArray | None = None
     command_stamp: float | None = None
     anchored: bool = False  # the stamp is a real capture instant, not a prediction
+    earliest: float | None = None  # predicted arrival had the base not waited (see anchor)
 
 
 @dataclass
@@ -169,7 +170,10 @@ class RetroactiveEstimator:
         x, cov = self._predict(last.x, last.cov, u)  # Eq. (1), (3)
         start = max(float(stamp), last.stamp, -np.inf if received is None else float(received))
         arrival = start + self.cycle_time
-        self._views.append(Viewpoint(last.index + 1, arrival, x, cov, x.copy(), cov.copy()))
+        earliest = max(float(stamp), last.stamp) + self.cycle_time
+        self._views.append(
+            Viewpoint(last.index + 1, arrival, x, cov, x.copy(), cov.copy(), earliest=earliest)
+        )
         self.counters.commands += 1
         return True
 
@@ -177,7 +181,10 @@ class RetroactiveEstimator:
         """Record that a viewpoint was captured at ``stamp`` (see the module docstring).
 
         Returns False (counted as ``unmatched_captures``) when no viewpoint newer than the last
-        anchored one has a prediction at or before ``stamp`` (plus the tolerance).
+        anchored one has a prediction at or before ``stamp`` (plus the tolerance). For a
+        command that arrived while the base waited, the prediction counts from this node's
+        receipt, which may be later than the base's: the capture then matches if it is not
+        before the arrival without any wait (``earliest``).
         """
         views = list(self._views)
         if np.isfinite(stamp):
@@ -185,10 +192,13 @@ class RetroactiveEstimator:
                 view = views[i]
                 if view.anchored:
                     break  # captures come in order: nothing older is still waiting for one
-                if view.stamp <= stamp + self.stamp_tolerance:
+                bound = view.stamp if view.earliest is None else min(view.stamp, view.earliest)
+                if bound <= stamp + self.stamp_tolerance:
                     delta = stamp - view.stamp
                     for later in views[i:]:
                         later.stamp += delta
+                        if later.earliest is not None:
+                            later.earliest += delta
                     view.anchored = True
                     self.counters.captures += 1
                     return True
