@@ -5,18 +5,21 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from viewplan_ros import stereo
+from viewplan_ros import segments, stereo
 from viewplan_ros.segment_association import (
     DetectorConfig,
     MapLandmark,
     SegmentDetector,
+    _implied_cov,
     camera_jacobian,
     implied_pose,
+    implied_poses,
 )
 from viewplan_ros.segment_matching import MatchParams, match_segments, similarity
 from viewplan_ros.segments import (
@@ -151,6 +154,93 @@ def test_implied_pose_inverts_eq9(
     assert pose is not None
     assert np.allclose(pose[:2], p, atol=1e-9)
     assert abs((pose[2] - rho + np.pi) % (2 * np.pi) - np.pi) < 1e-9
+
+
+def test_implied_poses_match_the_single_pair_functions() -> None:
+    """The stacked implied poses and covariances equal implied_pose and _implied_cov."""
+    rng = np.random.default_rng(3)
+    n = 200
+    o_a, o_b = rng.uniform([-2, 1], [2, 8], (n, 2)), rng.uniform([-2, 1], [2, 8], (n, 2))
+    l_a, l_b = rng.uniform(-6, 6, (n, 2)), rng.uniform(-6, 6, (n, 2))
+    m = rng.normal(0.0, 0.05, (2, n, 2, 2))
+    cov_a, cov_b = m[0] @ m[0].transpose(0, 2, 1), m[1] @ m[1].transpose(0, 2, 1)
+    o_b[0] = o_a[0]  # coincident observations: undefined
+    pose, cov, valid = implied_poses(o_a, o_b, l_a, l_b, cov_a, cov_b)
+    assert not valid[0] and valid[1:].all()
+    for k in range(1, n):
+        ref = implied_pose(o_a[k], o_b[k], l_a[k], l_b[k])
+        assert ref is not None
+        assert np.allclose(pose[k], ref, rtol=0, atol=1e-12)
+        ref_cov = _implied_cov(o_a[k], o_b[k], cov_a[k], cov_b[k], ref)
+        assert np.allclose(cov[k], ref_cov, rtol=1e-12, atol=1e-15)
+
+
+def test_support_for_many_hypotheses_matches_one_at_a_time() -> None:
+    """SegmentDetector._support_many row by row equals _support (image Mahalanobis)."""
+    lms = [
+        MapLandmark(i, np.array([x, y]), 0.0, 2.0) for i, (x, y) in enumerate([(3, 1), (4, -1)])
+    ]
+    det = SegmentDetector(lms, [], RIG, 1.0)
+    rng = np.random.default_rng(5)
+    c_l = rng.uniform([2, -3], [8, 3], (30, 2))
+    c_i = rng.uniform(-200, 200, (30, 2))
+    pose = np.column_stack([rng.uniform(-1, 1, (12, 2)), rng.uniform(-0.5, 0.5, 12)])
+    m = rng.normal(0.0, 0.05, (12, 3, 3))
+    cov = m @ m.transpose(0, 2, 1)
+    many = det._support_many(pose, cov, c_i, c_l)
+    for k in range(12):
+        one = det._support(pose[k], cov[k], c_i, c_l, return_d2=True)
+        finite = np.isfinite(one)
+        assert np.array_equal(finite, np.isfinite(many[k]))
+        # x_l and x_r errors are strongly correlated (the heading moves both): the determinant
+        # cancels, and the two evaluation orders differ in the sixth digit
+        assert np.allclose(many[k][finite], one[finite], rtol=1e-5)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.integers(0, 600),
+    st.integers(2, 640),
+    st.integers(0, 400),
+    st.integers(10, 480),
+    st.integers(1, 3),
+    st.floats(0.2, 1.0),
+    st.integers(0, 1000),
+)
+def test_sparse_edge_point_tests_equal_the_dense_definition(
+    u0: int, width: int, v0: int, height: int, step: int, ratio: float, seed: int
+) -> None:
+    """extract_segments tests maxima, threshold and slant at the candidate points only; the
+    segments equal those from dense Sobel x/y images, a 1x3 maximum filter and full masks."""
+    rng = np.random.default_rng(seed)
+    img = _edge_image(float(rng.uniform(20, 620)), 40, 400, rng)
+    img = cv2.line(img, (0, int(rng.integers(0, 480))), (639, int(rng.integers(0, 480))), 30, 2)
+    img = np.clip(img.astype(int) + rng.integers(-40, 40, img.shape), 0, 255).astype(np.uint8)
+    params = ExtractionParams(row_step=step, max_vertical_ratio=ratio, edge_threshold=15.0)
+    cols, rows = (u0, min(u0 + width, 639)), (v0, min(v0 + height, 479))
+    got = extract_segments(img, cols, rows, params)
+    # dense reference
+    a0, a1 = max(cols[0] - 1, 0), min(cols[1] + 1, 639)
+    b0, b1 = max(rows[0] - 1, 0), min(rows[1] + 1, 479)
+    patch = img[b0 : b1 + 1, a0 : a1 + 1]
+    sel = slice(rows[0] - b0, rows[1] - b0 + 1, step)
+    border = cv2.BORDER_REPLICATE
+    gx = np.ascontiguousarray(cv2.Sobel(patch, cv2.CV_16S, 1, 0, ksize=3, borderType=border)[sel])
+    gy = cv2.Sobel(patch, cv2.CV_16S, 0, 1, ksize=3, borderType=border)[sel]
+    mag = np.abs(gx.astype(int))
+    nb = np.maximum(np.roll(mag, 1, axis=1), np.roll(mag, -1, axis=1))
+    mask = (mag >= nb) & (mag >= 4 * params.edge_threshold)
+    mask &= np.rint(np.abs(gy.astype(int)) / ratio) <= mag
+    mask[:, : cols[0] - a0 + (1 if cols[0] == a0 else 0)] = False
+    mask[:, cols[1] - a0 + (0 if cols[1] == a1 else 1) :] = False
+    mask[:, 0] = mask[:, -1] = False
+    flat = np.flatnonzero(mask)
+    if cols[1] - cols[0] < 2 or not len(flat):
+        assert got == []
+        return
+    grey = patch[sel]
+    chains = segments._chains(flat, gx.shape, gx, grey, a0, rows[0], step, params)
+    assert got == segments._merge(chains, params)
 
 
 def test_camera_jacobian_matches_finite_differences() -> None:

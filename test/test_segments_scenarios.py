@@ -46,3 +46,47 @@ def test_false_associations_below_half_a_percent(path: Path) -> None:
     report = _report(path)
     detail = report.summary() + '\n' + '\n'.join(report.false_examples)
     assert report.false_rate < 0.005, detail
+
+
+# In-view recall (correct associations / searched landmarks wholly in view in both images,
+# whatever the reporting rules say) on the seeded set above: floors a little under the measured
+# figures (docs/detector.md), well above those before the reporting rules were judged again from
+# the pair's pose (0.61, 0.36, 0.22, 0.37, 0.33).
+IN_VIEW_FLOOR = {
+    'corridor_8m': 0.85,
+    'doorway_turn': 0.52,
+    'gap_field': 0.33,
+    'lab_13m': 0.56,
+    'open_hall': 0.42,
+}
+
+
+@pytest.mark.parametrize('path', SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_in_view_recall(path: Path) -> None:
+    """Landmarks plainly in view are associated, not only those whose predicted window lies
+    wholly inside both images."""
+    report = _report(path)
+    assert report.recall_in_view >= IN_VIEW_FLOOR[path.stem], report.summary()
+
+
+WIDE_PAIRS = 200  # lab_13m, the scenario whose narrow passage issue 7 found
+
+
+def test_recall_at_large_uncertainty() -> None:
+    """With a predicted position 3-sigma of 0.4 m and more (pairs drawn from a wide covariance,
+    :func:`predicted_covariance` with ``wide``), on lab_13m: at least 45 % of the searched
+    landmarks in view are associated and at least 60 % of the pairs with one in view get an
+    association, accuracy holding. Measured on this set: 0.58 and 0.69 (0.20 and 0.52 with the
+    reporting rules judged at the predicted pose only)."""
+    path = next(p for p in SCENARIOS if p.stem == 'lab_13m')
+    report = evaluate(load_scenario(path), WIDE_PAIRS, seed=23, wide=True)
+    table = report.summary() + '\n' + report.uncertainty_table()
+    print(table)
+    big = [b for b in report.by_uncertainty() if b.lo >= 0.4]
+    in_view = sum(b.in_view for b in big)
+    assert in_view >= 100, table
+    assert sum(b.in_view_found for b in big) / in_view >= 0.45, table
+    frames = sum(b.frames_in_view for b in big)
+    assert sum(b.frames_found for b in big) / frames >= 0.6, table
+    assert report.in_region_rate >= 0.99, table
+    assert report.false_rate < 0.005, table

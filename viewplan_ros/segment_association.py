@@ -253,6 +253,44 @@ def _implied_cov(
     return jac @ cz @ jac.T
 
 
+def implied_poses(
+    o_a: FloatArray,
+    o_b: FloatArray,
+    l_a: FloatArray,
+    l_b: FloatArray,
+    cov_a: FloatArray,
+    cov_b: FloatArray,
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """:func:`implied_pose` and its covariance for stacks of ``n`` observation pairs at once.
+
+    Returns the poses ``(n, 3)``, their covariances ``(n, 3, 3)`` (first order, as
+    ``_implied_cov``) and which are defined (the observations do not coincide); the others hold
+    finite garbage.
+    """
+    do = o_b - o_a
+    dl = l_b - l_a
+    r2 = np.einsum('ni,ni->n', do, do)
+    valid = r2 >= 1e-12
+    rho = np.arctan2(dl[:, 1], dl[:, 0]) - np.arctan2(do[:, 1], do[:, 0])
+    c, s_ = np.cos(rho), np.sin(rho)
+    rot = np.stack([np.stack([c, -s_], 1), np.stack([s_, c], 1)], 1)
+    p = 0.5 * (
+        (l_a - np.einsum('nij,nj->ni', rot, o_a)) + (l_b - np.einsum('nij,nj->ni', rot, o_b))
+    )
+    pose = np.concatenate([p, rho[:, None]], axis=1)
+    g_b = np.stack([do[:, 1], -do[:, 0]], 1) / np.where(valid, r2, 1.0)[:, None]
+    drot = np.stack([np.stack([-s_, -c], 1), np.stack([c, -s_], 1)], 1)
+    dr_m = np.einsum('nij,nj->ni', drot, 0.5 * (o_a + o_b))
+    jac = np.empty((len(do), 3, 4))
+    jac[:, 2, :2] = -g_b
+    jac[:, 2, 2:] = g_b
+    jac[:, :2, :2] = -0.5 * rot + dr_m[:, :, None] * g_b[:, None, :]
+    jac[:, :2, 2:] = -0.5 * rot - dr_m[:, :, None] * g_b[:, None, :]
+    cov = np.einsum('nij,njk,nlk->nil', jac[:, :, :2], cov_a, jac[:, :, :2])
+    cov += np.einsum('nij,njk,nlk->nil', jac[:, :, 2:], cov_b, jac[:, :, 2:])
+    return pose, cov, valid
+
+
 def _mahalanobis2(innov: FloatArray, cov: FloatArray) -> FloatArray:
     """``e^T S^-1 e`` for stacks of 2-vectors ``(n, 2)`` and 2x2 covariances ``(n, 2, 2)``."""
     a, b, d = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
@@ -862,30 +900,7 @@ class SegmentDetector:
         o_b = np.array([p.o for p in pb])
         cov_a = np.array([p.cov for p in pa])
         cov_b = np.array([p.cov for p in pb])
-        l_a, l_b = c_l[ka], c_l[kb]
-        # implied_pose, vectorised: L_b - L_a = R[rho] (O_b - O_a), p = mean of L - R[rho] O
-        do = o_b - o_a
-        dl = l_b - l_a
-        r2 = np.einsum('ni,ni->n', do, do)
-        valid = r2 >= 1e-12
-        rho = np.arctan2(dl[:, 1], dl[:, 0]) - np.arctan2(do[:, 1], do[:, 0])
-        c, s_ = np.cos(rho), np.sin(rho)
-        rot = np.stack([np.stack([c, -s_], 1), np.stack([s_, c], 1)], 1)
-        p = 0.5 * (
-            (l_a - np.einsum('nij,nj->ni', rot, o_a)) + (l_b - np.einsum('nij,nj->ni', rot, o_b))
-        )
-        pose = np.concatenate([p, rho[:, None]], axis=1)
-        # _implied_cov, vectorised
-        g_b = np.stack([do[:, 1], -do[:, 0]], 1) / np.where(valid, r2, 1.0)[:, None]
-        drot = np.stack([np.stack([-s_, -c], 1), np.stack([c, -s_], 1)], 1)
-        dr_m = np.einsum('nij,nj->ni', drot, 0.5 * (o_a + o_b))
-        jac = np.empty((len(h), 3, 4))
-        jac[:, 2, :2] = -g_b
-        jac[:, 2, 2:] = g_b
-        jac[:, :2, :2] = -0.5 * rot + dr_m[:, :, None] * g_b[:, None, :]
-        jac[:, :2, 2:] = -0.5 * rot - dr_m[:, :, None] * g_b[:, None, :]
-        c_imp = np.einsum('nij,njk,nlk->nil', jac[:, :, :2], cov_a, jac[:, :, :2])
-        c_imp += np.einsum('nij,njk,nlk->nil', jac[:, :, 2:], cov_b, jac[:, :, 2:])
+        pose, c_imp, valid = implied_poses(o_a, o_b, c_l[ka], c_l[kb], cov_a, cov_b)
         diff = pose - p_hat
         diff[:, 2] = (diff[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
         d2 = np.einsum('ni,ni->n', diff, np.linalg.solve(cov3 + c_imp, diff[:, :, None])[:, :, 0])

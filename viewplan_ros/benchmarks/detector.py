@@ -12,6 +12,13 @@ pose drawn from it), the pair is rendered by ``sim_nodes.render`` and
   it returns, in both images, a segment within 10 degrees of vertical, within 3 px of the
   landmark's true column at the landmark's middle row, and covering at least half of its rows.
   LSD has no stereo matching or association: that is a generous test for it.
+
+Two recall figures of ours: of the landmarks reported by the visibility rule of section 3.3 at
+the predicted pose (as for LSD), and *in view*: of every searched landmark wholly visible in both
+images, whatever the reporting rules say. The last rows: the in-view recall on lab_13m with
+predicted covariances drawn wide (``segment_evaluation.predicted_covariance(wide=True)``), for a
+predicted position 3-sigma of 0.4 m or more, and the fraction of those pairs that get at least
+one correct association.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ import numpy as np
 from viewplan_ros.benchmarks import Row
 from viewplan_ros.scenario import load_scenario
 from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
-from viewplan_ros.segment_evaluation import sample_viewpoints
+from viewplan_ros.segment_evaluation import evaluate, sample_viewpoints
 from viewplan_ros.segments import ImageGeometry
 
 SCENARIOS = Path(__file__).resolve().parents[2] / 'config' / 'scenarios'
@@ -56,7 +63,7 @@ def run(quick: bool = False) -> list[Row]:
     n = 10 if quick else 60
     ours: list[float] = []
     lsd_times: list[float] = []
-    visible = found = lsd_found = 0
+    visible = found = lsd_found = in_view = in_view_found = 0
     lsd = cv2.createLineSegmentDetector()
     for path in sorted(SCENARIOS.glob('*.yaml')):
         scenario = load_scenario(path)
@@ -85,6 +92,10 @@ def run(quick: bool = False) -> list[Row]:
                 and abs(d.xr + geometry.cx_right - views[d.landmark_id].u_right) <= 3.0
             }
             for region in result.regions:
+                v = views[region.landmark_id]
+                if v.visible and v.v_top >= 0.0 and v.v_bottom <= cam.image_height - 1:
+                    in_view += 1
+                    in_view_found += region.landmark_id in got
                 if not region.inside:  # not reported: wholly visible regions only (section 3.3)
                     continue
                 v = views[region.landmark_id]
@@ -96,6 +107,11 @@ def run(quick: bool = False) -> list[Row]:
                     lines_r, v.u_right, v.v_top, v.v_bottom
                 )
     med = float(np.median(ours)) * 1e3
+    lab = load_scenario(SCENARIOS / 'lab_13m.yaml')
+    wide = evaluate(lab, 40 if quick else 200, seed=23, wide=True)
+    big = [b for b in wide.by_uncertainty() if b.lo >= 0.4]
+    big_in_view = sum(b.in_view for b in big)
+    big_frames = sum(b.frames_in_view for b in big)
     return [
         Row(
             'detector',
@@ -107,6 +123,24 @@ def run(quick: bool = False) -> list[Row]:
         ),
         Row('detector', 'same, 95th percentile', float(np.percentile(ours, 95)) * 1e3, 'ms'),
         Row('detector', 'recall of visible landmarks (ours)', found / max(visible, 1), ''),
+        Row(
+            'detector',
+            'recall of searched landmarks in view (ours)',
+            in_view_found / max(in_view, 1),
+            '',
+        ),
+        Row(
+            'detector',
+            'lab_13m, predicted 3-sigma >= 0.4 m: recall of landmarks in view',
+            sum(b.in_view_found for b in big) / max(big_in_view, 1),
+            '',
+        ),
+        Row(
+            'detector',
+            'lab_13m, predicted 3-sigma >= 0.4 m: pairs with an association',
+            sum(b.frames_found for b in big) / max(big_frames, 1),
+            '',
+        ),
         Row(
             'detector',
             'cv2 LSD over both full frames, median',
