@@ -338,7 +338,10 @@ def test_bringup_record_interrupted(
     for topic, n in before.items():
         in_bag = {raw for _m, raw in content.get(topic, [])}
         missing = [raw for raw in witnessed[topic][:n] if raw not in in_bag]
-        assert not missing, f'{topic}: {len(missing)} of {n} witnessed messages missing'
+        assert not missing, (
+            f'{topic}: {len(missing)} of {n} witnessed messages missing '
+            f'(bag: { {t: len(v) for t, v in content.items()} }; {err[-1500:]})'
+        )
     figures = check_bag(bag, pub.record)
     print(
         f'integrity: bringup {signal.Signals(sig).name} {after_commands} commands +{delay:.2f} s: '
