@@ -145,3 +145,15 @@ def test_plot_of_a_recorded_run(sim: Simulator, tmp_path: Path) -> None:
     assert len(r.cycles) == r.viewpoints
     plot_run(sim, r, tmp_path / 'run.png')
     assert (tmp_path / 'run.png').stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    'name', ['corridor_8m', 'doorway_turn', 'gap_field', 'lab_13m', 'open_hall']
+)
+def test_online_reaches_the_goal_on_every_shipped_scenario(name: str) -> None:
+    """A small seeded Monte Carlo on each shipped scenario (its own planned trajectory): every
+    run reaches the goal, none collides (docs/evaluation.md has the 1000-run figures)."""
+    sc = load_scenario(CORRIDOR.parent / f'{name}.yaml')
+    summary, results = evaluate(Simulator(sc), 'online', 3, seed=0)
+    assert summary['collisions'] == 0
+    assert [r.outcome for r in results] == ['goal'] * 3

@@ -143,3 +143,33 @@ def test_planner_never_aims_at_a_corner_the_detector_would_not_report(name, repo
             corners_seen += lid in detector._corner_faces
             assert not detector.corner_unreliable(state, by_id[lid]), (name, s, lid)
     assert corners_seen > 0 or name == 'doorway_turn'  # the rule had corners to judge
+
+
+def test_a_landmark_hidden_from_part_of_the_ellipse_is_not_chosen() -> None:
+    """A landmark seen along the face it lies on is in sight from the mean but hidden from half
+    of the position ellipse; with a nearer-sum alternative visible from all of it, the planner
+    picks the alternative (lab_13m at the corridor exit stood still for ever otherwise)."""
+    block = [[5.0, 0.5], [8.0, 0.5], [8.0, 2.3], [5.0, 2.3]]  # east face at x = 8
+    sc = _scenario([block], [(8.0, 1.8), (8.0, 3.0), (9.5, -2.0), (11.0, -2.0)])
+    lp = LandmarkPlanner(sc)
+    x = np.array([8.003, 0.0, 0.0, 0.0])  # 3 mm east of the face's plane
+    sure = lp.select(x, np.diag([1e-8, 1e-8, 1e-8, 0.0]))
+    assert sure.ids == (1, 2)  # from the mean both face landmarks are in sight
+    cov = np.diag([0.083**2, 0.062**2, 0.074**2, 0.0])
+    choice = lp.select(x, cov)
+    assert choice.ids and not set(choice.ids) & {1, 2}
+    ends = lp._ellipse_points(x, cov)
+    assert len(ends) == 4
+    assert not lp.occluded_from(np.array(ends), choice.positions).any()
+
+
+def test_occluded_from_many_origins_equals_one_at_a_time() -> None:
+    """The batched occlusion test equals the single-origin one for each origin."""
+    wall = [[2.0, -1.0], [2.2, -1.0], [2.2, 1.0], [2.0, 1.0]]
+    sc = _scenario([wall], [(2.0, 0.3), (4.0, 0.0), (2.2, 0.9), (1.0, 2.0)])
+    lp = LandmarkPlanner(sc)
+    rng = np.random.default_rng(3)
+    origins = rng.uniform(-1.0, 4.0, (12, 2))
+    many = lp.occluded_from(origins, lp.xy)
+    for o, row in zip(origins, many, strict=True):
+        assert row.tolist() == lp.occluded(o, lp.xy).tolist()

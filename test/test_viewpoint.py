@@ -230,3 +230,97 @@ def test_config_grid_reaches_s_min() -> None:
     assert vp.candidates[0] == pytest.approx(sc.robot.s_max)
     assert vp.candidates[-1] == pytest.approx(0.1)
     assert np.allclose(np.diff(vp.candidates), -0.05)
+
+
+# --- beyond the paper: end ellipse, landing, re-join manoeuvre -------------------------------
+
+
+def test_dubins_paths_end_on_the_target_and_are_no_longer_than_a_detour() -> None:
+    """Every shortest Dubins path integrates onto its target pose, and is never shorter than the
+    straight distance."""
+    from viewplan_ros import dubins
+
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        a = np.r_[rng.uniform(-3, 3, 2), rng.uniform(-4, 4)]
+        b = np.r_[rng.uniform(-3, 3, 2), rng.uniform(-4, 4)]
+        r = rng.uniform(0.5, 2.0)
+        pieces = dubins.shortest_path(a, b, r)
+        assert pieces is not None
+        end = dubins.integrate(a, pieces, r)
+        np.testing.assert_allclose(end[:2], b[:2], atol=1e-6)
+        assert abs((end[2] - b[2] + math.pi) % (2 * math.pi) - math.pi) < 1e-6
+        assert sum(length for _, length in pieces) >= math.hypot(*(b[:2] - a[:2])) - 1e-9
+        poses = dubins.sample(a, pieces, r, 0.05)
+        np.testing.assert_allclose(poses[-1], end, atol=1e-9)
+
+
+def test_the_end_ellipse_of_every_step_clears_the_obstacle_regions() -> None:
+    """Beyond the paper, the whole k-sigma ellipse at the viewpoint is checked, not only its two
+    worst positions across the trajectory (a step that overshoots along its travel into a gap's
+    post collided in gap_field, seed 0, run 39)."""
+    from viewplan_ros.trajectory import plan_target_trajectory
+    from viewplan_ros.viewpoint import ellipse_rings
+
+    sc = load_scenario(SCENARIOS / 'gap_field.yaml')
+    vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
+    regions = vp.map.obstacle_regions  # the regions the simulator's collision check uses
+    x = np.array([4.243, 2.480, 0.387, 0.0])
+    cov = np.diag([0.002, 0.002, 0.0025, 0.0]) ** 2
+    rng = np.random.default_rng(5)
+    for _ in range(15):
+        xe = x + np.r_[rng.normal(0.0, 0.02, 2), rng.normal(0.0, 0.05), 0.0]
+        plan = vp.plan(xe, cov)
+        if plan.status != 'step':
+            continue
+        ring = ellipse_rings(
+            plan.viewpoint[None, :2], plan.predicted_cov[None, :2, :2], vp.config.k_sigma
+        )[0]
+        assert not regions.intersects(LineString(ring)), plan.reason
+
+
+def test_a_step_landing_near_the_goal_needs_a_small_lateral_error(
+    corridor: ViewpointPlanner,
+) -> None:
+    """A step whose viewpoint lies within goal_tolerance of the goal is taken only with a
+    3-sigma lateral error within goal_landing; from farther, the robot lands short first."""
+    small = np.diag([1e-6, 1e-6, 1e-7, 0.0])
+    far = corridor.plan(np.array([6.8, 0.0, 0.0, 0.0]), small)
+    assert far.status == 'step'
+    assert far.u <= corridor.table.length - corridor.config.goal_tolerance + 1e-6
+    near = corridor.plan(np.array([7.4, 0.0, 0.0, 0.0]), small)
+    assert near.status == 'step'
+    assert near.u == pytest.approx(corridor.table.length, abs=1e-6)
+    lat = 3.0 * math.sqrt(near.predicted_cov[1, 1])
+    assert lat <= corridor.config.goal_landing
+
+
+def test_beside_the_goal_the_planner_comes_nearer_instead_of_stopping() -> None:
+    """Passed beside the goal a little outside the tolerance, with a perfect estimate (open_hall,
+    seed 0, run 32 stood there for ever): the plan is a safe step that ends nearer the goal."""
+    from viewplan_ros.trajectory import plan_target_trajectory
+
+    sc = load_scenario(SCENARIOS / 'open_hall.yaml')
+    vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
+    x = np.array([19.753, 2.537, -0.408, 0.0])
+    cov = np.diag([0.003, 0.003, 0.002, 0.0]) ** 2
+    plan = vp.plan(x, cov)
+    assert plan.status == 'step'
+    assert vp.goal_distance(plan.viewpoint) < vp.goal_distance(x)
+
+
+def test_rejoin_manoeuvre_when_no_single_arc_rejoins() -> None:
+    """Heading 67 degrees off the trajectory at a corridor's mouth (lab_13m, seed 0, run 33),
+    no single arc within the steering limit rejoins the trajectory and a perfect estimate
+    would not change that: the plan is the first piece of a Dubins path, not a stop."""
+    from viewplan_ros.trajectory import plan_target_trajectory
+
+    sc = load_scenario(SCENARIOS / 'lab_13m.yaml')
+    vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
+    x = np.array([4.132, -0.135, 1.172, 0.0])
+    cov = np.diag([0.002, 0.001, 0.001, 0.0]) ** 2
+    plan = vp.plan(x, cov)
+    assert plan.status == 'step'
+    assert plan.reason.startswith('re-join manoeuvre')
+    assert plan.s >= vp.config.s_min
+    assert abs(plan.steering) <= vp.lam_max + 1e-12

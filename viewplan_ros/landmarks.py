@@ -133,29 +133,40 @@ class LandmarkPlanner:
 
     def occluded(self, p: FloatArray, landmarks: FloatArray) -> NDArray[np.bool_]:
         """Which of the (n, 2) landmarks an obstacle hides from the point ``p`` (the pan axis)."""
+        return self.occluded_from(np.asarray(p[:2], dtype=float)[None], landmarks)[0]
+
+    def occluded_from(self, origins: FloatArray, landmarks: FloatArray) -> NDArray[np.bool_]:
+        """(m, n): which of the (n, 2) landmarks an obstacle hides from each of the (m, 2)
+        ``origins``, in one spatial-index query."""
         lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
-        out = np.zeros(len(lm), dtype=bool)
-        if self._tree is None or not len(lm):
+        org = np.asarray(origins, dtype=float).reshape(-1, 2)
+        out = np.zeros((len(org), len(lm)), dtype=bool)
+        if self._tree is None or not len(lm) or not len(org):
             return out
-        d = lm - np.asarray(p[:2], dtype=float)
-        dist = np.hypot(d[:, 0], d[:, 1])
+        d = lm[None, :, :] - org[:, None, :]
+        dist = np.hypot(d[..., 0], d[..., 1])
         scale = np.where(dist > OCCLUSION_EPS, (dist - OCCLUSION_EPS) / np.maximum(dist, 1e-12), 0)
-        ends = p[:2] + d * scale[:, None]
-        coords = np.stack([np.broadcast_to(p[:2], ends.shape), ends], axis=1)
-        lines = shapely.linestrings(coords)
+        ends = org[:, None, :] + d * scale[..., None]
+        coords = np.stack([np.broadcast_to(org[:, None, :], ends.shape), ends], axis=2)
+        lines = shapely.linestrings(coords.reshape(-1, 2, 2))
         hit = self._tree.query(lines, predicate='intersects')
-        out[np.unique(hit[0])] = True
+        out.reshape(-1)[np.unique(hit[0])] = True
         return out
 
     def _ellipse_points(self, x: FloatArray, cov: FloatArray) -> list[FloatArray]:
         """The ends of the principal axes of the k-sigma position ellipse of ``(x, cov)``
         (none when the ellipse is smaller than 1 mm)."""
-        w, v = np.linalg.eigh(np.asarray(cov, dtype=float)[:2, :2])
-        half = self.k_sigma * np.sqrt(np.clip(w, 0.0, None))
-        if not half.max() > 1e-3:
+        a, b, c = float(cov[0][0]), float(cov[0][1]), float(cov[1][1])
+        mid, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+        big = self.k_sigma * math.sqrt(max(mid + rad, 0.0))
+        if not big > 1e-3:
             return []
-        c = np.asarray(x[:2], dtype=float)
-        return [c + sgn * h * v[:, j] for j, h in enumerate(half) for sgn in (1.0, -1.0)]
+        small = self.k_sigma * math.sqrt(max(mid - rad, 0.0))
+        ang = 0.5 * math.atan2(2.0 * b, a - c)  # direction of the major axis
+        u = np.array([math.cos(ang), math.sin(ang)])
+        v = np.array([-u[1], u[0]])
+        p = np.asarray(x[:2], dtype=float)
+        return [p + big * u, p - big * u, p + small * v, p - small * v]
 
     def unreliable_corners(self, x: FloatArray, idx: NDArray[np.int_]) -> NDArray[np.bool_]:
         """Which landmarks ``self.xy[idx]`` are corners the cameras would see differently, with
@@ -182,7 +193,15 @@ class LandmarkPlanner:
     # --- selection --------------------------------------------------------------------------
 
     def select(self, x: FloatArray, cov: FloatArray) -> LandmarkChoice:
-        """Landmarks for an observation from the predicted state ``x`` (4,) with ``cov`` (4x4)."""
+        """Landmarks for an observation from the predicted state ``x`` (4,) with ``cov`` (4x4).
+
+        Beyond the paper, a landmark must be in sight from the whole k-sigma position ellipse,
+        not only from its mean: a landmark seen at a grazing angle along the face it lies on is
+        hidden from half of the ellipse, and a robot that stops to observe it, picked from the
+        mean, would see nothing, cycle after cycle (lab_13m at the corridor's exit). The choice
+        from the mean is checked from the ends of the ellipse's principal axes; if one hides a
+        chosen landmark, the choice is made again among the landmarks in sight from all of
+        them (and from the mean alone only if there are none)."""
         empty = np.zeros((0, 2))
         if self._kd is None:
             return LandmarkChoice((), empty, None, 'no landmarks in the map')
@@ -191,17 +210,24 @@ class LandmarkPlanner:
         dist = np.atleast_1d(dist)
         idx = np.atleast_1d(idx)
         reliable = ~self.unreliable_corners(x, idx)
-        clear = ~self.occluded(x, self.xy[idx])
-        # beyond the paper: a landmark must be in sight from the whole k-sigma position ellipse,
-        # not only from its mean (a landmark seen at a grazing angle along the face it lies on
-        # is hidden from half of the ellipse; picked from the mean, a robot that stops to
-        # observe it would see nothing, cycle after cycle); only if no landmark is in sight
-        # from the whole ellipse does the mean alone decide
+        clear = ~self.occluded(x, self.xy[idx]) & reliable
+        choice = self._choose(x, cov, idx[clear], dist[clear])
+        ends = self._ellipse_points(x, cov)
+        if not ends or not choice.ids:
+            return choice
+        if not self.occluded_from(np.array(ends), choice.positions).any():
+            return choice
         robust = clear.copy()
-        for p in self._ellipse_points(x, cov):
-            robust &= ~self.occluded(p, self.xy[idx])
-        keep = reliable & (robust if (reliable & robust).any() else clear)
-        idx, dist = idx[keep], dist[keep]
+        robust[clear] = ~self.occluded_from(np.array(ends), self.xy[idx[clear]]).any(axis=0)
+        if not robust.any():
+            return choice
+        return self._choose(x, cov, idx[robust], dist[robust])
+
+    def _choose(
+        self, x: FloatArray, cov: FloatArray, idx: NDArray[np.int_], dist: FloatArray
+    ) -> LandmarkChoice:
+        """Nearest visible pair, else single, among the candidates ``idx`` (sorted by ``dist``)."""
+        empty = np.zeros((0, 2))
         if not len(idx):
             return LandmarkChoice((), empty, None, 'every nearby landmark is occluded')
         pts = self.xy[idx]

@@ -97,6 +97,8 @@ REJOIN_RADIUS_FACTOR = 1.25
 REJOIN_AHEAD = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
 REJOIN_GOAL_HEADINGS = 8
 REJOIN_NEAR_PENALTY = 3.0
+# largest heading error [rad] at the end of a recovery turn (ViewpointPlanner._turn_score)
+RECOVERY_MAX_HEADING_ERROR = math.radians(45.0)
 # steering values of the last approach to the goal disc (ViewpointPlanner._approach_goal)
 APPROACH_STEERINGS = 13
 
@@ -235,7 +237,8 @@ def predict_many(
     da_ds = 0.5 * dz_ds
     da_dlam = 1.0 + 0.5 * dz_dlam
     n = s.size
-    fx = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    fx = np.zeros((n, 4, 4))
+    fx[:, 0, 0] = fx[:, 1, 1] = fx[:, 2, 2] = fx[:, 3, 3] = 1.0
     fx[:, 0, 2] = -chord * sa
     fx[:, 1, 2] = chord * ca
     fu = np.zeros((n, 4, 3))
@@ -247,9 +250,12 @@ def predict_many(
     fu[:, 2, 1] = dz_dlam
     fu[:, 3, 2] = 1.0
     var = np.array([0.0, noise.sigma_lambda**2, noise.sigma_psi**2])
-    sig_u = np.broadcast_to(np.diag(var), (n, 3, 3)).copy()
+    sig_u = np.zeros((n, 3, 3))
+    sig_u[:, 1, 1], sig_u[:, 2, 2] = var[1], var[2]
     sig_u[:, 0, 0] = noise.sigma_s**2 * np.abs(s) / noise.s_max  # Eq. (4)
-    out = np.einsum('kij,jl,kml->kim', fx, cov, fx) + np.einsum('kij,kjl,kml->kim', fu, sig_u, fu)
+    fxt = np.transpose(fx, (0, 2, 1))
+    fu_s = fu * np.stack([sig_u[:, 0, 0], sig_u[:, 1, 1], sig_u[:, 2, 2]], axis=-1)[:, None, :]
+    out = np.matmul(np.matmul(fx, cov), fxt) + np.matmul(fu_s, np.transpose(fu, (0, 2, 1)))
     out = 0.5 * (out + np.transpose(out, (0, 2, 1)))  # Eq. (3)
     mean = np.empty((n, 4))
     mean[:, 0] = x[0] + chord * ca
@@ -722,6 +728,9 @@ class ViewpointPlanner:
         failure is geometric (a pose from which no single arc rejoins the trajectory), and
         standing still to observe could never end it. Otherwise None: stop and observe."""
         ideal = np.zeros_like(np.asarray(cov, dtype=float))
+        # cheap first: a normal step that is safe for a perfect estimate (most stops)
+        if (np.asarray(self._evaluate(x, ideal, self.candidates)['code']) == OK).any():
+            return None
         if search(ideal).status == 'step':  # type: ignore[operator]
             return None
         if self._near_goal(x):
@@ -828,7 +837,12 @@ class ViewpointPlanner:
     def _turn_score(self, x: FloatArray, reach: _Reach, i: int) -> float | None:
         """Progress of a recovery turn: arc length gained minus the end's distance from the
         trajectory; None if it gains nothing, does not end nearer the trajectory, or ends past
-        the goal outside half the goal tolerance."""
+        the goal outside half the goal tolerance, or (beyond the first version) ends heading
+        more than :data:`RECOVERY_MAX_HEADING_ERROR` off the trajectory's tangent there: a
+        full-steering metre turns the body by 60 degrees, and a robot that crosses the
+        trajectory at such an angle is where no single arc rejoins it (lab_13m, seed 0,
+        run 121: 81 degrees off at the corridor's mouth, stuck). The re-join manoeuvre, which
+        plans the heading too, is tried instead."""
         i0 = self.table.nearest(x[:2])
         u0 = float(self.table.u[i0[0]])
         lat0 = abs(float(self.table.lateral(np.asarray(x[:2])[None], i0)[0]))
@@ -843,6 +857,11 @@ class ViewpointPlanner:
             and float(np.hypot(*(reach.point[i] - self.goal))) > 0.5 * self.config.goal_tolerance
         ):
             return None  # never turn past the goal, except into its tolerance
+        s_i, lam_i = float(reach.s[i]), float(reach.steering[i])
+        heading = float(x[2]) + s_i * math.sin(lam_i) / self.d  # Eq. (1)
+        err = (heading - float(self.table.tan[j[0]]) + math.pi) % (2.0 * math.pi) - math.pi
+        if abs(err) > RECOVERY_MAX_HEADING_ERROR:
+            return None
         return gain - lat
 
     def _turn_arcs(self, x: FloatArray, s: FloatArray, turn: float) -> _Reach:
