@@ -140,8 +140,9 @@ class StereoCameraSimNode(Node):
         """Render the pair from the trigger's true head pose; publish it with its stamp.
 
         A trigger with a non-finite position or orientation, or an orientation that is not a
-        unit quaternion, is counted (``bad_triggers``) and ignored; so is one stamped at or
-        before the last rendered one (``stale_triggers``: a repeated or out-of-order trigger)."""
+        unit quaternion, or stamped more than two cycles ahead of this node's clock (when it has
+        one), is counted (``bad_triggers``) and ignored; so is one stamped at or before the last
+        rendered one (``stale_triggers``: a repeated or out-of-order trigger)."""
         t = rm.from_time(msg.header.stamp)
         p, q = msg.pose.position, msg.pose.orientation
         values = [p.x, p.y, q.x, q.y, q.z, q.w]
@@ -153,10 +154,15 @@ class StereoCameraSimNode(Node):
         elif self.last_stamp is not None and t <= self.last_stamp:
             self.stale_triggers += 1
             problem = f'stamp {t:.6f} s not after the last trigger ({self.last_stamp:.6f} s)'
+        elif (now := self.get_clock().now().nanoseconds * 1e-9) > 0.0 and (
+            t > now + 2.0 * self.scenario.robot.cycle_time
+        ):
+            # far ahead of this node's clock: rendering it would make every real trigger stale
+            problem = f'stamp {t:.6f} s is {t - now:.3f} s ahead of the clock'
         else:
             self._render(msg, t)
         if problem:
-            if not problem.startswith('stamp'):
+            if 'not after the last' not in problem:
                 self.bad_triggers += 1
             self.last_problem = problem
             self.get_logger().warning(f'camera_trigger ignored: {problem}')

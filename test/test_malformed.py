@@ -198,8 +198,9 @@ def trigger(t: float, x: float = 0.0, y: float = 0.0, q: tuple = (0.0, 0.0, 0.0,
 
 
 def test_camera_ignores_malformed_triggers(ros_env: dict[str, str]) -> None:
-    """7 bad triggers (NaN and infinite positions, NaN, zero and non-unit quaternions, a
-    repeated and an older stamp): counted, no image; the next good trigger renders a pair."""
+    """8 bad triggers (NaN and infinite positions, NaN, zero and non-unit quaternions, a
+    repeated, an older and a far-future stamp): counted, no image; the next good trigger
+    renders a pair."""
     with (
         node_process('sim_nodes.stereo_camera_sim_node', ros_env,
                      '-p', f'scenario:={SCENARIO_PATH}') as proc,
@@ -229,6 +230,7 @@ def test_camera_ignores_malformed_triggers(ros_env: dict[str, str]) -> None:
             ('non-unit quaternion', trigger(2.0, q=(0.0, 0.0, 0.0, 2.0))),
             ('repeated stamp', trigger(1.0)),
             ('older stamp', trigger(0.5)),
+            ('stamp far ahead', trigger(time.time() + 1e6)),  # the camera runs on wall time here
         ]
         keys = ('bad_triggers', 'stale_triggers')
         feed(probe, diag, keys, [(w, lambda m=m: pub.publish(m)) for w, m in cases], logs)
@@ -438,9 +440,10 @@ IGNORED = (
 
 
 def test_localizer_ignores_malformed_inputs(ros_env: dict[str, str]) -> None:
-    """11 malformed commands, 9 malformed detections, and detections and commands with a
-    repeated, an old and a future stamp: each counted among the localizer's ignored inputs;
-    the good capture, detections and command around them are used (poses published)."""
+    """2 repeated or old triggers, 11 malformed commands, 9 malformed detections, and
+    detections and commands with a repeated, an old or (detections) a future stamp: each
+    counted among the localizer's ignored inputs; the good capture, detections and command
+    around them are used (poses published)."""
     args = ['-p', f'scenario:={SCENARIO_PATH}', '-p', 'diagnostics_period:=0.1']
     args += ['-p', 'detection_timeout:=30.0']
     with (
@@ -465,6 +468,11 @@ def test_localizer_ignores_malformed_inputs(ros_env: dict[str, str]) -> None:
         t0 = round(time.time(), 3)
         trig.publish(PoseStamped(header=ros_convert.header(t0, 'map')))
         spin_until(probe, lambda: diag.count('captures') == 1, TIMEOUT, 'the capture', logs)
+        triggers = [
+            ('repeated trigger', PoseStamped(header=ros_convert.header(t0, 'map'))),
+            ('trigger from long ago', PoseStamped(header=ros_convert.header(t0 - 1000.0, 'map'))),
+        ]
+        feed(probe, diag, IGNORED, [(w, lambda m=m: trig.publish(m)) for w, m in triggers], logs)
 
         def send(pub: Any, msg: Any) -> Callable[[], None]:
             return lambda: pub.publish(msg)
@@ -508,7 +516,7 @@ def test_localizer_ignores_malformed_inputs(ros_env: dict[str, str]) -> None:
                 t0 - 1000.0, np.array([0.5, 0.0, 0.0]), T))),
         ]  # fmt: skip
         feed(probe, diag, IGNORED, later, logs)
-        tried = len(commands) + len(bad_clouds) + len(stamps) + len(later)
+        tried = len(triggers) + len(commands) + len(bad_clouds) + len(stamps) + len(later)
         assert proc.poll() is None
         print(f'\nmalformed: localizer {tried} inputs ignored ({diag.values})')
 
