@@ -5,7 +5,7 @@
     viewplan-bringup --scenario FILE [--params FILE] [--record DIR] [--summary FILE.json]
                      [--plot FILE.png] [--seed N] [--rate FACTOR] [--timeout S] [--respawn [N]]
                      [--discovery {localhost,subnet}] [--namespace NS] [--log-dir DIR]
-                     [--nodes NAME,NAME,...]
+                     [--nodes NAME,NAME,...] [--faults SPEC] [--fault-seed N]
 
 1. Validates the scenario (:func:`viewplan_ros.scenario.load_scenario`) and the parameter file
    (``node_name: ros__parameters: {...}`` sections, parameter names, types and ranges against
@@ -18,6 +18,8 @@
    it has subscribed; then every node as ``python -m MODULE --ros-args --params-file P
    -p scenario:=S -p use_sim_time:=true`` (``base_sim`` with ``use_sim_time:=false``, ``seed`` and
    ``rate_factor``: it publishes ``/clock``). Each child's output goes to ``LOG_DIR/NAME.log``.
+   The localizer and the planner also get ``-p state_file:=LOG_DIR/state/NAME.json`` (removed
+   first, so every run starts afresh): their restart hand-over (see below).
 4. Watches ``command``, ``pose``, ``ground_truth``, ``camera_trigger``, ``target_trajectory``
    and ``diagnostics`` with its own node and shows progress on stderr (one refreshed line on a
    terminal, plain lines otherwise).
@@ -29,13 +31,56 @@
    * ``collision``: ``base_sim``'s ``collisions`` counter is above 0;
    * ``no_safe_step``: the planner's ``no_safe_step: True`` (its ``reason`` is printed);
    * ``timeout``: ``--timeout`` wall seconds;
-   * ``child_died``: a child exited (reported by name with its exit code); with ``--respawn N``
-     it is restarted up to N times first;
+   * ``child_died``: a child exited; with ``--respawn N`` it is restarted up to N times first
+     (see below). Once it is not restarted, bringup goes on watching until the robot has
+     stopped: until ``base_sim`` has waited at one viewpoint for two cycles of simulated time
+     (no command came), or the planner reports the goal or no safe step, or a collision, or
+     ``DRAIN_S`` wall seconds pass (``base_sim`` or the recorder dying ends the run at once).
+     The reason is still ``child_died``; the detail names the node and its exit code, what
+     followed, and where the robot stopped (the last true pose from ``ground_truth``, base_sim's
+     mode and viewpoint count), e.g. ``localizer exited with code -9; then the base stopped at a
+     viewpoint, waiting for a command; robot at x=2.215 m y=0.123 m yaw=7.4 deg (true pose,
+     base_sim, t=81.2 s, waiting) after 5 viewpoints``. The summary gets the same as
+     ``child_died: {node, exit_code, then, viewpoints, base_mode, true_pose}``;
    * ``interrupted``: Ctrl-C (SIGINT) or SIGTERM.
 
    Then it stops every child (SIGINT; SIGTERM, then SIGKILL, after a grace period; the recorder
    last, so the bag gets every node's last messages and is closed with its metadata), writes the
-   summary and the plot, and prints the summary.
+   summary and the plot, and prints the summary. The summary also holds every node's last
+   ``diagnostics`` values by node name (``node_diagnostics``): the counters of what each node
+   received, refused and did.
+
+What a dead node means for the robot, and ``--respawn``:
+
+* No ``command`` means the base stops at its next viewpoint and waits there; it never
+  extrapolates, and it executes only commands newer than the last one (base_sim), so nothing
+  drives on a stale plan. A dead planner or localizer therefore stops the robot at the next
+  viewpoint. A dead detector (or camera) leaves the localizer publishing predictions without
+  detections (``detection_timeout``); the planner plans on that motion-only uncertainty, which
+  only ever grows, so the robot takes the steps that are safe under it and then stops to observe
+  (no safe step), giving up after ``max_consecutive_stops``.
+* With ``--respawn N`` the dead child is restarted at once (up to N times). The localizer
+  resumes from the last estimate it published, read from its ``state_file`` (DDS keeps a
+  transient-local history in the writer, which dies with the process), and gets the command it
+  missed from the planner's transient-local ``command``; the planner resumes from its
+  ``state_file`` (the last stamp it planned from and the pan it keeps), so it never commands a
+  viewpoint twice, and it answers an estimate that aged while it was down with a stop that takes
+  a fresh image first. A restarted detector needs no state. While a node restarts (2-6 s wall
+  measured on a loaded 2-core machine, i.e. 40-120 s simulated at 20x) the robot may stop to
+  observe for many cycles: the planner's ``max_consecutive_stops`` (default 5, 0.75 s wall at
+  20x) must cover that, or the run ends ``no_safe_step``.
+
+Message faults, ``--faults SPEC`` (e.g. ``drop=0.3,delay=2,delay_prob=0.3,dup=0.1,reorder=0.1,
+nan=0.05``, see :mod:`viewplan_ros.faults`) and ``--fault-seed N``: the detector's output is
+remapped to ``detections_raw`` and one more child, ``fault_relay``
+(:mod:`viewplan_ros.fault_relay_node`), republishes it on ``detections`` with seeded faults.
+The relay counts what it injected and the localizer what it refused, both in ``diagnostics``
+(and so in the summary's ``node_diagnostics``). With ``--nodes`` the relay runs where the
+detector runs.
+
+Namespaces and domains: ``--namespace robot1`` (or ``/robot1``) runs every node under it, but
+``/clock`` is global: two simulators on one domain both drive every node's simulated time, so
+two robots must use two ``ROS_DOMAIN_ID`` values (the namespace then only names them).
 
 Split runs, ``--nodes NAME,NAME,...`` (e.g. ``--nodes base_sim,stereo_camera_sim``): start only
 these nodes; the others are expected to run elsewhere on the same ROS domain (another bringup
@@ -875,6 +920,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for old in (state_dir / f'{name}.json', state_dir / f'{name}.json.tmp'):
             old.unlink(missing_ok=True)
         extra[name] = [*extra.get(name, []), '-p', f'state_file:={state_dir / f"{name}.json"}']
+    # a restarted planner holds its commands until these have matched its new writer
+    extra['planner'] = [*extra.get('planner', []), '-p', 'await_subscribers:=[base_sim,localizer]']
     for spec in specs:
         cmd = node_command(
             spec,

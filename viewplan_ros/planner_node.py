@@ -29,8 +29,13 @@ never issues a second command for one viewpoint), treats the next one by the rul
 a restart it is usually older than ``stale_age``: a stop, then a fresh plan), and keeps the pan.
 Written before publishing: a planner killed in between would wait for a newer pose rather than
 issue a command twice. ``command`` is published reliable and transient local (depth 10), so a
-restarted localizer gets the commands it missed; readers that are volatile (base_sim) see no
-difference.
+restarted localizer gets the commands it missed; volatile readers (base_sim) see no difference.
+But a restarted planner can get the latched pose before the base has matched its new writer,
+and a volatile reader misses what was published before it matched: with ``await_subscribers``
+(bringup passes ``[base_sim, localizer]``) a command is held until every node named there has
+a ``command`` reader and every reader is matched (counted ``held_commands``). (Measured before
+this: after a planner restart the localizer had counted 113 viewpoints and the base 109, and
+the run ended ``no_safe_step``.)
 
 The pan angle ``phi`` is not part of a base pose: the planner keeps it as the sum of the pan
 increments it commanded, which is exact when the pan servo is (``sigma_pan = 0``, the paper's
@@ -165,6 +170,13 @@ PARAMS = (
         "command; resumed from when starting with the file present ('' = none).",
         read_only=True,
     ),
+    Param(
+        'await_subscribers',
+        [''],
+        'Node names whose command readers must be matched before a command is published, '
+        'e.g. [base_sim, localizer]; a command waits until then',
+        read_only=True,
+    ),
 )
 
 
@@ -183,6 +195,7 @@ class PlannerParams:
     max_consecutive_stops: int
     publish_markers: bool
     state_file: str
+    await_subscribers: list[str]
 
 
 class PlannerNode(Node):
@@ -221,7 +234,10 @@ class PlannerNode(Node):
             'stale_poses': 0,
             'malformed_poses': 0,
             'resumed': 0,
+            'held_commands': 0,
         }
+        self.awaited = [n for n in self.p.await_subscribers if n]
+        self._held: JointState | None = None  # a command waiting for its readers
         self.consecutive_stops = 0
         self.commanded = False  # a command has left (here or, resumed, before the restart)
         self.state_file = FilePath(self.p.state_file) if self.p.state_file else None
@@ -238,6 +254,8 @@ class PlannerNode(Node):
         self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnose, clock=steady)
+        if self.awaited:
+            self.create_timer(0.01, self._release, clock=steady)
         now = self._now()
         self.path_pub.publish(ros_markers.path_message(self.trajectory, now))
         self.map_pub.publish(ros_markers.map_markers(self.map, now))
@@ -322,7 +340,28 @@ class PlannerNode(Node):
         self.phi += float(u[2])
         self.commanded = True
         self._save()  # before publishing: see the module text
-        self.command_pub.publish(ros_convert.command_message(stamp, u, self.cycle_time))
+        msg = ros_convert.command_message(stamp, u, self.cycle_time)
+        if self._held is not None or not self._readers_matched():
+            self.counts['held_commands'] += 1
+            self._held = msg  # a newer command replaces one still held (the base never had it)
+            return
+        self.command_pub.publish(msg)
+
+    def _readers_matched(self) -> bool:
+        """Every node of ``await_subscribers`` has a ``command`` reader, all readers matched."""
+        if not self.awaited:
+            return True
+        topic = self.command_pub.topic_name
+        infos = self.get_subscriptions_info_by_topic(topic)
+        names = {i.node_name for i in infos}
+        return all(n in names for n in self.awaited) and (
+            self.command_pub.get_subscription_count() >= len(infos)
+        )
+
+    def _release(self) -> None:
+        if self._held is not None and self._readers_matched():
+            msg, self._held = self._held, None
+            self.command_pub.publish(msg)
 
     def _save(self) -> None:
         """Write the hand-over file (``state_file``), whole."""
