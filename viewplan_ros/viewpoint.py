@@ -97,6 +97,10 @@ REJOIN_RADIUS_FACTOR = 1.25
 REJOIN_AHEAD = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
 REJOIN_GOAL_HEADINGS = 8
 REJOIN_NEAR_PENALTY = 3.0
+# position [m] and heading [rad] standard deviations below which a stop's observation is
+# not expected to help (ViewpointPlanner._fallback)
+FALLBACK_FLOOR_XY = 0.005
+FALLBACK_FLOOR_THETA = 0.005
 # largest heading error [rad] at the end of a recovery turn (ViewpointPlanner._turn_score)
 RECOVERY_MAX_HEADING_ERROR = math.radians(45.0)
 # steering values of the last approach to the goal disc (ViewpointPlanner._approach_goal)
@@ -727,12 +731,16 @@ class ViewpointPlanner:
         would not help either (the same search with a zero covariance finds no step): then the
         failure is geometric (a pose from which no single arc rejoins the trajectory), and
         standing still to observe could never end it. Otherwise None: stop and observe."""
-        ideal = np.zeros_like(np.asarray(cov, dtype=float))
-        # cheap first: a normal step that is safe for a perfect estimate (most stops)
-        if (np.asarray(self._evaluate(x, ideal, self.candidates)['code']) == OK).any():
-            return None
-        if search(ideal).status == 'step':  # type: ignore[operator]
-            return None
+        c = np.asarray(cov, dtype=float)
+        # an estimate already at the floor an observation reaches cannot improve much: then
+        # the failure counts as geometric without the test (else the robot would stand there)
+        if max(c[0, 0], c[1, 1]) > FALLBACK_FLOOR_XY**2 or c[2, 2] > FALLBACK_FLOOR_THETA**2:
+            ideal = np.zeros_like(c)
+            # cheap first: a normal step that is safe for a perfect estimate (most stops)
+            if (np.asarray(self._evaluate(x, ideal, self.candidates)['code']) == OK).any():
+                return None
+            if search(ideal).status == 'step':  # type: ignore[operator]
+                return None
         if self._near_goal(x):
             closer = self._approach_goal(x, cov)
             if closer is not None:
