@@ -17,6 +17,10 @@ Visible means, for the predicted state ``X`` with predicted covariance ``Sigma``
 * beyond the paper, the line of sight from the pan axis to the landmark crosses no obstacle. A
   landmark lies *on* an obstacle's face, so the sight line is cut ``OCCLUSION_EPS`` short of the
   landmark: the face it lies on does not hide it, but an obstacle seen from behind does.
+* beyond the paper, that holds from the whole k-sigma position ellipse (the ends of its
+  principal axes), not only from the mean, when any landmark passes that test: a landmark
+  seen along the face it lies on is hidden from half of the ellipse
+  (see :meth:`LandmarkPlanner.select`).
 
 "Nearest pair" is the pair with the smallest sum of distances from the viewpoint; ties keep the
 nearer first landmark. Only the ``max_candidates`` nearest landmarks are considered (a k-d tree

@@ -40,6 +40,26 @@ the input ``U = [s, lambda, psi]`` that reaches it (3.2.2):
    *stop* (``s = 0``) with the reason; it never returns an unsafe step. A stop costs one cycle:
    the robot observes again where it stands, which shrinks ``Sigma``, and re-plans.
 
+Beyond the paper (each measured on the shipped scenarios, seed 0; docs/evaluation.md):
+
+* *End ellipse.* The whole k-sigma ellipse at the viewpoint (16 points of its boundary) must
+  clear the obstacle regions, not only its two worst positions across the trajectory: a short
+  step's travel error is large (Eq. 4: ``sigma_s`` grows with ``sqrt(s)``), and a step that
+  overshoots *along* its travel past a gap's post collided (gap_field, run 39, the truth at
+  Mahalanobis 3.97 inside the 4-sigma ellipse, but off its two worst positions).
+* *Landing.* A step whose viewpoint lies within ``goal_tolerance`` of the goal needs a 3-sigma
+  error across the trajectory of at most ``goal_landing``; otherwise the robot lands short of
+  the goal, observes, and takes a shorter last step. A robot that lands beside the goal has it
+  inside its turning circle, and no arc ends on it (most of the stuck runs on open_hall).
+* *When no step is safe.* If the same search with a perfect estimate (zero covariance) finds a
+  step, the plan is a stop, as in the paper (an observation will help). Otherwise the failure
+  is geometric (or the estimate is already at the floor an observation reaches, 5 mm): near
+  the goal, the safe arc whose end comes nearest the goal (:meth:`_approach_goal`); else the
+  *re-join manoeuvre* (:meth:`_rejoin`), the first piece of the shortest rear-axle Dubins path
+  onto the trajectory a few metres ahead, or onto the goal, as one constant-steering step that
+  passes every check above. A robot that lags or overshoots a curve reaches poses from which no
+  single arc rejoins the trajectory; the paper's planner then stops for ever.
+
 The goal is the last viewpoint: the step that reaches it ends exactly on it; the plan reports
 ``status == 'goal'`` once the estimate lies within ``goal_tolerance`` of the goal.
 
