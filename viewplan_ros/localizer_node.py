@@ -18,8 +18,9 @@ with the process, so a restarted localizer cannot read its own last pose back fr
 command leaving that viewpoint comes from the planner's transient-local ``command`` history:
 a resumed localizer subscribes ``command`` with transient-local durability to get it (it then
 matches only transient-local publishers such as the planner; a fresh one subscribes volatile,
-matching any publisher). Without
-``state_file`` (the default ``''``) a restarted localizer starts from the start pose again.
+matching any publisher). Without ``state_file`` (the default ``''``) a restarted localizer
+starts from the start pose again. A state file that cannot be written is logged and counted
+(``state_write_errors``); the node goes on.
 """
 
 from __future__ import annotations
@@ -178,6 +179,7 @@ class LocalizerNode(Node):
         self.core = LocalizerCore(load_scenario(p.scenario), config)
         self.state_file = Path(p.state_file) if p.state_file else None
         self.resumed = 0
+        self.state_write_errors = 0
         if self.state_file is not None and self.state_file.exists():
             self._resume(self.state_file)
         # detection messages refused while parsing: a NaN/inf number (counted with the filter's
@@ -256,7 +258,12 @@ class LocalizerNode(Node):
         self.pose_pub.publish(ros_convert.pose_message(e.stamp, e.x, e.cov))
         self.published += 1
         if self.state_file is not None:
-            write_state(self.state_file, e)
+            try:
+                write_state(self.state_file, e)
+            except OSError as exc:
+                self.state_write_errors += 1
+                if self.state_write_errors == 1:
+                    self.get_logger().error(f'state_file {self.state_file}: {exc}')
 
     def _resume(self, path: Path) -> None:
         try:
@@ -286,6 +293,7 @@ class LocalizerNode(Node):
             'non_finite': core.get('non_finite', 0) + self.malformed['non_finite'],
             'published': self.published,
             'resumed': self.resumed,
+            'state_write_errors': self.state_write_errors,
             'malformed_command': self.malformed['command'],
             'malformed_detections': self.malformed['detections'],
         }

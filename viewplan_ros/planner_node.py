@@ -235,6 +235,7 @@ class PlannerNode(Node):
             'malformed_poses': 0,
             'resumed': 0,
             'held_commands': 0,
+            'state_write_errors': 0,
         }
         self.awaited = [n for n in self.p.await_subscribers if n]
         self._held: JointState | None = None  # a command waiting for its readers
@@ -376,8 +377,13 @@ class PlannerNode(Node):
             'commanded': self.commanded,
         }
         tmp = self.state_file.with_name(self.state_file.name + '.tmp')
-        tmp.write_text(json.dumps(state), encoding='utf-8')
-        os.replace(tmp, self.state_file)
+        try:
+            tmp.write_text(json.dumps(state), encoding='utf-8')
+            os.replace(tmp, self.state_file)
+        except OSError as exc:  # logged and counted; planning goes on
+            self.counts['state_write_errors'] += 1
+            if self.counts['state_write_errors'] == 1:
+                self.get_logger().error(f'state_file {self.state_file}: {exc}')
 
     def _resume(self, path: FilePath) -> None:
         """Take over a previous instance's state from its hand-over file."""
