@@ -472,12 +472,15 @@ def _merge(segments: list[Segment], params: ExtractionParams) -> list[Segment]:
         key=lambda s: (s.polarity, s.top),
     )
     merged: list[Segment] = []
+    first = 0  # merged[first:] have the polarity of the current piece (sorted by polarity)
+    max_gap = params.max_gap + 1.0
     for s in segments:
-        for i, m in enumerate(merged):
-            if m.polarity != s.polarity:
-                continue
+        if merged and merged[-1].polarity != s.polarity:
+            first = len(merged)
+        for i in range(first, len(merged)):
+            m = merged[i]
             gap = s.top - m.bottom
-            if -1.0 <= gap <= params.max_gap + 1.0:
+            if -1.0 <= gap <= max_gap:
                 v_join = 0.5 * (m.bottom + s.top)
                 if abs(m.column_at(v_join) - s.column_at(v_join)) <= params.max_column_jump:
                     merged[i] = _join(m, s)
