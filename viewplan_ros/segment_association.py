@@ -26,7 +26,13 @@ covariance and the map, :meth:`SegmentDetector.detect`
    paper's "single landmark given"), or only one landmark is left with candidates after the
    checks above, it takes the segment nearest (Mahalanobis, in the image) to its predicted
    position. With several in view and no pair passing, nothing is associated
-   (``single_fallback`` changes that).
+   (``single_fallback`` changes that);
+7. reports the associations of landmarks that step 1's visibility rules (section 3.3: whole
+   window in both images, no occluder within the lateral uncertainty, corners, range) held back
+   at the predicted pose, when the same rules pass from the pose the chosen pair implies fused
+   with the prediction (``report_from_pair``): with a large predicted uncertainty the windows
+   leave the image although the landmarks are in plain view. Not for corners, and only when a
+   third landmark supports the pair or one of the pair passed step 1.
 
 Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
 
@@ -153,7 +159,13 @@ class DetectorConfig:
 
 @dataclass
 class DetectionResult:
-    """Detections of one stereo pair and what it took to find them."""
+    """Detections of one stereo pair and what it took to find them.
+
+    With ``mode == 'pair'``: ``implied_pose`` ``[x, y, rho]`` and ``implied_cov`` are the pose
+    the chosen landmark pair implies, fused with the prediction, ``pair_landmarks`` the pair and
+    ``support`` how many other landmarks it explains. ``reported``: the landmark ids whose
+    associations the reporting rules let through (step 1, and step 7 from the pair's pose).
+    """
 
     detections: list[Detection]
     regions: list[SearchRegion]
