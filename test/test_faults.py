@@ -131,8 +131,11 @@ def test_relay_nan_copy_is_refused_as_non_finite_by_the_reader() -> None:
     from viewplan_ros.fault_relay_node import nan_copy
     from viewplan_ros.segment_association import Detection
 
-    det = Detection(2, np.array([0.2, 3.0]), np.eye(2) * 1e-4, 10.0, -5.0, 100.0, 300.0, 1, 0.9)
-    msg = ros_detections.to_pointcloud2(12.5, [det, det])
+    dets = [
+        Detection(i, np.array([0.2, 3.0 + i]), np.eye(2) * 1e-4, 10.0, -5.0, 100.0, 300.0, 1, 0.9)
+        for i in (2, 3)
+    ]
+    msg = ros_detections.to_pointcloud2(12.5, dets)
     bad = nan_copy(msg, np.random.default_rng(0))
     assert bad is not None and bytes(msg.data) != bytes(bad.data)
     ros_detections.from_pointcloud2(msg)  # the original is untouched

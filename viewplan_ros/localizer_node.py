@@ -49,7 +49,6 @@ from viewplan_ros.node_common import (
     diagnostic_array,
     run_node,
 )
-from viewplan_ros.planner_node import COMMAND_QOS
 from viewplan_ros.scenario import load_scenario
 
 PARAMS = (
@@ -192,7 +191,11 @@ class LocalizerNode(Node):
         self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose', LATCHED_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
         # resumed: transient local, to get the commands missed while down (see above)
-        command_qos = COMMAND_QOS if self.resumed else RELIABLE_QOS
+        command_qos = RELIABLE_QOS
+        if self.resumed:
+            from viewplan_ros.planner_node import COMMAND_QOS  # (heavy: only when resumed)
+
+            command_qos = COMMAND_QOS
         self.create_subscription(JointState, 'command', self._on_command, command_qos)
         self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
         # only the trigger's stamp is used (the capture instant); its pose is the simulator's truth
