@@ -38,9 +38,9 @@
      ``DRAIN_S`` wall seconds pass (``base_sim`` or the recorder dying ends the run at once).
      The reason is still ``child_died``; the detail names the node and its exit code, what
      followed, and where the robot stopped (the last true pose from ``ground_truth``, base_sim's
-     mode and viewpoint count), e.g. ``localizer exited with code -9; then the base stopped at a
-     viewpoint, waiting for a command; robot at x=2.215 m y=0.123 m yaw=7.4 deg (true pose,
-     base_sim, t=81.2 s, waiting) after 5 viewpoints``. The summary gets the same as
+     mode and viewpoint count), e.g. (measured) ``localizer exited with code -9; then the base
+     stopped at a viewpoint, waiting for a command; robot at x=1.937 m y=-0.061 m yaw=-2.8 deg
+     (true pose, base_sim, t=106.8 s, waiting) after 5 viewpoints``. The summary gets the same as
      ``child_died: {node, exit_code, then, viewpoints, base_mode, true_pose}``;
    * ``interrupted``: Ctrl-C (SIGINT) or SIGTERM.
 
