@@ -230,10 +230,6 @@ def implied_pose(
     return np.array([p[0], p[1], rho])
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _implied_cov(
     o_a: FloatArray,
     o_b: FloatArray,
@@ -314,22 +310,16 @@ def _mahalanobis2(innov: FloatArray, cov: FloatArray) -> FloatArray:
 
 
 def _rows_and_columns(segments: list[Segment]) -> FloatArray:
-    """``(4, n)``: top, bottom, u at v_mid, slope of each segment (for :func:`_inside`)."""
+    """``(4, n)``: top, bottom, u at v = 0, slope of each segment (for :func:`_inside_many`)."""
     return np.array(
         [[g.top, g.bottom, g.u - g.slope * g.v_mid, g.slope] for g in segments], dtype=float
     ).T.reshape(4, len(segments))
 
 
-def _inside(attr: FloatArray, columns: tuple[int, int], rows: tuple[int, int]) -> NDArray[np.int_]:
-    """Indices of the segments whose line crosses ``columns`` within ``rows`` (overlapping)."""
-    top = np.maximum(attr[0], rows[0])
-    bottom = np.minimum(attr[1], rows[1])
-    u = attr[2] + attr[3] * 0.5 * (top + bottom)
-    return np.flatnonzero((bottom >= top) & (u >= columns[0]) & (u <= columns[1]))
-
-
 def _inside_many(attr: FloatArray, columns: FloatArray, rows: FloatArray) -> NDArray[np.bool_]:
-    """:func:`_inside` for ``r`` windows at once (``(r, 2)`` columns and rows): ``(r, n)``."""
+    """Which segments lie in each of ``r`` windows (``(r, 2)`` inclusive columns and rows):
+    ``(r, n)``, true where the segment's line crosses the window's columns within its rows (the
+    segment and the rows overlapping), for ``attr`` from :func:`_rows_and_columns`."""
     top = np.maximum(attr[0][None, :], rows[:, 0:1])
     bottom = np.minimum(attr[1][None, :], rows[:, 1:2])
     u = attr[2][None, :] + attr[3][None, :] * 0.5 * (top + bottom)
