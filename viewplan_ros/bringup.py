@@ -35,7 +35,8 @@
      (see below). Once it is not restarted, bringup goes on watching until the robot has
      stopped: until ``base_sim`` has waited at one viewpoint for two cycles of simulated time
      (no command came), or the planner reports the goal or no safe step, or a collision, or
-     ``DRAIN_S`` wall seconds pass (``base_sim`` or the recorder dying ends the run at once).
+     ``DRAIN_S`` wall seconds pass (``base_sim`` or the recorder dying, or a death before
+     ``base_sim`` has reported at all, ends the run at once).
      The reason is still ``child_died``; the detail names the node and its exit code, what
      followed, and where the robot stopped (the last true pose from ``ground_truth``, base_sim's
      mode and viewpoint count), e.g. (measured) ``localizer exited with code -9; then the base
@@ -1060,8 +1061,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 c.reported = True
                 if died is None:
                     died, died_code = c, c.returncode
-                    if c is recorder or c.name == 'base_sim':
-                        break  # nothing left to watch: the simulator (or the bag) is gone
+                    if c is recorder or c.name == 'base_sim' or not end.sim_seen:
+                        # nothing to watch: the simulator (or the bag) is gone, or no base_sim
+                        # has reported yet (none started, or it is still starting up)
+                        break
                     # watch on until the robot has stopped (see the module text)
                     drain_until = now + DRAIN_S
                     progress.message(
