@@ -658,7 +658,7 @@ class SegmentDetector:
                 max(disparity - cfg.region_sigma * sd, 0.5) + shift,
                 disparity + cfg.region_sigma * sd + shift,
             )
-            matched = tables.match(segs_l, segs_r, d_range)
+            matched = tables.match(segs_l, segs_r, d_range, ascending=True)
             ids: list[int] = []
             for sp in matched:
                 key = (id(sp.left), id(sp.right))

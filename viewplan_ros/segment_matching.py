@@ -95,6 +95,10 @@ class MatchTables:
         self.left, self.right, self.params = left, right, params
         self._u_left = np.array([g.u for g in left], dtype=float)
         self._u_right = np.array([g.u for g in right], dtype=float)
+        # index order is column order (extract_segments returns its segments so): no sorting
+        self._ordered = bool(
+            np.all(np.diff(self._u_left) >= 0.0) and np.all(np.diff(self._u_right) >= 0.0)
+        )
         if not left or not right:
             self.sim = np.zeros((len(left), len(right)))
             self.disparity = np.zeros_like(self.sim)
@@ -102,7 +106,7 @@ class MatchTables:
             return
         a = _attributes(left)[:, :, None]
         b = _attributes(right)[:, None, :]
-        self.sim = _similarity_matrix(left, right, params)
+        self.sim = _similarity_matrix(left, right, params, a, b)
         self.sim[self.sim < params.min_similarity] = 0.0
         # middle row of the overlap and the disparity u_l - u_r there, for every (i, j)
         self.v_mid = 0.5 * (np.maximum(a[3], b[3]) + np.minimum(a[4], b[4]))
@@ -114,12 +118,15 @@ class MatchTables:
         li: np.ndarray,
         ri: np.ndarray,
         disparity_range: tuple[float, float],
+        ascending: bool = False,
     ) -> list[SegmentPair]:
-        """DP over the left segments ``li`` and right segments ``ri`` (indices, any order)."""
+        """DP over the left segments ``li`` and right segments ``ri`` (indices, any order;
+        ``ascending`` says that they are in ascending order)."""
         if len(li) == 0 or len(ri) == 0:
             return []
-        li = li[np.argsort(self._u_left[li], kind='stable')]
-        ri = ri[np.argsort(self._u_right[ri], kind='stable')]
+        if not (ascending and self._ordered):
+            li = li[np.argsort(self._u_left[li], kind='stable')]
+            ri = ri[np.argsort(self._u_right[ri], kind='stable')]
         sim = self.sim[li][:, ri]
         disparity = self.disparity[li][:, ri]
         d_lo, d_hi = disparity_range
@@ -184,10 +191,20 @@ def _attributes(segs: list[Segment]) -> np.ndarray:
     ).T.reshape(9, len(segs))
 
 
-def _similarity_matrix(ls: list[Segment], rs: list[Segment], params: MatchParams) -> np.ndarray:
-    """:func:`similarity` of every left/right pair at once, shape (len(ls), len(rs))."""
-    a = _attributes(ls)[:, :, None]
-    b = _attributes(rs)[:, None, :]
+def _similarity_matrix(
+    ls: list[Segment],
+    rs: list[Segment],
+    params: MatchParams,
+    a: np.ndarray | None = None,
+    b: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`similarity` of every left/right pair at once, shape (len(ls), len(rs)); ``a``,
+    ``b``: the :func:`_attributes` of ``ls`` and ``rs`` as ``(9, n, 1)`` and ``(9, 1, m)``, if
+    already at hand."""
+    if a is None:
+        a = _attributes(ls)[:, :, None]
+    if b is None:
+        b = _attributes(rs)[:, None, :]
     inter = np.minimum(a[4], b[4]) - np.maximum(a[3], b[3]) + 1.0
     union = np.maximum(a[4], b[4]) - np.minimum(a[3], b[3]) + 1.0
     la, lb = a[4] - a[3] + 1.0, b[4] - b[3] + 1.0
