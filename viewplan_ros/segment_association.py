@@ -583,7 +583,19 @@ class SegmentDetector:
                 max(0, region.rows[0] - margin),
                 min(geometry.height - 1, region.rows[1] + margin),
             )
-            out.append((lm, dataclasses.replace(region, rows=rows, inside=inside)))
+            # (the constructor directly: dataclasses.replace costs several times as much)
+            region = SearchRegion(
+                region.landmark_id,
+                region.image,
+                region.cov,
+                region.u_left,
+                region.u_right,
+                rows,
+                region.depth,
+                region.depth_range,
+                inside,
+            )
+            out.append((lm, region))
         # The nearest ones only: far landmarks cost as much to search and say little (their
         # triangulation covariance grows with depth^2, Eq. 8).
         out.sort(key=lambda item: item[1].depth)
