@@ -111,7 +111,11 @@ def test_repository_params_file_is_valid(repo: Path) -> None:
     """config/viewplan.yaml passes the same validation (every section is a known node)."""
     sections = validate_params_file(repo / 'config' / 'viewplan.yaml')
     # keys are `/**/NODE`, so the file applies under any namespace (-r __ns:=/robot1)
-    assert {k.removeprefix('/**/') for k in sections} <= {*bringup.NODE_NAMES, 'recorder', 'fault_relay'}
+    assert {k.removeprefix('/**/') for k in sections} <= {
+        *bringup.NODE_NAMES,
+        'recorder',
+        'fault_relay',
+    }
     assert all(k.startswith('/**/') for k in sections)
     assert sections['/**/base_sim']['use_sim_time'] is False
 
