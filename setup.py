@@ -19,9 +19,9 @@ EXECUTABLES = {
     'localizer': 'viewplan_ros.localizer_node:main',
     'planner': 'viewplan_ros.planner_node:main',
     'fault_relay': 'viewplan_ros.fault_relay_node:main',
-    'bringup': 'viewplan_ros.bringup:main',
+    'bringup': 'viewplan_ros.bringup_cli:main',
     # command-line tools (also `ros2 run viewplan_ros viewplan-<name>`)
-    'viewplan-bringup': 'viewplan_ros.bringup:main',
+    'viewplan-bringup': 'viewplan_ros.bringup_cli:main',
     'viewplan-evaluate': 'viewplan_ros.evaluate:main',
     'viewplan-plan': 'viewplan_ros.plan_cli:main',
     'viewplan-replay': 'viewplan_ros.replay:main',

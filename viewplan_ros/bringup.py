@@ -914,6 +914,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             log_dir / 'recorder.log',
         )
     awaited = [name for name in expected if name != 'base_sim']
+    if recorder is not None:
+        # base_sim holds the start-up viewpoint until the recorder is in its graph too, so the
+        # bag gets base_sim's first messages (measured by test_bag_integrity: without this, 2 of
+        # 32 interrupted recordings had nothing from base_sim, which started 16 s after it)
+        awaited.append(RECORDER.name)
     # restart hand-over files of the localizer and the planner (see their modules), fresh per run
     state_dir = log_dir / 'state'
     state_dir.mkdir(exist_ok=True)
@@ -970,6 +975,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
         return until()
 
+    if _signals:  # a signal during validation (viewplan-bringup collects them from the start)
+        signal.signal(signal.SIGINT, previous[signal.SIGINT])
+        signal.signal(signal.SIGTERM, previous[signal.SIGTERM])
+        progress.message(
+            f'bringup: ended: interrupted ({signal.Signals(_signals[0]).name}) before any '
+            'process started'
+        )
+        return EXIT_NOT_REACHED
     try:
         if recorder is not None:
             recorder.start(env)
@@ -981,8 +994,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
                 return any(i.node_name == RECORDER.name for i in infos)
 
-            if not spin_for(
-                RECORDER_READY_S, lambda: recorder_ready() or recorder.returncode is not None
+            if (
+                not spin_for(
+                    RECORDER_READY_S, lambda: recorder_ready() or recorder.returncode is not None
+                )
+                and not _signals
             ):
                 raise RuntimeError('the recorder did not subscribe in time')
             if recorder.returncode is not None:
