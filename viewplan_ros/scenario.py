@@ -120,7 +120,7 @@ class Scenario:
 
 # Upper bounds: a number beyond these is a typo, not a map (and would overflow, or allocate
 # gigabytes, downstream). Coordinates and angles are bounded by MAX_MAGNITUDE.
-MAX_MAGNITUDE = 1.0e6  # |x|, |y| [m], angles [deg]
+MAX_MAGNITUDE = 1.0e4  # |x|, |y| [m] (10 km: planning time grows with the map), angles [deg]
 MAX_LENGTH = 100.0  # robot and camera dimensions, s_max, sigma_s [m]
 MAX_CYCLE_TIME = 3600.0  # [s]
 MAX_FOCAL_LENGTH = 1.0e5  # [px]
