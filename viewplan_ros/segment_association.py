@@ -338,6 +338,9 @@ class _Pair:
     xr: float
 
 
+PIECE_PX = 1.5  # pieces of one edge lie this close in both images [px]
+
+
 class SegmentDetector:
     """Section 4's landmark detector for one map and one stereo rig (see the module docstring)."""
 
@@ -595,6 +598,19 @@ class SegmentDetector:
                 region.depth_range,
                 inside,
             )
+            # Searched only when the predicted column lies inside both images. Beyond the image
+            # edge the bearing is far off the optical axis (near 90 deg for a landmark beside
+            # the robot), where Eq. (14)'s linearisation means nothing: such a window, clipped
+            # to the image, covers it whole with a sigma of hundreds of pixels, takes any edge
+            # as a candidate and spoils the pair hypotheses of the landmarks really in view.
+            # (Measured on lab_13m over DDS, seed 1: landmark 8 in mid-image was in its gate,
+            # but paired with a segment in the window of landmark 11, predicted 780 px left of
+            # the image with a 512 px sigma; the pair failed, nothing was reported, and six
+            # stops repeated that view until no_safe_step. test_detector_wide_prior.)
+            u_l = float(region.image[0]) + geometry.cx_left
+            u_r = float(region.image[1]) + geometry.cx_right
+            if not (0.0 <= u_l <= geometry.width - 1 and 0.0 <= u_r <= geometry.width - 1):
+                continue
             out.append((lm, region))
         # The nearest ones only: far landmarks cost as much to search and say little (their
         # triangulation covariance grows with depth^2, Eq. 8).
@@ -710,7 +726,7 @@ class SegmentDetector:
             for j in np.flatnonzero(passed).tolist():
                 lm = regions[int(rk[j])][0]
                 idx = int(pk[j])
-                if not self._extent_ok(pairs[idx], lm, geometry):
+                if not self._extent_ok(pairs[idx], lm, geometry, pairs):
                     result.rejected_extent += 1
                     continue
                 gated.setdefault(lm.id, []).append((idx, float(d2_all[j])))
@@ -775,8 +791,20 @@ class SegmentDetector:
         cov = stereo.triangulation_covariance(image, self.rig, self.config.sigma_pixel)  # Eq. (8)
         return _Pair(sp, o, cov, xl, xr)
 
-    def _extent_ok(self, pr: _Pair, lm: MapLandmark, geometry: ImageGeometry) -> bool:
-        """Do the segment's ends agree with ``z_max`` / ``z_min`` at the measured depth?"""
+    def _extent_ok(
+        self,
+        pr: _Pair,
+        lm: MapLandmark,
+        geometry: ImageGeometry,
+        pairs: list[_Pair] | None = None,
+    ) -> bool:
+        """Do the segment's ends agree with ``z_max`` / ``z_min`` at the measured depth?
+
+        With ``pairs``, the pieces of one edge count together: every pair within ``PIECE_PX``
+        of this one in both images. An occluding edge in front of a background that changes
+        brightness (a wall, then a window, then the floor) flips its polarity along its
+        length, and the extraction gives one segment per polarity.
+        """
         depth = float(pr.o[1])
         f = self.rig.focal_length
         v_top = row_of(lm.z_max, depth, geometry, f)
@@ -787,11 +815,28 @@ class SegmentDetector:
         if predicted < 2.0:
             return False
         tol = self._extent_tolerance(v_bot - v_top + 1.0)
-        top = 0.5 * (pr.pair.left.top + pr.pair.right.top)
-        bottom = 0.5 * (pr.pair.left.bottom + pr.pair.right.bottom)
+        pieces = [pr]
+        if pairs is not None:
+            pieces = [
+                q for q in pairs if abs(q.xl - pr.xl) <= PIECE_PX and abs(q.xr - pr.xr) <= PIECE_PX
+            ] or [pr]
+        spans = sorted(
+            (
+                0.5 * (q.pair.left.top + q.pair.right.top),
+                0.5 * (q.pair.left.bottom + q.pair.right.bottom),
+            )
+            for q in pieces
+        )
+        top = spans[0][0]
+        bottom = max(b for _, b in spans)
         if not lm.corner and (top < p_top - tol or bottom > p_bot + tol):
             return False
-        covered = min(bottom, p_bot) - max(top, p_top) + 1.0
+        covered, reach = 0.0, -math.inf
+        for a, b in spans:  # the union of the pieces' rows inside the predicted extent
+            a, b = max(a, p_top, reach), min(b, p_bot)
+            if b >= a:
+                covered += b - a + 1.0
+                reach = b + 1.0
         return covered >= self.config.min_coverage * predicted
 
     def _associate(

@@ -1,0 +1,79 @@
+"""Regression: the detector at the large prior uncertainty of a real lab_13m run over DDS.
+
+The two views below are viewpoints 2 and 3 of ``viewplan-bringup --scenario lab_13m --seed 1``
+(recorded, replayed with ``viewplan-replay``): the true pose, and the localizer's prior for it
+(position 3-sigma 0.31 m and 0.59 m, heading sigma 5.8 and 7.7 deg). In both, the landmarks in
+view were found, matched and triangulated, but associated with nothing, and the run ended with
+``no_safe_step`` after six stops that repeated the same view:
+
+* viewpoint 3: landmark 8 in the middle of the image was inside its gate, but so was a segment
+  in the window of landmark 11, whose predicted column lies 780 px left of the image with a
+  512 px sigma (the bearing is near 90 deg off the axis, where Eq. 14's linearisation means
+  nothing). The pair hypothesis (11, 8) then failed and nothing was reported;
+* viewpoint 2 (a known limit, xfail): landmark 3 at 1 m is taller than the image, and its
+  occluding edge flips polarity against a wall, a window and the floor behind it; only the
+  middle piece (56 % of the image height) matches in stereo, under ``min_coverage`` (60 %), and
+  landmark 1's 3-sigma window reaches past the image edge, so it is not reported alone.
+
+Fixed for viewpoint 3: a landmark whose predicted column lies outside the image is not searched
+(``SegmentDetector.regions``), and the pieces of one edge count together in the extent check.
+
+The images are rendered here from the true pose with the simulator's renderer, so the test
+needs no bag.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim_nodes.render import landmark_views, render_pair
+from viewplan_ros.scenario import load_scenario
+from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
+
+VIEWS = {
+    3: (
+        [3.1137880946553684, -0.37766204409524334, 0.25234085835531295, -1.2772299033020476],
+        [3.327805219899428, -0.47218179924038917, 0.1209156504141023, -1.2772299033020476],
+        [
+            [0.01818165494354586, -0.004471245564016464, -0.007591250213013433, 0.0],
+            [-0.004471245564016464, 0.03717203405053935, 0.023844912215184175, 0.0],
+            [-0.007591250213013433, 0.023844912215184175, 0.018136823755034778, 0.0],
+            [0.0, 0.0, 0.0, 0.0],
+        ],
+    ),
+    2: (
+        [2.3895578189441493, -0.5320144693975504, 0.49222314405626266, 1.5707963267948155],
+        [2.5433023877097796, -0.5346835701845594, 0.4235392723151767, 1.5707963267948966],
+        [
+            [0.009788367841254454, 0.0003084988051071147, -0.0035926452469517652, 0.0],
+            [0.0003084988051071147, 0.010393896987920535, 0.00950679043184833, 0.0],
+            [-0.0035926452469517652, 0.00950679043184833, 0.01030082679849063, 0.0],
+            [0.0, 0.0, 0.0, 0.0],
+        ],
+    ),
+}
+
+
+@pytest.mark.parametrize(
+    'k',
+    [
+        pytest.param(2, marks=pytest.mark.xfail(strict=True, reason='see the module text')),
+        3,
+    ],
+)
+def test_wide_prior_associates_a_landmark_in_view(repo, k: int) -> None:
+    sc = load_scenario(repo / 'config' / 'scenarios' / 'lab_13m.yaml')
+    truth, prior_x, prior_cov = (np.array(v, dtype=float) for v in VIEWS[k])
+    det = SegmentDetector.from_scenario(
+        sc, DetectorConfig(sigma_pixel=float(sc.noise.sigma_pixel))
+    )
+    true_cols = {v.id: v for v in landmark_views(sc, truth) if v.visible}
+    found = 0
+    for seed in range(5):
+        left, right = render_pair(sc, truth, np.random.default_rng(seed))
+        result = det.detect(np.asarray(left), np.asarray(right), prior_x, prior_cov)
+        for d in result.associated:
+            assert d.landmark_id in true_cols, (d.landmark_id, sorted(true_cols))
+        found += bool(result.associated)
+    assert found == 5, f'viewpoint {k}: an associated landmark in {found} of 5 renders'
