@@ -6,7 +6,9 @@ Parameters: each node describes its parameters once as a tuple of :class:`Param`
 with :func:`declare_parameters` into a frozen dataclass. Every parameter has a typed default, a
 description and, for numbers, a range, so ``ros2 param set`` with a bad value is refused by rclpy
 with a reason, and the node keeps its old value (:func:`refuse_changes_outside` adds the checks a
-range cannot express).
+range cannot express). A parameter the node reads only at start-up must be ``read_only``, so that
+a run-time change is refused with that reason rather than accepted and ignored. At start-up a bad
+value stops the node with one line, ``error: NODE: parameter NAME: reason``, and exit status 2.
 """
 
 from __future__ import annotations
