@@ -17,6 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.node import Node
@@ -555,3 +556,57 @@ def test_planner_ignores_malformed_poses(ros_env: dict[str, str]) -> None:
         feed(probe, diag, ('stale_poses',), stale, logs)
         assert len(commands) == 1 and diag.count('plans') == 1 and proc.poll() is None
         print(f'\nmalformed: planner {len(cases) + len(stale)} poses ignored')
+
+
+# --- known gaps (outside this file's nodes' parsing): a stamp far in the future -----------------
+
+
+@pytest.mark.xfail(
+    reason='planner_node plans from a pose stamped far ahead of its clock, then refuses every '
+    'real pose as stale (needs a future-stamp check in PlannerNode._on_pose)',
+    strict=False,
+)
+def test_planner_ignores_a_pose_stamped_far_ahead(ros_env: dict[str, str]) -> None:
+    """A pose stamped 1e6 s ahead must not be planned from, nor lock out the real poses."""
+    from rclpy.parameter import Parameter
+
+    from viewplan_ros.planner_node import PlannerNode
+
+    from ros_harness import private_context
+
+    with private_context(ros_env) as ctx:
+        node = PlannerNode(
+            context=ctx, parameter_overrides=[Parameter('scenario', value=str(SCENARIO_PATH))]
+        )
+        try:
+            sent: list[float] = []
+            node._command = lambda stamp, _u: sent.append(stamp)  # type: ignore[method-assign]
+            now = time.time()
+            node._on_pose(pose(now + 1e6))
+            node._on_pose(pose(now))
+            assert sent == [pytest.approx(now, abs=1e-6)]
+        finally:
+            node.destroy_node()
+
+
+@pytest.mark.xfail(
+    reason='LocalizerCore takes a capture or a command stamped far ahead as the next '
+    "viewpoint's, publishes a pose stamped there and matches no real capture after it "
+    '(needs a future-stamp check in the localizer node or core)',
+    strict=False,
+)
+@pytest.mark.parametrize('which', ['capture', 'command'])
+def test_localizer_ignores_a_stamp_far_ahead(which: str) -> None:
+    """A capture or command stamped 1e6 s ahead must leave the next real viewpoint matched."""
+    from viewplan_ros.localizer import LocalizerConfig, LocalizerCore
+
+    core = LocalizerCore(SCENARIO, LocalizerConfig())
+    t0 = 100.0
+    assert core.on_capture(t0) and core.due(t0 + 2.0) is not None
+    u = np.array([0.5, 0.0, 0.0])
+    if which == 'capture':
+        core.on_capture(t0 + 1e6)
+    else:
+        core.on_command(t0 + 1e6, u, received=t0 + 2.0)
+    assert core.on_command(t0, u, received=t0 + 2.1)
+    assert core.on_capture(t0 + 5.1)  # the real next viewpoint
