@@ -117,6 +117,9 @@ class DetectorConfig:
     ``extent_tolerance_px`` and ``extent_tolerance_ratio``: how far a segment's ends may be from
     the landmark's predicted top and bottom rows (px plus a fraction of the predicted length);
     ``min_coverage``: the fraction of the predicted length a segment must cover;
+    ``min_coverage_clipped``: the same for a landmark taller than the image (both ends predicted
+    outside it): a near edge in front of a background that changes brightness disappears where
+    the background matches it, and its ends, the check's best evidence, are not in view anyway;
     ``check_occlusion``: skip landmarks hidden behind an obstacle at the predicted pose;
     ``min_pair_separation``: landmarks closer than this do not form a pair [m];
     ``pair_landmarks``: how many of the nearest landmarks with candidates form pairs;
@@ -146,6 +149,7 @@ class DetectorConfig:
     extent_tolerance_px: float = 4.0
     extent_tolerance_ratio: float = 0.1
     min_coverage: float = 0.6
+    min_coverage_clipped: float = 0.35
     check_occlusion: bool = True
     min_pair_separation: float = 0.2
     pair_landmarks: int = 5
@@ -837,7 +841,9 @@ class SegmentDetector:
             if b >= a:
                 covered += b - a + 1.0
                 reach = b + 1.0
-        return covered >= self.config.min_coverage * predicted
+        clipped = v_top < lo and v_bot > hi
+        need = self.config.min_coverage_clipped if clipped else self.config.min_coverage
+        return covered >= need * predicted
 
     def _associate(
         self,
