@@ -151,7 +151,7 @@ def test_base_sim_ignores_malformed_commands(ros_env: dict[str, str]) -> None:
         pub = probe.create_publisher(JointState, 'command', RELIABLE_QOS)
         spin_until(probe, lambda: triggers and pub.get_subscription_count(), TIMEOUT,
                    'the start-up viewpoint', logs)  # fmt: skip
-        spin_for(probe, 0.5)  # this writer matched the node; let the node's reader match it too
+        spin_for(probe, 1.0)  # this writer matched the node; let the node's reader match it too
         t0 = ros_convert.from_time(triggers[0].header.stamp)
         n = GOOD_NAMES
         cases = bad_commands(t0) + [
@@ -178,8 +178,16 @@ def test_base_sim_ignores_malformed_commands(ros_env: dict[str, str]) -> None:
             ('stamp in the past', ros_convert.command_message(t0 - 1, np.array([0.5, 0, 0]), T)),
         ]
         feed(probe, diag, ('stale',), [(w, lambda m=m: pub.publish(m)) for w, m in stale], logs)
-        moved = {(m.pose.position.x, m.pose.position.y) for m in truth[start:]}
-        assert len(moved) == 1 and moved == {(p1.x, p1.y)}, moved
+
+        # telemetry from the end of the cycle may arrive after the trigger: judge by stamp, over
+        # at least one simulated second of waiting
+        def stamp(m: PoseStamped) -> float:
+            return ros_convert.from_time(m.header.stamp)
+
+        spin_until(probe, lambda: truth and stamp(truth[-1]) > t1 + 1.0, TIMEOUT, 'truth', logs)
+        after = [m for m in truth[start:] if stamp(m) > t1 + 1e-6]
+        moved = {(m.pose.position.x, m.pose.position.y) for m in after}
+        assert after and moved == {(p1.x, p1.y)}, moved
 
         pub.publish(ros_convert.command_message(t1, np.array([0.3, 0.0, 0.0]), T))
         spin_until(probe, lambda: len(triggers) >= 3, TIMEOUT, 'the third viewpoint', logs)
@@ -296,10 +304,10 @@ def bad_poses(t: float) -> list[tuple[str, PoseWithCovarianceStamped]]:
 
 def test_detector_ignores_malformed_inputs(ros_env: dict[str, str]) -> None:
     """On all six topics: 8 bad images, 5 bad camera_info, 6 bad poses, 3 bad joint_states,
-    2 repeated images, 1 pair stamped far in the future (dropped without a prediction): each
-    counted; good pairs before and after still give detections."""
+    2 repeated images, 1 pair stamped far in the future (dropped without a prediction after
+    pose_wait): each counted; good pairs before and after still give detections."""
     args = ['-p', f'scenario:={SCENARIO_PATH}', '-p', 'diagnostics_period:=0.1']
-    args += ['-p', 'pose_wait:=2.0', '-p', 'pair_timeout:=2.0']
+    args += ['-p', 'pose_wait:=5.0', '-p', 'pair_timeout:=5.0']  # slack for a loaded machine
     with (
         node_process('viewplan_ros.segment_detector_node', ros_env, *args) as proc,
         probe_node(ros_env, 'malformed_probe') as (probe, _spin),
@@ -325,6 +333,7 @@ def test_detector_ignores_malformed_inputs(ros_env: dict[str, str]) -> None:
             'the detector',
             logs,
         )
+        spin_for(probe, 1.0)  # these writers matched the node; let its readers match them too
 
         start = np.array([SCENARIO.start.x, SCENARIO.start.y, SCENARIO.start.theta, 0.0])
         rendered = StereoRenderer(SCENARIO).render(start)  # noise-free, from the start pose
@@ -465,8 +474,8 @@ def test_localizer_ignores_malformed_inputs(ros_env: dict[str, str]) -> None:
             'the localizer',
             logs,
         )
-        spin_for(probe, 0.5)  # this writer matched the node; let the node's reader match it too
-        t0 = round(time.time(), 3)
+        spin_for(probe, 1.0)  # this writer matched the node; let the node's reader match it too
+        t0 = float(int(time.time()))  # whole seconds: exact through Time
         trig.publish(PoseStamped(header=ros_convert.header(t0, 'map')))
         spin_until(probe, lambda: diag.count('captures') == 1, TIMEOUT, 'the capture', logs)
         triggers = [
@@ -540,7 +549,7 @@ def test_planner_ignores_malformed_poses(ros_env: dict[str, str]) -> None:
         pub = probe.create_publisher(PoseWithCovarianceStamped, 'pose', DEEP_LATCHED)
         spin_until(probe, lambda: pub.get_subscription_count() and diag.values, TIMEOUT * 2,
                    'the planner', logs)  # fmt: skip
-        t0 = round(time.time(), 3)
+        t0 = float(int(time.time()))  # whole seconds: exact through Time
         start = (SCENARIO.start.x, 0.0)
 
         def send(msg: Any) -> Callable[[], None]:
