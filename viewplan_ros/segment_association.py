@@ -181,6 +181,7 @@ class DetectionResult:
     rejected_extent: int = 0
     rejected_pairs: int = 0
     ambiguous: int = 0
+    ambiguous_pairs: int = 0
     mode: str = 'none'
     implied_pose: FloatArray | None = None
     implied_cov: FloatArray | None = None
@@ -740,6 +741,18 @@ class SegmentDetector:
         # not only when one was searched: near a wall end the other landmark of the pair is
         # often a corner the two cameras see differently, or out of the image, and the landmark
         # still in view must not be thrown away with it.
+        # Support (step 6) counts every candidate in a landmark's window that passes the extent
+        # check, not only those gated at the predicted pose: the right hypothesis moves the
+        # others' predicted columns, often out of the gates drawn around the wrong prediction.
+        windowed = {
+            lid: [
+                idx
+                for idx in cands.get(lid, [])
+                if any(idx == g for g, _ in gated[lid])
+                or self._extent_ok(pairs[idx], by_id[lid], geometry, pairs)
+            ]
+            for lid in gated
+        }
         assignment = self._associate(
             pairs,
             gated,
@@ -748,6 +761,7 @@ class SegmentDetector:
             cov3,
             result,
             single_given=len(regions) == 1 or len(gated) == 1,
+            windowed=windowed,
         )
         if not cfg.associate_border:
             inside = {r.landmark_id for _, r in regions if r.inside}
@@ -854,6 +868,7 @@ class SegmentDetector:
         cov3: FloatArray,
         result: DetectionResult,
         single_given: bool = False,
+        windowed: dict[int, list[int]] | None = None,
     ) -> dict[int, int]:
         """Step 6: the pair of landmarks that explains the image best, then the others.
 
@@ -894,9 +909,16 @@ class SegmentDetector:
                     for kb in range(starts[bi], starts[bi] + sizes[bi]):
                         if c_idx[ka] != c_idx[kb]:
                             hyp.append((ai, bi, ka, kb))
+        # the candidates that count as support: every extent-checked one in each window
+        win = windowed or {lid: [idx for idx, _ in gated[lid]] for lid in ids}
+        s_sizes = [len(win[lid]) for lid in ids]
+        s_idx = np.array([idx for lid in ids for idx in win[lid]], dtype=np.intp)
+        s_i = np.array([[pairs[i].xl, pairs[i].xr] for i in s_idx])
+        s_l = np.array([by_id[lid].xy for lid in ids for _ in win[lid]])
+        s_starts = np.concatenate([[0], np.cumsum(s_sizes)[:-1]]).astype(np.intp)
         assignment: dict[int, int] = {}
         best = self._best_hypothesis(
-            hyp, pairs, c_idx, c_i, c_l, ids_arr, starts, p_hat, cov3, result
+            hyp, pairs, c_idx, (s_idx, s_i, s_l, s_starts), c_l, ids_arr, p_hat, cov3, result
         )
         if best is not None:
             ai, bi, ka, kb, pose, c_imp = best
@@ -942,10 +964,9 @@ class SegmentDetector:
         hyp: list[tuple[int, int, int, int]],
         pairs: list[_Pair],
         c_idx: NDArray[np.int_],
-        c_i: FloatArray,
+        support_set: tuple[NDArray[np.intp], FloatArray, FloatArray, NDArray[np.intp]],
         c_l: FloatArray,
         ids_arr: NDArray[np.int_],
-        starts: NDArray[np.intp],
         p_hat: FloatArray,
         cov3: FloatArray,
         result: DetectionResult,
@@ -983,10 +1004,11 @@ class SegmentDetector:
         pose_f = p_hat + np.einsum(
             'nij,nj->ni', c_f, np.linalg.solve(ci, diff[keep][:, :, None])[:, :, 0]
         )
-        d2_all = self._support_many(pose_f, c_f, c_i, c_l)
+        s_idx, s_i, s_l, starts = support_set
+        d2_all = self._support_many(pose_f, c_f, s_i, s_l)
         hk = h[keep]
-        own = (c_idx[None, :] == c_idx[hk[:, 2]][:, None]) | (
-            c_idx[None, :] == c_idx[hk[:, 3]][:, None]
+        own = (s_idx[None, :] == c_idx[hk[:, 2]][:, None]) | (
+            s_idx[None, :] == c_idx[hk[:, 3]][:, None]
         )
         d2_all[own] = np.inf
         per_lm = np.minimum.reduceat(d2_all, starts, axis=1)
@@ -995,6 +1017,23 @@ class SegmentDetector:
         support = np.count_nonzero(mask & (per_lm <= cfg.gate_chi2), axis=1)
         cost = d2[keep] + np.where(mask, np.minimum(per_lm, cfg.gate_chi2), 0.0).sum(axis=1)
         k = int(np.lexsort((np.arange(len(keep)), cost, -support))[0])
+        # Ambiguity, beyond the paper: another hypothesis with as much support whose pose
+        # disagrees with this one (chi-square beyond the pair gate) is as good an explanation,
+        # and closeness to the prediction cannot choose between them: the truth may be the
+        # farther one. (Measured on lab_13m over DDS, seed 6: the truth's pair, 4.65 from the
+        # prediction, lost to a wrong one at 3.26 with no support for either; the wrong fusion
+        # put the estimate 0.37 m off with a 0.14 m 3-sigma, and the robot hit the wall.)
+        rivals = np.flatnonzero(support >= support[k])
+        rivals = rivals[rivals != k]
+        if len(rivals):
+            dp = pose_f[rivals] - pose_f[k]
+            dp[:, 2] = (dp[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+            c_sum = c_f[rivals] + c_f[k]
+            d2_r = np.einsum('ni,ni->n', dp, np.linalg.solve(c_sum, dp[:, :, None])[:, :, 0])
+            if np.any(d2_r > cfg.pair_gate_chi2):
+                result.ambiguous += 1
+                result.ambiguous_pairs += 1
+                return None
         a, b, kka, kkb = (int(v) for v in hk[k])
         result.support = int(support[k])
         return a, b, kka, kkb, pose_f[k], c_f[k]
