@@ -73,3 +73,37 @@ def test_wide_prior_associates_a_landmark_in_view(repo, k: int, least: int) -> N
             assert d.landmark_id in true_cols, (d.landmark_id, sorted(true_cols))
         found += bool(result.associated)
     assert found >= least, f'viewpoint {k}: an associated landmark in {found} of 5 renders'
+
+
+# Viewpoint 1 of lab_13m seed 6 over DDS: the truth lies 2.2 sigma off in heading, and two pair
+# hypotheses pass the implied-pose check: the truth's (landmarks 3 and 5, 4.65 from the
+# prediction) and a wrong one (4 and 10, 3.26). The paper's rule takes the nearer, the wrong one;
+# the fusion then put the estimate 0.37 m off with a 0.14 m 3-sigma and the robot hit the wall.
+AMBIGUOUS = (
+    [1.6700308278286855, -0.7947293151477827, 0.5021335652836921, 0.7708538515111234],
+    [1.6601090234925042, -1.0319632228484283, 0.271431582519447, 0.7708538515111121],
+    [
+        [0.009477388387215005, 0.0005478893470576318, -0.0006909927037587977, 0.0],
+        [0.0005478893470576318, 0.011702834103577144, 0.011540229893715127, 0.0],
+        [-0.0006909927037587977, 0.011540229893715127, 0.011611147117764361, 0.0],
+        [0.0, 0.0, 0.0, 0.0],
+    ],
+)
+
+
+def test_ambiguous_pair_hypotheses_associate_nothing_wrong(repo) -> None:
+    sc = load_scenario(repo / 'config' / 'scenarios' / 'lab_13m.yaml')
+    truth, prior_x, prior_cov = (np.array(v, dtype=float) for v in AMBIGUOUS)
+    det = SegmentDetector.from_scenario(
+        sc, DetectorConfig(sigma_pixel=float(sc.noise.sigma_pixel))
+    )
+    true_cols = {v.id: v for v in landmark_views(sc, truth) if v.visible}
+    ambiguous = 0
+    for seed in range(5):
+        left, right = render_pair(sc, truth, np.random.default_rng(seed))
+        result = det.detect(np.asarray(left), np.asarray(right), prior_x, prior_cov)
+        ambiguous += result.ambiguous_pairs
+        for d in result.associated:  # whatever is reported is the right landmark, to 3 px
+            view = true_cols[d.landmark_id]
+            assert abs(d.xl + 320.0 - view.u_left) <= 3.0, (d.landmark_id, d.xl, view)
+    assert ambiguous >= 1  # the case is still the one recorded
