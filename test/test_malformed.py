@@ -567,16 +567,11 @@ def test_planner_ignores_malformed_poses(ros_env: dict[str, str]) -> None:
         print(f'\nmalformed: planner {len(cases) + len(stale)} poses ignored')
 
 
-# --- known gaps (outside this file's nodes' parsing): a stamp far in the future -----------------
+# --- stamps far in the future (a clock that jumped, a bad publisher) ---------------------------
 
 
-@pytest.mark.xfail(
-    reason='planner_node plans from a pose stamped far ahead of its clock, then refuses every '
-    'real pose as stale (needs a future-stamp check in PlannerNode._on_pose)',
-    strict=False,
-)
 def test_planner_ignores_a_pose_stamped_far_ahead(ros_env: dict[str, str]) -> None:
-    """A pose stamped 1e6 s ahead must not be planned from, nor lock out the real poses."""
+    """A pose stamped 1e6 s ahead is not planned from, nor does it lock out the real poses."""
     from rclpy.parameter import Parameter
 
     from viewplan_ros.planner_node import PlannerNode
@@ -594,28 +589,43 @@ def test_planner_ignores_a_pose_stamped_far_ahead(ros_env: dict[str, str]) -> No
             node._on_pose(pose(now + 1e6))
             node._on_pose(pose(now))
             assert sent == [pytest.approx(now, abs=1e-6)]
+            assert node.counts['future_poses'] == 1
         finally:
             node.destroy_node()
 
 
-@pytest.mark.xfail(
-    reason='LocalizerCore takes a capture or a command stamped far ahead as the next '
-    "viewpoint's, publishes a pose stamped there and matches no real capture after it "
-    '(needs a future-stamp check in the localizer node or core)',
-    strict=False,
-)
 @pytest.mark.parametrize('which', ['capture', 'command'])
-def test_localizer_ignores_a_stamp_far_ahead(which: str) -> None:
-    """A capture or command stamped 1e6 s ahead must leave the next real viewpoint matched."""
-    from viewplan_ros.localizer import LocalizerConfig, LocalizerCore
+def test_localizer_ignores_a_stamp_far_ahead(which: str, ros_env: dict[str, str]) -> None:
+    """A capture or command stamped 1e6 s ahead is counted and ignored: the real viewpoint that
+    follows is still matched."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.parameter import Parameter
 
-    core = LocalizerCore(SCENARIO, LocalizerConfig())
-    t0 = 100.0
-    assert core.on_capture(t0) and core.due(t0 + 2.0) is not None
-    u = np.array([0.5, 0.0, 0.0])
-    if which == 'capture':
-        core.on_capture(t0 + 1e6)
-    else:
-        core.on_command(t0 + 1e6, u, received=t0 + 2.0)
-    assert core.on_command(t0, u, received=t0 + 2.1)
-    assert core.on_capture(t0 + 5.1)  # the real next viewpoint
+    from viewplan_ros import ros_convert
+    from viewplan_ros.localizer_node import LocalizerNode
+
+    from ros_harness import private_context
+
+    with private_context(ros_env) as ctx:
+        node = LocalizerNode(
+            context=ctx, parameter_overrides=[Parameter('scenario', value=str(SCENARIO_PATH))]
+        )
+        try:
+            t0 = time.time()
+
+            def trigger(t: float) -> PoseStamped:
+                msg = PoseStamped()
+                msg.header.stamp = ros_convert.to_time(t)
+                msg.pose.orientation.w = 1.0
+                return msg
+
+            node._on_trigger(trigger(t0))
+            before = node.core.counters()
+            if which == 'capture':
+                node._on_trigger(trigger(t0 + 1e6))
+            else:
+                node._on_command(ros_convert.command_message(t0 + 1e6, np.array([0.5, 0, 0]), 3.0))
+            assert node.malformed['future_stamps'] == 1
+            assert node.core.counters() == before  # the core never saw it
+        finally:
+            node.destroy_node()

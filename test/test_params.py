@@ -138,7 +138,7 @@ RUNTIME: dict[str, list[tuple[str, Any, str]]] = {
         ('stale_age', math.inf, 'range'),
         ('stale_age', 'old', 'type'),
         ('k_sigma', 3.0, 'read-only'),
-        ('max_consecutive_stops', 2.5, 'type'),
+        ('max_consecutive_stops', 20, 'read-only'),
         ('use_sim_time', False, 'fixed at start-up'),
     ],
 }

@@ -41,6 +41,7 @@ from viewplan_ros import ros_convert, ros_detections
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.localizer import Estimate, LocalizerConfig, LocalizerCore, RosDetection
 from viewplan_ros.node_common import (
+    FUTURE_CYCLES,
     LATCHED_QOS,
     RELIABLE_QOS,
     TELEMETRY_QOS,
@@ -175,7 +176,9 @@ class LocalizerNode(Node):
             accept_out_of_order=p.accept_out_of_order,
             second_order=p.second_order,
         )
-        self.core = LocalizerCore(load_scenario(p.scenario), config)
+        scenario = load_scenario(p.scenario)
+        self.cycle_time = scenario.robot.cycle_time
+        self.core = LocalizerCore(scenario, config)
         self.state_file = Path(p.state_file) if p.state_file else None
         self.resumed = 0
         self.state_write_errors = 0
@@ -183,7 +186,7 @@ class LocalizerNode(Node):
             self._resume(self.state_file)
         # detection messages refused while parsing: a NaN/inf number (counted with the filter's
         # non_finite batches), or anything else wrong with the cloud (malformed_detections)
-        self.malformed = {'command': 0, 'detections': 0, 'non_finite': 0}
+        self.malformed = {'command': 0, 'detections': 0, 'non_finite': 0, 'future_stamps': 0}
         self.published = 0
         self.started = False
         self.add_post_set_parameters_callback(self._on_params)
@@ -220,15 +223,33 @@ class LocalizerNode(Node):
             self.get_logger().warning(f'command ignored: {parsed}')
             return
         stamp, u = parsed
+        if self._from_future('command', stamp):
+            return
         if not self.core.on_command(stamp, u, received=self._now()):
             self.get_logger().warning(f'command stamped {stamp:.3f} s ignored (stale or bad)')
         self._tick()
 
     def _on_trigger(self, msg: PoseStamped) -> None:
         stamp = ros_convert.from_time(msg.header.stamp)
+        if self._from_future('capture', stamp):
+            return
         if not self.core.on_capture(stamp):
             self.get_logger().warning(f'capture at {stamp:.3f} s matches no viewpoint')
         self._tick()
+
+    def _from_future(self, what: str, stamp: float) -> bool:
+        """A capture or command stamped more than ``FUTURE_CYCLES`` cycles ahead of the clock:
+        counted (``future_stamps``) and ignored. Taken as the next viewpoint's, it would stamp
+        the published pose there and leave every real capture after it unmatched."""
+        now = self._now()
+        if now > 0.0 and stamp > now + FUTURE_CYCLES * self.cycle_time:
+            self.malformed['future_stamps'] += 1
+            self.get_logger().warning(
+                f'{what} stamped {stamp:.3f} s ignored: {stamp - now:.1f} s ahead of the clock'
+            )
+            self._diagnose()
+            return True
+        return False
 
     def _on_detections(self, msg: PointCloud2) -> None:
         try:
@@ -298,6 +319,7 @@ class LocalizerNode(Node):
             'resumed': self.resumed,
             'state_write_errors': self.state_write_errors,
             'malformed_command': self.malformed['command'],
+            'future_stamps': self.malformed['future_stamps'],
             'malformed_detections': self.malformed['detections'],
         }
         if self.core.viewpoint is not None:

@@ -43,6 +43,10 @@ from viewplan_ros.errors import ParameterError, ViewplanError
 # --- QoS profiles -----------------------------------------------------------------------------
 
 # Commands, poses and detections: every message matters, a short queue absorbs a slow reader.
+# A stamp more than this many cycles ahead of a node's clock is refused and counted: taken as a
+# viewpoint's, it would make every real message after it look stale or unmatched.
+FUTURE_CYCLES = 2.0
+
 RELIABLE_QOS = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )

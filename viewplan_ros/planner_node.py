@@ -63,6 +63,7 @@ from visualization_msgs.msg import MarkerArray
 from viewplan_ros import ros_convert, ros_markers
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.node_common import (
+    FUTURE_CYCLES,
     LATCHED_QOS,
     TELEMETRY_QOS,
     Param,
@@ -161,8 +162,14 @@ PARAMS = (
         'Stop commands in a row (no safe step) before giving up.',
         1,
         1000,
+        read_only=True,
     ),
-    Param('publish_markers', True, 'Publish viewpoints and 3-sigma ellipses on markers.'),
+    Param(
+        'publish_markers',
+        True,
+        'Publish viewpoints and 3-sigma ellipses on markers.',
+        read_only=True,
+    ),
     Param(
         'state_file',
         '',
@@ -233,6 +240,7 @@ class PlannerNode(Node):
             'observe_stops': 0,
             'stale_poses': 0,
             'malformed_poses': 0,
+            'future_poses': 0,
             'resumed': 0,
             'held_commands': 0,
             'state_write_errors': 0,
@@ -284,6 +292,14 @@ class PlannerNode(Node):
         if self.state != 'running':
             return
         now = self._now()
+        if now > 0.0 and stamp > now + FUTURE_CYCLES * self.cycle_time:
+            # a pose stamped beyond any viewpoint the localizer can predict: planned from, it
+            # would make every real pose after it look stale
+            self.counts['future_poses'] += 1
+            self.get_logger().warning(
+                f'pose stamped {stamp:.3f} s ignored: {stamp - now:.1f} s ahead of the clock'
+            )
+            return
         if self.last_stamp is not None and stamp <= self.last_stamp + 1e-6:
             self.counts['stale_poses'] += 1  # already planned from this viewpoint (or older)
             return
