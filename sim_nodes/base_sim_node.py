@@ -105,9 +105,9 @@ PARAMS = (
     Param(
         'await_nodes',
         [''],
-        'with await_planner: node names that must be on the graph (their readers then matched) '
-        'before the start-up viewpoint, e.g. [stereo_camera_sim, segment_detector]; a reader '
-        'the base has not discovered yet cannot be waited for otherwise',
+        'node names that must be on the graph (their readers then matched) before the start-up '
+        'viewpoint, e.g. [stereo_camera_sim, segment_detector, recorder], with or without '
+        'await_planner; a reader the base has not discovered yet cannot be waited for otherwise',
         read_only=True,
     ),
     Param(
@@ -171,7 +171,9 @@ class BaseSimNode(Node):
         self._diag_period = self.params.diagnostic_period
         self._ticks = 0
         # tick from which trigger_delay counts (None: still awaiting the planner)
-        self._ready_tick: int | None = None if self.params.await_planner else 0
+        self._ready_tick: int | None = (
+            None if self.params.await_planner or any(self.params.await_nodes) else 0
+        )
         self._last_diag_tick = 0
         self._last_collision: Collision | None = None
         self._last_refusal = ''
@@ -233,10 +235,15 @@ class BaseSimNode(Node):
             # reader of the trigger and of joint_states (the detector needs the pan) must be
             # matched, and a planner's command writer must be matched to us.
             present = {name for name, _ns in self.get_node_names_and_namespaces()}
+            # Without await_planner only the named nodes are awaited (a recorder: the bag then
+            # gets the start-up trigger; measured: 1 of 2 fresh CI runs lost it otherwise).
+            planner_up = not self.params.await_planner or (
+                self.command_sub.get_publisher_count() > 0
+                and self.count_subscribers('camera_trigger') > 0
+            )
             if not (
                 all(n in present for n in self.params.await_nodes if n)
-                and self.command_sub.get_publisher_count() > 0
-                and self.count_subscribers('camera_trigger') > 0
+                and planner_up
                 and self._all_matched(self.trigger_pub, 'camera_trigger')
                 and self._all_matched(self.joint_pub, 'joint_states')
             ):
