@@ -324,3 +324,39 @@ def test_rejoin_manoeuvre_when_no_single_arc_rejoins() -> None:
     assert plan.reason.startswith('re-join manoeuvre')
     assert plan.s >= vp.config.s_min
     assert abs(plan.steering) <= vp.lam_max + 1e-12
+
+
+def test_a_stop_after_a_stop_looks_at_other_landmarks(corridor: ViewpointPlanner) -> None:
+    """The second stop in a row avoids the landmarks of the first (that observation did not make
+    a step safe), a step forgets them, and reset() starts a new run afresh."""
+    x, cov = np.array([2.0, 0.0, 0.0, 0.0]), np.diag([0.02, 0.02, 0.01, 0.0])
+    corridor.reset()
+    first = corridor.plan(x, cov)
+    second = corridor.plan(x, cov)
+    assert first.status == second.status == 'stop'
+    assert first.landmarks and second.landmarks
+    assert not set(first.landmarks) & set(second.landmarks)
+    assert 'others than the last stops' in second.reason
+    # the pan follows the new choice, and the stop stays a stop (s = 0)
+    assert second.s == 0.0
+    assert second.viewpoint[3] == pytest.approx(x[3] + second.pan_increment)
+    step = corridor.plan(np.zeros(4), np.diag([1e-4, 1e-4, 1e-5, 0.0]))
+    assert step.status == 'step'
+    again = corridor.plan(x, cov)
+    assert again.landmarks == first.landmarks  # a fresh first stop
+    corridor.reset()
+    assert corridor.plan(x, cov).landmarks == first.landmarks
+    corridor.reset()
+
+
+def test_landmark_choice_avoids_the_given_ids() -> None:
+    from viewplan_ros.landmarks import LandmarkPlanner
+
+    sc = load_scenario(CORRIDOR)
+    lp = LandmarkPlanner(sc)
+    x, cov = np.zeros(4), np.diag([1e-4, 1e-4, 1e-5, 0.0])
+    first = lp.select(x, cov)
+    other = lp.select(x, cov, frozenset(first.ids))
+    assert other.ids and not set(other.ids) & set(first.ids)
+    every = frozenset(int(i) for i in lp.ids)
+    assert lp.select(x, cov, every).ids == ()

@@ -283,6 +283,7 @@ class Simulator:
         cfg = self.config
         sc = self.scenario
         vp = self.planner
+        vp.reset()  # the planner remembers the stops of a run (ViewpointPlanner.plan)
         trunc = sc.noise.truncate_sigma
         x_est, cov = self._initial()
         x_true = x_est.copy()

@@ -196,7 +196,9 @@ class LandmarkPlanner:
 
     # --- selection --------------------------------------------------------------------------
 
-    def select(self, x: FloatArray, cov: FloatArray) -> LandmarkChoice:
+    def select(
+        self, x: FloatArray, cov: FloatArray, avoid: frozenset[int] = frozenset()
+    ) -> LandmarkChoice:
         """Landmarks for an observation from the predicted state ``x`` (4,) with ``cov`` (4x4).
 
         Beyond the paper, a landmark must be in sight from the whole k-sigma position ellipse,
@@ -205,7 +207,10 @@ class LandmarkPlanner:
         mean, would see nothing, cycle after cycle (lab_13m at the corridor's exit). The choice
         from the mean is checked from the ends of the ellipse's principal axes; if one hides a
         chosen landmark, the choice is made again among the landmarks in sight from all of
-        them (and from the mean alone only if there are none)."""
+        them (and from the mean alone only if there are none).
+
+        ``avoid``: landmark ids not to choose (those that earlier stops looked at in vain, see
+        :meth:`viewplan_ros.viewpoint.ViewpointPlanner.plan`)."""
         empty = np.zeros((0, 2))
         if self._kd is None:
             return LandmarkChoice((), empty, None, 'no landmarks in the map')
@@ -213,6 +218,11 @@ class LandmarkPlanner:
         dist, idx = self._kd.query(np.asarray(x[:2], dtype=float), k=k)
         dist = np.atleast_1d(dist)
         idx = np.atleast_1d(idx)
+        if avoid:
+            keep = ~np.isin(self.ids[idx], np.fromiter(avoid, dtype=int))
+            idx, dist = idx[keep], dist[keep]
+            if not len(idx):
+                return LandmarkChoice((), empty, None, 'every nearby landmark was tried in vain')
         reliable = ~self.unreliable_corners(x, idx)
         clear = ~self.occluded(x, self.xy[idx]) & reliable
         choice = self._choose(x, cov, idx[clear], dist[clear])

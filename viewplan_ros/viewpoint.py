@@ -81,6 +81,7 @@ monotone in ``s`` near curves and corners, and a bisection could return a differ
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -406,6 +407,9 @@ class ViewpointPlanner:
         self.lam_max = float(scenario.robot.max_steering)
         self.goal = np.array(scenario.goal, dtype=float)
         self.landmarks = LandmarkPlanner(scenario, k_sigma=self.config.visibility_k_sigma)
+        # landmarks looked at by the stops in a row so far (see plan)
+        self._tried: set[int] = set()
+        self._stopped = False
         self.table = _Table(trajectory, self.config.table_step, 2.0 * self.s_max)
         cfg = self.config
         n = int(math.floor((self.s_max - cfg.s_min) / cfg.s_step + 1e-9)) + 1
@@ -666,8 +670,48 @@ class ViewpointPlanner:
         return gap <= self.s_max + self.config.goal_tolerance
 
     def plan(self, x: FloatArray, cov: FloatArray) -> Plan:
-        """The farthest safe step from the estimate ``(x, cov)`` and the landmarks to observe."""
-        return self._with_goal(x, cov, self._search)
+        """The farthest safe step from the estimate ``(x, cov)`` and the landmarks to observe.
+
+        Beyond the paper: a stop that follows a stop looks at other landmarks. The planner only
+        stops again when the observation at the first stop did not make a step safe, most often
+        because it saw nothing (the landmark chosen from the estimate is out of the real image,
+        or its edge does not show against the background); looking at the same landmarks again
+        sees the same nothing, cycle after cycle (measured: lab_13m over DDS, seeds 3, 5 and 6
+        stopped five times on one view and gave up). So the landmarks of the stops in a row are
+        avoided until a step is taken; when every nearby landmark has been tried, the choice
+        starts afresh. Stateful: :meth:`reset` before a new run.
+        """
+        plan = self._with_goal(x, cov, self._search)
+        if plan.status != 'stop':
+            self._tried.clear()
+            self._stopped = False
+            return plan
+        if self._stopped and self._tried:
+            x = np.asarray(x, dtype=float)
+            choice = self.landmarks.select(x, np.asarray(cov, dtype=float), frozenset(self._tried))
+            if choice.ids:
+                psi = 0.0 if choice.pan is None else choice.pan - float(x[3])
+                view = np.array(plan.viewpoint, dtype=float)
+                view[3] = float(x[3]) + psi
+                base = plan.reason.split('; landmarks:')[0]
+                plan = dataclasses.replace(
+                    plan,
+                    pan_increment=float(psi),
+                    viewpoint=view,
+                    landmarks=choice.ids,
+                    landmark_choice=choice,
+                    reason=f'{base}; landmarks (others than the last stops): {choice.reason}',
+                )
+            else:
+                self._tried.clear()
+        self._stopped = True
+        self._tried.update(plan.landmarks)
+        return plan
+
+    def reset(self) -> None:
+        """Forget the stops of a previous run (see :meth:`plan`)."""
+        self._tried.clear()
+        self._stopped = False
 
     def _search(self, x: FloatArray, cov: FloatArray, fallback: bool = True) -> Plan:
         cand = self.candidates
