@@ -52,6 +52,7 @@ from sim_nodes.base_core import (
 )
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.node_common import (
+    FUTURE_CYCLES,
     RELIABLE_QOS,
     TELEMETRY_QOS,
     Param,
@@ -275,7 +276,7 @@ class BaseSimNode(Node):
             stamp, u = parsed
             problem = validate_command(u, self._pan_at_start(), self.scenario)
             ahead = stamp - self.core.time
-            if not problem and ahead > 2.0 * self.core.cycle_time:
+            if not problem and ahead > FUTURE_CYCLES * self.core.cycle_time:
                 problem = f'stamp {stamp:.6f} s is {ahead:.3f} s ahead of simulated time'
         if problem:
             self._malformed += 1

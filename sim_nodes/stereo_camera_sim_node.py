@@ -37,6 +37,7 @@ from viewplan_ros.node_common import (
     declare_parameters,
     diagnostic_array,
     run_node,
+    stamp_far_ahead,
 )
 from viewplan_ros.scenario import load_scenario
 
@@ -154,8 +155,8 @@ class StereoCameraSimNode(Node):
         elif self.last_stamp is not None and t <= self.last_stamp:
             self.stale_triggers += 1
             problem = f'stamp {t:.6f} s not after the last trigger ({self.last_stamp:.6f} s)'
-        elif (now := self.get_clock().now().nanoseconds * 1e-9) > 0.0 and (
-            t > now + 2.0 * self.scenario.robot.cycle_time
+        elif stamp_far_ahead(
+            t, now := self.get_clock().now().nanoseconds * 1e-9, self.scenario.robot.cycle_time
         ):
             # far ahead of this node's clock: rendering it would make every real trigger stale
             problem = f'stamp {t:.6f} s is {t - now:.3f} s ahead of the clock'

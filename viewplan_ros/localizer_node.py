@@ -41,7 +41,6 @@ from viewplan_ros import ros_convert, ros_detections
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.localizer import Estimate, LocalizerConfig, LocalizerCore, RosDetection
 from viewplan_ros.node_common import (
-    FUTURE_CYCLES,
     LATCHED_QOS,
     RELIABLE_QOS,
     TELEMETRY_QOS,
@@ -49,6 +48,7 @@ from viewplan_ros.node_common import (
     declare_parameters,
     diagnostic_array,
     run_node,
+    stamp_far_ahead,
 )
 from viewplan_ros.scenario import load_scenario
 
@@ -242,7 +242,7 @@ class LocalizerNode(Node):
         counted (``future_stamps``) and ignored. Taken as the next viewpoint's, it would stamp
         the published pose there and leave every real capture after it unmatched."""
         now = self._now()
-        if now > 0.0 and stamp > now + FUTURE_CYCLES * self.cycle_time:
+        if stamp_far_ahead(stamp, now, self.cycle_time):
             self.malformed['future_stamps'] += 1
             self.get_logger().warning(
                 f'{what} stamped {stamp:.3f} s ignored: {stamp - now:.1f} s ahead of the clock'

@@ -47,6 +47,13 @@ from viewplan_ros.errors import ParameterError, ViewplanError
 # viewpoint's, it would make every real message after it look stale or unmatched.
 FUTURE_CYCLES = 2.0
 
+
+def stamp_far_ahead(stamp: float, now: float, cycle_time: float) -> bool:
+    """Whether ``stamp`` lies more than ``FUTURE_CYCLES`` cycles ahead of the clock ``now``
+    (never before the clock has started: ``now`` 0)."""
+    return now > 0.0 and stamp > now + FUTURE_CYCLES * cycle_time
+
+
 RELIABLE_QOS = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )

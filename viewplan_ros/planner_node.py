@@ -63,13 +63,13 @@ from visualization_msgs.msg import MarkerArray
 from viewplan_ros import ros_convert, ros_markers
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.node_common import (
-    FUTURE_CYCLES,
     LATCHED_QOS,
     TELEMETRY_QOS,
     Param,
     declare_parameters,
     diagnostic_array,
     run_node,
+    stamp_far_ahead,
 )
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import load_scenario
@@ -292,7 +292,7 @@ class PlannerNode(Node):
         if self.state != 'running':
             return
         now = self._now()
-        if now > 0.0 and stamp > now + FUTURE_CYCLES * self.cycle_time:
+        if stamp_far_ahead(stamp, now, self.cycle_time):
             # a pose stamped beyond any viewpoint the localizer can predict: planned from, it
             # would make every real pose after it look stale
             self.counts['future_poses'] += 1
