@@ -145,6 +145,12 @@ _SERIES = 1e-3
 RS = 4
 
 
+def _pan_increment(choice: LandmarkChoice, phi: float) -> float:
+    """The pan command that turns the head from ``phi`` to ``choice``'s direction (none
+    without landmarks: the head keeps its direction)."""
+    return 0.0 if choice.pan is None else choice.pan - phi
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Tuning of the viewpoint search; lengths in metres.
@@ -407,9 +413,8 @@ class ViewpointPlanner:
         self.lam_max = float(scenario.robot.max_steering)
         self.goal = np.array(scenario.goal, dtype=float)
         self.landmarks = LandmarkPlanner(scenario, k_sigma=self.config.visibility_k_sigma)
-        # landmarks looked at by the stops in a row so far (see plan)
+        # landmarks looked at by the stops in a row so far (see plan); empty after a step
         self._tried: set[int] = set()
-        self._stopped = False
         self.table = _Table(trajectory, self.config.table_step, 2.0 * self.s_max)
         cfg = self.config
         n = int(math.floor((self.s_max - cfg.s_min) / cfg.s_step + 1e-9)) + 1
@@ -684,34 +689,31 @@ class ViewpointPlanner:
         plan = self._with_goal(x, cov, self._search)
         if plan.status != 'stop':
             self._tried.clear()
-            self._stopped = False
             return plan
-        if self._stopped and self._tried:
+        if self._tried:
             x = np.asarray(x, dtype=float)
             choice = self.landmarks.select(x, np.asarray(cov, dtype=float), frozenset(self._tried))
             if choice.ids:
-                psi = 0.0 if choice.pan is None else choice.pan - float(x[3])
+                psi = _pan_increment(choice, float(x[3]))
                 view = np.array(plan.viewpoint, dtype=float)
                 view[3] = float(x[3]) + psi
-                base = plan.reason.split('; landmarks:')[0]
                 plan = dataclasses.replace(
                     plan,
                     pan_increment=float(psi),
                     viewpoint=view,
                     landmarks=choice.ids,
                     landmark_choice=choice,
-                    reason=f'{base}; landmarks (others than the last stops): {choice.reason}',
+                    reason=f'{plan.reason}; landmarks (others than the last stops): '
+                    f'{choice.reason}',
                 )
             else:
                 self._tried.clear()
-        self._stopped = True
         self._tried.update(plan.landmarks)
         return plan
 
     def reset(self) -> None:
         """Forget the stops of a previous run (see :meth:`plan`)."""
         self._tried.clear()
-        self._stopped = False
 
     def _search(self, x: FloatArray, cov: FloatArray, fallback: bool = True) -> Plan:
         cand = self.candidates
@@ -1128,7 +1130,7 @@ class ViewpointPlanner:
         mean = np.array(res['mean'][i], dtype=float)  # type: ignore[index]
         cov_v = np.array(res['cov'][i], dtype=float)  # type: ignore[index]
         choice = self.landmarks.select(mean, cov_v)
-        psi = 0.0 if choice.pan is None else choice.pan - float(x[3])
+        psi = _pan_increment(choice, float(x[3]))
         mean[3] = float(x[3]) + psi
         worst = np.array([res['left'][i], res['right'][i]], dtype=float)  # type: ignore[index]
         s = float(reach.s[i])
@@ -1156,7 +1158,7 @@ class ViewpointPlanner:
 
     def _stop(self, x: FloatArray, cov: FloatArray, status: str, reason: str) -> Plan:
         choice = self.landmarks.select(x, cov)
-        psi = 0.0 if choice.pan is None else choice.pan - float(x[3])
+        psi = _pan_increment(choice, float(x[3]))
         view = np.array(x, dtype=float)
         view[3] += psi
         u = float(self.table.u[self.table.nearest(x[:2])[0]])
