@@ -57,18 +57,27 @@ VIEWS = {
 }
 
 
-@pytest.mark.parametrize(('k', 'least'), [(2, 4), (3, 5)])
-def test_wide_prior_associates_a_landmark_in_view(repo, k: int, least: int) -> None:
+def _renders(repo, view):  # noqa: ANN001, ANN202
+    """The detector's results on five noisy renders from the view's true pose, with its prior,
+    and the landmarks truly visible there (by id)."""
     sc = load_scenario(repo / 'config' / 'scenarios' / 'lab_13m.yaml')
-    truth, prior_x, prior_cov = (np.array(v, dtype=float) for v in VIEWS[k])
+    truth, prior_x, prior_cov = (np.array(v, dtype=float) for v in view)
     det = SegmentDetector.from_scenario(
         sc, DetectorConfig(sigma_pixel=float(sc.noise.sigma_pixel))
     )
     true_cols = {v.id: v for v in landmark_views(sc, truth) if v.visible}
-    found = 0
+    results = []
     for seed in range(5):
         left, right = render_pair(sc, truth, np.random.default_rng(seed))
-        result = det.detect(np.asarray(left), np.asarray(right), prior_x, prior_cov)
+        results.append(det.detect(np.asarray(left), np.asarray(right), prior_x, prior_cov))
+    return results, true_cols
+
+
+@pytest.mark.parametrize(('k', 'least'), [(2, 4), (3, 5)])
+def test_wide_prior_associates_a_landmark_in_view(repo, k: int, least: int) -> None:
+    results, true_cols = _renders(repo, VIEWS[k])
+    found = 0
+    for result in results:
         for d in result.associated:
             assert d.landmark_id in true_cols, (d.landmark_id, sorted(true_cols))
         found += bool(result.associated)
@@ -92,16 +101,9 @@ AMBIGUOUS = (
 
 
 def test_ambiguous_pair_hypotheses_associate_nothing_wrong(repo) -> None:
-    sc = load_scenario(repo / 'config' / 'scenarios' / 'lab_13m.yaml')
-    truth, prior_x, prior_cov = (np.array(v, dtype=float) for v in AMBIGUOUS)
-    det = SegmentDetector.from_scenario(
-        sc, DetectorConfig(sigma_pixel=float(sc.noise.sigma_pixel))
-    )
-    true_cols = {v.id: v for v in landmark_views(sc, truth) if v.visible}
+    results, true_cols = _renders(repo, AMBIGUOUS)
     ambiguous = 0
-    for seed in range(5):
-        left, right = render_pair(sc, truth, np.random.default_rng(seed))
-        result = det.detect(np.asarray(left), np.asarray(right), prior_x, prior_cov)
+    for result in results:
         ambiguous += result.ambiguous_pairs
         for d in result.associated:  # whatever is reported is the right landmark, to 3 px
             view = true_cols[d.landmark_id]
