@@ -127,3 +127,31 @@ def test_simulated_observation_statistics() -> None:
     assert (
         ekf.simulate_observation(x, np.array([0.5, 3.0]), RIG, 1.0, rng, image_width=640) is None
     )
+
+
+def _locked_case():  # noqa: ANN202
+    """An estimate 0.15 m across from the truth with a 2 cm covariance: the truth's
+    observation fails the gate."""
+    rng = np.random.default_rng(3)
+    truth = np.array([0.0, 0.15, 0.0, 0.0])
+    est = np.array([0.0, 0.0, 0.0, 0.0])
+    cov = np.diag([0.02**2, 0.02**2, np.radians(0.5) ** 2, 1e-8])
+    obs = ekf.simulate_observation(truth, np.array([2.5, 0.9]), RIG, 1.0, rng, image_width=640)
+    assert obs is not None
+    return est, cov, obs
+
+
+def test_gate_lock_inflation_lets_the_truth_back_in() -> None:
+    """Without inflation every observation of a drifted estimate is gated; with it the update
+    inflates the pose covariance until the observation passes, and reports the factor."""
+    est, cov, obs = _locked_case()
+    plain = ekf.update(est, cov, [obs])
+    assert plain.all_gated and plain.inflation == 1.0
+    np.testing.assert_array_equal(plain.x, est)
+    wide = ekf.update(est, cov, [obs], inflate=ekf.GATE_LOCK_INFLATION)
+    assert wide.fused == (0,) and not wide.all_gated
+    assert wide.inflation in ekf.GATE_LOCK_INFLATION and wide.inflation > 1.0
+    assert abs(wide.x[1] - 0.15) < abs(est[1] - 0.15) / 2  # pulled towards the truth
+    # a passing observation is never re-tried: inflation stays 1
+    ok = ekf.update(np.array([0.0, 0.15, 0.0, 0.0]), cov, [obs], inflate=ekf.GATE_LOCK_INFLATION)
+    assert ok.fused == (0,) and ok.inflation == 1.0

@@ -103,11 +103,13 @@ def test_fixed_spacing_sets_the_viewpoints() -> None:
 
 
 def test_offline_plan_is_made_once_on_predicted_states(sim: Simulator) -> None:
-    """Offline viewpoints are increasing arc lengths ending at the goal."""
+    """Offline viewpoints are increasing arc lengths ending at the goal (within the goal
+    tolerance: the plan has no observation there to make the last landing step safe)."""
     us = sim.offline_viewpoints()
-    assert len(us) >= sim.planner.table.length / sim.s_max
+    assert len(us) >= sim.planner.table.length / sim.s_max - 1
     assert all(b > a for a, b in zip(us[:-1], us[1:], strict=True))
-    assert us[-1] >= sim.planner.table.length - 1e-6
+    tol = sim.planner.config.goal_tolerance
+    assert sim.planner.table.length - tol <= us[-1] <= sim.planner.table.length + 1e-6
 
 
 def test_cli_writes_the_summary_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

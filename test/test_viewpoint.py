@@ -22,7 +22,9 @@ from viewplan_ros.viewpoint import (
     PlannerConfig,
     ViewpointPlanner,
     arc_points,
+    box_support,
     predict_many,
+    predict_parts,
     worst_positions_many,
 )
 
@@ -69,6 +71,93 @@ def test_predict_many_equals_predict() -> None:
         np.testing.assert_allclose(cv[i], c1, atol=1e-12)
 
 
+def test_predict_parts_prior_and_exact_box() -> None:
+    """The prior's part is F_X Sigma F_X^T (Eq. 3 with no input noise), and the box points
+    are Eq. (1) at the box's corners and edge midpoints minus the mean."""
+    rng = np.random.default_rng(4)
+    noise = motion.MotionNoise(0.1, math.radians(3), 0.0, 1.0)
+    x = np.array([0.3, -0.2, 0.4, 0.1])
+    a = rng.standard_normal((4, 4))
+    cov = 1e-3 * a @ a.T
+    s = rng.uniform(0.05, 1.0, 12)
+    lam = rng.uniform(-0.5, 0.5, 12)
+    mean, total, prior, box = predict_parts(x, cov, s, lam, 0.5, noise, 3.0)
+    np.testing.assert_allclose(mean, predict_many(x, cov, s, lam, 0.5, noise)[0])
+    still = motion.MotionNoise(0.0, 0.0, 0.0, 1.0)
+    for i in range(12):
+        u = np.array([s[i], lam[i], 0.0])
+        p1 = motion.predict(x, cov, u, 0.5, still)[1]
+        np.testing.assert_allclose(prior[i], p1[:3, :3], atol=1e-12)
+        std = np.sqrt(np.diag(noise.input_covariance(s[i])))
+        ends = [
+            motion.motion_model(x, u + 3.0 * np.array([es * std[0], el * std[1], 0.0]), 0.5)
+            for es, el in ((-1, -1), (-1, 1), (1, -1), (1, 1), (-1, 0), (1, 0), (0, -1), (0, 1))
+        ]
+        np.testing.assert_allclose(box[i], np.array(ends)[:, :3] - mean[i, :3], atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_box_support_bounds_the_sum(seed: int) -> None:
+    """Property: along any direction n, no point of (prior k-sigma ellipse) + (convex hull of
+    the box points) reaches beyond the support offset, which equals the ellipse's reach plus
+    the best box point's, and the across-form reaches exactly as far along n."""
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((2, 2)) * rng.uniform(0.0, 0.1)
+    prior = a @ a.T
+    box = rng.standard_normal((8, 2)) * 0.05
+    ang = rng.uniform(-math.pi, math.pi)
+    n = np.array([math.cos(ang), math.sin(ang)])
+    k = 4.0
+    off = box_support(prior[None], box[None], n[None], k)[0]
+    across = box_support(prior[None], box[None], n[None], k, across=True)[0]
+    reach = float(n @ off)
+    assert float(n @ across) == pytest.approx(reach, abs=1e-12)
+    ell = k * math.sqrt(max(float(n @ prior @ n), 0.0))
+    assert reach == pytest.approx(ell + float(np.max(box @ n)), abs=1e-12)
+    lchol = np.linalg.cholesky(prior + 1e-15 * np.eye(2))
+    z = rng.standard_normal((500, 2))
+    z *= np.minimum(1.0, k / np.linalg.norm(z, axis=1))[:, None]
+    w = rng.dirichlet(np.ones(8), 500)  # points of the box points' convex hull
+    pts = z @ lchol.T + w @ box
+    assert float(np.max(pts @ n)) <= reach + 1e-9
+
+
+def test_input_box_corners_stay_inside_the_worst_positions() -> None:
+    """From a precisely known pose, the ends of Eq. (1) for inputs at the corners of and
+    inside the truncated input box lie within the planner's worst positions across the
+    trajectory (to 2 mm) and inside its end ring, for steps of every length and steering."""
+    sc = load_scenario(CORRIDOR)
+    vp = ViewpointPlanner(sc, TargetTrajectory.straight((sc.start.x, sc.start.y), sc.goal))
+    t = sc.noise.truncate_sigma
+    x = np.array([1.0, 0.0, 0.0, 0.0])
+    cov = np.diag([1e-8, 1e-8, 1e-8, 0.0])
+    from shapely.geometry import Polygon
+
+    for s in (0.1, 0.4, 1.0):
+        for lam in (-0.4, 0.0, 0.25):
+            parts = predict_parts(x, cov, np.array([s]), np.array([lam]), vp.d, vp.noise)
+            mean = parts[0][0]
+            tan = np.array([float(mean[2])])
+            wl, wr, dth = vp._worst(*parts, tan)
+            # the ring is the support points in 16 directions of 8 box points: the curved image
+            # of the box's edges bulges beyond it by up to 22 mm on a 1 m step (measured)
+            ring = Polygon(vp._rings(*parts)[0]).buffer(0.025)
+            n = np.array([-math.sin(tan[0]), math.cos(tan[0])])
+            std = np.sqrt(np.diag(vp.noise.input_covariance(s)))
+            rng = np.random.default_rng(int(100 * s))
+            draws = [(es, el) for es in (-t, t) for el in (-t, t)]
+            draws += [tuple(e) for e in rng.uniform(-t, t, (40, 2))]
+            for es, el in draws:
+                u = np.array([s + es * std[0], lam + el * std[1], 0.0])
+                end = motion.motion_model(x, u, vp.d)
+                off = float(n @ (end[:2] - mean[:2]))
+                assert float(n @ (wr[0] - mean[:2])) - 2e-3 <= off
+                assert off <= float(n @ (wl[0] - mean[:2])) + 2e-3
+                assert abs(end[2] - mean[2]) <= dth[0] + 1e-3
+                assert ring.contains(Point(end[:2]))
+
+
 def test_worst_positions_many_equals_scalar() -> None:
     """The vectorised worst positions equal motion.worst_positions (section 3.2.1)."""
     rng = np.random.default_rng(2)
@@ -97,10 +186,13 @@ def test_step_arc_ends_on_the_trajectory(corridor: ViewpointPlanner) -> None:
 
 
 def test_open_start_takes_s_max(corridor: ViewpointPlanner) -> None:
-    """Well localised on the centre line, the first step is the full s_max."""
+    """Well localised on the centre line, the first step is (nearly) the full s_max: the
+    paper's corridor leaves 0.45 m to either region, and Eq. (1) at the corner of the 3-sigma
+    input box of a 1 m step ends 0.455 m across (0.314 m linearised), so 0.98 m is the
+    farthest step that cannot touch a wall."""
     plan = corridor.plan(np.zeros(4), np.diag([1e-6, 1e-6, 1e-7, 0.0]))
     assert plan.status == 'step'
-    assert plan.s == pytest.approx(corridor.s_max, abs=1e-6)
+    assert 0.95 * corridor.s_max <= plan.s <= corridor.s_max
 
 
 def test_uncertainty_shortens_the_step(corridor: ViewpointPlanner) -> None:

@@ -23,6 +23,8 @@ counted rather than fused.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -45,6 +47,11 @@ GATE_CHI2_999 = 13.815510557964274
 # small a covariance). Re-linearising at the updated state (the iterated EKF, Gauss-Newton on
 # the same cost) brings it back to 3; three passes converge to well under 1e-6 m here.
 DEFAULT_ITERATIONS = 3
+
+# Re-gating after a gate lock (see :func:`update`, ``inflate``): the pose block of the prior
+# covariance is scaled by each factor in turn (standard deviations x2, x4, x8) until an
+# observation passes the gate.
+GATE_LOCK_INFLATION = (4.0, 16.0, 64.0)
 
 
 @dataclass(frozen=True)
@@ -77,6 +84,12 @@ class UpdateResult:
     cov: FloatArray
     fused: tuple[int, ...]
     gated: tuple[int, ...]
+    inflation: float = 1.0
+
+    @property
+    def all_gated(self) -> bool:
+        """There were observations and the gate rejected every one of them."""
+        return bool(self.gated) and not self.fused
 
 
 def linearize(
@@ -104,6 +117,7 @@ def update(
     observations: Sequence[LandmarkObservation],
     gate_chi2: float | None = GATE_CHI2_999,
     iterations: int = DEFAULT_ITERATIONS,
+    inflate: Sequence[float] = (),
 ) -> UpdateResult:
     """Eq. (A.5)-(A.7): fuse the observations made at one viewpoint into ``(x, cov)``.
 
@@ -111,7 +125,36 @@ def update(
     and listed in ``gated`` by their index in ``observations``. ``iterations`` > 1 re-linearises
     Eq. (A.2) at the updated state (the iterated EKF); 1 is the paper's single linearisation at
     the prediction. See :data:`DEFAULT_ITERATIONS` for why the default iterates.
+
+    ``inflate`` (beyond the paper): when the gate rejects every observation, the update is
+    tried again with the pose block (x, y, theta) of ``cov`` scaled by each factor in turn
+    until one passes; ``inflation`` reports the factor used. The callers pass it after a *gate
+    lock*, every observation of the previous viewpoint rejected as well (see
+    :mod:`viewplan_ros.retroactive`): a filter whose estimate has drifted beyond its own
+    covariance rejects every correct observation, its covariance never grows back, and the
+    robot standing there sees the same thing for ever (measured: gap_field run 22, the truth
+    3.2 sigma across the estimate, 20 stops with every observation gated at NIS 17-19).
     """
+    result = _update(x, cov, observations, gate_chi2, iterations)
+    if not result.all_gated:
+        return result
+    for factor in inflate:
+        wide = np.array(cov, dtype=float)
+        wide[:3, :] *= math.sqrt(factor)
+        wide[:, :3] *= math.sqrt(factor)
+        retry = _update(x, wide, observations, gate_chi2, iterations)
+        if retry.fused:
+            return dataclasses.replace(retry, inflation=float(factor))
+    return result
+
+
+def _update(
+    x: FloatArray,
+    cov: FloatArray,
+    observations: Sequence[LandmarkObservation],
+    gate_chi2: float | None,
+    iterations: int,
+) -> UpdateResult:
     prior = np.array(x, dtype=float)
     fused = []
     gated = []

@@ -73,7 +73,9 @@ SUMMARY_FIELDS = run_summary.SUMMARY_FIELDS
 @dataclass(frozen=True)
 class EvalConfig:
     """Monte Carlo settings. ``initial_sigma_xy`` [m] and ``initial_sigma_theta`` [rad] are the
-    start pose's uncertainty (the robot is placed by hand); the truth is drawn from it."""
+    start pose's uncertainty (the robot is placed by hand); the truth is drawn from it.
+    ``gate_lock_inflation``: the covariance inflation after a gate lock, as the localizer does
+    (:func:`viewplan_ros.ekf.update`); ``()`` switches it off."""
 
     spacing: float = 0.5
     threshold: float = 0.3
@@ -82,6 +84,7 @@ class EvalConfig:
     initial_sigma_xy: float = 0.01
     initial_sigma_theta: float = math.radians(0.5)
     arc_samples: int = 10
+    gate_lock_inflation: tuple[float, ...] = ekf.GATE_LOCK_INFLATION
 
 
 @dataclass
@@ -309,6 +312,7 @@ class Simulator:
         narrow = opened = 0
         result_cycles: list[Cycle] = []
         true_path: list[FloatArray] = [x_true[:2].copy()]
+        locked = False  # every observation of the previous viewpoint failed the gate
         fr = np.linspace(0.0, 1.0, cfg.arc_samples)
         for _ in range(cfg.max_cycles):
             if decision.status == 'goal' and prev_s == 0.0:
@@ -340,7 +344,8 @@ class Simulator:
                 path_length += float(u_exec[0])
                 true_path.append(x_next[:2].copy())
             # localizer: fuse at k (e3), predict through U_k (e4)
-            res = ekf.update(x_est, cov, obs)
+            res = ekf.update(x_est, cov, obs, inflate=cfg.gate_lock_inflation if locked else ())
+            locked = res.all_gated
             if record:
                 result_cycles.append(
                     Cycle(

@@ -29,6 +29,12 @@ What is counted and ignored, never fused (:class:`Counters`):
 * ``gated``: single landmarks rejected by the EKF's chi-square gate (the rest of the batch is
   fused).
 
+Gate lock (beyond the paper): when the gate rejected every observation of a viewpoint and of the
+one before it, the estimate is taken to have drifted beyond its own covariance, and the update
+is retried with the pose covariance inflated (:data:`viewplan_ros.ekf.GATE_LOCK_INFLATION`,
+counted as ``gate_lock_inflations``); see :func:`viewplan_ros.ekf.update`. The evaluation
+(:mod:`viewplan_ros.evaluate`) applies the same rule.
+
 Commands: a command not stamped later than the previous one is a duplicate or out-of-order
 command and is ignored (``stale_commands``), as is a non-finite one (``bad_commands``).
 
@@ -71,6 +77,7 @@ class Viewpoint:
     command_stamp: float | None = None
     anchored: bool = False  # the stamp is a real capture instant, not a prediction
     earliest: float | None = None  # predicted arrival had the base not waited (see anchor)
+    all_gated: bool = False  # observations there, and the gate rejected every one
 
 
 @dataclass
@@ -86,6 +93,7 @@ class Counters:
     non_finite: int = 0
     unmatched: int = 0
     gated: int = 0
+    gate_lock_inflations: int = 0
     commands: int = 0
     stale_commands: int = 0
     bad_commands: int = 0
@@ -238,29 +246,43 @@ class RetroactiveEstimator:
     ) -> tuple[FloatArray, FloatArray]:
         return motion.predict(x, cov, u, self.wheelbase, self.noise, self.second_order)
 
-    def _fuse(self, view: Viewpoint) -> None:
-        """Posterior of ``view`` from its prior and its observations (Eq. A.5-A.7)."""
+    def _fuse(self, view: Viewpoint, previous: Viewpoint | None) -> None:
+        """Posterior of ``view`` from its prior and its observations (Eq. A.5-A.7), with the
+        gate-lock rule when ``previous`` (the viewpoint before it) had every observation
+        gated."""
+        view.all_gated = False
         if view.observations:
-            result = ekf.update(view.prior_x, view.prior_cov, view.observations, self.gate_chi2)
+            locked = previous is not None and previous.all_gated
+            result = ekf.update(
+                view.prior_x,
+                view.prior_cov,
+                view.observations,
+                self.gate_chi2,
+                inflate=ekf.GATE_LOCK_INFLATION if locked else (),
+            )
             view.x, view.cov = result.x, result.cov
+            view.all_gated = result.all_gated
             self.counters.gated += len(result.gated)
+            self.counters.gate_lock_inflations += result.inflation > 1.0
         else:
             view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
 
     def _replay(self, position: int) -> None:
         """Re-fuse the viewpoint at ``position`` and re-predict every later one (Fig. 9, e4)."""
         views = list(self._views)
-        self._fuse(views[position])
+        self._fuse(views[position], views[position - 1] if position > 0 else None)
         for prev, view in zip(views[position:], views[position + 1 :], strict=False):
             assert prev.command is not None  # every viewpoint but the newest has left by command
             view.prior_x, view.prior_cov = self._predict(prev.x, prev.cov, prev.command)
             if view.observations:
                 # only reached with accept_out_of_order; gate counts are not double-counted
-                gated = self.counters.gated
-                self._fuse(view)
+                gated, inflations = self.counters.gated, self.counters.gate_lock_inflations
+                self._fuse(view, prev)
                 self.counters.gated = gated
+                self.counters.gate_lock_inflations = inflations
             else:
                 view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
+                view.all_gated = False
 
     def _count(self, name: str) -> str:
         setattr(self.counters, name, getattr(self.counters, name) + 1)

@@ -15,8 +15,9 @@ the input ``U = [s, lambda, psi]`` that reaches it (3.2.2):
    point with the closed form of :func:`viewplan_ros.motion.steering_for_chord`.
 2. ``Sigma_{t+1}`` is predicted with Eq. (3) through that input *without* the pending
    observation (e2 of Fig. 9). The two *worst positions* (3.2.1) are the extreme points of its
-   3-sigma ellipse along the trajectory normal at the viewpoint
-   (:func:`viewplan_ros.motion.worst_positions`). Reject if either lies in an obstacle region.
+   spread along the trajectory normal at the viewpoint (the paper's 3-sigma ellipse; here the
+   prior's k-sigma ellipse plus the exact image of the truncated input box, see *k* below).
+   Reject if either lies in an obstacle region.
 3. Beyond the paper, the *swept* region is checked too: the mean arc and, on each side, the
    polyline through the worst positions at ``0, 1/3, 2/3, 1`` of the step (each predicted with
    Eq. 3 for that fraction of the travel) must not touch an obstacle region.
@@ -63,12 +64,24 @@ Beyond the paper (each measured on the shipped scenarios, seed 0; docs/evaluatio
 The goal is the last viewpoint: the step that reaches it ends exactly on it; the plan reports
 ``status == 'goal'`` once the estimate lies within ``goal_tolerance`` of the goal.
 
-k. The paper's ellipse is the 3-sigma one; the default here is ``k_sigma = 4``. The simulator
-(DESIGN.md) draws every input independently from a Gaussian truncated at 3 sigma, so the truth
-reaches the corners of the input box, outside the joint 3-sigma ellipse, and Eq. (3) drops the
-s-lambda cross term that matters at those corners. Measured on corridor_8m over 1000 seeded
-runs: online collided in 10 of 600 runs with k = 3 (an earlier, narrower corridor), 1 of 1000
-with k = 3.5, none with k = 4 (docs/evaluation.md).
+k. The paper's worst positions are those of the 3-sigma ellipse of Eq. (3). Here the two
+sources of that spread are bounded apart, each by what it is. The *prior* (the estimate's error,
+``F_X Sigma F_X^T``) is Gaussian and unbounded: its ``k_sigma``-sigma ellipse (k = 4). The
+*input* error of this step is not: the simulator and base_sim draw each input error from a
+Gaussian truncated at ``truncate_sigma`` (DESIGN.md), so the executed input lies in a box, and
+the box's image is computed with Eq. (1) itself at its corners and edge midpoints
+(:func:`predict_parts`), not linearised: at a corner the travel and steering errors multiply (a
+0.1 m step with both at 3 sigma ends 18 mm farther across than Eq. 3 predicts). A worst position
+is the Minkowski sum's extreme across the trajectory (:func:`box_support`); the end ring is its
+support points in 16 directions; the outmost heading adds the box's largest heading change to
+the prior's k-sigma. Measured (seed 0, online): with one k = 4 ellipse of the whole Eq. (3)
+covariance, 5 collisions in 5000 runs (doorway_turn runs 301 and 392, gap_field 746, lab_13m
+392 and 739), each with the truth 4.2-4.6 sigma from the planned mean (a heavy-tailed prior after
+a steering error near 3 sigma, or a box corner made worse by the nonlinearity), and an empirical
+tail of the planned end position like a Gaussian one (2 of 5782 lab_13m steps beyond 4 sigma); a
+single larger k does not fit the paper's corridor (k = 5 forbids the s_max step of a perfectly
+localised robot there). Without truncation (``truncate_sigma: null``) the plain k-sigma ellipse
+of Eq. (3) is used.
 
 Search. :meth:`ViewpointPlanner.plan` evaluates the same predicate on the same grid as the
 linear scan :meth:`ViewpointPlanner.plan_linear_scan` and returns its first passing candidate, so
@@ -93,7 +106,7 @@ from shapely.geometry import LineString, Point
 
 from viewplan_ros.dubins import sample, shortest_path
 from viewplan_ros.landmarks import LandmarkChoice, LandmarkPlanner
-from viewplan_ros.motion import MotionNoise, predict, worst_positions
+from viewplan_ros.motion import MotionNoise, worst_positions
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import Scenario
 from viewplan_ros.trajectory import TargetTrajectory
@@ -159,8 +172,9 @@ class PlannerConfig:
     ``s_step``: the decrement of 3.2.2 step (2); also the resolution of the answer.
     ``goal_tolerance``: the goal counts as reached when the estimate is this close to it and no
     safe step ends on the goal point itself; ``goal_settle``: closer than this, no step is tried.
-    ``k_sigma``: the k of the k-sigma ellipse of the worst positions (the paper's 3; 4 by
-    default, see the module docstring); ``visibility_k_sigma``: the k of the landmarks' image
+    ``k_sigma``: the k of the prior's k-sigma ellipse in the worst positions (the paper's 3
+    for the whole spread; 4 here, the input's part bounded by its truncation box; see the
+    module docstring); ``visibility_k_sigma``: the k of the landmarks' image
     areas in the visibility test of 3.3 (the paper's 3).
     ``table_step``: spacing of the tabulated trajectory (the chord error of a 1 m radius arc
     sampled every 1 cm is 12 um).
@@ -296,6 +310,81 @@ def predict_many(
     return mean, out
 
 
+# the input-box points of predict_parts, in units of the truncation: corners, edge midpoints
+_BOX = np.array(
+    [[-1, -1], [-1, 1], [1, -1], [1, 1], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=float
+)
+
+
+def predict_parts(
+    x: FloatArray,
+    cov: FloatArray,
+    s: FloatArray,
+    steering: FloatArray,
+    d: float,
+    noise: MotionNoise,
+    t: float = 3.0,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`predict_many` and the two sources of its Eq. (3) spread, kept apart: means (n, 4),
+    covariances (n, 4, 4), the prior's part ``F_X Sigma F_X^T`` (n, 3, 3) on ``(x, y, theta)``,
+    and the displacements (n, 8, 3) of ``(x, y, theta)`` by Eq. (1) itself (not linearised)
+    when the travel and steering errors sit at the corners and edge midpoints of the box
+    ``|e| <= t`` sigmas (the pan increment moves none of them). Exact Eq. (1) matters: at a
+    corner of the box the travel and steering errors multiply (a 0.1 m step with 3 sigma of
+    both ends 18 mm farther across than the linearised corner)."""
+    mean, out = predict_many(x, cov, s, steering, d, noise)
+    s = np.asarray(s, dtype=float)
+    lam = np.asarray(steering, dtype=float)
+    fx = np.zeros((s.size, 3, 3))
+    fx[:, 0, 0] = fx[:, 1, 1] = fx[:, 2, 2] = 1.0
+    z = s * np.sin(lam) / d
+    chord = s * _sinc(0.5 * z)
+    alpha = x[2] + lam + 0.5 * z
+    fx[:, 0, 2] = -chord * np.sin(alpha)
+    fx[:, 1, 2] = chord * np.cos(alpha)
+    c3 = np.asarray(cov, dtype=float)[:3, :3]
+    prior = np.matmul(np.matmul(fx, c3), np.transpose(fx, (0, 2, 1)))
+    sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
+    s_c = s[:, None] + t * _BOX[None, :, 0] * sig_s[:, None]
+    lam_c = lam[:, None] + t * _BOX[None, :, 1] * noise.sigma_lambda
+    z_c = s_c * np.sin(lam_c) / d
+    chord_c = s_c * _sinc(0.5 * z_c)
+    alpha_c = x[2] + lam_c + 0.5 * z_c
+    box = np.stack(
+        [
+            x[0] + chord_c * np.cos(alpha_c) - mean[:, 0:1],
+            x[1] + chord_c * np.sin(alpha_c) - mean[:, 1:2],
+            z_c - z[:, None],
+        ],
+        axis=-1,
+    )
+    return mean, out, prior, box
+
+
+def box_support(
+    prior_xy: FloatArray, box_xy: FloatArray, nrm: FloatArray, k: float, across: bool = False
+) -> FloatArray:
+    """Offsets (n, 2) of the points farthest along the unit directions ``nrm`` (n, 2) of the
+    prior's k-sigma ellipse (``prior_xy`` (n, 2, 2)) plus the input box's image (``box_xy``
+    (n, m, 2), from :func:`predict_parts`): ``k P n / sqrt(n^T P n)`` plus the box point
+    farthest along ``n``.
+
+    With ``across`` the box's part is put along ``n`` itself: the same reach along ``n``,
+    without the box corner's shift along the trajectory (the travel error's whole 3 sigma,
+    0.3 m for a 1 m step, for a heading a degree off the tangent). The worst positions across
+    the trajectory use it; the end ring keeps the corners."""
+    sn = np.einsum('nij,nj->ni', prior_xy, nrm)
+    spread = np.sqrt(np.clip(np.einsum('ni,ni->n', nrm, sn), 0.0, None))
+    off = np.where(
+        (spread > 0.0)[:, None], k * sn / np.where(spread > 0.0, spread, 1.0)[:, None], 0.0
+    )
+    proj = np.einsum('ni,nmi->nm', nrm, box_xy)
+    j = np.argmax(proj, axis=1)
+    if across:
+        return off + proj[np.arange(len(j)), j][:, None] * nrm
+    return off + box_xy[np.arange(len(j)), j]
+
+
 def worst_positions_many(
     mean_xy: FloatArray, cov_xy: FloatArray, direction: FloatArray, k: float = 3.0
 ) -> tuple[FloatArray, FloatArray]:
@@ -413,6 +502,11 @@ class ViewpointPlanner:
         self.lam_max = float(scenario.robot.max_steering)
         self.goal = np.array(scenario.goal, dtype=float)
         self.landmarks = LandmarkPlanner(scenario, k_sigma=self.config.visibility_k_sigma)
+        # the simulator's (and base_sim's) bound on each input error, in sigmas (module
+        # docstring, k)
+        trunc = scenario.noise.truncate_sigma
+        self._trunc = None if trunc is None else float(trunc)
+        self._box_t = 3.0 if trunc is None else float(trunc)
         # landmarks looked at by the stops in a row so far (see plan); empty after a step
         self._tried: set[int] = set()
         self.table = _Table(trajectory, self.config.table_step, 2.0 * self.s_max)
@@ -424,6 +518,45 @@ class ViewpointPlanner:
         self._window = int(math.ceil(2.0 * self.s_max / self.table.du)) + 2
         self._tree = self.map.tree
         self._regions = self.map.obstacle_regions
+
+    # --- worst positions -------------------------------------------------------------------
+
+    def _worst(
+        self,
+        mean: FloatArray,
+        cov: FloatArray,
+        prior: FloatArray,
+        box: FloatArray,
+        tan: FloatArray,
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Left and right worst positions (n, 2) and the outmost heading offset (n,) [rad] of
+        the predictions from :func:`predict_parts` (module docstring, k)."""
+        k = self.config.k_sigma
+        if self._trunc is None:
+            wl, wr = worst_positions_many(mean[:, :2], cov[:, :2, :2], tan, k)
+            return wl, wr, k * np.sqrt(np.clip(cov[:, 2, 2], 0.0, None))
+        nrm = np.stack([-np.sin(tan), np.cos(tan)], axis=-1)
+        p2, b2 = prior[:, :2, :2], box[:, :, :2]
+        left = mean[:, :2] + box_support(p2, b2, nrm, k, across=True)
+        right = mean[:, :2] + box_support(p2, b2, -nrm, k, across=True)
+        dth = k * np.sqrt(np.clip(prior[:, 2, 2], 0.0, None)) + np.abs(box[:, :, 2]).max(axis=1)
+        return left, right, dth
+
+    def _rings(
+        self, mean: FloatArray, cov: FloatArray, prior: FloatArray, box: FloatArray
+    ) -> FloatArray:
+        """Closed polylines (n, 17, 2) around the end of each step: the k-sigma ellipse, or with
+        truncated input noise the support points of the prior's ellipse plus the input box in
+        16 directions (module docstring, k)."""
+        k = self.config.k_sigma
+        if self._trunc is None:
+            return ellipse_rings(mean[:, :2], cov[:, :2, :2], k)
+        n, m = len(mean), len(_RING)
+        nrm = np.tile(np.column_stack([np.cos(_RING), np.sin(_RING)]), (n, 1))
+        off = box_support(
+            np.repeat(prior[:, :2, :2], m, axis=0), np.repeat(box[:, :, :2], m, axis=0), nrm, k
+        )
+        return mean[:, None, :2] + off.reshape(n, m, 2)
 
     # --- geometry helpers ---------------------------------------------------------------------
 
@@ -563,9 +696,11 @@ class ViewpointPlanner:
         s, lam = reach.s, reach.steering
         u0 = float(self.table.u[i_x[0]])
         # step 2 on every candidate: Eq. (3) at the viewpoint, the worst positions
-        mean_v, cov_v = predict_many(x, cov, s, lam, self.d, self.noise)
+        mean_v, cov_v, pri_v, col_v = predict_parts(
+            x, cov, s, lam, self.d, self.noise, self._box_t
+        )
         tan_v = self.table.tangent_at(reach.u)
-        wl, wr = worst_positions_many(mean_v[:, :2], cov_v[:, :2, :2], tan_v, cfg.k_sigma)
+        wl, wr, dth_v = self._worst(mean_v, cov_v, pri_v, col_v, tan_v)
         bad = self._points_collide(np.concatenate([wl, wr]))
         code = np.where((code == OK) & (bad[:k] | bad[k:]), WORST_IN_REGION, code)
         # landing at the goal: the 3-sigma ellipse's semi-major axis within goal_landing
@@ -587,13 +722,15 @@ class ViewpointPlanner:
             n = len(live)
             # step 3: swept region, Eq. (3) at each fraction of the step
             s_f = np.outer(fr, s[live]).ravel()
-            mean_f, cov_f = predict_many(x, cov, s_f, np.tile(lam[live], nf), self.d, self.noise)
+            parts_f = predict_parts(
+                x, cov, s_f, np.tile(lam[live], nf), self.d, self.noise, self._box_t
+            )
             tan_f = self.table.tangent_at((u0 + np.outer(fr, reach.u[live] - u0)).ravel())
-            lf, rf = worst_positions_many(mean_f[:, :2], cov_f[:, :2, :2], tan_f, cfg.k_sigma)
+            lf, rf, _ = self._worst(*parts_f, tan_f)
             lf = np.concatenate([lf.reshape(nf, n, 2), wl[live][None]]).transpose(1, 0, 2)
             rf = np.concatenate([rf.reshape(nf, n, 2), wr[live][None]]).transpose(1, 0, 2)
             arcs = arc_points(np.broadcast_to(pose, (n, 3)), lam[live], s[live], line_fr, self.d)
-            rings = ellipse_rings(mean_v[live, :2], cov_v[live, :2, :2], cfg.k_sigma)
+            rings = self._rings(mean_v[live], cov_v[live], pri_v[live], col_v[live])
             hit = self._lines_collide(lf, rf, arcs, rings)
             swept = hit[:n] | hit[n : 2 * n] | hit[2 * n : 3 * n] | hit[3 * n :]
             code[live[swept]] = SWEPT_COLLIDES
@@ -602,12 +739,11 @@ class ViewpointPlanner:
             n = len(live)
             if n:
                 wp = np.concatenate([wl[live], wr[live]])
-                sig_th = np.sqrt(np.clip(cov_v[live, 2, 2], 0.0, None))
                 th = np.concatenate([mean_v[live, 2], mean_v[live, 2]])
                 i_wp = self.table.nearest(wp)
                 side = np.sign(self.table.lateral(wp, i_wp))
                 side = np.where(side == 0.0, np.repeat([1.0, -1.0], n), side)
-                heading = th + side * cfg.k_sigma * np.concatenate([sig_th, sig_th])  # outmost
+                heading = th + side * np.concatenate([dth_v[live], dth_v[live]])  # outmost
                 starts = np.column_stack([wp, heading])
                 rec_lam, rec_s = self._recovery(starts, side, i_wp)
                 rec_lines = arc_points(starts, rec_lam, rec_s, line_fr, self.d)
@@ -1021,9 +1157,13 @@ class ViewpointPlanner:
             return UNREACHABLE, info
         s, lam = float(reach.s[0]), float(reach.steering[0])
         u0 = float(self.table.u[self.table.nearest(x[:2])[0]])
-        mean, cov_v = predict(x, cov, np.array([s, lam, 0.0]), self.d, self.noise)  # Eq. (3)
+        parts = predict_parts(
+            x, cov, np.array([s]), np.array([lam]), self.d, self.noise, self._box_t
+        )
+        mean, cov_v = parts[0][0], parts[1][0]  # Eq. (3)
         tan = float(np.interp(reach.u[0], self.table.u, self.table.tan))
-        wl, wr = worst_positions(mean[:2], cov_v[:2, :2], tan, cfg.k_sigma)
+        w = self._worst(*parts, np.array([tan]))
+        wl, wr, dth = w[0][0], w[1][0], float(w[2][0])
         info.update(mean=mean, cov=cov_v, left=wl, right=wr)
         regions = self._regions
         if regions.intersects(Point(wl)) or regions.intersects(Point(wr)):
@@ -1034,12 +1174,14 @@ class ViewpointPlanner:
             return GOAL_IMPRECISE, info
         left_line, right_line = [], []
         for f in cfg.sweep_fractions:
-            m_f, c_f = predict(x, cov, np.array([f * s, lam, 0.0]), self.d, self.noise)
+            p_f = predict_parts(
+                x, cov, np.array([f * s]), np.array([lam]), self.d, self.noise, self._box_t
+            )
             u_f = u0 + f * (float(reach.u[0]) - u0)
             t_f = float(np.interp(u_f, self.table.u, self.table.tan))
-            a, b = worst_positions(m_f[:2], c_f[:2, :2], t_f, cfg.k_sigma)
-            left_line.append(a)
-            right_line.append(b)
+            a, b, _ = self._worst(*p_f, np.array([t_f]))
+            left_line.append(a[0])
+            right_line.append(b[0])
         left_line.append(wl)
         right_line.append(wr)
         arc = arc_points(
@@ -1049,16 +1191,15 @@ class ViewpointPlanner:
             np.linspace(0, 1, cfg.arc_samples),
             self.d,
         )[0]
-        ring = ellipse_rings(mean[None, :2], cov_v[None, :2, :2], cfg.k_sigma)[0]
+        ring = self._rings(*parts)[0]
         for line in (left_line, right_line, arc, ring):
             if regions.intersects(LineString(line)):
                 return SWEPT_COLLIDES, info
-        sig_th = math.sqrt(max(float(cov_v[2, 2]), 0.0))
         recoveries = []
         for p in (wl, wr):
             i = self.table.nearest(p)
             side = float(np.sign(self.table.lateral(p, i)[0])) or (1.0 if p is wl else -1.0)
-            start = np.array([p[0], p[1], mean[2] + side * cfg.k_sigma * sig_th])
+            start = np.array([p[0], p[1], mean[2] + side * dth])
             rec_lam, rec_s = self._recovery(start[None], np.array([side]), i)
             recoveries.append((start, rec_lam, rec_s))
         for start, rec_lam, rec_s in recoveries:
