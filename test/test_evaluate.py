@@ -159,3 +159,18 @@ def test_online_reaches_the_goal_on_every_shipped_scenario(name: str) -> None:
     summary, results = evaluate(Simulator(sc), 'online', 3, seed=0)
     assert summary['collisions'] == 0
     assert [r.outcome for r in results] == ['goal'] * 3
+
+
+@pytest.mark.parametrize(
+    ('name', 'runs'),
+    [('doorway_turn', (301, 392)), ('gap_field', (746,)), ('lab_13m', (392, 739))],
+)
+def test_runs_that_collided_with_one_eq3_ellipse_reach_the_goal(name: str, runs: tuple) -> None:
+    """The five collisions of 5000 runs (seed 0) with the worst positions of one 4-sigma
+    ellipse of Eq. (3): with the prior's ellipse plus the exact input box each reaches the
+    goal without touching an obstacle region."""
+    sim = Simulator(load_scenario(CORRIDOR.parent / f'{name}.yaml'))
+    for i in runs:
+        r = sim.run('online', run_seed(0, i))
+        assert r.collisions == 0 and r.min_clearance_m > 0.0, (name, i)
+        assert r.reached_goal, (name, i, r.outcome)

@@ -129,7 +129,15 @@ def test_respawned_node_lets_the_mission_complete(
     assert code == 0, err[-6000:]
     assert s['reached_goal'] == 1 and s['collisions'] == 0
     diag = s['node_diagnostics']
-    assert diag['base_sim']['stale'] == 0 and diag['base_sim']['refused'] == 0
+    assert diag['base_sim']['refused'] == 0
+    if node == 'planner':
+        # the restarted planner sends its last command again: the base ignores it (stale) if
+        # it had it, or executes it if the kill came between the hand-over write and the
+        # publish (the base then waited for ever before)
+        assert diag[node]['resent_commands'] == 1
+        assert diag['base_sim']['stale'] <= 1
+    else:
+        assert diag['base_sim']['stale'] == 0
     if node in ('localizer', 'planner'):
         assert diag[node]['resumed'] == 1  # from the hand-over file, not the start pose
     if node == 'localizer':

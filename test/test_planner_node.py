@@ -56,3 +56,28 @@ def test_planner_publishes_trajectory_and_one_command_per_viewpoint(ros_env) -> 
             assert len(commands) == 2
             assert ros_convert.from_time(commands[1].header.stamp) > now + 2.9
         assert proc.poll() is None, proc.stdout.read()
+
+
+def test_resumed_planner_sends_its_last_command_again(ros_env, tmp_path) -> None:
+    """A planner resuming from a hand-over file whose last command may never have left (killed
+    between writing the file and publishing) publishes that command again, with its stamp: the
+    base ignores it if it had it, and does not wait for ever if it did not."""
+    state = tmp_path / 'planner.json'
+    u = [0.7, 0.05, -0.2]
+    state.write_text(
+        '{"last_stamp": 80.0, "phi": -0.3, "state": "running", "reason": "", '
+        f'"consecutive_stops": 0, "commanded": true, "command": [80.0, {u}]}}',
+        encoding='utf-8',
+    )
+    args = ('-p', f'scenario:={SCENARIO}', '-p', f'state_file:={state}')
+    with node_process('viewplan_ros.planner_node', ros_env, *args) as proc:
+        with probe_node(ros_env) as (node, spin_until):
+            commands: list[JointState] = []
+            node.create_subscription(JointState, 'command', commands.append, LATCHED_QOS)
+            assert spin_until(lambda: commands, 60.0), describe(proc)
+            cmd = commands[0]
+            assert ros_convert.from_time(cmd.header.stamp) == 80.0
+            np.testing.assert_allclose(cmd.position, u)
+            spin_until(lambda: False, 0.5)
+            assert len(commands) == 1
+        assert proc.poll() is None, proc.stdout.read()

@@ -20,6 +20,7 @@ from viewplan_ros.trajectory import TargetTrajectory
 from viewplan_ros.viewpoint import (
     OK,
     PlannerConfig,
+    StopCounter,
     ViewpointPlanner,
     arc_points,
     box_support,
@@ -452,3 +453,16 @@ def test_landmark_choice_avoids_the_given_ids() -> None:
     assert other.ids and not set(other.ids) & set(first.ids)
     every = frozenset(int(i) for i in lp.ids)
     assert lp.select(x, cov, every).ids == ()
+
+
+def test_stop_counter_counts_stops_without_progress() -> None:
+    """Stops in a row count up while the estimate does not tighten; a stop planned from a
+    covariance at most 0.9 of the previous stop's starts the count again; a step ends it."""
+    c = StopCounter()
+    same = np.diag([1e-4, 1e-4, 1e-5, 0.0])
+    assert [c.update('stop', same) for _ in range(4)] == [1, 2, 3, 4]
+    assert c.update('stop', 0.8 * same) == 1  # the last stop's observation helped
+    assert c.update('stop', 0.79 * same) == 2  # 0.99 of the previous: no progress
+    assert c.update('step', same) == 0
+    assert c.update('stop', same) == 1
+    assert c.update('goal', same) == 0

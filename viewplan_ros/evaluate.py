@@ -38,7 +38,8 @@ for collision the same way; only how far each step goes differs.
 
 The run ends at the goal once an estimate that includes an observation made there is within the
 planner's goal tolerance (the robot stops, observes, and checks), at the first collision, after
-``max_stops`` consecutive stops (stuck), or after ``max_cycles``.
+``max_stops`` consecutive stops without progress (stuck;
+:class:`viewplan_ros.viewpoint.StopCounter`), or after ``max_cycles``.
 """
 
 from __future__ import annotations
@@ -60,7 +61,14 @@ from viewplan_ros import ekf, motion, run_summary, stereo
 from viewplan_ros.errors import ViewplanError
 from viewplan_ros.scenario import Scenario, load_scenario
 from viewplan_ros.trajectory import TargetTrajectory, plan_target_trajectory
-from viewplan_ros.viewpoint import Plan, PlannerConfig, ViewpointPlanner, arc_points, predict_many
+from viewplan_ros.viewpoint import (
+    Plan,
+    PlannerConfig,
+    StopCounter,
+    ViewpointPlanner,
+    arc_points,
+    predict_many,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -305,7 +313,6 @@ class Simulator:
         clearance = float(regions.distance(Point(x_true[:2]))) if has_obstacles else math.inf
         viewpoints = path = 0
         path_length = 0.0
-        stops = 0
         prev_s: float | None = None
         outcome = 'max_cycles'
         collision = False
@@ -313,6 +320,7 @@ class Simulator:
         result_cycles: list[Cycle] = []
         true_path: list[FloatArray] = [x_true[:2].copy()]
         locked = False  # every observation of the previous viewpoint failed the gate
+        stop_count = StopCounter()  # stops in a row without progress (stuck after max_stops)
         fr = np.linspace(0.0, 1.0, cfg.arc_samples)
         for _ in range(cfg.max_cycles):
             if decision.status == 'goal' and prev_s == 0.0:
@@ -366,8 +374,7 @@ class Simulator:
             if collision:
                 outcome = 'collision'
                 break
-            stops = stops + 1 if decision.status == 'stop' else 0
-            if stops >= cfg.max_stops:
+            if stop_count.update(decision.status, cov) >= cfg.max_stops:
                 outcome = 'stuck'
                 break
             selected = decision.landmarks

@@ -8,8 +8,9 @@ the command that leaves that viewpoint, stamped with the viewpoint's capture tim
 
 * The goal reached: no more commands; ``diagnostics`` says ``goal_reached``.
 * No safe step: a stop command (``s = 0``, the pan of the landmark plan) so the robot observes
-  again where it stands; after ``max_consecutive_stops`` of them it gives up and reports
-  ``no_safe_step`` with the reason. It never commands an unsafe step.
+  again where it stands; after ``max_consecutive_stops`` of them in a row without progress (a stop
+  whose estimate is no tighter than the last one's, :class:`viewplan_ros.viewpoint.StopCounter`)
+  it gives up and reports ``no_safe_step`` with the reason. It never commands an unsafe step.
 * A pose not newer than the one last planned from is refused and counted (``stale_poses``):
   at most one command leaves a viewpoint, and a plan is only ever made from the newest state.
 * A pose newer than that but, after the first command, older than ``stale_age`` seconds (the
@@ -27,8 +28,13 @@ this JSON file (a temporary file, then renamed). A planner that starts and finds
 resumes from it: it refuses the latched ``pose`` if that viewpoint was already commanded (so it
 never issues a second command for one viewpoint), treats the next one by the rules above (after
 a restart it is usually older than ``stale_age``: a stop, then a fresh plan), and keeps the pan.
-Written before publishing: a planner killed in between would wait for a newer pose rather than
-issue a command twice. ``command`` is published reliable and transient local (depth 10), so a
+Written before publishing, with the command itself: a restarted planner publishes the last
+command again (counted ``resent_commands``). The base executes only commands newer than its
+last one, so a command it already had is ignored (and counted stale there), and one it never had
+(the planner was killed between writing and publishing, or while the command was held) is
+executed; without the resend the base waited at that viewpoint for ever, since no newer pose
+comes while it stands (measured: a CI run, planner killed at viewpoint 4, 80 s timeout).
+``command`` is published reliable and transient local (depth 10), so a
 restarted localizer gets the commands it missed; volatile readers (base_sim) see no difference.
 But a restarted planner can get the latched pose before the base has matched its new writer,
 and a volatile reader misses what was published before it matched: with ``await_subscribers``
@@ -74,7 +80,7 @@ from viewplan_ros.node_common import (
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import load_scenario
 from viewplan_ros.trajectory import plan_target_trajectory
-from viewplan_ros.viewpoint import PlannerConfig, ViewpointPlanner
+from viewplan_ros.viewpoint import PlannerConfig, StopCounter, ViewpointPlanner
 
 # The viewpoints and ellipses accumulate over a run: latched so RViz joining late sees them all.
 MARKER_QOS = LATCHED_QOS
@@ -159,7 +165,8 @@ PARAMS = (
     Param(
         'max_consecutive_stops',
         5,
-        'Stop commands in a row (no safe step) before giving up.',
+        'Stop commands in a row without progress (no safe step, and the position variance not '
+        "below 0.9 of the previous stop's) before giving up.",
         1,
         1000,
         read_only=True,
@@ -243,11 +250,15 @@ class PlannerNode(Node):
             'future_poses': 0,
             'resumed': 0,
             'held_commands': 0,
+            'resent_commands': 0,
             'state_write_errors': 0,
         }
         self.awaited = [n for n in self.p.await_subscribers if n]
         self._held: JointState | None = None  # a command waiting for its readers
-        self.consecutive_stops = 0
+        # the last command (stamp, U), kept in the hand-over file and sent again on resume
+        self.last_command: tuple[float, list[float]] | None = None
+        self._resend = False
+        self.stops = StopCounter()  # stops in a row without progress
         self.commanded = False  # a command has left (here or, resumed, before the restart)
         self.state_file = FilePath(self.p.state_file) if self.p.state_file else None
         if self.state_file is not None and self.state_file.exists():
@@ -265,6 +276,10 @@ class PlannerNode(Node):
         self.create_timer(1.0, self._diagnose, clock=steady)
         if self.awaited:
             self.create_timer(0.01, self._release, clock=steady)
+        if self._resend and self.last_command is not None:
+            self.counts['resent_commands'] += 1
+            stamp, u = self.last_command
+            self._publish(ros_convert.command_message(stamp, np.array(u), self.cycle_time))
         now = self._now()
         self.path_pub.publish(ros_markers.path_message(self.trajectory, now))
         self.map_pub.publish(ros_markers.map_markers(self.map, now))
@@ -327,16 +342,16 @@ class PlannerNode(Node):
             self._save()
             self.get_logger().info(f'goal reached at ({x[0]:.2f}, {x[1]:.2f}): {plan.reason}')
         elif plan.status == 'step':
-            self.consecutive_stops = 0
+            self.stops.update('step', cov)
             self.counts['steps'] += 1
             self._command(stamp, plan.command)
             self.viewpoints.append(plan.viewpoint[:2].copy())
             self.predicted.append((plan.viewpoint[:2].copy(), plan.predicted_cov[:2, :2].copy()))
         else:
-            self.consecutive_stops += 1
+            self.stops.update('stop', cov)
             self.counts['stops'] += 1
             self.reason = plan.reason
-            if self.consecutive_stops > self.p.max_consecutive_stops:
+            if self.stops.count > self.p.max_consecutive_stops:
                 self.state = 'no_safe_step'
                 self._save()
                 self.get_logger().error(
@@ -356,8 +371,12 @@ class PlannerNode(Node):
     def _command(self, stamp: float, u: np.ndarray) -> None:
         self.phi += float(u[2])
         self.commanded = True
+        self.last_command = (float(stamp), [float(v) for v in u])
         self._save()  # before publishing: see the module text
-        msg = ros_convert.command_message(stamp, u, self.cycle_time)
+        self._publish(ros_convert.command_message(stamp, u, self.cycle_time))
+
+    def _publish(self, msg: JointState) -> None:
+        """Publish a command now, or hold it until its readers are matched."""
         if self._held is not None or not self._readers_matched():
             self.counts['held_commands'] += 1
             self._held = msg  # a newer command replaces one still held (the base never had it)
@@ -389,8 +408,10 @@ class PlannerNode(Node):
             'phi': self.phi,
             'state': self.state,
             'reason': self.reason,
-            'consecutive_stops': self.consecutive_stops,
+            'consecutive_stops': self.stops.count,
+            'stop_variance': self.stops.last,
             'commanded': self.commanded,
+            'command': self.last_command,
         }
         tmp = self.state_file.with_name(self.state_file.name + '.tmp')
         try:
@@ -418,8 +439,19 @@ class PlannerNode(Node):
             return
         self.last_stamp, self.phi, self.state = last_stamp, phi, mode
         self.reason = str(state.get('reason', ''))
-        self.consecutive_stops = int(state.get('consecutive_stops', 0))
+        self.stops.count = int(state.get('consecutive_stops', 0))
+        last_var = state.get('stop_variance')
+        self.stops.last = None if last_var is None else float(last_var)
         self.commanded = bool(state.get('commanded', last_stamp is not None))
+        cmd = state.get('command')
+        try:
+            if cmd is not None:
+                c_stamp, c_u = float(cmd[0]), [float(v) for v in cmd[1]]
+                if len(c_u) == 3 and np.all(np.isfinite([c_stamp, *c_u])):
+                    self.last_command = (c_stamp, c_u)
+                    self._resend = mode == 'running'
+        except (TypeError, ValueError, IndexError):
+            self.get_logger().error(f'state_file {path}: bad command {cmd!r}; not sent again')
         self.counts['resumed'] = 1
         self.get_logger().warning(
             f'resumed from {path}: last planned from {last_stamp}, pan {phi:.4f} rad, {mode}'

@@ -164,6 +164,43 @@ def _pan_increment(choice: LandmarkChoice, phi: float) -> float:
     return 0.0 if choice.pan is None else choice.pan - phi
 
 
+# a stop whose estimate's position variance is at most this fraction of the previous stop's
+# made progress (StopCounter)
+STOP_PROGRESS = 0.9
+
+
+@dataclass
+class StopCounter:
+    """Stops in a row *without progress*, the test of a robot that is stuck.
+
+    A stop observes where the robot stands; when that shrinks the estimate, the next stop is
+    not the same situation again. A stop counts as progress when the position variance (trace
+    of the x-y covariance) it plans from is at most ``progress`` times that of the previous
+    stop in the row, and then the count starts again at 1; a step ends the row. Measured
+    (gap_field run 39, seed 0): eight stops in a row at a gap's entrance, each observing the
+    one landmark in view, the along-track sigma falling 23 -> 14 mm; counted plainly the run
+    ended stuck, counted this way it went on and reached the goal. The evaluation and the
+    planner node count alike; ``max_cycles`` (evaluation) and the node's own stop limit bound a
+    robot whose estimate creeps."""
+
+    progress: float = STOP_PROGRESS
+    count: int = 0
+    last: float | None = None
+
+    def update(self, status: str, cov: FloatArray) -> int:
+        """Record one plan's ``status`` and the covariance it planned from; the count."""
+        if status != 'stop':
+            self.count, self.last = 0, None
+            return 0
+        var = float(np.trace(np.asarray(cov, dtype=float)[:2, :2]))
+        if self.last is not None and var <= self.progress * self.last:
+            self.count = 1
+        else:
+            self.count += 1
+        self.last = var
+        return self.count
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Tuning of the viewpoint search; lengths in metres.
@@ -266,6 +303,19 @@ def predict_many(
 ) -> tuple[FloatArray, FloatArray]:
     """:func:`viewplan_ros.motion.predict` (Eq. 1, 3, 4) for n inputs ``[s_i, lambda_i, 0]`` from
     one state: means (n, 4) and covariances (n, 4, 4)."""
+    mean, out, _ = _predict_many(x, cov, s, steering, d, noise)
+    return mean, out
+
+
+def _predict_many(
+    x: FloatArray,
+    cov: FloatArray,
+    s: FloatArray,
+    steering: FloatArray,
+    d: float,
+    noise: MotionNoise,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`predict_many` and the prior's part ``F_X Sigma F_X^T`` (n, 4, 4)."""
     s = np.asarray(s, dtype=float)
     lam = np.asarray(steering, dtype=float)
     z = s * np.sin(lam) / d  # zeta
@@ -300,14 +350,15 @@ def predict_many(
     sig_u[:, 0, 0] = noise.sigma_s**2 * np.abs(s) / noise.s_max  # Eq. (4)
     fxt = np.transpose(fx, (0, 2, 1))
     fu_s = fu * np.stack([sig_u[:, 0, 0], sig_u[:, 1, 1], sig_u[:, 2, 2]], axis=-1)[:, None, :]
-    out = np.matmul(np.matmul(fx, cov), fxt) + np.matmul(fu_s, np.transpose(fu, (0, 2, 1)))
+    pxx = np.matmul(np.matmul(fx, cov), fxt)
+    out = pxx + np.matmul(fu_s, np.transpose(fu, (0, 2, 1)))
     out = 0.5 * (out + np.transpose(out, (0, 2, 1)))  # Eq. (3)
     mean = np.empty((n, 4))
     mean[:, 0] = x[0] + chord * ca
     mean[:, 1] = x[1] + chord * sa
     mean[:, 2] = x[2] + z
     mean[:, 3] = x[3]
-    return mean, out
+    return mean, out, pxx
 
 
 # the input-box points of predict_parts, in units of the truncation: corners, edge midpoints
@@ -332,18 +383,11 @@ def predict_parts(
     ``|e| <= t`` sigmas (the pan increment moves none of them). Exact Eq. (1) matters: at a
     corner of the box the travel and steering errors multiply (a 0.1 m step with 3 sigma of
     both ends 18 mm farther across than the linearised corner)."""
-    mean, out = predict_many(x, cov, s, steering, d, noise)
+    mean, out, pxx = _predict_many(x, cov, s, steering, d, noise)
+    prior = pxx[:, :3, :3]
     s = np.asarray(s, dtype=float)
     lam = np.asarray(steering, dtype=float)
-    fx = np.zeros((s.size, 3, 3))
-    fx[:, 0, 0] = fx[:, 1, 1] = fx[:, 2, 2] = 1.0
-    z = s * np.sin(lam) / d
-    chord = s * _sinc(0.5 * z)
-    alpha = x[2] + lam + 0.5 * z
-    fx[:, 0, 2] = -chord * np.sin(alpha)
-    fx[:, 1, 2] = chord * np.cos(alpha)
-    c3 = np.asarray(cov, dtype=float)[:3, :3]
-    prior = np.matmul(np.matmul(fx, c3), np.transpose(fx, (0, 2, 1)))
+    z = mean[:, 2] - x[2]
     sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
     s_c = s[:, None] + t * _BOX[None, :, 0] * sig_s[:, None]
     lam_c = lam[:, None] + t * _BOX[None, :, 1] * noise.sigma_lambda
@@ -507,6 +551,8 @@ class ViewpointPlanner:
         trunc = scenario.noise.truncate_sigma
         self._trunc = None if trunc is None else float(trunc)
         self._box_t = 3.0 if trunc is None else float(trunc)
+        # the last single-start tabulation of _reach (key, arrays)
+        self._reach_cache: tuple[object, tuple] | None = None  # type: ignore[type-arg]
         # landmarks looked at by the stops in a row so far (see plan); empty after a step
         self._tried: set[int] = set()
         self.table = _Table(trajectory, self.config.table_step, 2.0 * self.s_max)
@@ -611,6 +657,24 @@ class ViewpointPlanner:
             i0 = tb.nearest(st[:, :2])
         w = self._window // stride + 2
         n_end = min(tb.n, tb.n_goal + int(math.floor(min(past_goal, 1e6) / tb.du + 1e-9)))
+        key = None
+        if len(st) == 1:
+            # one start with many targets: _search asks twice from the same estimate
+            key = (st.tobytes(), int(np.asarray(i0)[0]), stride, n_end)
+            if self._reach_cache is not None and self._reach_cache[0] == key:
+                idx, s, sufmin = self._reach_cache[1]
+                return self._reach_pick(st, targets, row_of, idx, s, sufmin, w, shortest)
+        idx, s, sufmin = self._tabulate(st, i0, stride, n_end, w)
+        if key is not None:
+            self._reach_cache = (key, (idx, s, sufmin))
+        return self._reach_pick(st, targets, row_of, idx, s, sufmin, w, shortest)
+
+    def _tabulate(
+        self, st: FloatArray, i0: NDArray[np.int_], stride: int, n_end: int, w: int
+    ) -> tuple[NDArray[np.int_], FloatArray, FloatArray]:
+        """Table indices (r, w) ahead of each start, the arc length of the single arc to each
+        (inf where none within the steering limit) and its suffix minimum."""
+        tb = self.table
         idx = np.asarray(i0)[:, None] + stride * np.arange(w)[None, :]
         inside = idx < n_end
         idx = np.minimum(idx, n_end - 1)
@@ -633,6 +697,22 @@ class ViewpointPlanner:
         valid &= chord > 1e-9
         s = np.where(valid, chord / _sinc(half), np.inf)
         sufmin = np.minimum.accumulate(s[:, ::-1], axis=1)[:, ::-1]
+        return idx, s, sufmin
+
+    def _reach_pick(
+        self,
+        st: FloatArray,
+        targets: FloatArray,
+        row_of: NDArray[np.int_],
+        idx: NDArray[np.int_],
+        s: FloatArray,
+        sufmin: FloatArray,
+        w: int,
+        shortest: bool,
+    ) -> _Reach:
+        """The point of each row for each target (see :meth:`_reach`)."""
+        tb = self.table
+        d = self.d
         if shortest:
             j = np.argmin(s[row_of], axis=1)
             ok = s[row_of, j] <= targets
