@@ -86,7 +86,7 @@ of Eq. (3) is used.
 Search. :meth:`ViewpointPlanner.plan` evaluates the same predicate on the same grid as the
 linear scan :meth:`ViewpointPlanner.plan_linear_scan` and returns its first passing candidate, so
 the answers are identical by construction (a test compares them): it first tries ``s_max`` alone
-(open space: one evaluation), then evaluates the remaining candidates in growing chunks with
+(open space: one evaluation), then the remaining candidates (:data:`SEARCH_CHUNKS`) with
 every step vectorised (arc solution, Eq. 3, worst positions, shapely STRtree queries), stopping
 at the first chunk that holds a safe candidate. Bisection would be faster still, but safety is not
 monotone in ``s`` near curves and corners, and a bisection could return a different answer.
@@ -142,6 +142,10 @@ APPROACH_STEERINGS = 13
 
 # survivors of the cheap checks whose swept region and recovery are checked together
 SURVIVOR_BATCH = 6
+# chunks of the candidate travels that ViewpointPlanner._search evaluates in turn (None: the
+# rest). Measured: (1, 8, 24, None) ran 18 % fewer corridor runs per CPU second than (1, None),
+# the fixed cost of an evaluation outweighing the candidates it saves.
+SEARCH_CHUNKS = (1, None)
 
 FAILURE_TEXT = {
     UNREACHABLE: 'no point of the target trajectory is reachable within the steering limit',
@@ -933,17 +937,21 @@ class ViewpointPlanner:
 
     def _search(self, x: FloatArray, cov: FloatArray, fallback: bool = True) -> Plan:
         cand = self.candidates
-        # open space: s_max alone is usually safe (one evaluation)
-        res = self._evaluate(x, cov, cand[:1])
-        first = int(res['code'][0])  # type: ignore[index]
-        if first != OK and len(cand) > 1:
-            # the rest (s_max already failed; a repeat of it would fail the same way)
-            res = self._evaluate(x, cov, cand[1:])
-            code = np.concatenate([[first], np.asarray(res['code'])])
-            safe = np.flatnonzero(np.asarray(res['code']) == OK)
-        else:
-            code = np.asarray(res['code'])
-            safe = np.flatnonzero(code == OK)
+        # chunks, in order: open space passes at s_max alone (one evaluation), else the rest at
+        # once; the first safe candidate is the linear scan's
+        codes = []
+        start = 0
+        for size in SEARCH_CHUNKS:
+            stop = len(cand) if size is None else min(len(cand), start + size)
+            if start >= stop:
+                break
+            res = self._evaluate(x, cov, cand[start:stop])
+            codes.append(np.asarray(res['code']))
+            safe = np.flatnonzero(codes[-1] == OK)
+            if len(safe):
+                break
+            start = stop
+        code = np.concatenate(codes)
         if not len(safe) and self._near_goal(x):
             # final approach: the goal is not safely reachable by one arc; end on the trajectory's
             # continuation at most half the goal tolerance past the goal (the other half absorbs
