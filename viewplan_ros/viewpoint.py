@@ -85,11 +85,12 @@ of Eq. (3) is used.
 
 Search. :meth:`ViewpointPlanner.plan` evaluates the same predicate on the same grid as the
 linear scan :meth:`ViewpointPlanner.plan_linear_scan` and returns its first passing candidate, so
-the answers are identical by construction (a test compares them): it first tries ``s_max`` alone
-(open space: one evaluation), then the remaining candidates (:data:`SEARCH_CHUNKS`) with
-every step vectorised (arc solution, Eq. 3, worst positions, shapely STRtree queries), stopping
-at the first chunk that holds a safe candidate. Bisection would be faster still, but safety is not
-monotone in ``s`` near curves and corners, and a bisection could return a different answer.
+the answers are identical by construction (a test compares them): it evaluates all candidates at
+once (:data:`SEARCH_CHUNKS`), every step vectorised (arc solution, Eq. 3, worst positions,
+shapely STRtree queries), the swept-region and recovery checks in batches of survivors, in order,
+stopping at the first batch that holds a safe candidate. Bisection would be faster still, but
+safety is not monotone in ``s`` near curves and corners, and a bisection could return a
+different answer.
 """
 
 from __future__ import annotations
@@ -143,9 +144,11 @@ APPROACH_STEERINGS = 13
 # survivors of the cheap checks whose swept region and recovery are checked together
 SURVIVOR_BATCH = 6
 # chunks of the candidate travels that ViewpointPlanner._search evaluates in turn (None: the
-# rest). Measured: (1, 8, 24, None) ran 18 % fewer corridor runs per CPU second than (1, None),
-# the fixed cost of an evaluation outweighing the candidates it saves.
-SEARCH_CHUNKS = (1, None)
+# rest). All at once is fastest: the fixed cost of an evaluation outweighs the candidates a
+# chunk saves (measured, runs per CPU second, interleaved: corridor_8m 8.0 with (1, None) and
+# 9.0 with (None,); open_hall 3.1 and 3.2; (1, 8, 24, None) 18 % slower than (1, None)), and
+# the survivors' checks stop at the first batch holding a safe candidate anyway.
+SEARCH_CHUNKS: tuple[int | None, ...] = (None,)
 
 FAILURE_TEXT = {
     UNREACHABLE: 'no point of the target trajectory is reachable within the steering limit',
@@ -937,8 +940,7 @@ class ViewpointPlanner:
 
     def _search(self, x: FloatArray, cov: FloatArray, fallback: bool = True) -> Plan:
         cand = self.candidates
-        # chunks, in order: open space passes at s_max alone (one evaluation), else the rest at
-        # once; the first safe candidate is the linear scan's
+        # chunks, in order (SEARCH_CHUNKS); the first safe candidate is the linear scan's
         codes = []
         start = 0
         for size in SEARCH_CHUNKS:
