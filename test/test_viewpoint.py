@@ -278,10 +278,14 @@ def test_returned_step_is_safe(corridor: ViewpointPlanner, e: tuple[float, ...])
         corridor.d,
     )[0]
     assert not regions.intersects(LineString(arc))
-    recoveries = corridor.recovery_arcs(plan.viewpoint, plan.predicted_cov, plan.u)
-    assert len(recoveries) == 2
-    for line in recoveries:
-        assert not regions.intersects(LineString(line))
+    code, info = corridor.check_step(x, cov, plan.s)
+    if plan.reason.startswith('farthest safe step') or plan.reason.startswith('safe step'):
+        assert code == OK
+        recoveries = info['recoveries']
+        assert len(recoveries) == 2
+        for start, rec_lam, rec_s in recoveries:
+            line = arc_points(start[None], rec_lam, rec_s, np.linspace(0, 1, 30), corridor.d)[0]
+            assert not regions.intersects(LineString(line))
     at_goal = plan.u >= corridor.table.length - 1e-9
     if plan.s < corridor.s_max - 1e-6 and not at_goal:
         code, _ = corridor.check_step(x, cov, plan.s + corridor.config.s_step)

@@ -1320,25 +1320,6 @@ class ViewpointPlanner:
         lam = np.where(rec.ok, rec.steering, -np.asarray(side) * self.lam_max)
         return lam, np.where(rec.ok, rec.s, self.s_max)
 
-    def recovery_arcs(
-        self, x_view: FloatArray, cov_view: FloatArray, u_view: float
-    ) -> list[FloatArray]:
-        """The two recovery trajectories (polylines (n, 2)) from the worst positions of the
-        predicted state ``x_view`` with ``cov_view`` at trajectory arc length ``u_view``."""
-        cfg = self.config
-        tan = float(np.interp(u_view, self.table.u, self.table.tan))
-        wl, wr = worst_positions(x_view[:2], cov_view[:2, :2], tan, cfg.k_sigma)
-        sig_th = math.sqrt(max(float(cov_view[2, 2]), 0.0))
-        out = []
-        for p, default in ((wl, 1.0), (wr, -1.0)):
-            side = float(np.sign(self.table.lateral(p, self.table.nearest(p))[0])) or default
-            start = np.array([p[0], p[1], x_view[2] + side * cfg.k_sigma * sig_th])
-            i = self.table.nearest(p)
-            rec_lam, rec_s = self._recovery(start[None], np.array([side]), i)
-            fr = np.linspace(0, 1, cfg.arc_samples)
-            out.append(arc_points(start[None], rec_lam, rec_s, fr, self.d)[0])
-        return out
-
     # --- building plans -----------------------------------------------------------------------
 
     def _stop_reason(self, code: NDArray[np.int_] | int) -> str:
