@@ -577,7 +577,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         '--k-sigma', type=float, default=PlannerConfig.k_sigma, metavar='K',
-        help=f'online planner: k of the k-sigma worst positions ({PlannerConfig.k_sigma:g})',
+        help=f'online planner: k of the estimate\'s k-sigma ellipse in the worst positions '
+        f'({PlannerConfig.k_sigma:g}; the input adds its truncated box)',
     )  # fmt: skip
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     return parser

@@ -122,8 +122,8 @@ PARAMS = (
     Param(
         'k_sigma',
         _DEFAULT.k_sigma,
-        'Ellipse (k-sigma) whose worst positions must be safe; 4 '
-        'covers inputs truncated at 3 sigma each (see docs/evaluation.md).',
+        "k of the estimate's k-sigma ellipse in the worst positions; the step's own input "
+        'error adds the exact image of its truncated box (see docs/evaluation.md).',
         1.0,
         10.0,
         read_only=True,
