@@ -557,7 +557,7 @@ class ViewpointPlanner:
         # docstring, k)
         trunc = scenario.noise.truncate_sigma
         self._trunc = None if trunc is None else float(trunc)
-        self._box_t = 3.0 if trunc is None else float(trunc)
+        self._box_t = 3.0 if trunc is None else float(trunc)  # (box unused without truncation)
         # the last single-start tabulation of _reach (key, arrays)
         self._reach_cache: tuple[object, tuple] | None = None  # type: ignore[type-arg]
         # landmarks looked at by the stops in a row so far (see plan); empty after a step
@@ -666,7 +666,8 @@ class ViewpointPlanner:
         n_end = min(tb.n, tb.n_goal + int(math.floor(min(past_goal, 1e6) / tb.du + 1e-9)))
         key = None
         if len(st) == 1:
-            # one start with many targets: _search asks twice from the same estimate
+            # one start with many targets: the searches of one cycle (normal, final approach,
+            # perfect estimate) start from the same estimate
             key = (st.tobytes(), int(np.asarray(i0)[0]), stride, n_end)
             if self._reach_cache is not None and self._reach_cache[0] == key:
                 idx, s, sufmin = self._reach_cache[1]
@@ -783,11 +784,11 @@ class ViewpointPlanner:
         s, lam = reach.s, reach.steering
         u0 = float(self.table.u[i_x[0]])
         # step 2 on every candidate: Eq. (3) at the viewpoint, the worst positions
-        mean_v, cov_v, pri_v, col_v = predict_parts(
+        mean_v, cov_v, pri_v, box_v = predict_parts(
             x, cov, s, lam, self.d, self.noise, self._box_t
         )
         tan_v = self.table.tangent_at(reach.u)
-        wl, wr, dth_v = self._worst(mean_v, cov_v, pri_v, col_v, tan_v)
+        wl, wr, dth_v = self._worst(mean_v, cov_v, pri_v, box_v, tan_v)
         bad = self._points_collide(np.concatenate([wl, wr]))
         code = np.where((code == OK) & (bad[:k] | bad[k:]), WORST_IN_REGION, code)
         # landing at the goal: the 3-sigma ellipse's semi-major axis within goal_landing
@@ -817,7 +818,7 @@ class ViewpointPlanner:
             lf = np.concatenate([lf.reshape(nf, n, 2), wl[live][None]]).transpose(1, 0, 2)
             rf = np.concatenate([rf.reshape(nf, n, 2), wr[live][None]]).transpose(1, 0, 2)
             arcs = arc_points(np.broadcast_to(pose, (n, 3)), lam[live], s[live], line_fr, self.d)
-            rings = self._rings(mean_v[live], cov_v[live], pri_v[live], col_v[live])
+            rings = self._rings(mean_v[live], cov_v[live], pri_v[live], box_v[live])
             hit = self._lines_collide(lf, rf, arcs, rings)
             swept = hit[:n] | hit[n : 2 * n] | hit[2 * n : 3 * n] | hit[3 * n :]
             code[live[swept]] = SWEPT_COLLIDES
