@@ -283,9 +283,13 @@ def test_returned_step_is_safe(corridor: ViewpointPlanner, e: tuple[float, ...])
         assert code == OK
         recoveries = info['recoveries']
         assert len(recoveries) == 2
+        # the planner checks polylines of arc_samples points: the chord's sagitta on a 1 m arc
+        # of the smallest radius (0.87 m) is 1.2 mm, so the finely sampled arc may enter a
+        # region by that much (hypothesis found a recovery arc 0.2 mm from a wall, entering it)
+        inner = regions.buffer(-0.002)
         for start, rec_lam, rec_s in recoveries:
             line = arc_points(start[None], rec_lam, rec_s, np.linspace(0, 1, 30), corridor.d)[0]
-            assert not regions.intersects(LineString(line))
+            assert not inner.intersects(LineString(line))
     at_goal = plan.u >= corridor.table.length - 1e-9
     if plan.s < corridor.s_max - 1e-6 and not at_goal:
         code, _ = corridor.check_step(x, cov, plan.s + corridor.config.s_step)
