@@ -474,3 +474,12 @@ def test_stop_counter_counts_stops_without_progress() -> None:
     assert c.update('step', same) == 0
     assert c.update('stop', same) == 1
     assert c.update('goal', same) == 0
+
+
+def test_past_the_goal_within_the_tolerance_is_the_goal(corridor: ViewpointPlanner) -> None:
+    """An estimate past the goal's projection but within the goal tolerance is at the goal
+    (no forward arc could end on it), answered without the search."""
+    x = np.array([corridor.table.length + 0.12, 0.05, 0.0, 0.0])
+    plan = corridor.plan(x, np.diag([1e-4, 1e-4, 1e-5, 0.0]))
+    assert plan.status == 'goal' and plan.s == 0.0
+    assert 'past the goal' in plan.reason

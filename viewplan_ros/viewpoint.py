@@ -871,7 +871,15 @@ class ViewpointPlanner:
         dist = self.goal_distance(x)
         if dist <= self.config.goal_settle:
             return self._stop(x, cov, 'goal', f'the estimate is {dist:.3f} m from the goal')
-        if self.project(x) >= self.table.length - 1e-9 and dist > self.config.goal_tolerance:
+        passed = self.project(x) >= self.table.length - 1e-9
+        if passed and dist <= self.config.goal_tolerance:
+            # no forward arc ends on a goal behind the front wheel; the search would end in the
+            # same 'goal' after its costliest path (45 ms of the final approach, recovery turns
+            # and fallbacks: the planning cycle's 99th percentile on corridor_8m)
+            return self._stop(
+                x, cov, 'goal', f'past the goal, within the goal tolerance ({dist:.3f} m)'
+            )
+        if passed and dist > self.config.goal_tolerance:
             # beyond the paper: loop back to the goal (the re-join manoeuvre) rather than stand
             # there for ever
             back = self._approach_goal(x, cov) or self._rejoin(x, cov, goal_only=True)
