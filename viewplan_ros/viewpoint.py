@@ -184,9 +184,9 @@ class StopCounter:
     not the same situation again. A stop counts as progress when the position variance (trace
     of the x-y covariance) it plans from is at most ``progress`` times that of the previous
     stop in the row, and then the count starts again at 1; a step ends the row. Measured
-    (gap_field run 39, seed 0): eight stops in a row at a gap's entrance, each observing the
-    one landmark in view, the along-track sigma falling 23 -> 14 mm; counted plainly the run
-    ended stuck, counted this way it went on and reached the goal. The evaluation and the
+    (open_hall, seed 0, runs 11 and 170): both stood beside the goal after 8 stops in a row,
+    each observation still tightening the estimate; counted this way they went on and reached
+    the goal in 35 and 95 viewpoints. The evaluation and the
     planner node count alike; ``max_cycles`` (evaluation) and the node's own stop limit bound a
     robot whose estimate creeps."""
 
