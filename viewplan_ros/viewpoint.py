@@ -76,7 +76,7 @@ is the Minkowski sum's extreme across the trajectory (:func:`box_support`); the 
 support points in 16 directions; the outmost heading adds the box's largest heading change to
 the prior's k-sigma. Measured (seed 0, online): with one k = 4 ellipse of the whole Eq. (3)
 covariance, 5 collisions in 5000 runs (doorway_turn runs 301 and 392, gap_field 746, lab_13m
-392 and 739), each with the truth 4.2-4.6 sigma from the planned mean (a heavy-tailed prior after
+392 and 739), each with the truth 4.2-4.7 sigma from the planned mean (a heavy-tailed prior after
 a steering error near 3 sigma, or a box corner made worse by the nonlinearity), and an empirical
 tail of the planned end position like a Gaussian one (2 of 5782 lab_13m steps beyond 4 sigma); a
 single larger k does not fit the paper's corridor (k = 5 forbids the s_max step of a perfectly
