@@ -246,10 +246,11 @@ class RetroactiveEstimator:
     ) -> tuple[FloatArray, FloatArray]:
         return motion.predict(x, cov, u, self.wheelbase, self.noise, self.second_order)
 
-    def _fuse(self, view: Viewpoint, previous: Viewpoint | None) -> None:
+    def _fuse(self, view: Viewpoint, previous: Viewpoint | None, count: bool = True) -> None:
         """Posterior of ``view`` from its prior and its observations (Eq. A.5-A.7), with the
         gate-lock rule when ``previous`` (the viewpoint before it) had every observation
-        gated."""
+        gated. ``count`` adds the gate's verdicts to the counters (a re-fusion during a replay
+        does not count them again)."""
         view.all_gated = False
         if view.observations:
             locked = previous is not None and previous.all_gated
@@ -262,8 +263,9 @@ class RetroactiveEstimator:
             )
             view.x, view.cov = result.x, result.cov
             view.all_gated = result.all_gated
-            self.counters.gated += len(result.gated)
-            self.counters.gate_lock_inflations += result.inflation > 1.0
+            if count:
+                self.counters.gated += len(result.gated)
+                self.counters.gate_lock_inflations += result.inflation > 1.0
         else:
             view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
 
@@ -274,15 +276,8 @@ class RetroactiveEstimator:
         for prev, view in zip(views[position:], views[position + 1 :], strict=False):
             assert prev.command is not None  # every viewpoint but the newest has left by command
             view.prior_x, view.prior_cov = self._predict(prev.x, prev.cov, prev.command)
-            if view.observations:
-                # only reached with accept_out_of_order; gate counts are not double-counted
-                gated, inflations = self.counters.gated, self.counters.gate_lock_inflations
-                self._fuse(view, prev)
-                self.counters.gated = gated
-                self.counters.gate_lock_inflations = inflations
-            else:
-                view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
-                view.all_gated = False
+            # later observations are only there with accept_out_of_order
+            self._fuse(view, prev, count=False)
 
     def _count(self, name: str) -> str:
         setattr(self.counters, name, getattr(self.counters, name) + 1)
