@@ -483,3 +483,24 @@ def test_past_the_goal_within_the_tolerance_is_the_goal(corridor: ViewpointPlann
     plan = corridor.plan(x, np.diag([1e-4, 1e-4, 1e-5, 0.0]))
     assert plan.status == 'goal' and plan.s == 0.0
     assert 'past the goal' in plan.reason
+
+
+def test_untruncated_noise_uses_the_plain_eq3_ellipse() -> None:
+    """With ``truncate_sigma: null`` there is no input box: the worst positions are those of
+    the k-sigma ellipse of the whole Eq. (3) covariance, and both searches agree."""
+    import dataclasses
+
+    sc = load_scenario(CORRIDOR)
+    sc = dataclasses.replace(sc, noise=dataclasses.replace(sc.noise, truncate_sigma=None))
+    vp = ViewpointPlanner(sc, TargetTrajectory.straight((sc.start.x, sc.start.y), sc.goal))
+    x = np.array([1.0, 0.05, 0.02, 0.0])
+    cov = np.diag([4e-4, 4e-4, 1e-4, 0.0])
+    parts = predict_parts(x, cov, np.array([0.6]), np.array([0.05]), vp.d, vp.noise, None)
+    assert parts[3].shape == (1, 0, 3)
+    tan = np.array([0.0])
+    wl, wr, _ = vp._worst(*parts, tan)
+    el, er = worst_positions_many(parts[0][:, :2], parts[1][:, :2, :2], tan, vp.config.k_sigma)
+    np.testing.assert_allclose(wl, el)
+    np.testing.assert_allclose(wr, er)
+    fast, slow = vp.plan(x, cov), vp.plan_linear_scan(x, cov)
+    assert fast.status == slow.status and fast.s == pytest.approx(slow.s, abs=1e-9)

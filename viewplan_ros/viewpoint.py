@@ -381,7 +381,7 @@ def predict_parts(
     steering: FloatArray,
     d: float,
     noise: MotionNoise,
-    t: float = 3.0,
+    t: float | None = 3.0,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """:func:`predict_many` and the two sources of its Eq. (3) spread, kept apart: means (n, 4),
     covariances (n, 4, 4), the prior's part ``F_X Sigma F_X^T`` (n, 3, 3) on ``(x, y, theta)``,
@@ -389,9 +389,12 @@ def predict_parts(
     when the travel and steering errors sit at the corners and edge midpoints of the box
     ``|e| <= t`` sigmas (the pan increment moves none of them). Exact Eq. (1) matters: at a
     corner of the box the travel and steering errors multiply (a 0.1 m step with 3 sigma of
-    both ends 18 mm farther across than the linearised corner)."""
+    both ends 18 mm farther across than the linearised corner). ``t = None`` (untruncated
+    input noise): no box, displacements (n, 0, 3)."""
     mean, out, pxx = _predict_many(x, cov, s, steering, d, noise)
     prior = pxx[:, :3, :3]
+    if t is None:
+        return mean, out, prior, np.zeros((len(mean), 0, 3))
     s = np.asarray(s, dtype=float)
     lam = np.asarray(steering, dtype=float)
     z = mean[:, 2] - x[2]
@@ -557,7 +560,6 @@ class ViewpointPlanner:
         # docstring, k)
         trunc = scenario.noise.truncate_sigma
         self._trunc = None if trunc is None else float(trunc)
-        self._box_t = 3.0 if trunc is None else float(trunc)  # (box unused without truncation)
         # the last single-start tabulation of _reach (key, arrays)
         self._reach_cache: tuple[object, tuple] | None = None  # type: ignore[type-arg]
         # landmarks looked at by the stops in a row so far (see plan); empty after a step
@@ -785,7 +787,7 @@ class ViewpointPlanner:
         u0 = float(self.table.u[i_x[0]])
         # step 2 on every candidate: Eq. (3) at the viewpoint, the worst positions
         mean_v, cov_v, pri_v, box_v = predict_parts(
-            x, cov, s, lam, self.d, self.noise, self._box_t
+            x, cov, s, lam, self.d, self.noise, self._trunc
         )
         tan_v = self.table.tangent_at(reach.u)
         wl, wr, dth_v = self._worst(mean_v, cov_v, pri_v, box_v, tan_v)
@@ -811,7 +813,7 @@ class ViewpointPlanner:
             # step 3: swept region, Eq. (3) at each fraction of the step
             s_f = np.outer(fr, s[live]).ravel()
             parts_f = predict_parts(
-                x, cov, s_f, np.tile(lam[live], nf), self.d, self.noise, self._box_t
+                x, cov, s_f, np.tile(lam[live], nf), self.d, self.noise, self._trunc
             )
             tan_f = self.table.tangent_at((u0 + np.outer(fr, reach.u[live] - u0)).ravel())
             lf, rf, _ = self._worst(*parts_f, tan_f)
@@ -1257,7 +1259,7 @@ class ViewpointPlanner:
         s, lam = float(reach.s[0]), float(reach.steering[0])
         u0 = float(self.table.u[self.table.nearest(x[:2])[0]])
         parts = predict_parts(
-            x, cov, np.array([s]), np.array([lam]), self.d, self.noise, self._box_t
+            x, cov, np.array([s]), np.array([lam]), self.d, self.noise, self._trunc
         )
         mean, cov_v = parts[0][0], parts[1][0]  # Eq. (3)
         tan = float(np.interp(reach.u[0], self.table.u, self.table.tan))
@@ -1274,7 +1276,7 @@ class ViewpointPlanner:
         left_line, right_line = [], []
         for f in cfg.sweep_fractions:
             p_f = predict_parts(
-                x, cov, np.array([f * s]), np.array([lam]), self.d, self.noise, self._box_t
+                x, cov, np.array([f * s]), np.array([lam]), self.d, self.noise, self._trunc
             )
             u_f = u0 + f * (float(reach.u[0]) - u0)
             t_f = float(np.interp(u_f, self.table.u, self.table.tan))
