@@ -141,6 +141,9 @@ RECOVERY_MAX_HEADING_ERROR = math.radians(45.0)
 # steering values of the last approach to the goal disc (ViewpointPlanner._approach_goal)
 APPROACH_STEERINGS = 13
 
+# largest number of obstacle-region components queried as one prepared union (more: STRtree)
+PREPARED_UNION_MAX = 64
+
 # survivors of the cheap checks whose swept region and recovery are checked together
 SURVIVOR_BATCH = 6
 # chunks of the candidate travels that ViewpointPlanner._search evaluates in turn (None: the
@@ -415,6 +418,111 @@ def predict_parts(
     return mean, out, prior, box
 
 
+@dataclass(frozen=True)
+class _Pred:
+    """What the planner's checks use of :func:`predict_parts` for n inputs from one state
+    (:func:`_predict_checks`): the means (n, 4) of Eq. (1), the prior's part of Eq. (3) on
+    ``(x, y)`` (n, 2, 2) and its heading variance, and the input box's image ``(dx, dy)``
+    (n, 8, 2) and ``dtheta`` (n, 8) (:func:`predict_parts`). Without truncation
+    (``box is None``) ``prior`` is the whole Eq. (3) covariance on ``(x, y)``, ``var_theta``
+    its heading variance (n,), and ``cov`` the whole covariance (n, 4, 4)."""
+
+    mean: FloatArray
+    prior: FloatArray
+    var_theta: FloatArray | float
+    box: FloatArray | None
+    box_theta: FloatArray | None
+    cov: FloatArray | None = None
+
+    def take(self, idx: NDArray[np.int_]) -> _Pred:
+        """The predictions of the inputs ``idx``."""
+        return _Pred(
+            self.mean[idx],
+            self.prior[idx],
+            self.var_theta if np.ndim(self.var_theta) == 0 else self.var_theta[idx],  # type: ignore[index]
+            None if self.box is None else self.box[idx],
+            None if self.box_theta is None else self.box_theta[idx],
+            None if self.cov is None else self.cov[idx],
+        )
+
+
+def _predict_checks(
+    x: FloatArray,
+    cov: FloatArray,
+    s: FloatArray,
+    steering: FloatArray,
+    d: float,
+    noise: MotionNoise,
+    t: float | None,
+) -> _Pred:
+    """:func:`predict_parts` without the full covariance (the checks of all candidates need
+    only the means, the prior's spread on ``(x, y, theta)`` and the input box).
+
+    ``F_X = I + v e_theta^T`` with ``v = (-c sin(alpha), c cos(alpha), 0, 0)`` (Eq. 2, ``c``
+    the chord, ``alpha`` its direction), so the prior's part of Eq. (3) is, elementwise,
+    ``(F_X Sigma F_X^T)_ij = (Sigma_ij + v_i Sigma_thetaj) + v_j (Sigma_itheta + v_i
+    Sigma_thetatheta)`` on ``(x, y)`` and ``Sigma_thetatheta`` on the heading: no n x 4 x 4
+    products. The box is that of :func:`predict_parts`, computed the same way."""
+    s = np.asarray(s, dtype=float)
+    lam = np.asarray(steering, dtype=float)
+    if t is None:
+        mean, out, _ = _predict_many(x, cov, s, lam, d, noise)
+        return _Pred(mean, out[:, :2, :2], out[:, 2, 2], None, None, out)
+    x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
+    z = s * np.sin(lam) / d  # zeta, Eq. (1)
+    half = 0.5 * z
+    chord = s * _sinc(half)
+    alpha = x2 + lam + half
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    n = s.size
+    mean = np.empty((n, 4))
+    mean[:, 0] = x0 + chord * ca
+    mean[:, 1] = x1 + chord * sa
+    mean[:, 2] = x2 + z
+    mean[:, 3] = x[3]
+    c = np.asarray(cov, dtype=float)
+    c00, c01, c02 = float(c[0, 0]), float(c[0, 1]), float(c[0, 2])
+    c10, c11, c12 = float(c[1, 0]), float(c[1, 1]), float(c[1, 2])
+    c20, c21, c22 = float(c[2, 0]), float(c[2, 1]), float(c[2, 2])
+    va, vb = -chord * sa, chord * ca  # F_X[0, 2], F_X[1, 2]
+    r0 = c02 + va * c22  # (F_X Sigma)[0, 2], [1, 2]
+    r1 = c12 + vb * c22
+    prior = np.empty((n, 2, 2))
+    prior[:, 0, 0] = (c00 + va * c20) + va * r0
+    prior[:, 0, 1] = (c01 + va * c21) + vb * r0
+    prior[:, 1, 0] = (c10 + vb * c20) + va * r1
+    prior[:, 1, 1] = (c11 + vb * c21) + vb * r1
+    # the input box (predict_parts), in units of the truncation
+    z = mean[:, 2] - x2
+    sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
+    s_c = s[:, None] + t * _BOX[None, :, 0] * sig_s[:, None]
+    lam_c = lam[:, None] + t * _BOX[None, :, 1] * noise.sigma_lambda
+    z_c = s_c * np.sin(lam_c) / d
+    chord_c = s_c * _sinc(0.5 * z_c)
+    alpha_c = x2 + lam_c + 0.5 * z_c
+    box = np.empty((n, len(_BOX), 2))
+    box[:, :, 0] = x0 + chord_c * np.cos(alpha_c) - mean[:, 0:1]
+    box[:, :, 1] = x1 + chord_c * np.sin(alpha_c) - mean[:, 1:2]
+    return _Pred(mean, prior, c22, box, z_c - z[:, None])
+
+
+def _support_across(
+    prior_xy: FloatArray, box_xy: FloatArray | None, nrm: FloatArray, k: float
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`box_support` with ``across`` along ``nrm`` and ``-nrm`` at once: the prior's
+    ``k P n / sqrt(n^T P n)`` is odd in ``n``, and the box's reach along ``-n`` is minus its
+    smallest projection on ``n``. Returns the offsets (n, 2) along ``+nrm`` and ``-nrm``."""
+    sn = np.einsum('nij,nj->ni', prior_xy, nrm)
+    spread = np.sqrt(np.clip(np.einsum('ni,ni->n', nrm, sn), 0.0, None))
+    off = np.where(
+        (spread > 0.0)[:, None], k * sn / np.where(spread > 0.0, spread, 1.0)[:, None], 0.0
+    )
+    if box_xy is None:
+        return off, -off
+    proj = np.einsum('ni,nmi->nm', nrm, box_xy)
+    return off + proj.max(axis=1)[:, None] * nrm, proj.min(axis=1)[:, None] * nrm - off
+
+
 def box_support(
     prior_xy: FloatArray, box_xy: FloatArray, nrm: FloatArray, k: float, across: bool = False
 ) -> FloatArray:
@@ -478,6 +586,24 @@ def ellipse_rings(mean_xy: FloatArray, cov_xy: FloatArray, k: float) -> FloatArr
     return np.stack([mean_xy[:, 0:1] + ox, mean_xy[:, 1:2] + oy], axis=-1)
 
 
+class _CovAt:
+    """The Eq. (3) covariances (4 x 4) of one evaluation's candidates, each computed when it is
+    indexed (:func:`predict_many` on that input alone): the checks of all candidates need only
+    :func:`_predict_checks`, the plan only the chosen candidate's covariance."""
+
+    def __init__(
+        self, x: FloatArray, cov: FloatArray, s: FloatArray, lam: FloatArray, d: float,
+        noise: MotionNoise,
+    ) -> None:  # fmt: skip
+        self._args = (x, cov, s, lam, d, noise)
+
+    def __getitem__(self, i: int | NDArray[np.int_]) -> FloatArray:
+        x, cov, s, lam, d, noise = self._args
+        idx = np.atleast_1d(np.asarray(i))
+        out = _predict_many(x, cov, s[idx], lam[idx], d, noise)[1]
+        return out if np.ndim(i) else out[0]
+
+
 # --- the trajectory as a table ----------------------------------------------------------------
 
 
@@ -509,11 +635,21 @@ class _Table:
         self.n = n + m
         self.length = float(trajectory.length)
         self.kd = cKDTree(self.pts)
+        self._last: tuple[bytes, NDArray[np.int_]] | None = None  # the last single query
 
     def nearest(self, p: FloatArray) -> NDArray[np.int_]:
         """Index of the nearest table point for each of the (m, 2) points."""
-        _, i = self.kd.query(np.asarray(p, dtype=float).reshape(-1, 2))
-        return np.asarray(i, dtype=int)
+        q = np.asarray(p, dtype=float).reshape(-1, 2)
+        if len(q) == 1:
+            # one cycle asks for the estimate's projection several times
+            key = q.tobytes()
+            if self._last is not None and self._last[0] == key:
+                return self._last[1].copy()
+        _, i = self.kd.query(q)
+        i = np.asarray(i, dtype=int)
+        if len(q) == 1:
+            self._last = (key, i.copy())
+        return i
 
     def tangent_at(self, u: FloatArray) -> FloatArray:
         return np.interp(u, self.u, self.tan)
@@ -573,6 +709,17 @@ class ViewpointPlanner:
         self._window = int(math.ceil(2.0 * self.s_max / self.table.du)) + 2
         self._tree = self.map.tree
         self._regions = self.map.obstacle_regions
+        # collision queries: against the prepared union of the obstacle regions on maps of a
+        # few components (a quarter of the STRtree's time on the shipped maps), through the
+        # STRtree on large ones (measured: 4x faster for lines with 700 components); both
+        # answer the same predicate
+        self._prepared_union = 0 < len(self.map.components) <= PREPARED_UNION_MAX
+        if self._prepared_union:
+            shapely.prepare(self._regions)
+        # per-planner constants of _evaluate
+        self._fractions = np.asarray(self.config.sweep_fractions, dtype=float)
+        self._line_fr = np.linspace(0.0, 1.0, self.config.arc_samples)
+        self._ring_dirs = np.column_stack([np.cos(_RING), np.sin(_RING)])
 
     # --- worst positions -------------------------------------------------------------------
 
@@ -613,6 +760,34 @@ class ViewpointPlanner:
         )
         return mean[:, None, :2] + off.reshape(n, m, 2)
 
+    def _worst_fast(self, p: _Pred, tan: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`_worst` from :func:`_predict_checks`: the same worst positions and outmost
+        heading offsets, both sides from one prior spread."""
+        k = self.config.k_sigma
+        nrm = np.stack([-np.sin(tan), np.cos(tan)], axis=-1)
+        off_l, off_r = _support_across(p.prior, p.box, nrm, k)
+        dth = k * np.sqrt(np.clip(p.var_theta, 0.0, None))
+        if p.box_theta is not None:
+            dth = dth + np.abs(p.box_theta).max(axis=1)
+        mean_xy = p.mean[:, :2]
+        return mean_xy + off_l, mean_xy + off_r, dth
+
+    def _rings_fast(self, p: _Pred) -> FloatArray:
+        """:meth:`_rings` from :func:`_predict_checks`: the support points of the prior's
+        k-sigma ellipse plus the input box in the directions of :data:`_RING`, all candidates
+        and directions in one broadcast."""
+        k = self.config.k_sigma
+        if p.box is None:
+            return ellipse_rings(p.mean[:, :2], p.prior, k)
+        u = self._ring_dirs  # (m, 2)
+        sn = np.einsum('nij,mj->nmi', p.prior, u)  # P u, (n, m, 2)
+        spread = np.sqrt(np.clip(np.einsum('mi,nmi->nm', u, sn), 0.0, None))
+        off = np.where(
+            (spread > 0.0)[..., None], k * sn / np.where(spread > 0.0, spread, 1.0)[..., None], 0.0
+        )
+        j = np.argmax(np.einsum('mi,nbi->nmb', u, p.box), axis=2)  # box point farthest along u
+        return p.mean[:, None, :2] + (off + p.box[np.arange(len(j))[:, None], j])
+
     # --- geometry helpers ---------------------------------------------------------------------
 
     def _points_collide(self, pts: FloatArray) -> NDArray[np.bool_]:
@@ -620,6 +795,8 @@ class ViewpointPlanner:
         out = np.zeros(len(pts), dtype=bool)
         if not len(self.map.components):
             return out
+        if self._prepared_union:
+            return shapely.intersects_xy(self._regions, pts[:, 0], pts[:, 1])
         hit = self._tree.query(shapely.points(pts), predicate='intersects')
         out[hit[0]] = True
         return out
@@ -627,12 +804,18 @@ class ViewpointPlanner:
     def _lines_collide(self, *polylines: FloatArray) -> NDArray[np.bool_]:
         """Which polylines touch an obstacle region; each argument is an (m, n, 2) batch, the
         result is their concatenation."""
-        geoms = [shapely.linestrings(p) for p in polylines if len(p)]
+        batches = [p for p in polylines if len(p)]
         total = sum(len(p) for p in polylines)
         out = np.zeros(total, dtype=bool)
-        if not geoms or not len(self.map.components):
+        if not batches or not len(self.map.components):
             return out
-        hit = self._tree.query(np.concatenate(geoms), predicate='intersects')
+        if len({p.shape[1] for p in batches}) == 1:
+            geoms = shapely.linestrings(np.concatenate(batches))  # one construction
+        else:
+            geoms = np.concatenate([shapely.linestrings(p) for p in batches])
+        if self._prepared_union:
+            return shapely.intersects(self._regions, geoms)
+        hit = self._tree.query(geoms, predicate='intersects')
         out[hit[0]] = True
         return out
 
@@ -786,25 +969,25 @@ class ViewpointPlanner:
         s, lam = reach.s, reach.steering
         u0 = float(self.table.u[i_x[0]])
         # step 2 on every candidate: Eq. (3) at the viewpoint, the worst positions
-        mean_v, cov_v, pri_v, box_v = predict_parts(
-            x, cov, s, lam, self.d, self.noise, self._trunc
-        )
+        pred = _predict_checks(x, cov, s, lam, self.d, self.noise, self._trunc)
+        mean_v = pred.mean
+        cov_v = _CovAt(x, cov, s, lam, self.d, self.noise)  # the plan's, when chosen
         tan_v = self.table.tangent_at(reach.u)
-        wl, wr, dth_v = self._worst(mean_v, cov_v, pri_v, box_v, tan_v)
+        wl, wr, dth_v = self._worst_fast(pred, tan_v)
         bad = self._points_collide(np.concatenate([wl, wr]))
         code = np.where((code == OK) & (bad[:k] | bad[k:]), WORST_IN_REGION, code)
         # landing at the goal: the 3-sigma ellipse's semi-major axis within goal_landing
-        onto = reach.u >= self.table.length - cfg.goal_tolerance
-        if onto.any():
-            loose = onto & (_lateral_3sigma(cov_v[:, :2, :2], tan_v) > cfg.goal_landing)
-            code = np.where((code == OK) & loose, GOAL_IMPRECISE, code)
+        onto = np.flatnonzero((reach.u >= self.table.length - cfg.goal_tolerance) & (code == OK))
+        if len(onto):
+            lat = _lateral_3sigma(cov_v[onto][:, :2, :2], tan_v[onto])
+            code[onto[lat > cfg.goal_landing]] = GOAL_IMPRECISE
         # identical steps (several candidates that all reach the goal) are checked once
         same = np.zeros(k, dtype=bool)
         same[1:] = np.abs(np.diff(s)) < 1e-12
         survivors = np.flatnonzero((code == OK) & ~same)
-        fr = np.asarray(cfg.sweep_fractions, dtype=float)
+        fr = self._fractions
         nf = len(fr)
-        line_fr = np.linspace(0.0, 1.0, cfg.arc_samples)
+        line_fr = self._line_fr
         pose = np.asarray(x[:3], dtype=float)[None]
         batch = SURVIVOR_BATCH if first_only else max(1, len(survivors))
         for a in range(0, len(survivors), batch):
@@ -812,33 +995,31 @@ class ViewpointPlanner:
             n = len(live)
             # step 3: swept region, Eq. (3) at each fraction of the step
             s_f = np.outer(fr, s[live]).ravel()
-            parts_f = predict_parts(
+            pred_f = _predict_checks(
                 x, cov, s_f, np.tile(lam[live], nf), self.d, self.noise, self._trunc
             )
             tan_f = self.table.tangent_at((u0 + np.outer(fr, reach.u[live] - u0)).ravel())
-            lf, rf, _ = self._worst(*parts_f, tan_f)
+            lf, rf, _ = self._worst_fast(pred_f, tan_f)
             lf = np.concatenate([lf.reshape(nf, n, 2), wl[live][None]]).transpose(1, 0, 2)
             rf = np.concatenate([rf.reshape(nf, n, 2), wr[live][None]]).transpose(1, 0, 2)
             arcs = arc_points(np.broadcast_to(pose, (n, 3)), lam[live], s[live], line_fr, self.d)
-            rings = self._rings(mean_v[live], cov_v[live], pri_v[live], box_v[live])
-            hit = self._lines_collide(lf, rf, arcs, rings)
-            swept = hit[:n] | hit[n : 2 * n] | hit[2 * n : 3 * n] | hit[3 * n :]
+            rings = self._rings_fast(pred.take(live))
+            # step 4: recovery trajectories from both worst positions (built for the whole
+            # batch: one collision query with the swept region's polylines)
+            wp = np.concatenate([wl[live], wr[live]])
+            th = np.concatenate([mean_v[live, 2], mean_v[live, 2]])
+            i_wp = self.table.nearest(wp)
+            side = np.sign(self.table.lateral(wp, i_wp))
+            side = np.where(side == 0.0, np.repeat([1.0, -1.0], n), side)
+            heading = th + side * np.concatenate([dth_v[live], dth_v[live]])  # outmost
+            starts = np.column_stack([wp, heading])
+            rec_lam, rec_s = self._recovery(starts, side, i_wp)
+            rec_lines = arc_points(starts, rec_lam, rec_s, line_fr, self.d)
+            hit = self._lines_collide(lf, rf, arcs, rings, rec_lines).reshape(6, n)
+            swept = hit[0] | hit[1] | hit[2] | hit[3]
             code[live[swept]] = SWEPT_COLLIDES
-            # step 4: recovery trajectories from both worst positions
+            code[live[~swept & (hit[4] | hit[5])]] = RECOVERY_COLLIDES
             live = live[~swept]
-            n = len(live)
-            if n:
-                wp = np.concatenate([wl[live], wr[live]])
-                th = np.concatenate([mean_v[live, 2], mean_v[live, 2]])
-                i_wp = self.table.nearest(wp)
-                side = np.sign(self.table.lateral(wp, i_wp))
-                side = np.where(side == 0.0, np.repeat([1.0, -1.0], n), side)
-                heading = th + side * np.concatenate([dth_v[live], dth_v[live]])  # outmost
-                starts = np.column_stack([wp, heading])
-                rec_lam, rec_s = self._recovery(starts, side, i_wp)
-                rec_lines = arc_points(starts, rec_lam, rec_s, line_fr, self.d)
-                hit = self._lines_collide(rec_lines)
-                code[live[hit[:n] | hit[n:]]] = RECOVERY_COLLIDES
             passed = live[code[live] == OK]
             if first_only and len(passed):
                 code[survivors[a + batch :]] = UNKNOWN
