@@ -95,8 +95,13 @@ def image_columns_and_sigma(
     xl = f * (cx + a) / safe_cy  # Eq. (11)
     xr = f * (cx - a) / safe_cy
     # dO/dX: dO/dp = -R^T, dO/dtheta = dO/dphi = R'^T (L - p)
-    dcx = np.stack([-c, -s, -s * rx + c * ry, -s * rx + c * ry], axis=1)
-    dcy = np.stack([s, -c, -c * rx - s * ry, -c * rx - s * ry], axis=1)
+    n = len(lm)
+    dcx = np.empty((n, 4))
+    dcx[:, 0], dcx[:, 1] = -c, -s
+    dcx[:, 2] = dcx[:, 3] = cy  # -s rx + c ry
+    dcy = np.empty((n, 4))
+    dcy[:, 0], dcy[:, 1] = s, -c
+    dcy[:, 2] = dcy[:, 3] = -c * rx - s * ry
     k = f / safe_cy**2
     jl = k[:, None] * (safe_cy[:, None] * dcx - (cx + a)[:, None] * dcy)  # dI/dO dO/dX, row x_l
     jr = k[:, None] * (safe_cy[:, None] * dcx - (cx - a)[:, None] * dcy)
@@ -132,6 +137,7 @@ class LandmarkPlanner:
         )
         self._obstacles = scenario.obstacle_polygons()
         self._tree = STRtree(self._obstacles) if self._obstacles else None
+        self._pair_cache: dict[int, tuple[NDArray[np.int_], NDArray[np.int_]]] = {}
 
     # --- geometry ---------------------------------------------------------------------------
 
@@ -150,11 +156,12 @@ class LandmarkPlanner:
         d = lm[None, :, :] - org[:, None, :]
         dist = np.hypot(d[..., 0], d[..., 1])
         scale = np.where(dist > OCCLUSION_EPS, (dist - OCCLUSION_EPS) / np.maximum(dist, 1e-12), 0)
-        ends = org[:, None, :] + d * scale[..., None]
-        coords = np.stack([np.broadcast_to(org[:, None, :], ends.shape), ends], axis=2)
+        coords = np.empty((len(org), len(lm), 2, 2))  # sight line: origin, landmark - eps
+        coords[:, :, 0] = org[:, None, :]
+        coords[:, :, 1] = org[:, None, :] + d * scale[..., None]
         lines = shapely.linestrings(coords.reshape(-1, 2, 2))
         hit = self._tree.query(lines, predicate='intersects')
-        out.reshape(-1)[np.unique(hit[0])] = True
+        out.reshape(-1)[hit[0]] = True
         return out
 
     def _ellipse_points(self, x: FloatArray, cov: FloatArray) -> list[FloatArray]:
@@ -224,15 +231,20 @@ class LandmarkPlanner:
             if not len(idx):
                 return LandmarkChoice((), empty, None, 'every nearby landmark was tried in vain')
         reliable = ~self.unreliable_corners(x, idx)
-        clear = ~self.occluded(x, self.xy[idx]) & reliable
-        choice = self._choose(x, cov, idx[clear], dist[clear])
         ends = self._ellipse_points(x, cov)
+        # the sight lines from the mean and from the ellipse's ends, in one query
+        hidden = self.occluded_from(
+            np.array([np.asarray(x[:2], dtype=float), *ends]), self.xy[idx]
+        )
+        clear = ~hidden[0] & reliable
+        choice, local = self._choose_at(x, cov, idx[clear], dist[clear])
         if not ends or not choice.ids:
             return choice
-        if not self.occluded_from(np.array(ends), choice.positions).any():
+        from_ends = hidden[1:, clear]  # (ends, clear candidates)
+        if not from_ends[:, local].any():
             return choice
         robust = clear.copy()
-        robust[clear] = ~self.occluded_from(np.array(ends), self.xy[idx[clear]]).any(axis=0)
+        robust[clear] = ~from_ends.any(axis=0)
         if not robust.any():
             return choice
         return self._choose(x, cov, idx[robust], dist[robust])
@@ -241,16 +253,29 @@ class LandmarkPlanner:
         self, x: FloatArray, cov: FloatArray, idx: NDArray[np.int_], dist: FloatArray
     ) -> LandmarkChoice:
         """Nearest visible pair, else single, among the candidates ``idx`` (sorted by ``dist``)."""
+        return self._choose_at(x, cov, idx, dist)[0]
+
+    def _pairs(self, n: int) -> tuple[NDArray[np.int_], NDArray[np.int_]]:
+        """``np.triu_indices(n, 1)``, kept per ``n``."""
+        pairs = self._pair_cache.get(n)
+        if pairs is None:
+            pairs = self._pair_cache[n] = np.triu_indices(n, 1)
+        return pairs
+
+    def _choose_at(
+        self, x: FloatArray, cov: FloatArray, idx: NDArray[np.int_], dist: FloatArray
+    ) -> tuple[LandmarkChoice, list[int]]:
+        """:meth:`_choose` and the positions in ``idx`` of the chosen landmarks."""
         empty = np.zeros((0, 2))
         if not len(idx):
-            return LandmarkChoice((), empty, None, 'every nearby landmark is occluded')
+            return LandmarkChoice((), empty, None, 'every nearby landmark is occluded'), []
         pts = self.xy[idx]
         bearing = np.arctan2(pts[:, 1] - x[1], pts[:, 0] - x[0])  # world bearing of each
         rel = np.asarray(_wrap(bearing - x[2]))  # relative to the body
         # pairs, nearest (smallest distance sum) first
         n = len(idx)
         if n >= 2:
-            ii, jj = np.triu_indices(n, 1)
+            ii, jj = self._pairs(n)
             order = np.lexsort((dist[ii], dist[ii] + dist[jj]))
             ii, jj = ii[order], jj[order]
             centre = rel[ii] + 0.5 * np.asarray(_wrap(rel[jj] - rel[ii]))  # mean of the bearings
@@ -266,14 +291,14 @@ class LandmarkPlanner:
                     pts[[a, b]],
                     float(pan[m]),
                     'nearest visible pair',
-                )
+                ), [a, b]
         pan1 = np.clip(rel, -self.pan_limit, self.pan_limit)
         vis1 = self.visible(x, cov, pts, pan1)
         if vis1.any():
             m = int(np.argmax(vis1))  # idx is sorted by distance
             return LandmarkChoice(
                 (int(self.ids[idx[m]]),), pts[[m]], float(pan1[m]), 'nearest visible landmark'
-            )
+            ), [m]
         # beyond the paper: nothing is visible with its whole k-sigma area; look at the nearest
         # landmark whose predicted columns are in both images (the detector may still find it,
         # and standing still without any observation could never shrink the uncertainty)
@@ -285,8 +310,8 @@ class LandmarkPlanner:
                 pts[[m]],
                 float(pan1[m]),
                 'nearest partly visible landmark',
-            )
-        return LandmarkChoice((), empty, None, 'no landmark visible with its 3-sigma area')
+            ), [m]
+        return LandmarkChoice((), empty, None, 'no landmark visible with its 3-sigma area'), []
 
     def _in_image(
         self, x: FloatArray, landmarks: FloatArray, pans: FloatArray

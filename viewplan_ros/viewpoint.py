@@ -107,7 +107,7 @@ from shapely.geometry import LineString, Point
 
 from viewplan_ros.dubins import sample, shortest_path
 from viewplan_ros.landmarks import LandmarkChoice, LandmarkPlanner
-from viewplan_ros.motion import MotionNoise, worst_positions
+from viewplan_ros.motion import MotionNoise, dsinc, sinc, worst_positions
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import Scenario
 from viewplan_ros.trajectory import TargetTrajectory
@@ -275,8 +275,15 @@ class Plan:
 # --- vectorised motion model (Eq. 1-4) ------------------------------------------------------
 
 
+_EPS = float(np.finfo(float).eps)
+
+
 def _sinc(u: FloatArray) -> FloatArray:
-    return np.sinc(u / np.pi)
+    """``sin(u) / u``: :func:`numpy.sinc` of ``u / pi``, its operations inlined (it is called
+    on every array of the motion model)."""
+    y = np.pi * (np.asarray(u, dtype=float) / np.pi)
+    y = np.where(y, y, _EPS)
+    return np.sin(y) / y
 
 
 def _dsinc(u: FloatArray) -> FloatArray:
@@ -298,9 +305,10 @@ def arc_points(
     z = travel * np.sin(lam) / d
     chord = travel * _sinc(0.5 * z)
     alpha = st[:, 2:3] + lam + 0.5 * z
-    return np.stack(
-        [st[:, 0:1] + chord * np.cos(alpha), st[:, 1:2] + chord * np.sin(alpha)], axis=-1
-    )
+    out = np.empty((*chord.shape, 2))
+    out[..., 0] = st[:, 0:1] + chord * np.cos(alpha)
+    out[..., 1] = st[:, 1:2] + chord * np.sin(alpha)
+    return out
 
 
 def predict_many(
@@ -511,15 +519,16 @@ def _support_across(
 ) -> tuple[FloatArray, FloatArray]:
     """:func:`box_support` with ``across`` along ``nrm`` and ``-nrm`` at once: the prior's
     ``k P n / sqrt(n^T P n)`` is odd in ``n``, and the box's reach along ``-n`` is minus its
-    smallest projection on ``n``. Returns the offsets (n, 2) along ``+nrm`` and ``-nrm``."""
-    sn = np.einsum('nij,nj->ni', prior_xy, nrm)
-    spread = np.sqrt(np.clip(np.einsum('ni,ni->n', nrm, sn), 0.0, None))
-    off = np.where(
-        (spread > 0.0)[:, None], k * sn / np.where(spread > 0.0, spread, 1.0)[:, None], 0.0
-    )
+    smallest projection on ``n``. Returns the offsets (n, 2) along ``+nrm`` and ``-nrm``.
+    Written out elementwise (2-vectors: the products of :func:`box_support`'s einsums)."""
+    n0, n1 = nrm[:, 0:1], nrm[:, 1:2]
+    sn = prior_xy[:, :, 0] * n0 + prior_xy[:, :, 1] * n1  # P n
+    spread = np.sqrt(np.maximum(n0[:, 0] * sn[:, 0] + n1[:, 0] * sn[:, 1], 0.0))
+    pos = spread > 0.0
+    off = np.where(pos[:, None], k * sn / np.where(pos, spread, 1.0)[:, None], 0.0)
     if box_xy is None:
         return off, -off
-    proj = np.einsum('ni,nmi->nm', nrm, box_xy)
+    proj = n0 * box_xy[:, :, 0] + n1 * box_xy[:, :, 1]  # (n, m)
     return off + proj.max(axis=1)[:, None] * nrm, proj.min(axis=1)[:, None] * nrm - off
 
 
@@ -587,21 +596,54 @@ def ellipse_rings(mean_xy: FloatArray, cov_xy: FloatArray, k: float) -> FloatArr
 
 
 class _CovAt:
-    """The Eq. (3) covariances (4 x 4) of one evaluation's candidates, each computed when it is
-    indexed (:func:`predict_many` on that input alone): the checks of all candidates need only
+    """The Eq. (3) covariances (4 x 4) of one evaluation's candidates, computed when indexed
+    (:func:`_cov_one` for one, :func:`predict_many` for an index array): the checks of all
+    candidates need only
     :func:`_predict_checks`, the plan only the chosen candidate's covariance."""
 
     def __init__(
         self, x: FloatArray, cov: FloatArray, s: FloatArray, lam: FloatArray, d: float,
         noise: MotionNoise,
     ) -> None:  # fmt: skip
-        self._args = (x, cov, s, lam, d, noise)
+        self._args = (x, np.asarray(cov, dtype=float), s, lam, d, noise)
 
     def __getitem__(self, i: int | NDArray[np.int_]) -> FloatArray:
         x, cov, s, lam, d, noise = self._args
-        idx = np.atleast_1d(np.asarray(i))
-        out = _predict_many(x, cov, s[idx], lam[idx], d, noise)[1]
-        return out if np.ndim(i) else out[0]
+        if np.ndim(i):  # many (the landing test): vectorised
+            return _predict_many(x, cov, s[i], lam[i], d, noise)[1]
+        return _cov_one(float(x[2]), cov, float(s[i]), float(lam[i]), d, noise)
+
+
+def _cov_one(
+    theta: float, cov: FloatArray, s: float, lam: float, d: float, noise: MotionNoise
+) -> FloatArray:
+    """Eq. (3) with Eq. (4) for one input ``[s, lambda, 0]`` from a state of heading ``theta``
+    and covariance ``cov``, in closed form: ``F_X = I + v e_theta^T`` with ``v = (-c sin alpha,
+    c cos alpha, 0, 0)``, so ``F_X Sigma F_X^T = Sigma + v Sigma_theta^T + (Sigma_theta + v
+    Sigma_thetatheta) v^T`` (``Sigma_theta`` the heading column), and ``F_U Sigma_U F_U^T =
+    var_s f_s f_s^T + var_lambda f_l f_l^T + var_psi e_phi e_phi^T`` with ``f_s``, ``f_l`` the
+    columns of Eq. (2) (:func:`viewplan_ros.motion.jacobians`, same derivatives)."""
+    sl, cl = math.sin(lam), math.cos(lam)
+    z = s * sl / d
+    half = 0.5 * z
+    g, dg = sinc(half), dsinc(half)
+    chord = s * g
+    alpha = theta + lam + half
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    dz_ds, dz_dlam = sl / d, s * cl / d
+    dc_ds = g + s * dg * 0.5 * dz_ds
+    dc_dlam = s * dg * 0.5 * dz_dlam
+    da_ds, da_dlam = 0.5 * dz_ds, 1.0 + 0.5 * dz_dlam
+    v = np.array([-chord * sa, chord * ca, 0.0, 0.0])
+    f_s = np.array([dc_ds * ca - chord * sa * da_ds, dc_ds * sa + chord * ca * da_ds, dz_ds, 0.0])
+    f_l = np.array(
+        [dc_dlam * ca - chord * sa * da_dlam, dc_dlam * sa + chord * ca * da_dlam, dz_dlam, 0.0]
+    )
+    var_s = noise.sigma_s**2 * abs(s) / noise.s_max  # Eq. (4)
+    out = cov + np.outer(v, cov[2]) + np.outer(cov[:, 2] + v * cov[2, 2], v)
+    out += var_s * np.outer(f_s, f_s) + noise.sigma_lambda**2 * np.outer(f_l, f_l)
+    out[3, 3] += noise.sigma_psi**2
+    return 0.5 * (out + out.T)
 
 
 # --- the trajectory as a table ----------------------------------------------------------------
@@ -764,9 +806,11 @@ class ViewpointPlanner:
         """:meth:`_worst` from :func:`_predict_checks`: the same worst positions and outmost
         heading offsets, both sides from one prior spread."""
         k = self.config.k_sigma
-        nrm = np.stack([-np.sin(tan), np.cos(tan)], axis=-1)
+        nrm = np.empty((len(tan), 2))
+        nrm[:, 0] = -np.sin(tan)
+        nrm[:, 1] = np.cos(tan)
         off_l, off_r = _support_across(p.prior, p.box, nrm, k)
-        dth = k * np.sqrt(np.clip(p.var_theta, 0.0, None))
+        dth = k * np.sqrt(np.maximum(p.var_theta, 0.0))
         if p.box_theta is not None:
             dth = dth + np.abs(p.box_theta).max(axis=1)
         mean_xy = p.mean[:, :2]
@@ -779,14 +823,23 @@ class ViewpointPlanner:
         k = self.config.k_sigma
         if p.box is None:
             return ellipse_rings(p.mean[:, :2], p.prior, k)
-        u = self._ring_dirs  # (m, 2)
-        sn = np.einsum('nij,mj->nmi', p.prior, u)  # P u, (n, m, 2)
-        spread = np.sqrt(np.clip(np.einsum('mi,nmi->nm', u, sn), 0.0, None))
-        off = np.where(
-            (spread > 0.0)[..., None], k * sn / np.where(spread > 0.0, spread, 1.0)[..., None], 0.0
+        u0, u1 = self._ring_dirs[:, 0], self._ring_dirs[:, 1]  # (m,)
+        pr = p.prior[:, :, :, None]
+        sn0 = pr[:, 0, 0] * u0 + pr[:, 0, 1] * u1  # P u, (n, m) each
+        sn1 = pr[:, 1, 0] * u0 + pr[:, 1, 1] * u1
+        spread = np.sqrt(np.maximum(u0 * sn0 + u1 * sn1, 0.0))
+        pos = spread > 0.0
+        sp = np.where(pos, spread, 1.0)
+        bx, by = p.box[:, None, :, 0], p.box[:, None, :, 1]  # (n, 1, 8)
+        j = np.argmax(u0[:, None] * bx + u1[:, None] * by, axis=2)  # box point farthest along u
+        out = np.empty((*j.shape, 2))
+        out[..., 0] = p.mean[:, 0:1] + (
+            np.where(pos, k * sn0 / sp, 0.0) + np.take_along_axis(p.box[:, :, 0], j, axis=1)
         )
-        j = np.argmax(np.einsum('mi,nbi->nmb', u, p.box), axis=2)  # box point farthest along u
-        return p.mean[:, None, :2] + (off + p.box[np.arange(len(j))[:, None], j])
+        out[..., 1] = p.mean[:, 1:2] + (
+            np.where(pos, k * sn1 / sp, 0.0) + np.take_along_axis(p.box[:, :, 1], j, axis=1)
+        )
+        return out
 
     # --- geometry helpers ---------------------------------------------------------------------
 
@@ -922,7 +975,7 @@ class ViewpointPlanner:
         step_ok = np.isfinite(s1) & (s1 > s0) & (j1 > j) & (not shortest)
         gap = np.where(step_ok, s1, 1.0) - np.where(step_ok, s0, 0.0)
         frac = np.where(step_ok, (targets - s0) / gap, 0.0)
-        frac = np.clip(frac, 0.0, 1.0)
+        frac = np.minimum(np.maximum(frac, 0.0), 1.0)
         ia, ib = idx[row_of, j], idx[row_of, j1]
         point = tb.pts[ia] + frac[:, None] * (tb.pts[ib] - tb.pts[ia])
         u = tb.u[ia] + frac * (tb.u[ib] - tb.u[ia])
@@ -934,7 +987,7 @@ class ViewpointPlanner:
         b = (np.arctan2(ry, rx) - sx[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
         lam_e = np.arctan2(2.0 * d * np.sin(b), c + 2.0 * d * np.cos(b))
         s_e = c / _sinc(b - lam_e)
-        lam_e = np.clip(lam_e, -self.lam_max, self.lam_max)
+        lam_e = np.minimum(np.maximum(lam_e, -self.lam_max), self.lam_max)
         return _Reach(ok, u, point, np.where(ok, s_e, 0.0), np.where(ok, lam_e, 0.0))
 
     # --- the safety predicate -----------------------------------------------------------------
