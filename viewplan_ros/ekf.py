@@ -105,7 +105,12 @@ def linearize(
 
 def innovation_nis(x: FloatArray, cov: FloatArray, obs: LandmarkObservation) -> float:
     """Normalised innovation squared of one observation at the prior ``(x, cov)``."""
-    y, h, sigma_v = linearize(x, obs)
+    return _nis(x, cov, linearize(x, obs))
+
+
+def _nis(x: FloatArray, cov: FloatArray, lin: tuple[FloatArray, FloatArray, FloatArray]) -> float:
+    """:func:`innovation_nis` from the observation's :func:`linearize` at ``x``."""
+    y, h, sigma_v = lin
     r = y - h @ x
     s = h @ cov @ h.T + sigma_v
     return float(r @ np.linalg.solve(s, r))
@@ -158,8 +163,10 @@ def _update(
     prior = np.array(x, dtype=float)
     fused = []
     gated = []
-    for i, obs in enumerate(observations):
-        if gate_chi2 is not None and innovation_nis(prior, cov, obs) > gate_chi2:
+    # Eq. (A.2)-(A.4) at the prior: the gate's and the first iteration's linearisation
+    at_prior = [linearize(prior, obs) for obs in observations]
+    for i, lin in enumerate(at_prior):
+        if gate_chi2 is not None and _nis(prior, cov, lin) > gate_chi2:
             gated.append(i)
         else:
             fused.append(i)
@@ -169,16 +176,19 @@ def _update(
     kept = [observations[i] for i in fused]
     n = 2 * len(kept)
     point = prior
-    for _ in range(max(1, iterations)):
+    # one filter for every iteration: each sets its state and covariance and passes z, H and
+    # R, and filterpy's update reads nothing else of it
+    kf = ExtendedKalmanFilter(dim_x=prior.size, dim_z=n)
+    for it in range(max(1, iterations)):
         z = np.empty(n)
         h_all = np.empty((n, prior.size))
         r_all = np.zeros((n, n))
         for k, obs in enumerate(kept):
-            y, h, sigma_v = linearize(point, obs)  # Eq. (A.2)-(A.4) at the current iterate
+            # Eq. (A.2)-(A.4) at the current iterate
+            y, h, sigma_v = at_prior[fused[k]] if it == 0 else linearize(point, obs)
             z[2 * k : 2 * k + 2] = y
             h_all[2 * k : 2 * k + 2] = h
             r_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = sigma_v
-        kf = ExtendedKalmanFilter(dim_x=prior.size, dim_z=n)
         kf.x = prior.copy()
         kf.P = np.array(cov, dtype=float)
         kf.update(z, HJacobian=lambda _x, h=h_all: h, Hx=lambda xx, h=h_all: h @ xx, R=r_all)

@@ -23,6 +23,7 @@ cosines, and continuous angles keep the covariance algebra free of wrap-around d
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,7 +44,7 @@ def sinc(u: float) -> float:
     if abs(u) < _SERIES_LIMIT:
         u2 = u * u
         return 1.0 - u2 / 6.0 + u2 * u2 / 120.0
-    return float(np.sin(u) / u)
+    return math.sin(u) / u
 
 
 def dsinc(u: float) -> float:
@@ -51,7 +52,7 @@ def dsinc(u: float) -> float:
     if abs(u) < _SERIES_LIMIT:
         u2 = u * u
         return -u / 3.0 + u * u2 / 30.0
-    return float((u * np.cos(u) - np.sin(u)) / (u * u))
+    return (u * math.cos(u) - math.sin(u)) / (u * u)
 
 
 @dataclass(frozen=True)
@@ -81,12 +82,14 @@ def zeta(s: float, steering: float, wheelbase: float) -> float:
 
 def motion_model(x: FloatArray, u: FloatArray, wheelbase: float) -> FloatArray:
     """Eq. (1), ``X_{t+1} = F(X_t, U_t)``, in the chord form (see the module docstring)."""
-    px, py, theta, phi = x
-    s, lam, psi = u
-    z = s * np.sin(lam) / wheelbase
+    px, py, theta, phi = (float(v) for v in x)
+    s, lam, psi = (float(v) for v in u)
+    z = s * math.sin(lam) / wheelbase
     chord = s * sinc(0.5 * z)
     alpha = theta + lam + 0.5 * z  # direction of the chord
-    return np.array([px + chord * np.cos(alpha), py + chord * np.sin(alpha), theta + z, phi + psi])
+    return np.array(
+        [px + chord * math.cos(alpha), py + chord * math.sin(alpha), theta + z, phi + psi]
+    )
 
 
 def jacobians(x: FloatArray, u: FloatArray, wheelbase: float) -> tuple[FloatArray, FloatArray]:
@@ -104,18 +107,19 @@ def jacobians(x: FloatArray, u: FloatArray, wheelbase: float) -> tuple[FloatArra
         dy'/dq        = dc/dq sin(alpha) + c cos(alpha) dalpha/dq
         dx'/dtheta    = -c sin(alpha),   dy'/dtheta = c cos(alpha)
     """
-    _, _, theta, _ = x
-    s, lam, _ = u
-    z = s * np.sin(lam) / wheelbase
+    theta = float(x[2])
+    s, lam = float(u[0]), float(u[1])
+    sl = math.sin(lam)
+    z = s * sl / wheelbase
     half = 0.5 * z
     g = sinc(half)
     dg = dsinc(half)
     chord = s * g
     alpha = theta + lam + half
-    ca, sa = np.cos(alpha), np.sin(alpha)
+    ca, sa = math.cos(alpha), math.sin(alpha)
 
-    dz_ds = np.sin(lam) / wheelbase
-    dz_dlam = s * np.cos(lam) / wheelbase
+    dz_ds = sl / wheelbase
+    dz_dlam = s * math.cos(lam) / wheelbase
     dc_ds = g + s * dg * 0.5 * dz_ds
     dc_dlam = s * dg * 0.5 * dz_dlam
     da_ds = 0.5 * dz_ds
