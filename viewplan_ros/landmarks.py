@@ -103,11 +103,13 @@ def image_columns_and_sigma(
     dcy[:, 0], dcy[:, 1] = s, -c
     dcy[:, 2] = dcy[:, 3] = -c * rx - s * ry
     k = f / safe_cy**2
-    jl = k[:, None] * (safe_cy[:, None] * dcx - (cx + a)[:, None] * dcy)  # dI/dO dO/dX, row x_l
-    jr = k[:, None] * (safe_cy[:, None] * dcx - (cx - a)[:, None] * dcy)
-    var_l = np.einsum('ni,ij,nj->n', jl, cov, jl)  # Eq. (14), diagonal
-    var_r = np.einsum('ni,ij,nj->n', jr, cov, jr)
-    return cy, xl, xr, np.sqrt(np.clip(var_l, 0.0, None)), np.sqrt(np.clip(var_r, 0.0, None))
+    # dI/dO dO/dX, the rows of x_l and x_r (2, n, 4)
+    shift = np.empty((2, n, 1))
+    shift[0, :, 0], shift[1, :, 0] = cx + a, cx - a
+    j = k[:, None] * (safe_cy[:, None] * dcx - shift * dcy)
+    var = np.einsum('kni,kni->kn', j @ np.asarray(cov, dtype=float), j)  # Eq. (14), diagonal
+    sig = np.sqrt(np.maximum(var, 0.0))
+    return cy, xl, xr, sig[0], sig[1]
 
 
 class LandmarkPlanner:
