@@ -109,6 +109,17 @@ def jacobians(x: FloatArray, u: FloatArray, wheelbase: float) -> tuple[FloatArra
     """
     theta = float(x[2])
     s, lam = float(u[0]), float(u[1])
+    half = 0.5 * (s * math.sin(lam) / wheelbase)  # zeta / 2
+    chord = s * sinc(half)
+    alpha = theta + lam + half
+    fx = np.eye(STATE_DIM)
+    fx[0, 2] = -chord * math.sin(alpha)
+    fx[1, 2] = chord * math.cos(alpha)
+    return fx, _input_jacobian(theta, s, lam, wheelbase)
+
+
+def _input_jacobian(theta: float, s: float, lam: float, wheelbase: float) -> FloatArray:
+    """``dF/dU`` (4x3) of :func:`jacobians`."""
     sl = math.sin(lam)
     z = s * sl / wheelbase
     half = 0.5 * z
@@ -125,10 +136,6 @@ def jacobians(x: FloatArray, u: FloatArray, wheelbase: float) -> tuple[FloatArra
     da_ds = 0.5 * dz_ds
     da_dlam = 1.0 + 0.5 * dz_dlam
 
-    fx = np.eye(STATE_DIM)
-    fx[0, 2] = -chord * sa
-    fx[1, 2] = chord * ca
-
     fu = np.zeros((STATE_DIM, INPUT_DIM))
     fu[0, 0] = dc_ds * ca - chord * sa * da_ds
     fu[1, 0] = dc_ds * sa + chord * ca * da_ds
@@ -137,7 +144,7 @@ def jacobians(x: FloatArray, u: FloatArray, wheelbase: float) -> tuple[FloatArra
     fu[2, 0] = dz_ds
     fu[2, 1] = dz_dlam
     fu[3, 2] = 1.0
-    return fx, fu
+    return fu
 
 
 def input_hessians(x: FloatArray, u: FloatArray, wheelbase: float) -> FloatArray:
@@ -147,14 +154,17 @@ def input_hessians(x: FloatArray, u: FloatArray, wheelbase: float) -> FloatArray
     the terms this is used for, and it keeps one analytic derivation (:func:`jacobians`) to check.
     """
     eps = 1e-5
-    cols = []
+    theta = float(x[2])
+    out = np.empty((STATE_DIM, INPUT_DIM, INPUT_DIM))
     for j in range(INPUT_DIM):
         du = np.zeros(INPUT_DIM)
         du[j] = eps
-        hi = jacobians(x, u + du, wheelbase)[1]
-        lo = jacobians(x, u - du, wheelbase)[1]
-        cols.append((hi - lo) / (2.0 * eps))
-    return np.stack(cols, axis=2)
+        hi, lo = u + du, u - du
+        out[:, :, j] = (
+            _input_jacobian(theta, float(hi[0]), float(hi[1]), wheelbase)
+            - _input_jacobian(theta, float(lo[0]), float(lo[1]), wheelbase)
+        ) / (2.0 * eps)
+    return out
 
 
 def second_order_covariance(

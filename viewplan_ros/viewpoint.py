@@ -740,6 +740,7 @@ class ViewpointPlanner:
         self._trunc = None if trunc is None else float(trunc)
         # the last single-start tabulation of _reach (key, arrays)
         self._reach_cache: tuple[object, tuple] | None = None  # type: ignore[type-arg]
+        self._scan_steps: dict[tuple[int, int], NDArray[np.int_]] = {}  # _tabulate's offsets
         # landmarks looked at by the stops in a row so far (see plan); empty after a step
         self._tried: set[int] = set()
         self.table = _Table(trajectory, self.config.table_step, 2.0 * self.s_max)
@@ -896,7 +897,8 @@ class ViewpointPlanner:
         targets = np.atleast_1d(np.asarray(s_target, dtype=float))
         m = max(len(st), len(targets))
         row_of = np.zeros(m, dtype=int) if len(st) == 1 else np.arange(m)
-        targets = np.broadcast_to(targets, (m,))
+        if len(targets) == 1 and m > 1:
+            targets = np.full(m, targets[0])
         tb = self.table
         if i0 is None:
             i0 = tb.nearest(st[:, :2])
@@ -921,7 +923,10 @@ class ViewpointPlanner:
         """Table indices (r, w) ahead of each start, the arc length of the single arc to each
         (inf where none within the steering limit) and its suffix minimum."""
         tb = self.table
-        idx = np.asarray(i0)[:, None] + stride * np.arange(w)[None, :]
+        steps = self._scan_steps.get((stride, w))
+        if steps is None:
+            steps = self._scan_steps[(stride, w)] = stride * np.arange(w)[None, :]
+        idx = np.asarray(i0)[:, None] + steps
         inside = idx < n_end
         idx = np.minimum(idx, n_end - 1)
         # the last point of the trajectory (the goal) is always in reach of the scan
@@ -959,9 +964,14 @@ class ViewpointPlanner:
         """The point of each row for each target (see :meth:`_reach`)."""
         tb = self.table
         d = self.d
+        single = len(st) == 1  # every target on the one row: plain indexing
+
+        def at(a: NDArray, jj: NDArray[np.int_]) -> NDArray:  # type: ignore[type-arg]
+            return a[0][jj] if single else a[row_of, jj]
+
         if shortest:
             j = np.argmin(s[row_of], axis=1)
-            ok = s[row_of, j] <= targets
+            ok = at(s, j) <= targets
         else:
             # largest j with sufmin[j] <= target (sufmin is non-decreasing along each row)
             if len(st) == 1:
@@ -971,20 +981,20 @@ class ViewpointPlanner:
             ok = j >= 0
             j = np.maximum(j, 0)
         j1 = np.minimum(j + 1, w - 1)
-        s0, s1 = s[row_of, j], s[row_of, j1]
+        s0, s1 = at(s, j), at(s, j1)
         step_ok = np.isfinite(s1) & (s1 > s0) & (j1 > j) & (not shortest)
         gap = np.where(step_ok, s1, 1.0) - np.where(step_ok, s0, 0.0)
         frac = np.where(step_ok, (targets - s0) / gap, 0.0)
         frac = np.minimum(np.maximum(frac, 0.0), 1.0)
-        ia, ib = idx[row_of, j], idx[row_of, j1]
+        ia, ib = at(idx, j), at(idx, j1)
         point = tb.pts[ia] + frac[:, None] * (tb.pts[ib] - tb.pts[ia])
         u = tb.u[ia] + frac * (tb.u[ib] - tb.u[ia])
         # exact (s, lambda) for the interpolated point
-        sx = st[row_of]
-        rx = point[:, 0] - sx[:, 0]
-        ry = point[:, 1] - sx[:, 1]
+        sx = st[0] if single else st[row_of].T  # (3,) or (3, m)
+        rx = point[:, 0] - sx[0]
+        ry = point[:, 1] - sx[1]
         c = np.hypot(rx, ry)
-        b = (np.arctan2(ry, rx) - sx[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+        b = (np.arctan2(ry, rx) - sx[2] + np.pi) % (2.0 * np.pi) - np.pi
         lam_e = np.arctan2(2.0 * d * np.sin(b), c + 2.0 * d * np.cos(b))
         s_e = c / _sinc(b - lam_e)
         lam_e = np.minimum(np.maximum(lam_e, -self.lam_max), self.lam_max)
@@ -1055,7 +1065,7 @@ class ViewpointPlanner:
             lf, rf, _ = self._worst_fast(pred_f, tan_f)
             lf = np.concatenate([lf.reshape(nf, n, 2), wl[live][None]]).transpose(1, 0, 2)
             rf = np.concatenate([rf.reshape(nf, n, 2), wr[live][None]]).transpose(1, 0, 2)
-            arcs = arc_points(np.broadcast_to(pose, (n, 3)), lam[live], s[live], line_fr, self.d)
+            arcs = arc_points(pose, lam[live], s[live], line_fr, self.d)  # pose broadcasts
             rings = self._rings_fast(pred.take(live))
             # step 4: recovery trajectories from both worst positions (built for the whole
             # batch: one collision query with the swept region's polylines)
