@@ -406,8 +406,23 @@ def predict_parts(
     prior = pxx[:, :3, :3]
     if t is None:
         return mean, out, prior, np.zeros((len(mean), 0, 3))
-    s = np.asarray(s, dtype=float)
-    lam = np.asarray(steering, dtype=float)
+    s, lam = np.asarray(s, dtype=float), np.asarray(steering, dtype=float)
+    box = _input_box(x, mean, s, lam, d, noise, t)
+    return mean, out, prior, box
+
+
+def _input_box(
+    x: FloatArray,
+    mean: FloatArray,
+    s: FloatArray,
+    lam: FloatArray,
+    d: float,
+    noise: MotionNoise,
+    t: float,
+) -> FloatArray:
+    """Displacements (n, 8, 3) of ``(x, y, theta)`` from the means (n, 4) by Eq. (1) itself
+    when the travel and steering errors of the inputs ``[s_i, lambda_i]`` sit at the points
+    :data:`_BOX` of the box ``|e| <= t`` sigmas (see :func:`predict_parts`)."""
     z = mean[:, 2] - x[2]
     sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
     s_c = s[:, None] + t * _BOX[None, :, 0] * sig_s[:, None]
@@ -415,15 +430,11 @@ def predict_parts(
     z_c = s_c * np.sin(lam_c) / d
     chord_c = s_c * _sinc(0.5 * z_c)
     alpha_c = x[2] + lam_c + 0.5 * z_c
-    box = np.stack(
-        [
-            x[0] + chord_c * np.cos(alpha_c) - mean[:, 0:1],
-            x[1] + chord_c * np.sin(alpha_c) - mean[:, 1:2],
-            z_c - z[:, None],
-        ],
-        axis=-1,
-    )
-    return mean, out, prior, box
+    box = np.empty((len(s), len(_BOX), 3))
+    box[:, :, 0] = x[0] + chord_c * np.cos(alpha_c) - mean[:, 0:1]
+    box[:, :, 1] = x[1] + chord_c * np.sin(alpha_c) - mean[:, 1:2]
+    box[:, :, 2] = z_c - z[:, None]
+    return box
 
 
 @dataclass(frozen=True)
@@ -470,7 +481,7 @@ def _predict_checks(
     the chord, ``alpha`` its direction), so the prior's part of Eq. (3) is, elementwise,
     ``(F_X Sigma F_X^T)_ij = (Sigma_ij + v_i Sigma_thetaj) + v_j (Sigma_itheta + v_i
     Sigma_thetatheta)`` on ``(x, y)`` and ``Sigma_thetatheta`` on the heading: no n x 4 x 4
-    products. The box is that of :func:`predict_parts`, computed the same way."""
+    products. The box is :func:`predict_parts`'s (:func:`_input_box`)."""
     s = np.asarray(s, dtype=float)
     lam = np.asarray(steering, dtype=float)
     if t is None:
@@ -500,18 +511,8 @@ def _predict_checks(
     prior[:, 0, 1] = (c01 + va * c21) + vb * r0
     prior[:, 1, 0] = (c10 + vb * c20) + va * r1
     prior[:, 1, 1] = (c11 + vb * c21) + vb * r1
-    # the input box (predict_parts), in units of the truncation
-    z = mean[:, 2] - x2
-    sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
-    s_c = s[:, None] + t * _BOX[None, :, 0] * sig_s[:, None]
-    lam_c = lam[:, None] + t * _BOX[None, :, 1] * noise.sigma_lambda
-    z_c = s_c * np.sin(lam_c) / d
-    chord_c = s_c * _sinc(0.5 * z_c)
-    alpha_c = x2 + lam_c + 0.5 * z_c
-    box = np.empty((n, len(_BOX), 2))
-    box[:, :, 0] = x0 + chord_c * np.cos(alpha_c) - mean[:, 0:1]
-    box[:, :, 1] = x1 + chord_c * np.sin(alpha_c) - mean[:, 1:2]
-    return _Pred(mean, prior, c22, box, z_c - z[:, None])
+    box = _input_box(x, mean, s, lam, d, noise, t)  # the input box of predict_parts
+    return _Pred(mean, prior, c22, box[:, :, :2], box[:, :, 2])
 
 
 def _support_across(
