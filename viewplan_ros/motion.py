@@ -115,11 +115,12 @@ def jacobians(x: FloatArray, u: FloatArray, wheelbase: float) -> tuple[FloatArra
     fx = np.eye(STATE_DIM)
     fx[0, 2] = -chord * math.sin(alpha)
     fx[1, 2] = chord * math.cos(alpha)
-    return fx, _input_jacobian(theta, s, lam, wheelbase)
+    return fx, input_jacobian(theta, s, lam, wheelbase)
 
 
-def _input_jacobian(theta: float, s: float, lam: float, wheelbase: float) -> FloatArray:
-    """``dF/dU`` (4x3) of :func:`jacobians`."""
+def input_jacobian(theta: float, s: float, lam: float, wheelbase: float) -> FloatArray:
+    """``dF/dU`` (4x3) of :func:`jacobians` (Eq. 2) at heading ``theta`` and input
+    ``[s, lam, .]``."""
     sl = math.sin(lam)
     z = s * sl / wheelbase
     half = 0.5 * z
@@ -161,8 +162,8 @@ def input_hessians(x: FloatArray, u: FloatArray, wheelbase: float) -> FloatArray
         du[j] = eps
         hi, lo = u + du, u - du
         out[:, :, j] = (
-            _input_jacobian(theta, float(hi[0]), float(hi[1]), wheelbase)
-            - _input_jacobian(theta, float(lo[0]), float(lo[1]), wheelbase)
+            input_jacobian(theta, float(hi[0]), float(hi[1]), wheelbase)
+            - input_jacobian(theta, float(lo[0]), float(lo[1]), wheelbase)
         ) / (2.0 * eps)
     return out
 

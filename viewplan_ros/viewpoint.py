@@ -107,7 +107,7 @@ from shapely.geometry import LineString, Point
 
 from viewplan_ros.dubins import sample, shortest_path
 from viewplan_ros.landmarks import LandmarkChoice, LandmarkPlanner
-from viewplan_ros.motion import MotionNoise, dsinc, sinc, worst_positions
+from viewplan_ros.motion import MotionNoise, input_jacobian, sinc, worst_positions
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import Scenario
 from viewplan_ros.trajectory import TargetTrajectory
@@ -623,23 +623,13 @@ def _cov_one(
     c cos alpha, 0, 0)``, so ``F_X Sigma F_X^T = Sigma + v Sigma_theta^T + (Sigma_theta + v
     Sigma_thetatheta) v^T`` (``Sigma_theta`` the heading column), and ``F_U Sigma_U F_U^T =
     var_s f_s f_s^T + var_lambda f_l f_l^T + var_psi e_phi e_phi^T`` with ``f_s``, ``f_l`` the
-    columns of Eq. (2) (:func:`viewplan_ros.motion.jacobians`, same derivatives)."""
-    sl, cl = math.sin(lam), math.cos(lam)
-    z = s * sl / d
-    half = 0.5 * z
-    g, dg = sinc(half), dsinc(half)
-    chord = s * g
+    columns of Eq. (2) (:func:`viewplan_ros.motion.input_jacobian`)."""
+    half = 0.5 * s * math.sin(lam) / d  # zeta / 2
+    chord = s * sinc(half)
     alpha = theta + lam + half
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    dz_ds, dz_dlam = sl / d, s * cl / d
-    dc_ds = g + s * dg * 0.5 * dz_ds
-    dc_dlam = s * dg * 0.5 * dz_dlam
-    da_ds, da_dlam = 0.5 * dz_ds, 1.0 + 0.5 * dz_dlam
-    v = np.array([-chord * sa, chord * ca, 0.0, 0.0])
-    f_s = np.array([dc_ds * ca - chord * sa * da_ds, dc_ds * sa + chord * ca * da_ds, dz_ds, 0.0])
-    f_l = np.array(
-        [dc_dlam * ca - chord * sa * da_dlam, dc_dlam * sa + chord * ca * da_dlam, dz_dlam, 0.0]
-    )
+    v = np.array([-chord * math.sin(alpha), chord * math.cos(alpha), 0.0, 0.0])
+    fu = input_jacobian(theta, s, lam, d)
+    f_s, f_l = fu[:, 0], fu[:, 1]
     var_s = noise.sigma_s**2 * abs(s) / noise.s_max  # Eq. (4)
     out = cov + np.outer(v, cov[2]) + np.outer(cov[:, 2] + v * cov[2, 2], v)
     out += var_s * np.outer(f_s, f_s) + noise.sigma_lambda**2 * np.outer(f_l, f_l)
