@@ -854,10 +854,7 @@ class ViewpointPlanner:
         out = np.zeros(total, dtype=bool)
         if not batches or not len(self.map.components):
             return out
-        if len({p.shape[1] for p in batches}) == 1:
-            geoms = shapely.linestrings(np.concatenate(batches))  # one construction
-        else:
-            geoms = np.concatenate([shapely.linestrings(p) for p in batches])
+        geoms = np.concatenate([shapely.linestrings(p) for p in batches])
         if self._prepared_union:
             return shapely.intersects(self._regions, geoms)
         hit = self._tree.query(geoms, predicate='intersects')
