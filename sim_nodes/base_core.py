@@ -19,8 +19,9 @@ Behaviour the node relies on (see docs/sim.md):
 * commands: a command whose stamp is not newer than the one executing (or last executed) is stale
   and ignored; a newer one arriving while moving becomes the pending command (replacing an older
   pending one); arriving while waiting, it starts now;
-* refusal: a command with missing or misnamed joints, a non-finite value, ``s < 0``,
-  ``s > s_max``, ``|lambda| > max_steering`` or a resulting pan ``|phi + psi| > pan_limit`` is
+* refusal: a command with missing or misnamed joints, a non-finite value,
+  ``|s| > s_max`` (a negative travel reverses along the same arc: the planner's back-up
+  manoeuvre), ``|lambda| > max_steering`` or a resulting pan ``|phi + psi| > pan_limit`` is
   refused, never clamped: the base halts where it is and stays stopped (a latched fault);
 * collision: the true front-wheel position touching an obstacle region (the obstacle grown by the
   half width, section 3.1) is a collision; the arc is sampled every ``collision_step`` metres and
@@ -181,10 +182,9 @@ def validate_command(u: FloatArray, pan_at_start: float, scenario: Scenario) -> 
     robot, cam = scenario.robot, scenario.camera
     if not all(math.isfinite(v) for v in (s, lam, psi)):
         return f'non-finite command {[s, lam, psi]}'
-    if s < 0.0:
-        return f'travel s = {s:.6g} m is negative'
-    if s > robot.s_max + _LIMIT_TOLERANCE:
-        return f'travel s = {s:.6g} m exceeds s_max = {robot.s_max:g} m'
+    if abs(s) > robot.s_max + _LIMIT_TOLERANCE:
+        what = 'reverse travel' if s < 0.0 else 'travel'
+        return f'{what} s = {s:.6g} m exceeds s_max = {robot.s_max:g} m'
     if abs(lam) > robot.max_steering + _LIMIT_TOLERANCE:
         return (
             f'steering {math.degrees(lam):.4g} deg exceeds max_steering '

@@ -264,9 +264,9 @@ class BaseSimNode(Node):
         ``last_malformed``) and ignored, and the base carries on: it finishes the cycle it is in
         and waits at the next viewpoint for a good command, so bad input never moves it and never
         stops it for good. Malformed: what :func:`viewplan_ros.ros_convert.parse_command` refuses
-        (missing, repeated or unknown joints, lengths that differ, non-finite values, negative
-        travel), a command beyond the robot's limits (:func:`sim_nodes.base_core.
-        validate_command`: s_max, max_steering, the resulting pan), and a stamp more than two
+        (missing, repeated or unknown joints, lengths that differ, non-finite values), a command
+        beyond the robot's limits (:func:`sim_nodes.base_core.validate_command`: ``|s| <=
+        s_max``, forward or reverse, max_steering, the resulting pan), and a stamp more than two
         cycles ahead of simulated time (it would make every later command look stale). A stamp
         not after the last command's is the core's ``stale``.
         """

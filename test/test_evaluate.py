@@ -174,3 +174,23 @@ def test_runs_that_collided_with_one_eq3_ellipse_reach_the_goal(name: str, runs:
         r = sim.run('online', run_seed(0, i))
         assert r.collisions == 0 and r.min_clearance_m > 0.0, (name, i)
         assert r.reached_goal, (name, i, r.outcome)
+
+
+@pytest.mark.parametrize(
+    ('name', 'runs'),
+    [
+        ('gap_field', (6, 815)),
+        ('doorway_turn', (264,)),
+        ('lab_13m', (312,)),
+        ('open_hall', (853,)),
+    ],
+)
+def test_runs_that_stood_trapped_back_up_and_reach_the_goal(name: str, runs: tuple) -> None:
+    """Runs (seed 0) that stood for ever where no forward plan was safe, before the back-up
+    manoeuvre (past the goal beside it, or facing a region nearer than the turning circle):
+    each backs up, reaches the goal and touches no obstacle region."""
+    sim = Simulator(load_scenario(CORRIDOR.parent / f'{name}.yaml'))
+    for i in runs:
+        r = sim.run('online', run_seed(0, i), record=True)
+        assert r.reached_goal and r.collisions == 0 and r.min_clearance_m > 0.0, (name, i)
+        assert any(c.command[0] < 0.0 for c in r.cycles), (name, i)

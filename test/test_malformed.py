@@ -125,7 +125,6 @@ def bad_commands(t: float) -> list[tuple[str, JointState]]:
         ('NaN travel', command(t, n, [math.nan, 0.0, 0.0])),
         ('NaN steering', command(t, n, [0.5, math.nan, 0.0])),
         ('infinite pan', command(t, n, [0.5, 0.0, math.inf])),
-        ('negative travel', command(t, n, [-0.5, 0.0, 0.0])),
     ]
 
 
@@ -133,7 +132,7 @@ def bad_commands(t: float) -> list[tuple[str, JointState]]:
 
 
 def test_base_sim_ignores_malformed_commands(ros_env: dict[str, str]) -> None:
-    """15 malformed commands (joints, lengths, NaN, negative travel, beyond s_max, steering and
+    """15 malformed commands (joints, lengths, NaN, beyond s_max forward and reverse, steering and
     pan limits, a stamp far ahead) and 2 stale ones: each counted, the base never moves, and
     it still executes the good commands around them."""
     args = ['-p', f'scenario:={SCENARIO_PATH}', '-p', 'await_planner:=false']
@@ -156,6 +155,7 @@ def test_base_sim_ignores_malformed_commands(ros_env: dict[str, str]) -> None:
         n = GOOD_NAMES
         cases = bad_commands(t0) + [
             ('travel beyond s_max', command(t0, n, [2.0, 0.0, 0.0])),
+            ('reverse beyond s_max', command(t0, n, [-2.0, 0.0, 0.0])),
             ('steering beyond the limit', command(t0, n, [0.5, 1.0, 0.0])),
             ('pan beyond the limit', command(t0, n, [0.5, 0.0, 3.0])),
             ('stamp far ahead', command(t0 + 1e6, n, [0.5, 0.0, 0.0])),

@@ -81,3 +81,32 @@ def test_resumed_planner_sends_its_last_command_again(ros_env, tmp_path) -> None
             spin_until(lambda: False, 0.5)
             assert len(commands) == 1
         assert proc.poll() is None, proc.stdout.read()
+
+
+def test_trapped_planner_commands_a_reverse_step(ros_env) -> None:
+    """Over DDS, a pose where no forward plan is safe (lab_13m, seed 0, run 312: facing a wall
+    nearer than the turning circle) gets the back-up manoeuvre: a negative travel within
+    s_max and the steering limit, its velocity s/T."""
+    lab = REPO / 'config' / 'scenarios' / 'lab_13m.yaml'
+    x = np.array([4.747530613689979, 0.281286546382384, 0.34832079958936285, -0.2610650346640222])
+    cov = np.zeros((4, 4))
+    cov[:3, :3] = [
+        [9.716436923432626e-08, 4.122668364093832e-08, 5.050483133899468e-09],
+        [4.122668364093832e-08, 8.649024511533054e-08, -2.4804494464975683e-08],
+        [5.050483133899468e-09, -2.4804494464975683e-08, 7.312450368000865e-08],
+    ]
+    with node_process('viewplan_ros.planner_node', ros_env, '-p', f'scenario:={lab}') as proc:
+        with probe_node(ros_env) as (node, spin_until):
+            paths: list[Path] = []
+            commands: list[JointState] = []
+            node.create_subscription(Path, 'target_trajectory', paths.append, LATCHED_QOS)
+            node.create_subscription(JointState, 'command', commands.append, RELIABLE_QOS)
+            pose_pub = node.create_publisher(PoseWithCovarianceStamped, 'pose', LATCHED_QOS)
+            assert spin_until(lambda: paths, 60.0), describe(proc)
+            now = node.get_clock().now().nanoseconds * 1e-9
+            pose_pub.publish(ros_convert.pose_message(now, x, cov))
+            assert spin_until(lambda: commands, 30.0), describe(proc)
+            s, lam, _psi = commands[0].position
+            assert -1.0 <= s <= -0.05 and abs(lam) <= math.radians(30) + 1e-12, (s, lam)
+            assert commands[0].velocity[0] == np.float64(s / 3.0)
+        assert proc.poll() is None, proc.stdout.read()

@@ -211,7 +211,7 @@ def test_command_before_start_triggers_the_first_viewpoint() -> None:
     [
         (NAMES, [math.nan, 0.0, 0.0], 'non-finite'),
         (NAMES, [0.5, math.inf, 0.0], 'non-finite'),
-        (NAMES, [-0.1, 0.0, 0.0], 'negative'),
+        (NAMES, [-1.0 - 1e-6, 0.0, 0.0], 's_max'),
         (NAMES, [1.0 + 1e-6, 0.0, 0.0], 's_max'),
         (NAMES, [0.5, math.radians(30.01), 0.0], 'max_steering'),
         (NAMES, [0.5, -math.radians(31), 0.0], 'max_steering'),
@@ -250,6 +250,23 @@ def test_commands_at_the_limits_are_accepted() -> None:
     core.start()
     lim = [sc.robot.s_max, -sc.robot.max_steering, sc.camera.pan_limit]
     assert core.submit(NAMES, lim, 1.0).status == 'started'
+
+
+def test_reverse_command_backs_along_the_arc() -> None:
+    """A negative travel (the planner's back-up manoeuvre) drives backwards along the arc of
+    Eq. (1): the end is the motion model's, the body turns the other way, and the path length
+    counts the distance driven."""
+    sc = scenario(OPEN, sigma_s=0.0, sigma_steering_deg=0.0, sigma_pan_deg=0.0)
+    core = BaseCore(sc, np.random.default_rng(0))
+    start = core.true_state.copy()
+    u = [-0.6, 0.5 * sc.robot.max_steering, 0.0]
+    run_cycles(core, [u])
+    want = motion.motion_model(start, np.array(u), sc.robot.wheelbase)
+    np.testing.assert_allclose(core.true_state, want, atol=1e-12)
+    assert core.true_state[0] < start[0] and core.true_state[2] < start[2]
+    assert core.counters.path_length == pytest.approx(0.6)
+    rev = [-sc.robot.s_max, sc.robot.max_steering, 0.0]
+    assert BaseCore(sc, np.random.default_rng(0)).submit(NAMES, rev, 1.0).status == 'started'
 
 
 def test_pan_limit_applies_to_the_resulting_angle() -> None:

@@ -504,3 +504,96 @@ def test_untruncated_noise_uses_the_plain_eq3_ellipse() -> None:
     np.testing.assert_allclose(wr, er)
     fast, slow = vp.plan(x, cov), vp.plan_linear_scan(x, cov)
     assert fast.status == slow.status and fast.s == pytest.approx(slow.s, abs=1e-9)
+
+
+# Estimates where every forward plan failed (seed 0, online, before the back-up manoeuvre):
+# lab_13m run 312 facing a wall closer than its turning circle, gap_field run 6 past the goal
+# beside it. Both stood there until the run was declared stuck.
+TRAPS = {
+    'lab_13m_312': (
+        'lab_13m',
+        [4.747530613689979, 0.281286546382384, 0.34832079958936285, -0.2610650346640222],
+        [[9.716436923432626e-08, 4.122668364093832e-08, 5.050483133899468e-09],
+         [4.122668364093832e-08, 8.649024511533054e-08, -2.4804494464975683e-08],
+         [5.050483133899468e-09, -2.4804494464975683e-08, 7.312450368000865e-08]],
+    ),
+    'gap_field_6': (
+        'gap_field',
+        [9.204399012996497, 3.396794999268918, 0.020426635231439717, -1.5707963267948966],
+        [[8.752449274360607e-07, -5.613348387205349e-07, -8.396289713881236e-08],
+         [-5.613348387205349e-07, 2.159552808433622e-06, -2.454671611414356e-07],
+         [-8.396289713881236e-08, -2.454671611414356e-07, 1.9247272511670956e-07]],
+    ),
+}  # fmt: skip
+
+
+@pytest.fixture(scope='module', params=sorted(TRAPS))
+def trap(request: pytest.FixtureRequest) -> tuple[ViewpointPlanner, np.ndarray, np.ndarray]:
+    """A planner on a shipped scenario and a trapped estimate on it."""
+    from viewplan_ros.trajectory import plan_target_trajectory
+
+    name, x, c3 = TRAPS[request.param]
+    sc = load_scenario(SCENARIOS / f'{name}.yaml')
+    cov = np.zeros((4, 4))
+    cov[:3, :3] = c3
+    return ViewpointPlanner(sc, plan_target_trajectory(sc)), np.array(x), cov
+
+
+def test_trapped_robot_backs_up(
+    trap: tuple[ViewpointPlanner, np.ndarray, np.ndarray], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No forward plan is safe (without the back-up manoeuvre the plan is a stop), so the plan
+    reverses within the limits, and from its predicted end a perfect estimate has a forward
+    plan or the goal (a normal step past the robot's projection when it has not passed the
+    goal)."""
+    vp, x, cov = trap
+    vp.reset()
+    plan = vp.plan(x, cov)
+    assert plan.status == 'step' and plan.reason.startswith('back-up manoeuvre'), plan.reason
+    assert -vp.s_max - 1e-12 <= plan.s <= -vp.config.s_min
+    assert abs(plan.steering) <= vp.lam_max + 1e-12
+    end = motion.motion_model(x, plan.command, vp.d)
+    np.testing.assert_allclose(plan.viewpoint[:3], end[:3], atol=1e-9)
+    vp.reset()
+    follow = vp.plan(end, np.zeros((4, 4)))
+    assert follow.status in ('step', 'goal') and not follow.reason.startswith('back-up')
+    if vp.project(x) < vp.table.length - 1e-9:  # not yet past the goal: a normal step onwards
+        assert vp._clears(end, np.zeros((4, 4)), vp.project(x))
+    vp.reset()
+    monkeypatch.setattr(vp, '_back_up', lambda x, cov: None)
+    assert vp.plan(x, cov).status == 'stop'
+
+
+def test_back_up_is_safe_under_its_uncertainty(
+    trap: tuple[ViewpointPlanner, np.ndarray, np.ndarray],
+) -> None:
+    """Monte Carlo: truths drawn from the estimate (within the planner's k = 4 sigma) driven by
+    inputs drawn from Eq. (4) truncated at 3 sigma never touch an obstacle region on the
+    reverse arc (independent shapely check, 30 points per arc)."""
+    vp, x, cov = trap
+    vp.reset()
+    plan = vp.plan(x, cov)
+    assert plan.s < 0.0
+    regions = _regions(vp)
+    rng = np.random.default_rng(7)
+    chol = np.linalg.cholesky(cov[:3, :3])
+    fr = np.linspace(0.0, 1.0, 30)
+    for _ in range(300):
+        while True:
+            z = rng.standard_normal(3)
+            if z @ z <= vp.config.k_sigma**2:
+                break
+        truth = x[:3] + chol @ z
+        u = motion.sample_input(plan.command, vp.noise, rng, 3.0)
+        arc = arc_points(truth[None], u[1:2], u[0:1], fr, vp.d)[0]
+        assert not regions.intersects(LineString(arc))
+
+
+def test_back_up_is_never_chosen_when_a_forward_plan_exists(corridor: ViewpointPlanner) -> None:
+    """On the open corridor from poses along the trajectory the plan is never a reverse."""
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        x = np.array([rng.uniform(0.0, 7.0), rng.uniform(-0.1, 0.1), rng.uniform(-0.3, 0.3), 0.0])
+        cov = np.diag([0.02, 0.02, 0.01, 0.0]) ** 2
+        corridor.reset()
+        assert corridor.plan(x, cov).s >= 0.0

@@ -335,21 +335,21 @@ class Simulator:
             obs = self._observe(x_true, selected, rng)
             # execute U_k on the truth
             u_cmd = decision.command
-            if u_cmd[0] > 0.0:
+            if u_cmd[0] != 0.0:  # a step (reverse: the planner's back-up manoeuvre)
                 u_exec = motion.sample_input(u_cmd, self.noise, rng, trunc)
             else:
                 u_exec = np.array([0.0, 0.0, u_cmd[2]])
             x_next = motion.motion_model(x_true, u_exec, self.d)
-            if u_exec[0] > 0.0 and has_obstacles:
+            if u_exec[0] != 0.0 and has_obstacles:
                 pts = arc_points(x_true[:3][None], u_exec[1:2], u_exec[0:1], fr, self.d)[0]
                 line = LineString(pts)
                 if len(tree.query(line, predicate='intersects')):
                     collision = True
                 clearance = min(clearance, float(shapely.distance(regions, line)))
-                path_length += float(u_exec[0])
+                path_length += abs(float(u_exec[0]))
                 true_path.extend(pts[1:])
-            elif u_exec[0] > 0.0:
-                path_length += float(u_exec[0])
+            elif u_exec[0] != 0.0:
+                path_length += abs(float(u_exec[0]))
                 true_path.append(x_next[:2].copy())
             # localizer: fuse at k (e3), predict through U_k (e4)
             res = ekf.update(x_est, cov, obs, inflate=cfg.gate_lock_inflation if locked else ())

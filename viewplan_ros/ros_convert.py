@@ -77,8 +77,9 @@ def parse_command(msg: JointState) -> tuple[float, FloatArray] | str:
 
     The joints are looked up by name, so their order does not matter. Malformed: a missing,
     repeated or unknown joint, a ``position`` (or a non-empty ``velocity``/``effort``) whose
-    length differs from ``name``, a non-finite value, a negative travel (the base never
-    reverses).
+    length differs from ``name``, a non-finite value. A negative travel is a reverse step (the
+    planner's back-up manoeuvre); its bound, ``|s| <= s_max``, is the base's
+    (:func:`sim_nodes.base_core.validate_command`).
     """
     names = list(msg.name)
     if len(set(names)) != len(names):
@@ -98,8 +99,6 @@ def parse_command(msg: JointState) -> tuple[float, FloatArray] | str:
     u = np.array([msg.position[names.index(j)] for j in COMMAND_JOINTS], dtype=float)
     if not np.all(np.isfinite(u)):
         return f'non-finite position {u.tolist()}'
-    if u[0] < 0.0:
-        return f'negative travel s = {u[0]:g} m'
     return from_time(msg.header.stamp), u
 
 

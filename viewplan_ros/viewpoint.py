@@ -59,7 +59,10 @@ Beyond the paper (each measured on the shipped scenarios, seed 0; docs/evaluatio
   *re-join manoeuvre* (:meth:`_rejoin`), the first piece of the shortest rear-axle Dubins path
   onto the trajectory a few metres ahead, or onto the goal, as one constant-steering step that
   passes every check above. A robot that lags or overshoots a curve reaches poses from which no
-  single arc rejoins the trajectory; the paper's planner then stops for ever.
+  single arc rejoins the trajectory; the paper's planner then stops for ever. If that fails
+  too, the *back-up manoeuvre* (:meth:`_back_up`): a reverse step (negative travel) after which
+  a forward plan exists; a front-steering robot turns only while it moves, and a pose facing an
+  obstacle region nearer than its turning circle is left only backwards.
 
 The goal is the last viewpoint: the step that reaches it ends exactly on it; the plan reports
 ``status == 'goal'`` once the estimate lies within ``goal_tolerance`` of the goal.
@@ -140,6 +143,12 @@ FALLBACK_FLOOR_THETA = 0.005
 RECOVERY_MAX_HEADING_ERROR = math.radians(45.0)
 # steering values of the last approach to the goal disc (ViewpointPlanner._approach_goal)
 APPROACH_STEERINGS = 13
+# Back-up manoeuvre (ViewpointPlanner._back_up): reverse travels as fractions of s_max, shortest
+# first, and steering angles as fractions of max_steering, straight first
+BACKUP_TRAVELS = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+BACKUP_STEERINGS = (0.0, -0.5, 0.5, -1.0, 1.0)
+# stops in a row without progress (StopCounter) after which a stop backs up instead, if it can
+BACKUP_AFTER_STOPS = 4
 
 # largest number of obstacle-region components queried as one prepared union (more: STRtree)
 PREPARED_UNION_MAX = 64
@@ -734,6 +743,8 @@ class ViewpointPlanner:
         self._scan_steps: dict[tuple[int, int], NDArray[np.int_]] = {}  # _tabulate's offsets
         # landmarks looked at by the stops in a row so far (see plan); empty after a step
         self._tried: set[int] = set()
+        self._backing = False  # inside _back_up's forward test (no back-up from its ends)
+        self._stops = StopCounter()  # stops in a row without progress (see plan)
         self.table = _Table(trajectory, self.config.table_step, 2.0 * self.s_max)
         cfg = self.config
         n = int(math.floor((self.s_max - cfg.s_min) / cfg.s_step + 1e-9)) + 1
@@ -998,6 +1009,7 @@ class ViewpointPlanner:
         first_only: bool = True,
         past_goal: float = 0.0,
         turn: float | None = None,
+        recovery: bool = True,
     ) -> dict[str, object]:
         """Steps 1-4 of the module docstring for the candidate travels ``s_cand`` (k,), largest
         first: failure code per candidate (``OK`` = safe) and what the plan needs.
@@ -1007,7 +1019,8 @@ class ViewpointPlanner:
         ``first_only`` the evaluation ends at the first batch holding a safe candidate, and the
         candidates after it are left at ``UNKNOWN``: the first safe candidate is the same.
         ``turn`` (a steering angle) replaces the arcs to the trajectory by arcs of that constant
-        steering (the recovery turn of :meth:`plan`).
+        steering (the recovery turn of :meth:`plan`). Without ``recovery`` the recovery
+        trajectories are not checked (the back-up manoeuvre, :meth:`_back_up`).
         """
         cfg = self.config
         k = len(s_cand)
@@ -1069,7 +1082,8 @@ class ViewpointPlanner:
             hit = self._lines_collide(lf, rf, arcs, rings, rec_lines).reshape(6, n)
             swept = hit[0] | hit[1] | hit[2] | hit[3]
             code[live[swept]] = SWEPT_COLLIDES
-            code[live[~swept & (hit[4] | hit[5])]] = RECOVERY_COLLIDES
+            if recovery:
+                code[live[~swept & (hit[4] | hit[5])]] = RECOVERY_COLLIDES
             live = live[~swept]
             passed = live[code[live] == OK]
             if first_only and len(passed):
@@ -1116,7 +1130,11 @@ class ViewpointPlanner:
         if passed and dist > self.config.goal_tolerance:
             # beyond the paper: loop back to the goal (the re-join manoeuvre) rather than stand
             # there for ever
-            back = self._approach_goal(x, cov) or self._rejoin(x, cov, goal_only=True)
+            back = (
+                self._approach_goal(x, cov)
+                or self._rejoin(x, cov, goal_only=True)
+                or self._back_up(x, cov)
+            )
             if back is not None:
                 return back
             return self._stop(
@@ -1150,9 +1168,23 @@ class ViewpointPlanner:
         sees the same nothing, cycle after cycle (measured: lab_13m over DDS, seeds 3, 5 and 6
         stopped five times on one view and gave up). So the landmarks of the stops in a row are
         avoided until a step is taken; when every nearby landmark has been tried, the choice
-        starts afresh. Stateful: :meth:`reset` before a new run.
+        starts afresh. And after :data:`BACKUP_AFTER_STOPS` stops in a row without progress
+        (:class:`StopCounter`: observing where it stands no longer shrinks the estimate), the
+        stop becomes the back-up manoeuvre if one is safe (:meth:`_back_up`): from elsewhere
+        other landmarks are in view (gap_field, seed 0, run 39 stood in the gap, each stop's
+        observation tightening the estimate by under 10 %, until the run was declared stuck).
+        Stateful: :meth:`reset` before a new run.
         """
         plan = self._with_goal(x, cov, self._search)
+        if self._stops.update(plan.status, cov) >= BACKUP_AFTER_STOPS:
+            back = self._back_up(np.asarray(x, dtype=float), np.asarray(cov, dtype=float))
+            if back is not None:
+                plan = dataclasses.replace(
+                    back,
+                    reason=f'{back.reason} after {self._stops.count} stops without '
+                    f'progress; {plan.reason}',
+                )
+                self._stops.update('step', cov)
         if plan.status != 'stop':
             self._tried.clear()
             return plan
@@ -1180,6 +1212,7 @@ class ViewpointPlanner:
     def reset(self) -> None:
         """Forget the stops of a previous run (see :meth:`plan`)."""
         self._tried.clear()
+        self._stops = StopCounter()
 
     def _search(self, x: FloatArray, cov: FloatArray, fallback: bool = True) -> Plan:
         cand = self.candidates
@@ -1280,7 +1313,7 @@ class ViewpointPlanner:
             closer = self._approach_goal(x, cov)
             if closer is not None:
                 return closer
-        return self._rejoin(x, cov)
+        return self._rejoin(x, cov) or self._back_up(x, cov)
 
     def _path_clearance(self, start: FloatArray, pieces: list, radius: float) -> float:
         """Smallest distance [m] of the front wheel's path along a rear-axle Dubins path from
@@ -1367,6 +1400,100 @@ class ViewpointPlanner:
             if len(ok):
                 return self._step(x, res, int(ok[0]), reason='re-join manoeuvre')
         return None
+
+    def _back_up(self, x: FloatArray, cov: FloatArray) -> Plan | None:
+        """Beyond the paper, the back-up manoeuvre: a reverse step (negative travel) for a robot
+        that no forward plan moves. :meth:`_fallback` calls it when no normal step, recovery
+        turn, approach or re-join manoeuvre is safe and a perfect estimate would not change
+        that; :meth:`plan` when stops in a row no longer shrink the estimate.
+
+        Candidates: the travels :data:`BACKUP_TRAVELS` (fractions of ``s_max``), shortest
+        first, each at the steering angles :data:`BACKUP_STEERINGS` (fractions of
+        ``max_steering``), kept if the step passes the checks of a normal step (worst
+        positions, swept region and end ellipse under Eq. 3 and the input box; the travel error
+        of a reverse step is that of a forward one of the same length). No recovery trajectory
+        is asked for: the robot backs away from where no forward recovery exists, and the check
+        that it gets out is the forward plan from the end. The choice:
+
+        * past the goal, the candidate that ends nearest the goal, if at least 1 cm nearer than
+          the estimate is now (the goal asks for no heading);
+        * else the first candidate from whose predicted end a perfect estimate has a normal
+          step (an arc onto the trajectory) that ends past the robot's projection and heads
+          within :data:`RECOVERY_MAX_HEADING_ERROR` of the trajectory (:meth:`_clears`);
+        * else, of the candidates whose end heads nearest the trajectory's direction (the
+          longest of equals), the first from whose end a perfect estimate has any forward plan.
+
+        None if no candidate qualifies; the plan is then a stop.
+
+        Why: a front-steering robot turns only while it moves, so a pose facing an obstacle
+        region nearer than its turning circle, or beside a goal it has passed, is left only
+        backwards. Measured, seed 0, 1000 online runs per shipped scenario before this: 12 of
+        5000 runs stood for ever, 11 with a sub-centimetre estimate and no forward plan, one
+        (gap_field run 39) in the gap, each stop tightening its estimate by under 10 %; from
+        each of the 12, a 0.2 m reverse gave a perfect estimate a forward plan. Two simpler choices looped on
+        gap_field (to the cycle limit): the shortest reverse with any forward plan (back 0.1 m,
+        a 6 cm recovery turn that leaves the body more crooked, back again; runs 164, 505, 693),
+        and the reverse whose end has the farthest normal step (it turned the body by a radian;
+        run 693). Past the goal, the heading rule took open_hall run 170 to 151 viewpoints with
+        23 reverses; the nearest-to-the-goal rule, to 46.
+        """
+        if self._backing:
+            return None
+        zero = np.zeros((4, 4))
+        u0 = self.project(x)
+        passed = u0 >= self.table.length - 1e-9
+        safe: list[tuple[float, float, dict[str, object]]] = []
+        self._backing = True
+        try:
+            for f_s in BACKUP_TRAVELS:
+                s = np.array([-f_s * self.s_max])
+                for f_l in BACKUP_STEERINGS:
+                    res = self._evaluate(x, cov, s, turn=f_l * self.lam_max, recovery=False)
+                    if int(np.asarray(res['code'])[0]) != OK:
+                        continue
+                    end = np.array(res['mean'][0], dtype=float)  # type: ignore[index]
+                    if passed:
+                        safe.append((self.goal_distance(end), -f_s, res))
+                        continue
+                    if self._clears(end, zero, u0):
+                        return self._step(x, res, 0, reason='back-up manoeuvre')
+                    i = self.table.nearest(end[:2])
+                    err = (end[2] - self.table.tan[i[0]] + math.pi) % (2.0 * math.pi) - math.pi
+                    safe.append((abs(float(err)), -f_s, res))
+            if passed:
+                # past the goal: the safe reverse that ends nearest it (the goal asks for no
+                # heading), if at least 1 cm nearer than the estimate is now
+                near = min(safe, key=lambda c: c[0], default=None)
+                if near is not None and near[0] < self.goal_distance(x) - 0.01:
+                    return self._step(x, near[2], 0, reason='back-up manoeuvre to the goal')
+                return None
+            # none clears: the safe reverse whose end heads nearest the trajectory's direction,
+            # the longest of equals, from whose end a perfect estimate has a forward plan
+            safe.sort(key=lambda c: (round(c[0], 3), c[1]))
+            for _, _, res in safe:
+                end = np.array(res['mean'][0], dtype=float)  # type: ignore[index]
+                if self._with_goal(end, zero, self._search).status != 'stop':
+                    return self._step(x, res, 0, reason='back-up manoeuvre')
+        finally:
+            self._backing = False
+        return None
+
+    def _clears(self, x: FloatArray, cov: FloatArray, u0: float) -> bool:
+        """From ``(x, cov)`` the farthest normal step (an arc onto the trajectory) is safe, ends
+        past the arc length ``u0`` and heads within :data:`RECOVERY_MAX_HEADING_ERROR` of the
+        trajectory's tangent there (see :meth:`_back_up`)."""
+        ahead = self._evaluate(x, cov, self.candidates)
+        ok = np.flatnonzero(np.asarray(ahead['code']) == OK)
+        if not len(ok):
+            return False
+        reach: _Reach = ahead['reach']  # type: ignore[assignment]
+        i = int(ok[0])
+        if float(reach.u[i]) <= u0:
+            return False
+        tan = float(self.table.tangent_at(reach.u[i : i + 1])[0])
+        heading = float(ahead['mean'][i][2])  # type: ignore[index]
+        err = (heading - tan + math.pi) % (2.0 * math.pi) - math.pi
+        return abs(err) <= RECOVERY_MAX_HEADING_ERROR
 
     def _recovery_turns(self, x: FloatArray) -> tuple[float, ...]:
         """Steering angles of the recovery turn: full and half steering towards the trajectory
