@@ -191,6 +191,11 @@ def test_base_sim_ignores_malformed_commands(ros_env: dict[str, str]) -> None:
 
         pub.publish(ros_convert.command_message(t1, np.array([0.3, 0.0, 0.0]), T))
         spin_until(probe, lambda: len(triggers) >= 3, TIMEOUT, 'the third viewpoint', logs)
+        # a reverse step within s_max (the planner's back-up manoeuvre) is executed, backwards
+        t2, p2 = ros_convert.from_time(triggers[2].header.stamp), triggers[2].pose.position
+        pub.publish(ros_convert.command_message(t2, np.array([-0.4, 0.0, 0.0]), T))
+        spin_until(probe, lambda: len(triggers) >= 4, TIMEOUT, 'the fourth viewpoint', logs)
+        assert triggers[3].pose.position.x < p2.x - 0.2, (p2.x, triggers[3].pose.position.x)
         assert diag.count('malformed') == len(cases) and diag.count('stale') == len(stale)
         assert diag.count('collisions', 'refused') == 0 and proc.poll() is None
         print(f'\nmalformed: base_sim {len(cases) + len(stale)} commands ignored')
