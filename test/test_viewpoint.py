@@ -597,3 +597,29 @@ def test_back_up_is_never_chosen_when_a_forward_plan_exists(corridor: ViewpointP
         cov = np.diag([0.02, 0.02, 0.01, 0.0]) ** 2
         corridor.reset()
         assert corridor.plan(x, cov).s >= 0.0
+
+
+def test_stops_that_barely_tighten_back_up_and_stops_that_see_nothing_stand() -> None:
+    """gap_field, seed 0, run 39 stood in the gap, each stop's observation tightening the
+    estimate by under 10 %: after BACKUP_AFTER_STOPS such stops the plan backs up. The same
+    stops with an estimate that does not tighten at all (nothing observed) stay stops."""
+    from viewplan_ros.trajectory import plan_target_trajectory
+    from viewplan_ros.viewpoint import BACKUP_AFTER_STOPS
+
+    sc = load_scenario(SCENARIOS / 'gap_field.yaml')
+    vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
+    x = np.array([4.83278376528523, 2.4827581421002156, 0.09597475004415065, 0.2895816047713189])
+    cov = np.zeros((4, 4))
+    cov[:3, :3] = [
+        [0.00012663785201787024, 2.460793287650905e-05, 1.2914620916551924e-05],
+        [2.460793287650905e-05, 5.608433269323239e-06, 2.2265210331405424e-06],
+        [1.2914620916551924e-05, 2.2265210331405424e-06, 1.657872088141651e-06],
+    ]
+    vp.reset()
+    seen = [vp.plan(x, cov) for _ in range(2 * BACKUP_AFTER_STOPS)]
+    assert [p.status for p in seen] == ['stop'] * len(seen)
+    vp.reset()
+    plans = [vp.plan(x, cov * 0.95**k) for k in range(BACKUP_AFTER_STOPS)]
+    assert [p.status for p in plans[:-1]] == ['stop'] * (BACKUP_AFTER_STOPS - 1)
+    assert plans[-1].status == 'step' and plans[-1].s < 0.0, plans[-1].reason
+    assert 'stops without progress' in plans[-1].reason

@@ -147,8 +147,11 @@ APPROACH_STEERINGS = 13
 # first, and steering angles as fractions of max_steering, straight first
 BACKUP_TRAVELS = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 BACKUP_STEERINGS = (0.0, -0.5, 0.5, -1.0, 1.0)
-# stops in a row without progress (StopCounter) after which a stop backs up instead, if it can
+# stops in a row without progress (StopCounter) after which a stop backs up instead, if it can,
+# provided the last stop's observation still tightened the estimate (its x-y variance at most
+# this fraction of the stop before): a robot that observes nothing (vision lost) stands still
 BACKUP_AFTER_STOPS = 4
+BACKUP_TIGHTENING = 0.99
 
 # largest number of obstacle-region components queried as one prepared union (more: STRtree)
 PREPARED_UNION_MAX = 64
@@ -1169,14 +1172,22 @@ class ViewpointPlanner:
         stopped five times on one view and gave up). So the landmarks of the stops in a row are
         avoided until a step is taken; when every nearby landmark has been tried, the choice
         starts afresh. And after :data:`BACKUP_AFTER_STOPS` stops in a row without progress
-        (:class:`StopCounter`: observing where it stands no longer shrinks the estimate), the
-        stop becomes the back-up manoeuvre if one is safe (:meth:`_back_up`): from elsewhere
-        other landmarks are in view (gap_field, seed 0, run 39 stood in the gap, each stop's
-        observation tightening the estimate by under 10 %, until the run was declared stuck).
+        (:class:`StopCounter`: observing where it stands no longer shrinks the estimate by 10
+        %), the stop becomes the back-up manoeuvre if one is safe (:meth:`_back_up`): from
+        elsewhere other landmarks are in view (gap_field, seed 0, run 39 stood in the gap, each
+        stop's observation tightening the estimate by under 10 %, until the run was declared
+        stuck). Only while the stops still tighten the estimate a little (by 1 %,
+        :data:`BACKUP_TIGHTENING`): a robot that observes nothing at all (its detector dead)
+        stands still rather than wander on motion-only uncertainty (measured over DDS,
+        corridor_8m with the detector killed: without this condition it backed up and stopped
+        in turns for 160 viewpoints).
         Stateful: :meth:`reset` before a new run.
         """
         plan = self._with_goal(x, cov, self._search)
-        if self._stops.update(plan.status, cov) >= BACKUP_AFTER_STOPS:
+        prev = self._stops.last
+        var = float(np.trace(np.asarray(cov, dtype=float)[:2, :2]))
+        tightening = prev is not None and var <= BACKUP_TIGHTENING * prev
+        if self._stops.update(plan.status, cov) >= BACKUP_AFTER_STOPS and tightening:
             back = self._back_up(np.asarray(x, dtype=float), np.asarray(cov, dtype=float))
             if back is not None:
                 plan = dataclasses.replace(
@@ -1430,12 +1441,12 @@ class ViewpointPlanner:
         backwards. Measured, seed 0, 1000 online runs per shipped scenario before this: 12 of
         5000 runs stood for ever, 11 with a sub-centimetre estimate and no forward plan, one
         (gap_field run 39) in the gap, each stop tightening its estimate by under 10 %; from
-        each of the 12, a 0.2 m reverse gave a perfect estimate a forward plan. Two simpler choices looped on
-        gap_field (to the cycle limit): the shortest reverse with any forward plan (back 0.1 m,
-        a 6 cm recovery turn that leaves the body more crooked, back again; runs 164, 505, 693),
-        and the reverse whose end has the farthest normal step (it turned the body by a radian;
-        run 693). Past the goal, the heading rule took open_hall run 170 to 151 viewpoints with
-        23 reverses; the nearest-to-the-goal rule, to 46.
+        each of the 12, a 0.2 m reverse gave a perfect estimate a forward plan. Two simpler
+        choices looped on gap_field (to the cycle limit): the shortest reverse with any forward
+        plan (back 0.1 m, a 6 cm recovery turn that leaves the body more crooked, back again;
+        runs 164, 505, 693), and the reverse whose end has the farthest normal step (it turned
+        the body by a radian; run 693). Past the goal, the heading rule took open_hall run 170
+        to 151 viewpoints with 23 reverses; the nearest-to-the-goal rule, to 46.
         """
         if self._backing:
             return None
