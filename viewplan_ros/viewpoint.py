@@ -180,6 +180,11 @@ _SERIES = 1e-3
 RS = 4
 
 
+def _heading_error(heading: float, tangent: float) -> float:
+    """``heading - tangent`` wrapped to ``[-pi, pi)`` [rad]."""
+    return (heading - tangent + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def _pan_increment(choice: LandmarkChoice, phi: float) -> float:
     """The pan command that turns the head from ``phi`` to ``choice``'s direction (none
     without landmarks: the head keeps its direction)."""
@@ -207,13 +212,16 @@ class StopCounter:
 
     progress: float = STOP_PROGRESS
     count: int = 0
-    last: float | None = None
+    last: float | None = None  # position variance of the last stop in the row
+    before: float | None = None  # and of the stop before it (None: the row is one stop long)
 
     def update(self, status: str, cov: FloatArray) -> int:
         """Record one plan's ``status`` and the covariance it planned from; the count."""
+        self.before = None
         if status != 'stop':
             self.count, self.last = 0, None
             return 0
+        self.before = self.last
         var = float(np.trace(np.asarray(cov, dtype=float)[:2, :2]))
         if self.last is not None and var <= self.progress * self.last:
             self.count = 1
@@ -337,6 +345,27 @@ def predict_many(
     return mean, out
 
 
+def _arc_means(
+    x: FloatArray, s: FloatArray, lam: FloatArray, d: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Eq. (1) in the chord form for n inputs ``[s_i, lambda_i]`` from one state: the means
+    (n, 4), and of each arc ``zeta / 2``, ``sinc(zeta / 2)``, the chord and the cosine and sine
+    of its direction (what the Jacobians of :func:`_predict_many` and the spreads of
+    :func:`_predict_checks` reuse)."""
+    z = s * np.sin(lam) / d  # zeta
+    half = 0.5 * z
+    g = _sinc(half)
+    chord = s * g
+    alpha = x[2] + lam + half
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    mean = np.empty((s.size, 4))
+    mean[:, 0] = x[0] + chord * ca
+    mean[:, 1] = x[1] + chord * sa
+    mean[:, 2] = x[2] + z
+    mean[:, 3] = x[3]
+    return mean, half, g, chord, ca, sa
+
+
 def _predict_many(
     x: FloatArray,
     cov: FloatArray,
@@ -348,13 +377,8 @@ def _predict_many(
     """:func:`predict_many` and the prior's part ``F_X Sigma F_X^T`` (n, 4, 4)."""
     s = np.asarray(s, dtype=float)
     lam = np.asarray(steering, dtype=float)
-    z = s * np.sin(lam) / d  # zeta
-    half = 0.5 * z
-    g = _sinc(half)
+    mean, half, g, chord, ca, sa = _arc_means(x, s, lam, d)
     dg = _dsinc(half)
-    chord = s * g
-    alpha = x[2] + lam + half
-    ca, sa = np.cos(alpha), np.sin(alpha)
     dz_ds = np.sin(lam) / d
     dz_dlam = s * np.cos(lam) / d
     dc_ds = g + s * dg * 0.5 * dz_ds
@@ -383,11 +407,6 @@ def _predict_many(
     pxx = np.matmul(np.matmul(fx, cov), fxt)
     out = pxx + np.matmul(fu_s, np.transpose(fu, (0, 2, 1)))
     out = 0.5 * (out + np.transpose(out, (0, 2, 1)))  # Eq. (3)
-    mean = np.empty((n, 4))
-    mean[:, 0] = x[0] + chord * ca
-    mean[:, 1] = x[1] + chord * sa
-    mean[:, 2] = x[2] + z
-    mean[:, 3] = x[3]
     return mean, out, pxx
 
 
@@ -499,18 +518,8 @@ def _predict_checks(
     if t is None:
         mean, out, _ = _predict_many(x, cov, s, lam, d, noise)
         return _Pred(mean, out[:, :2, :2], out[:, 2, 2], None, None, out)
-    x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
-    z = s * np.sin(lam) / d  # zeta, Eq. (1)
-    half = 0.5 * z
-    chord = s * _sinc(half)
-    alpha = x2 + lam + half
-    ca, sa = np.cos(alpha), np.sin(alpha)
+    mean, _, _, chord, ca, sa = _arc_means(x, s, lam, d)
     n = s.size
-    mean = np.empty((n, 4))
-    mean[:, 0] = x0 + chord * ca
-    mean[:, 1] = x1 + chord * sa
-    mean[:, 2] = x2 + z
-    mean[:, 3] = x[3]
     c = np.asarray(cov, dtype=float)
     c00, c01, c02 = float(c[0, 0]), float(c[0, 1]), float(c[0, 2])
     c10, c11, c12 = float(c[1, 0]), float(c[1, 1]), float(c[1, 2])
@@ -1184,18 +1193,21 @@ class ViewpointPlanner:
         Stateful: :meth:`reset` before a new run.
         """
         plan = self._with_goal(x, cov, self._search)
-        prev = self._stops.last
-        var = float(np.trace(np.asarray(cov, dtype=float)[:2, :2]))
-        tightening = prev is not None and var <= BACKUP_TIGHTENING * prev
-        if self._stops.update(plan.status, cov) >= BACKUP_AFTER_STOPS and tightening:
+        stops = self._stops
+        if (
+            stops.update(plan.status, cov) >= BACKUP_AFTER_STOPS
+            and stops.before is not None
+            and stops.last is not None
+            and stops.last <= BACKUP_TIGHTENING * stops.before
+        ):
             back = self._back_up(np.asarray(x, dtype=float), np.asarray(cov, dtype=float))
             if back is not None:
                 plan = dataclasses.replace(
                     back,
-                    reason=f'{back.reason} after {self._stops.count} stops without '
+                    reason=f'{back.reason} after {stops.count} stops without '
                     f'progress; {plan.reason}',
                 )
-                self._stops.update('step', cov)
+                stops.update('step', cov)
         if plan.status != 'stop':
             self._tried.clear()
             return plan
@@ -1469,8 +1481,8 @@ class ViewpointPlanner:
                     if self._clears(end, zero, u0):
                         return self._step(x, res, 0, reason='back-up manoeuvre')
                     i = self.table.nearest(end[:2])
-                    err = (end[2] - self.table.tan[i[0]] + math.pi) % (2.0 * math.pi) - math.pi
-                    safe.append((abs(float(err)), -f_s, res))
+                    err = _heading_error(float(end[2]), float(self.table.tan[i[0]]))
+                    safe.append((abs(err), -f_s, res))
             if passed:
                 # past the goal: the safe reverse that ends nearest it (the goal asks for no
                 # heading), if at least 1 cm nearer than the estimate is now
@@ -1503,8 +1515,7 @@ class ViewpointPlanner:
             return False
         tan = float(self.table.tangent_at(reach.u[i : i + 1])[0])
         heading = float(ahead['mean'][i][2])  # type: ignore[index]
-        err = (heading - tan + math.pi) % (2.0 * math.pi) - math.pi
-        return abs(err) <= RECOVERY_MAX_HEADING_ERROR
+        return abs(_heading_error(heading, tan)) <= RECOVERY_MAX_HEADING_ERROR
 
     def _recovery_turns(self, x: FloatArray) -> tuple[float, ...]:
         """Steering angles of the recovery turn: full and half steering towards the trajectory
@@ -1540,8 +1551,7 @@ class ViewpointPlanner:
             return None  # never turn past the goal, except into its tolerance
         s_i, lam_i = float(reach.s[i]), float(reach.steering[i])
         heading = float(x[2]) + s_i * math.sin(lam_i) / self.d  # Eq. (1)
-        err = (heading - float(self.table.tan[j[0]]) + math.pi) % (2.0 * math.pi) - math.pi
-        if abs(err) > RECOVERY_MAX_HEADING_ERROR:
+        if abs(_heading_error(heading, float(self.table.tan[j[0]]))) > RECOVERY_MAX_HEADING_ERROR:
             return None
         return gain - lat
 
