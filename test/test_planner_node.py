@@ -21,7 +21,7 @@ SCENARIO = REPO / 'config' / 'scenarios' / 'corridor_8m.yaml'
 def test_planner_publishes_trajectory_and_one_command_per_viewpoint(ros_env) -> None:
     """A separate process subscribing by name and type gets the latched trajectory, then one
     `command` [travel, steering, pan] per new pose, stamped with the pose's viewpoint time;
-    a repeated pose is refused as stale."""
+    a repeated pose is refused as stale, a re-stamped one is not planned from again."""
     with node_process('viewplan_ros.planner_node', ros_env, '-p', f'scenario:={SCENARIO}') as proc:
         with probe_node(ros_env) as (node, spin_until):
             paths: list[Path] = []
@@ -47,14 +47,20 @@ def test_planner_publishes_trajectory_and_one_command_per_viewpoint(ros_env) -> 
             assert ros_convert.from_time(cmd.header.stamp) == np.float64(
                 ros_convert.from_time(ros_convert.to_time(now))
             )
-            # the same viewpoint again: refused; a new viewpoint: planned
+            # the same viewpoint again: refused; again re-anchored to its capture 0.4 s later
+            # (the localizer's re-publish), and again 4 s later with the very same state after
+            # a step: not planned from (viewplan_ros.pose_gate); a new viewpoint: planned
             pose_pub.publish(ros_convert.pose_message(now, np.zeros(4), cov))
+            pose_pub.publish(ros_convert.pose_message(now + 0.4, np.zeros(4), cov))
+            pose_pub.publish(ros_convert.pose_message(now + 4.0, np.zeros(4), cov))
+            spin_until(lambda: len(commands) > 1, 1.0)
+            assert len(commands) == 1, [c.header.stamp for c in commands]
             later = np.array([s, 0.0, 0.0, 0.0])
-            pose_pub.publish(ros_convert.pose_message(now + 3.0, later, cov))
+            pose_pub.publish(ros_convert.pose_message(now + 7.0, later, cov))
             assert spin_until(lambda: len(commands) == 2, 20.0)
             spin_until(lambda: False, 0.5)
             assert len(commands) == 2
-            assert ros_convert.from_time(commands[1].header.stamp) > now + 2.9
+            assert ros_convert.from_time(commands[1].header.stamp) > now + 6.9
         assert proc.poll() is None, proc.stdout.read()
 
 

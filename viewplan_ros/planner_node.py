@@ -13,6 +13,10 @@ the command that leaves that viewpoint, stamped with the viewpoint's capture tim
   it gives up and reports ``no_safe_step`` with the reason. It never commands an unsafe step.
 * A pose not newer than the one last planned from is refused and counted (``stale_poses``):
   at most one command leaves a viewpoint, and a plan is only ever made from the newest state.
+  Nor is the viewpoint planned from when the localizer publishes it again with a newer stamp,
+  its capture instant (``restamped_poses``; the rule and why it matters are in
+  :mod:`viewplan_ros.pose_gate`): a second command for one viewpoint made the localizer count
+  a step the base never took.
 * A pose newer than that but, after the first command, older than ``stale_age`` seconds (the
   localizer or this planner was down, or far behind, while the base waited at that viewpoint)
   is not planned from either: the planner commands a stop (``s = 0``, no pan change) stamped
@@ -77,6 +81,7 @@ from viewplan_ros.node_common import (
     run_node,
     stamp_far_ahead,
 )
+from viewplan_ros.pose_gate import PoseGate
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import load_scenario
 from viewplan_ros.trajectory import plan_target_trajectory
@@ -163,6 +168,15 @@ PARAMS = (
         600.0,
     ),
     Param(
+        'stamp_tolerance',
+        0.75,
+        "The localizer's stamp_tolerance: a pose stamped less than cycle_time - 2 x this "
+        'after the one planned from is that viewpoint re-published, not a new one [s].',
+        0.0,
+        30.0,
+        read_only=True,
+    ),
+    Param(
         'max_consecutive_stops',
         5,
         'Stop commands in a row without progress (no safe step, and the position variance not '
@@ -206,6 +220,7 @@ class PlannerParams:
     goal_tolerance: float
     goal_settle: float
     stale_age: float
+    stamp_tolerance: float
     max_consecutive_stops: int
     publish_markers: bool
     state_file: str
@@ -237,7 +252,7 @@ class PlannerNode(Node):
         self.add_post_set_parameters_callback(self._on_params)
 
         self.phi = 0.0  # pan relative to the body: the sum of commanded increments
-        self.last_stamp: float | None = None
+        self.gate = PoseGate(self.cycle_time, self.p.stamp_tolerance)  # one plan per viewpoint
         self.state = 'running'
         self.reason = ''
         self.counts = {
@@ -246,6 +261,7 @@ class PlannerNode(Node):
             'stops': 0,
             'observe_stops': 0,
             'stale_poses': 0,
+            'restamped_poses': 0,
             'malformed_poses': 0,
             'future_poses': 0,
             'resumed': 0,
@@ -315,8 +331,17 @@ class PlannerNode(Node):
                 f'pose stamped {stamp:.3f} s ignored: {stamp - now:.1f} s ahead of the clock'
             )
             return
-        if self.last_stamp is not None and stamp <= self.last_stamp + 1e-6:
+        kind = self.gate.classify(stamp, xyt, cov3)
+        if kind == 'stale':
             self.counts['stale_poses'] += 1  # already planned from this viewpoint (or older)
+            return
+        if kind == 'restamped':
+            # the viewpoint planned from, re-anchored to its capture instant: one command per
+            # viewpoint (viewplan_ros.pose_gate); later poses are compared with this stamp
+            self.counts['restamped_poses'] += 1
+            self.gate.restamped(stamp)
+            self._save()
+            self._diagnose()
             return
         if self.commanded and now - stamp > self.stale_age:
             self.counts['stale_poses'] += 1
@@ -325,16 +350,18 @@ class PlannerNode(Node):
                 f'pose stamped {stamp:.3f} s not planned from: {now - stamp:.2f} s old '
                 f'(stale_age {self.stale_age:g} s); stopping to observe afresh'
             )
-            self.last_stamp = stamp
+            self.gate.planned(stamp, xyt, cov3, 0.0)
             self._command(stamp, np.zeros(3))
             self._diagnose()
             return
-        self.last_stamp = stamp
         x = np.array([xyt[0], xyt[1], xyt[2], self.phi])
         cov = np.zeros((4, 4))
         cov[:3, :3] = cov3
         plan = self.planner.plan(x, cov)
         self.counts['plans'] += 1
+        if plan.status != 'goal':
+            travel = float(plan.command[0]) if plan.status == 'step' else 0.0
+            self.gate.planned(stamp, xyt, cov3, travel)
         self.estimated.append((x[:2].copy(), cov3[:2, :2].copy()))
         if plan.status == 'goal':
             self.state = 'goal_reached'
@@ -404,7 +431,7 @@ class PlannerNode(Node):
         if self.state_file is None:
             return
         state = {
-            'last_stamp': self.last_stamp,
+            'last_stamp': self.gate.last_stamp,
             'phi': self.phi,
             'state': self.state,
             'reason': self.reason,
@@ -437,7 +464,7 @@ class PlannerNode(Node):
         except (OSError, ValueError, KeyError, TypeError) as exc:
             self.get_logger().error(f'state_file {path}: cannot resume ({exc}); starting afresh')
             return
-        self.last_stamp, self.phi, self.state = last_stamp, phi, mode
+        self.gate.last_stamp, self.phi, self.state = last_stamp, phi, mode
         self.reason = str(state.get('reason', ''))
         self.stops.count = int(state.get('consecutive_stops', 0))
         last_var = state.get('stop_variance')
