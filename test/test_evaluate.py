@@ -82,6 +82,22 @@ def test_run_is_independent_of_the_run_count(sim: Simulator) -> None:
     assert two[1].as_dict() == five[1].as_dict()
 
 
+@pytest.mark.parametrize('kind', ['online', 'offline'])
+def test_worker_processes_give_the_same_runs(sim: Simulator, kind: str) -> None:
+    """--jobs: runs spread over 2 worker processes give the same summary and results, in the
+    same order, as one process."""
+    one, r1 = evaluate(sim, kind, 6, seed=11, jobs=1)
+    two, r2 = evaluate(sim, kind, 6, seed=11, jobs=2)
+    assert one == two
+    assert [r.as_dict() for r in r1] == [r.as_dict() for r in r2]
+
+
+def test_cli_refuses_zero_jobs(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(['--scenario', str(CORRIDOR), '--planner', 'online', '--runs', '1', '--jobs', '0'])
+    assert exc.value.code == 2 and '--jobs must be >= 1' in capsys.readouterr().err
+
+
 @pytest.mark.parametrize('kind', [p for p in PLANNERS if p != 'online'])
 def test_baselines_run(sim: Simulator, kind: str) -> None:
     """Each baseline completes runs with the same motion model and collision check."""

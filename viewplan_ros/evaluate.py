@@ -436,21 +436,70 @@ def evaluate(
     runs: int,
     seed: int = 0,
     progress: bool = False,
+    jobs: int = 1,
 ) -> tuple[dict[str, object], list[RunResult]]:
-    """``runs`` seeded runs of planner ``kind``: the summary of DESIGN.md and the results."""
+    """``runs`` seeded runs of planner ``kind``: the summary of DESIGN.md and the results.
+
+    ``jobs`` > 1 spreads the runs over that many worker processes (forked, so each inherits
+    ``sim`` as built). Run ``i`` depends on ``run_seed(seed, i)`` alone (the planner is reset
+    at the start of every run), and results come back in run order, so the summary and the
+    results are identical for every ``jobs`` (``test_evaluate``)."""
     from tqdm import tqdm
 
-    results = []
-    for i in tqdm(
-        range(runs),
-        desc=f'{sim.scenario.name}/{kind}',
-        unit='run',
-        file=sys.stderr,
-        disable=not progress,
-        leave=False,
-    ):
-        results.append(sim.run(kind, run_seed(seed, i)))
+    tqdm.monitor_interval = 0  # no monitor thread: the worker processes are forked
+    seeds = [run_seed(seed, i) for i in range(runs)]
+
+    def bar() -> tqdm:  # type: ignore[type-arg]
+        return tqdm(
+            total=runs,
+            desc=f'{sim.scenario.name}/{kind}',
+            unit='run',
+            file=sys.stderr,
+            disable=not progress,
+            leave=False,
+        )
+
+    results: list[RunResult] = []
+    if jobs <= 1 or runs < 2:
+        with bar() as b:
+            for s in seeds:
+                results.append(sim.run(kind, s))
+                b.update()
+    else:
+        import multiprocessing
+
+        global _WORKER
+        _WORKER = (sim, kind)
+        chunk = max(1, min(8, runs // (4 * jobs)))
+        try:
+            # the workers are forked before this call's progress bar exists
+            with multiprocessing.get_context('fork').Pool(min(jobs, runs)) as pool, bar() as b:
+                for result in pool.imap(_worker_run, seeds, chunksize=chunk):
+                    results.append(result)
+                    b.update()
+        finally:
+            _WORKER = None
     return summarize(sim.scenario.name, kind, results), results
+
+
+# the simulator and planner kind a forked worker of evaluate() runs (set before the fork)
+_WORKER: tuple[Simulator, str] | None = None
+
+
+def _worker_run(seed: int) -> RunResult:
+    assert _WORKER is not None
+    sim, kind = _WORKER
+    return sim.run(kind, seed)
+
+
+def default_jobs() -> int:
+    """The CPUs this process may run on (``--jobs`` default)."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def summarize(scenario: str, kind: str, results: Sequence[RunResult]) -> dict[str, object]:
@@ -580,6 +629,13 @@ def build_parser() -> argparse.ArgumentParser:
         help=f'online planner: k of the estimate\'s k-sigma ellipse in the worst positions '
         f'({PlannerConfig.k_sigma:g}; the input adds its truncated box)',
     )  # fmt: skip
+    parser.add_argument(
+        '--jobs',
+        type=int,
+        default=None,
+        metavar='N',
+        help='worker processes (default: the CPUs available); results do not depend on it',
+    )
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     return parser
 
@@ -596,6 +652,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error('--threshold must be > 0')
     if not args.k_sigma > 0.0:
         parser.error('--k-sigma must be > 0')
+    if args.jobs is not None and args.jobs < 1:
+        parser.error('--jobs must be >= 1')
+    jobs = default_jobs() if args.jobs is None else args.jobs
     try:
         scenario = load_scenario(args.scenario)
         sim = Simulator(
@@ -606,7 +665,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ViewplanError as exc:
         print(f'viewplan-evaluate: error: {exc}', file=sys.stderr)
         return 2
-    summary, _ = evaluate(sim, args.planner, args.runs, args.seed, progress=not args.no_progress)
+    summary, _ = evaluate(
+        sim, args.planner, args.runs, args.seed, progress=not args.no_progress, jobs=jobs
+    )
     text = json.dumps(summary, indent=1)
     if args.summary:
         Path(args.summary).write_text(text + '\n', encoding='utf-8')

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from viewplan_ros.evaluate import EvalConfig, Simulator, evaluate, run_seed
+from viewplan_ros.evaluate import EvalConfig, Simulator, default_jobs, evaluate, run_seed
 from viewplan_ros.scenario import load_scenario
 
 DEFAULT_SPACINGS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2)
@@ -80,14 +80,20 @@ def _sweep(sim: Simulator, runs: int, seed: int, spacings: Sequence[float]) -> l
 
 
 def run_scenario(
-    path: str, runs: int, baseline_runs: int, seed: int, spacings: Sequence[float]
+    path: str,
+    runs: int,
+    baseline_runs: int,
+    seed: int,
+    spacings: Sequence[float],
+    jobs: int = 1,
 ) -> dict[str, object]:
-    """All figures of one scenario."""
+    """All figures of one scenario (``jobs`` worker processes for the planners' runs; the
+    spacing sweep stops at its first collision and stays in this process)."""
     sc = load_scenario(path)
     sim = Simulator(sc)
     rows: dict[str, object] = {'scenario': sc.name, 'length_m': sim.planner.table.length}
     t0 = time.perf_counter()
-    s_on, r_on = evaluate(sim, 'online', runs, seed, progress=True)
+    s_on, r_on = evaluate(sim, 'online', runs, seed, progress=True, jobs=jobs)
     rows['online'] = _brief(s_on, r_on)
     n_narrow = sum(r.narrow_viewpoints for r in r_on)
     n_open = sum(r.open_viewpoints for r in r_on)
@@ -99,7 +105,7 @@ def run_scenario(
     rows['open_density'] = n_open / (len(r_on) * sim.open_length) if sim.open_length else None
     off_runs = runs if sc.name == 'corridor_8m' else baseline_runs
     for kind, n in (('offline', off_runs), ('threshold', baseline_runs), ('fixed', baseline_runs)):
-        s, r = evaluate(sim, kind, n, seed, progress=True)
+        s, r = evaluate(sim, kind, n, seed, progress=True, jobs=jobs)
         rows[kind] = _brief(s, r)
     rows['sweep'] = _sweep(sim, baseline_runs, seed, spacings)
     rows['seconds'] = time.perf_counter() - t0
@@ -184,6 +190,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--scenarios', nargs='*', default=None)
     parser.add_argument('--spacings', default=','.join(f'{s:g}' for s in DEFAULT_SPACINGS))
+    parser.add_argument(
+        '--jobs', type=int, default=None, help='worker processes (default: the CPUs available)'
+    )
     parser.add_argument('--out', help='write the Markdown here')
     parser.add_argument('--json', help='write the figures (no per_run) here')
     parser.add_argument(
@@ -204,7 +213,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     spacings = [float(s) for s in args.spacings.split(',') if s]
     all_rows = []
     for path in paths:
-        rows = run_scenario(path, args.runs, args.baseline_runs, args.seed, spacings)
+        jobs = default_jobs() if args.jobs is None else max(1, args.jobs)
+        rows = run_scenario(path, args.runs, args.baseline_runs, args.seed, spacings, jobs)
         all_rows.append(rows)
         print(f'{rows["scenario"]}: {rows["seconds"]:.0f} s', file=sys.stderr, flush=True)
         if args.json:

@@ -3,7 +3,9 @@
 * one planning cycle (:meth:`~viewplan_ros.viewpoint.ViewpointPlanner.plan`, landmarks included)
   on ``corridor_8m``, from the estimates (e4) that closed-loop runs actually meet: median and 99th
   percentile (targets 2 ms and 10 ms);
-* ``viewplan-evaluate`` throughput on ``corridor_8m``, online planner (target 20 runs/s);
+* ``viewplan-evaluate`` throughput on ``corridor_8m``, online planner (target 20 runs/s): as the
+  command runs by default, one worker process per available CPU (``--jobs``), and in one process
+  (per wall and per CPU second);
 * viewpoints on an open stretch (a straight 20 m trajectory with nothing near it) against the lower
   bound ``ceil(length / s_max)`` (target 1.25x), and on ``open_hall``;
 * scale: the planning cycle on generated maps with 10, 100 and 1000 obstacles and as many
@@ -20,7 +22,7 @@ import numpy as np
 
 from viewplan_ros import motion
 from viewplan_ros.benchmarks import Row, time_calls
-from viewplan_ros.evaluate import Simulator, run_seed
+from viewplan_ros.evaluate import Simulator, default_jobs, evaluate, run_seed
 from viewplan_ros.scenario import Scenario, load_scenario, paper_settings, parse_scenario
 from viewplan_ros.trajectory import TargetTrajectory
 from viewplan_ros.viewpoint import ViewpointPlanner
@@ -110,13 +112,18 @@ def run(quick: bool = False) -> list[Row]:
     rows.append(Row(SECTION, 'planning cycle, corridor_8m, mean CPU time', cpu, 'ms'))
 
     n = 10 if quick else 100
+    jobs = default_jobs()
+    t0 = time.perf_counter()
+    evaluate(sim, 'online', 2 * n, seed=7, jobs=jobs)  # as viewplan-evaluate runs by default
+    rate = 2 * n / (time.perf_counter() - t0)
+    rows.append(Row(SECTION, f'evaluate throughput, corridor_8m online, {jobs} processes', rate,
+                    'runs/s', '>= 20', rate >= 20))  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         sim.run('online', run_seed(7, i))
-    rate = n / (time.perf_counter() - t0)
+    one = n / (time.perf_counter() - t0)
     cpu_rate = n / (time.process_time() - c0)
-    rows.append(Row(SECTION, 'evaluate throughput, corridor_8m online', rate, 'runs/s', '>= 20',
-                    rate >= 20))  # fmt: skip
+    rows.append(Row(SECTION, 'evaluate throughput, one process (--jobs 1)', one, 'runs/s'))
     rows.append(Row(SECTION, 'evaluate throughput per CPU second', cpu_rate, 'runs/s'))
 
     for scen in (open_stretch(), load_scenario(SCENARIOS / 'open_hall.yaml')):
