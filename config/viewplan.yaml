@@ -53,10 +53,12 @@
 /**/localizer:
   ros__parameters:
     use_sim_time: true
+    stamp_tolerance: 0.75     # s, detection/capture and capture/prediction matching (T/4)
 
 /**/planner:
   ros__parameters:
     use_sim_time: true
+    stamp_tolerance: 0.75     # s, the localizer's: poses within T - 2x this are one viewpoint
 
 # Only started by `viewplan-bringup --faults SPEC` (which sets these from SPEC): seeded faults
 # between the detector (remapped to detections_raw) and the localizer. Default: no fault.
