@@ -199,6 +199,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         '--merge', nargs='*', metavar='JSON', help='render the tables from saved --json files'
     )
     args = parser.parse_args(argv)
+    if args.jobs is not None and args.jobs < 1:
+        parser.error('--jobs must be >= 1')
+    jobs = default_jobs() if args.jobs is None else args.jobs
     if args.merge:
         merged = [row for f in args.merge for row in json.loads(Path(f).read_text())]
         order = {p.stem: i for i, p in enumerate(sorted(_root().glob('*.yaml')))}
@@ -213,7 +216,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     spacings = [float(s) for s in args.spacings.split(',') if s]
     all_rows = []
     for path in paths:
-        jobs = default_jobs() if args.jobs is None else max(1, args.jobs)
         rows = run_scenario(path, args.runs, args.baseline_runs, args.seed, spacings, jobs)
         all_rows.append(rows)
         print(f'{rows["scenario"]}: {rows["seconds"]:.0f} s', file=sys.stderr, flush=True)

@@ -72,6 +72,7 @@ from visualization_msgs.msg import MarkerArray
 
 from viewplan_ros import ros_convert, ros_markers
 from viewplan_ros.errors import ParameterError
+from viewplan_ros.localizer import LocalizerConfig
 from viewplan_ros.node_common import (
     LATCHED_QOS,
     TELEMETRY_QOS,
@@ -169,7 +170,7 @@ PARAMS = (
     ),
     Param(
         'stamp_tolerance',
-        0.75,
+        LocalizerConfig.stamp_tolerance,  # the localizer's default: the two must agree
         "The localizer's stamp_tolerance: a pose stamped less than cycle_time - 2 x this "
         'after the one planned from is that viewpoint re-published, not a new one [s].',
         0.0,

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from viewplan_ros.localizer import LocalizerConfig
+
 FloatArray = NDArray[np.float64]
 
 # stamps this close count as equal (the localizer re-publishes a pose with its exact stamp)
@@ -50,7 +52,7 @@ class PoseGate:
     planned from (kept in the planner's hand-over file)."""
 
     cycle_time: float
-    stamp_tolerance: float = 0.75
+    stamp_tolerance: float = LocalizerConfig.stamp_tolerance  # the localizer's
     last_stamp: float | None = None
     _state: tuple[FloatArray, FloatArray] | None = field(default=None, repr=False)
     _moved: bool = False
