@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from viewplan_ros import stereo
+from viewplan_ros import landmarks, stereo
 from viewplan_ros.landmarks import LandmarkPlanner, centre_pan, image_columns_and_sigma
 from viewplan_ros.scenario import load_scenario, paper_settings, parse_scenario
 
@@ -173,3 +175,26 @@ def test_occluded_from_many_origins_equals_one_at_a_time() -> None:
     many = lp.occluded_from(origins, lp.xy)
     for o, row in zip(origins, many, strict=True):
         assert row.tolist() == lp.occluded(o, lp.xy).tolist()
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 100_000))
+def test_pairs_in_two_chunks_choose_as_all_at_once(seed: int) -> None:
+    """The pairs are tested for visibility in two chunks (the nearest PAIRS_FIRST, then the rest);
+    the choice is the one of testing all pairs at once, including choices beyond the first chunk
+    (landmarks scattered all round, most of the near ones out of view)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 25))
+    pts = rng.uniform(-6.0, 6.0, (n, 2))
+    lms = [(float(x), float(y)) for x, y in pts]
+    lp = LandmarkPlanner(_scenario([], lms, pan_limit_deg=float(rng.uniform(10.0, 90.0))))
+    x = np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi), 0.0])
+    v = 10.0 ** rng.uniform(-6.0, -2.0)
+    cov = np.diag([v, v, 0.3 * v, 0.0])
+    chunked = lp.select(x, cov)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(landmarks, 'PAIRS_FIRST', 10_000)
+        whole = lp.select(x, cov)
+    assert chunked.ids == whole.ids
+    assert chunked.reason == whole.reason
+    assert chunked.pan == whole.pan

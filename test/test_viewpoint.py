@@ -333,6 +333,60 @@ def test_config_grid_reaches_s_min() -> None:
     assert np.allclose(np.diff(vp.candidates), -0.05)
 
 
+@pytest.fixture(scope='module')
+def doorway() -> ViewpointPlanner:
+    """The planner on doorway_turn: a target trajectory with a turn."""
+    from viewplan_ros.evaluate import Simulator
+
+    return Simulator(load_scenario(SCENARIOS / 'doorway_turn.yaml')).planner
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_recovery_arcs_are_the_shortest_single_arcs(doorway: ViewpointPlanner, seed: int) -> None:
+    """3.2.2 step 3: each recovery arc (``_reach`` with ``shortest``) is the shortest single arc
+    within the steering limit from its start to a scanned table point, computed point by point
+    with :func:`viewplan_ros.motion.steering_for_chord`, and it ends on that point."""
+    from viewplan_ros.viewpoint import RS
+
+    vp = doorway
+    tb = vp.table
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(0.0, tb.length, 6)
+    pts = np.array([vp.trajectory.point(v) for v in u])
+    tan = np.array([vp.trajectory.tangent(v) for v in u])
+    lateral = rng.uniform(-0.6, 0.6, 6)
+    starts = np.column_stack(
+        [
+            pts[:, 0] - np.sin(tan) * lateral,
+            pts[:, 1] + np.cos(tan) * lateral,
+            tan + rng.uniform(-1.0, 1.0, 6),
+        ]
+    )
+    i0 = tb.nearest(starts[:, :2])
+    target = vp.s_max
+    rec = vp._reach(starts, np.full(6, target), i0=i0, stride=RS, past_goal=math.inf,
+                    shortest=True)  # fmt: skip
+    w = vp._window // RS + 2
+    for r, start in enumerate(starts):
+        best = math.inf
+        for j in range(int(i0[r]), min(tb.n, int(i0[r]) + RS * w), RS):
+            rel = tb.pts[j] - start[:2]
+            chord = math.hypot(*rel)
+            bearing = (math.atan2(rel[1], rel[0]) - start[2] + math.pi) % (2 * math.pi) - math.pi
+            s_j, lam_j = motion.steering_for_chord(chord, bearing, vp.d)
+            if chord > 1e-9 and abs(lam_j) <= vp.lam_max and abs(bearing - lam_j) < 0.45 * math.pi:
+                best = min(best, s_j)
+        assert rec.ok[r] == (best <= target)
+        if rec.ok[r]:
+            assert rec.s[r] == pytest.approx(best, rel=1e-12, abs=1e-12)
+            assert abs(rec.steering[r]) <= vp.lam_max
+            end = arc_points(start[None], rec.steering[r : r + 1], rec.s[r : r + 1],
+                             np.array([1.0]), vp.d)[0, 0]  # fmt: skip
+            assert np.linalg.norm(end - rec.point[r]) < 1e-9
+            assert tb.u[tb.nearest(rec.point[r][None])[0]] == pytest.approx(rec.u[r])
+
+
 # --- beyond the paper: end ellipse, landing, re-join manoeuvre -------------------------------
 
 

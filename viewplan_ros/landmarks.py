@@ -48,6 +48,10 @@ FloatArray = NDArray[np.float64]
 # [m] the sight line stops this short of the landmark so that the face it lies on does not hide it
 OCCLUSION_EPS = 1e-3
 
+# pairs tested for visibility before the others (LandmarkPlanner._choose_at): the choice is the
+# first visible pair in order either way
+PAIRS_FIRST = 12
+
 
 @dataclass(frozen=True)
 class LandmarkChoice:
@@ -276,25 +280,31 @@ class LandmarkPlanner:
         rel = np.asarray(_wrap(bearing - x[2]))  # relative to the body
         # pairs, nearest (smallest distance sum) first
         n = len(idx)
+        lim = self.pan_limit
         if n >= 2:
             ii, jj = self._pairs(n)
             order = np.lexsort((dist[ii], dist[ii] + dist[jj]))
             ii, jj = ii[order], jj[order]
             centre = rel[ii] + 0.5 * np.asarray(_wrap(rel[jj] - rel[ii]))  # mean of the bearings
-            pan = np.clip(centre, -self.pan_limit, self.pan_limit)
-            both = np.concatenate([ii, jj])
-            vis = self.visible(x, cov, pts[both], np.concatenate([pan, pan]))
-            ok = vis[: len(ii)] & vis[len(ii) :]
-            if ok.any():
-                m = int(np.argmax(ok))
-                a, b = int(ii[m]), int(jj[m])
-                return LandmarkChoice(
-                    (int(self.ids[idx[a]]), int(self.ids[idx[b]])),
-                    pts[[a, b]],
-                    float(pan[m]),
-                    'nearest visible pair',
-                ), [a, b]
-        pan1 = np.clip(rel, -self.pan_limit, self.pan_limit)
+            pan = np.minimum(np.maximum(centre, -lim), lim)
+            # the nearest pairs first (most often one of them is visible), then the rest
+            first = min(PAIRS_FIRST, len(ii))
+            for lo, hi in ((0, first), (first, len(ii))):
+                if lo >= hi:
+                    break
+                both = np.concatenate([ii[lo:hi], jj[lo:hi]])
+                vis = self.visible(x, cov, pts[both], np.concatenate([pan[lo:hi], pan[lo:hi]]))
+                ok = vis[: hi - lo] & vis[hi - lo :]
+                if ok.any():
+                    m = lo + int(ok.argmax())
+                    a, b = int(ii[m]), int(jj[m])
+                    return LandmarkChoice(
+                        (int(self.ids[idx[a]]), int(self.ids[idx[b]])),
+                        pts[[a, b]],
+                        float(pan[m]),
+                        'nearest visible pair',
+                    ), [a, b]
+        pan1 = np.minimum(np.maximum(rel, -lim), lim)
         vis1 = self.visible(x, cov, pts, pan1)
         if vis1.any():
             m = int(np.argmax(vis1))  # idx is sorted by distance

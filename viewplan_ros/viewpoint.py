@@ -416,6 +416,10 @@ _BOX = np.array(
 )
 
 
+# the box points and the input itself (zero error), for _predict_checks
+_BOX_AND_INPUT = np.vstack([_BOX, [[0.0, 0.0]]])
+
+
 def predict_parts(
     x: FloatArray,
     cov: FloatArray,
@@ -512,14 +516,32 @@ def _predict_checks(
     the chord, ``alpha`` its direction), so the prior's part of Eq. (3) is, elementwise,
     ``(F_X Sigma F_X^T)_ij = (Sigma_ij + v_i Sigma_thetaj) + v_j (Sigma_itheta + v_i
     Sigma_thetatheta)`` on ``(x, y)`` and ``Sigma_thetatheta`` on the heading: no n x 4 x 4
-    products. The box is :func:`predict_parts`'s (:func:`_input_box`)."""
+    products. The box is :func:`predict_parts`'s (:func:`_input_box`), computed in one pass
+    with the means."""
     s = np.asarray(s, dtype=float)
     lam = np.asarray(steering, dtype=float)
     if t is None:
         mean, out, _ = _predict_many(x, cov, s, lam, d, noise)
         return _Pred(mean, out[:, :2, :2], out[:, 2, 2], None, None, out)
-    mean, _, _, chord, ca, sa = _arc_means(x, s, lam, d)
+    # Eq. (1) at the box points and, in the last column, at the input itself (the mean): one
+    # pass; every number is the one _arc_means and _input_box compute (the same operations on
+    # the same operands: adding a zero error leaves the input as it is)
+    sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
+    s_c = s[:, None] + t * _BOX_AND_INPUT[None, :, 0] * sig_s[:, None]
+    lam_c = lam[:, None] + t * _BOX_AND_INPUT[None, :, 1] * noise.sigma_lambda
+    z_c = s_c * np.sin(lam_c) / d
+    chord_c = s_c * _sinc(0.5 * z_c)
+    alpha_c = x[2] + lam_c + 0.5 * z_c
+    cos_c, sin_c = np.cos(alpha_c), np.sin(alpha_c)
+    px = x[0] + chord_c * cos_c
+    py = x[1] + chord_c * sin_c
     n = s.size
+    mean = np.empty((n, 4))
+    mean[:, 0] = px[:, -1]
+    mean[:, 1] = py[:, -1]
+    mean[:, 2] = x[2] + z_c[:, -1]
+    mean[:, 3] = x[3]
+    chord, ca, sa = chord_c[:, -1], cos_c[:, -1], sin_c[:, -1]
     c = np.asarray(cov, dtype=float)
     c00, c01, c02 = float(c[0, 0]), float(c[0, 1]), float(c[0, 2])
     c10, c11, c12 = float(c[1, 0]), float(c[1, 1]), float(c[1, 2])
@@ -532,8 +554,11 @@ def _predict_checks(
     prior[:, 0, 1] = (c01 + va * c21) + vb * r0
     prior[:, 1, 0] = (c10 + vb * c20) + va * r1
     prior[:, 1, 1] = (c11 + vb * c21) + vb * r1
-    box = _input_box(x, mean, s, lam, d, noise, t)  # the input box of predict_parts
-    return _Pred(mean, prior, c22, box[:, :, :2], box[:, :, 2])
+    box = np.empty((n, len(_BOX), 2))  # the input box of predict_parts
+    box[:, :, 0] = px[:, :-1] - mean[:, 0:1]
+    box[:, :, 1] = py[:, :-1] - mean[:, 1:2]
+    box_theta = z_c[:, :-1] - (mean[:, 2] - x[2])[:, None]
+    return _Pred(mean, prior, c22, box, box_theta)
 
 
 def _support_across(
@@ -652,8 +677,8 @@ def _cov_one(
     fu = input_jacobian(theta, s, lam, d)
     f_s, f_l = fu[:, 0], fu[:, 1]
     var_s = noise.sigma_s**2 * abs(s) / noise.s_max  # Eq. (4)
-    out = cov + np.outer(v, cov[2]) + np.outer(cov[:, 2] + v * cov[2, 2], v)
-    out += var_s * np.outer(f_s, f_s) + noise.sigma_lambda**2 * np.outer(f_l, f_l)
+    out = cov + v[:, None] * cov[2] + (cov[:, 2] + v * cov[2, 2])[:, None] * v
+    out += var_s * (f_s[:, None] * f_s) + noise.sigma_lambda**2 * (f_l[:, None] * f_l)
     out[3, 3] += noise.sigma_psi**2
     return 0.5 * (out + out.T)
 
@@ -825,7 +850,11 @@ class ViewpointPlanner:
         nrm[:, 0] = -np.sin(tan)
         nrm[:, 1] = np.cos(tan)
         off_l, off_r = _support_across(p.prior, p.box, nrm, k)
-        dth = k * np.sqrt(np.maximum(p.var_theta, 0.0))
+        var = p.var_theta
+        if isinstance(var, float):  # one prior for all (_predict_checks): scalar arithmetic
+            dth = k * math.sqrt(max(var, 0.0))
+        else:
+            dth = k * np.sqrt(np.maximum(var, 0.0))
         if p.box_theta is not None:
             dth = dth + np.abs(p.box_theta).max(axis=1)
         mean_xy = p.mean[:, :2]
@@ -846,14 +875,11 @@ class ViewpointPlanner:
         pos = spread > 0.0
         sp = np.where(pos, spread, 1.0)
         bx, by = p.box[:, None, :, 0], p.box[:, None, :, 1]  # (n, 1, 8)
-        j = np.argmax(u0[:, None] * bx + u1[:, None] * by, axis=2)  # box point farthest along u
+        j = (u0[:, None] * bx + u1[:, None] * by).argmax(axis=2)  # box point farthest along u
+        rows = np.arange(len(j))[:, None]
         out = np.empty((*j.shape, 2))
-        out[..., 0] = p.mean[:, 0:1] + (
-            np.where(pos, k * sn0 / sp, 0.0) + np.take_along_axis(p.box[:, :, 0], j, axis=1)
-        )
-        out[..., 1] = p.mean[:, 1:2] + (
-            np.where(pos, k * sn1 / sp, 0.0) + np.take_along_axis(p.box[:, :, 1], j, axis=1)
-        )
+        out[..., 0] = p.mean[:, 0:1] + (np.where(pos, k * sn0 / sp, 0.0) + p.box[rows, j, 0])
+        out[..., 1] = p.mean[:, 1:2] + (np.where(pos, k * sn1 / sp, 0.0) + p.box[rows, j, 1])
         return out
 
     # --- geometry helpers ---------------------------------------------------------------------
@@ -921,30 +947,34 @@ class ViewpointPlanner:
             # perfect estimate) start from the same estimate
             key = (st.tobytes(), int(np.asarray(i0)[0]), stride, n_end)
             if self._reach_cache is not None and self._reach_cache[0] == key:
-                idx, s, sufmin = self._reach_cache[1]
-                return self._reach_pick(st, targets, row_of, idx, s, sufmin, w, shortest)
-        idx, s, sufmin = self._tabulate(st, i0, stride, n_end, w)
+                idx, s, lam, sufmin = self._reach_cache[1]
+                return self._reach_pick(st, targets, row_of, idx, s, lam, sufmin, w, shortest)
+        idx, s, lam, sufmin = self._tabulate(st, i0, stride, n_end, w)
         if key is not None:
-            self._reach_cache = (key, (idx, s, sufmin))
-        return self._reach_pick(st, targets, row_of, idx, s, sufmin, w, shortest)
+            self._reach_cache = (key, (idx, s, lam, sufmin))
+        return self._reach_pick(st, targets, row_of, idx, s, lam, sufmin, w, shortest)
 
     def _tabulate(
         self, st: FloatArray, i0: NDArray[np.int_], stride: int, n_end: int, w: int
-    ) -> tuple[NDArray[np.int_], FloatArray, FloatArray]:
+    ) -> tuple[NDArray[np.int_], FloatArray, FloatArray, FloatArray]:
         """Table indices (r, w) ahead of each start, the arc length of the single arc to each
-        (inf where none within the steering limit) and its suffix minimum."""
+        (inf where none within the steering limit), its steering, and the suffix minimum of
+        the arc lengths."""
         tb = self.table
         steps = self._scan_steps.get((stride, w))
         if steps is None:
             steps = self._scan_steps[(stride, w)] = stride * np.arange(w)[None, :]
-        idx = np.asarray(i0)[:, None] + steps
-        inside = idx < n_end
-        idx = np.minimum(idx, n_end - 1)
-        # the last point of the trajectory (the goal) is always in reach of the scan
-        last = np.argmax(~inside, axis=1)
-        has_end = ~inside[:, -1] | (idx[:, -1] == n_end - 1)
-        rr = np.flatnonzero(has_end & (last > 0))
-        inside[rr, last[rr]] = True
+        i0 = np.asarray(i0)
+        idx = i0[:, None] + steps
+        inside: NDArray[np.bool_] | None = None  # None: the whole scan is before n_end
+        if int(i0.max()) + int(steps[0, -1]) >= n_end:
+            inside = idx < n_end
+            idx = np.minimum(idx, n_end - 1)
+            # the last point of the trajectory (the goal) is always in reach of the scan
+            last = np.argmax(~inside, axis=1)
+            has_end = ~inside[:, -1] | (idx[:, -1] == n_end - 1)
+            rr = np.flatnonzero(has_end & (last > 0))
+            inside[rr, last[rr]] = True
         q = tb.pts[idx]  # (r, w, 2)
         rx = q[..., 0] - st[:, 0:1]
         ry = q[..., 1] - st[:, 1:2]
@@ -955,11 +985,13 @@ class ViewpointPlanner:
         # steering_for_chord: tan(lambda) = 2 d sin(beta) / (c + 2 d cos(beta))
         lam = np.arctan2(2.0 * d * np.sin(beta), chord + 2.0 * d * np.cos(beta))
         half = beta - lam  # zeta / 2
-        valid = inside & (np.abs(lam) <= self.lam_max) & (np.abs(half) < 0.45 * np.pi)
+        valid = (np.abs(lam) <= self.lam_max) & (np.abs(half) < 0.45 * np.pi)
         valid &= chord > 1e-9
+        if inside is not None:
+            valid &= inside
         s = np.where(valid, chord / _sinc(half), np.inf)
         sufmin = np.minimum.accumulate(s[:, ::-1], axis=1)[:, ::-1]
-        return idx, s, sufmin
+        return idx, s, lam, sufmin
 
     def _reach_pick(
         self,
@@ -968,11 +1000,16 @@ class ViewpointPlanner:
         row_of: NDArray[np.int_],
         idx: NDArray[np.int_],
         s: FloatArray,
+        lam: FloatArray,
         sufmin: FloatArray,
         w: int,
         shortest: bool,
     ) -> _Reach:
-        """The point of each row for each target (see :meth:`_reach`)."""
+        """The point of each row for each target (see :meth:`_reach`).
+
+        ``shortest`` picks a table point itself, no interpolation: its tabulated arc is the
+        exact one (the same operations on the same numbers as the solution for an
+        interpolated point below) and within the steering limit."""
         tb = self.table
         d = self.d
         single = len(st) == 1  # every target on the one row: plain indexing
@@ -982,18 +1019,21 @@ class ViewpointPlanner:
 
         if shortest:
             j = np.argmin(s[row_of], axis=1)
-            ok = at(s, j) <= targets
+            s_j = at(s, j)
+            ok = s_j <= targets
+            ia = at(idx, j)
+            steer = np.where(ok, at(lam, j), 0.0)
+            return _Reach(ok, tb.u[ia], tb.pts[ia], np.where(ok, s_j, 0.0), steer)
+        # largest j with sufmin[j] <= target (sufmin is non-decreasing along each row)
+        if len(st) == 1:
+            j = np.searchsorted(sufmin[0], targets, side='right') - 1
         else:
-            # largest j with sufmin[j] <= target (sufmin is non-decreasing along each row)
-            if len(st) == 1:
-                j = np.searchsorted(sufmin[0], targets, side='right') - 1
-            else:
-                j = np.sum(sufmin <= targets[:, None], axis=1) - 1
-            ok = j >= 0
-            j = np.maximum(j, 0)
+            j = np.sum(sufmin <= targets[:, None], axis=1) - 1
+        ok = j >= 0
+        j = np.maximum(j, 0)
         j1 = np.minimum(j + 1, w - 1)
         s0, s1 = at(s, j), at(s, j1)
-        step_ok = np.isfinite(s1) & (s1 > s0) & (j1 > j) & (not shortest)
+        step_ok = np.isfinite(s1) & (s1 > s0) & (j1 > j)
         gap = np.where(step_ok, s1, 1.0) - np.where(step_ok, s0, 0.0)
         frac = np.where(step_ok, (targets - s0) / gap, 0.0)
         frac = np.minimum(np.maximum(frac, 0.0), 1.0)
@@ -1053,14 +1093,14 @@ class ViewpointPlanner:
         bad = self._points_collide(np.concatenate([wl, wr]))
         code = np.where((code == OK) & (bad[:k] | bad[k:]), WORST_IN_REGION, code)
         # landing at the goal: the 3-sigma ellipse's semi-major axis within goal_landing
-        onto = np.flatnonzero((reach.u >= self.table.length - cfg.goal_tolerance) & (code == OK))
+        onto = ((reach.u >= self.table.length - cfg.goal_tolerance) & (code == OK)).nonzero()[0]
         if len(onto):
             lat = _lateral_3sigma(cov_v[onto][:, :2, :2], tan_v[onto])
             code[onto[lat > cfg.goal_landing]] = GOAL_IMPRECISE
         # identical steps (several candidates that all reach the goal) are checked once
         same = np.zeros(k, dtype=bool)
-        same[1:] = np.abs(np.diff(s)) < 1e-12
-        survivors = np.flatnonzero((code == OK) & ~same)
+        same[1:] = np.abs(s[1:] - s[:-1]) < 1e-12
+        survivors = ((code == OK) & ~same).nonzero()[0]
         fr = self._fractions
         nf = len(fr)
         line_fr = self._line_fr
@@ -1070,15 +1110,18 @@ class ViewpointPlanner:
             live = survivors[a : a + batch]
             n = len(live)
             # step 3: swept region, Eq. (3) at each fraction of the step
-            s_f = np.outer(fr, s[live]).ravel()
-            pred_f = _predict_checks(
-                x, cov, s_f, np.tile(lam[live], nf), self.d, self.noise, self._trunc
-            )
-            tan_f = self.table.tangent_at((u0 + np.outer(fr, reach.u[live] - u0)).ravel())
+            s_f = (fr[:, None] * s[live]).ravel()  # (fraction, candidate)
+            lam_f = np.broadcast_to(lam[live], (nf, n)).ravel()
+            pred_f = _predict_checks(x, cov, s_f, lam_f, self.d, self.noise, self._trunc)
+            tan_f = self.table.tangent_at((u0 + fr[:, None] * (reach.u[live] - u0)).ravel())
             lf, rf, _ = self._worst_fast(pred_f, tan_f)
-            lf = np.concatenate([lf.reshape(nf, n, 2), wl[live][None]]).transpose(1, 0, 2)
-            rf = np.concatenate([rf.reshape(nf, n, 2), wr[live][None]]).transpose(1, 0, 2)
-            arcs = arc_points(pose, lam[live], s[live], line_fr, self.d)  # pose broadcasts
+            # the left and the right worst positions along each step, (2 n, nf + 1, 2)
+            sides = np.empty((2, nf + 1, n, 2))
+            sides[0, :nf] = lf.reshape(nf, n, 2)
+            sides[1, :nf] = rf.reshape(nf, n, 2)
+            sides[0, nf] = wl[live]
+            sides[1, nf] = wr[live]
+            sides = sides.transpose(0, 2, 1, 3).reshape(2 * n, nf + 1, 2)
             rings = self._rings_fast(pred.take(live))
             # step 4: recovery trajectories from both worst positions (built for the whole
             # batch: one collision query with the swept region's polylines)
@@ -1086,23 +1129,37 @@ class ViewpointPlanner:
             th = np.concatenate([mean_v[live, 2], mean_v[live, 2]])
             i_wp = self.table.nearest(wp)
             side = np.sign(self.table.lateral(wp, i_wp))
-            side = np.where(side == 0.0, np.repeat([1.0, -1.0], n), side)
+            zero = side == 0.0
+            if zero.any():  # on the trajectory: the left worst position counts as left
+                side[zero] = np.repeat([1.0, -1.0], n)[zero]
             heading = th + side * np.concatenate([dth_v[live], dth_v[live]])  # outmost
-            starts = np.column_stack([wp, heading])
-            rec_lam, rec_s = self._recovery(starts, side, i_wp)
-            rec_lines = arc_points(starts, rec_lam, rec_s, line_fr, self.d)
-            hit = self._lines_collide(lf, rf, arcs, rings, rec_lines).reshape(6, n)
-            swept = hit[0] | hit[1] | hit[2] | hit[3]
+            # the step arcs (from the estimate) and the recovery arcs (from the worst
+            # positions), one polyline batch
+            starts = np.empty((3 * n, 3))
+            starts[:n] = pose
+            starts[n:, :2] = wp
+            starts[n:, 2] = heading
+            rec_lam, rec_s = self._recovery(starts[n:], side, i_wp)
+            lines = arc_points(
+                starts,
+                np.concatenate([lam[live], rec_lam]),
+                np.concatenate([s[live], rec_s]),
+                line_fr,
+                self.d,
+            )
+            # rows: left and right worst positions, step arc, the two recoveries, end ring
+            hit = self._lines_collide(sides, lines, rings).reshape(6, n)
+            swept = hit[0] | hit[1] | hit[2] | hit[5]
             code[live[swept]] = SWEPT_COLLIDES
             if recovery:
-                code[live[~swept & (hit[4] | hit[5])]] = RECOVERY_COLLIDES
+                code[live[~swept & (hit[3] | hit[4])]] = RECOVERY_COLLIDES
             live = live[~swept]
             passed = live[code[live] == OK]
             if first_only and len(passed):
                 code[survivors[a + batch :]] = UNKNOWN
                 break
         # duplicates share the verdict of the step they repeat
-        for i in np.flatnonzero(same):
+        for i in same.nonzero()[0].tolist():
             code[i] = code[i - 1]
         return {
             'code': code,
