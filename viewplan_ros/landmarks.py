@@ -93,23 +93,25 @@ def image_columns_and_sigma(
     rx = lm[:, 0] - x[0]
     ry = lm[:, 1] - x[1]
     cx = c * rx + s * ry  # Eq. (12): O = R^T[rho] (L - X)
-    cy = -s * rx + c * ry
+    cy = c * ry - s * rx
     a, f = rig.half_baseline, rig.focal_length
     safe_cy = np.where(np.abs(cy) > 1e-9, cy, 1e-9)
-    xl = f * (cx + a) / safe_cy  # Eq. (11)
-    xr = f * (cx - a) / safe_cy
-    # dO/dX: dO/dp = -R^T, dO/dtheta = dO/dphi = R'^T (L - p)
     n = len(lm)
+    shift = np.empty((2, n, 1))  # the cameras' x: O_x + a, O_x - a
+    np.add(cx, a, out=shift[0, :, 0])
+    np.subtract(cx, a, out=shift[1, :, 0])
+    xl = f * shift[0, :, 0] / safe_cy  # Eq. (11)
+    xr = f * shift[1, :, 0] / safe_cy
+    # dO/dX: dO/dp = -R^T, dO/dtheta = dO/dphi = R'^T (L - p)
+    neg_c = -c
     dcx = np.empty((n, 4))
-    dcx[:, 0], dcx[:, 1] = -c, -s
+    dcx[:, 0], dcx[:, 1] = neg_c, -s
     dcx[:, 2] = dcx[:, 3] = cy  # -s rx + c ry
     dcy = np.empty((n, 4))
-    dcy[:, 0], dcy[:, 1] = s, -c
-    dcy[:, 2] = dcy[:, 3] = -c * rx - s * ry
+    dcy[:, 0], dcy[:, 1] = s, neg_c
+    dcy[:, 2] = dcy[:, 3] = -cx  # -c rx - s ry
     k = f / safe_cy**2
     # dI/dO dO/dX, the rows of x_l and x_r (2, n, 4)
-    shift = np.empty((2, n, 1))
-    shift[0, :, 0], shift[1, :, 0] = cx + a, cx - a
     j = k[:, None] * (safe_cy[:, None] * dcx - shift * dcy)
     var = np.einsum('kni,kni->kn', j @ np.asarray(cov, dtype=float), j)  # Eq. (14), diagonal
     sig = np.sqrt(np.maximum(var, 0.0))

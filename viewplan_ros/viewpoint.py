@@ -949,17 +949,26 @@ class ViewpointPlanner:
             if self._reach_cache is not None and self._reach_cache[0] == key:
                 idx, s, lam, sufmin = self._reach_cache[1]
                 return self._reach_pick(st, targets, row_of, idx, s, lam, sufmin, w, shortest)
-        idx, s, lam, sufmin = self._tabulate(st, i0, stride, n_end, w)
+        # the suffix minimum serves the farthest point (and the cache of one start) only
+        idx, s, lam, sufmin = self._tabulate(
+            st, i0, stride, n_end, w, suffix=not shortest or key is not None
+        )
         if key is not None:
             self._reach_cache = (key, (idx, s, lam, sufmin))
         return self._reach_pick(st, targets, row_of, idx, s, lam, sufmin, w, shortest)
 
     def _tabulate(
-        self, st: FloatArray, i0: NDArray[np.int_], stride: int, n_end: int, w: int
-    ) -> tuple[NDArray[np.int_], FloatArray, FloatArray, FloatArray]:
+        self,
+        st: FloatArray,
+        i0: NDArray[np.int_],
+        stride: int,
+        n_end: int,
+        w: int,
+        suffix: bool = True,
+    ) -> tuple[NDArray[np.int_], FloatArray, FloatArray, FloatArray | None]:
         """Table indices (r, w) ahead of each start, the arc length of the single arc to each
-        (inf where none within the steering limit), its steering, and the suffix minimum of
-        the arc lengths."""
+        (inf where none within the steering limit), its steering, and (with ``suffix``) the
+        suffix minimum of the arc lengths."""
         tb = self.table
         steps = self._scan_steps.get((stride, w))
         if steps is None:
@@ -990,6 +999,8 @@ class ViewpointPlanner:
         if inside is not None:
             valid &= inside
         s = np.where(valid, chord / _sinc(half), np.inf)
+        if not suffix:
+            return idx, s, lam, None
         sufmin = np.minimum.accumulate(s[:, ::-1], axis=1)[:, ::-1]
         return idx, s, lam, sufmin
 
@@ -1001,7 +1012,7 @@ class ViewpointPlanner:
         idx: NDArray[np.int_],
         s: FloatArray,
         lam: FloatArray,
-        sufmin: FloatArray,
+        sufmin: FloatArray | None,
         w: int,
         shortest: bool,
     ) -> _Reach:
@@ -1025,6 +1036,7 @@ class ViewpointPlanner:
             steer = np.where(ok, at(lam, j), 0.0)
             return _Reach(ok, tb.u[ia], tb.pts[ia], np.where(ok, s_j, 0.0), steer)
         # largest j with sufmin[j] <= target (sufmin is non-decreasing along each row)
+        assert sufmin is not None
         if len(st) == 1:
             j = np.searchsorted(sufmin[0], targets, side='right') - 1
         else:
