@@ -156,8 +156,14 @@ BACKUP_TIGHTENING = 0.99
 # largest number of obstacle-region components queried as one prepared union (more: STRtree)
 PREPARED_UNION_MAX = 64
 
-# survivors of the cheap checks whose swept region and recovery are checked together
-SURVIVOR_BATCH = 6
+# survivors of the cheap checks whose swept region and recovery are checked together: the first
+# batch and the factor of each next one (2, 6, 18, ...). Most cycles pass with the first
+# survivor, and a batch's cost grows with its size; where many survivors fail, few batches
+# still cover them. Measured against a constant 6 (the same plans; each timed next to the
+# other, in alternating order): planning cycle on the corridor_8m benchmark states 0.93 of the
+# time; closed-loop runs (16 seeds a map) corridor_8m 0.92, doorway_turn 0.99, gap_field 0.83,
+# lab_13m 0.99, open_hall 0.81.
+SURVIVOR_BATCHES = (2, 3)
 # chunks of the candidate travels that ViewpointPlanner._search evaluates in turn (None: the
 # rest). All at once is fastest: the fixed cost of an evaluation outweighs the candidates a
 # chunk saves (measured, runs per CPU second, interleaved: corridor_8m 8.0 with (1, None) and
@@ -673,14 +679,26 @@ def _cov_one(
     half = 0.5 * s * math.sin(lam) / d  # zeta / 2
     chord = s * sinc(half)
     alpha = theta + lam + half
-    v = np.array([-chord * math.sin(alpha), chord * math.cos(alpha), 0.0, 0.0])
-    fu = input_jacobian(theta, s, lam, d)
-    f_s, f_l = fu[:, 0], fu[:, 1]
+    v = (-chord * math.sin(alpha), chord * math.cos(alpha), 0.0, 0.0)
+    fu = input_jacobian(theta, s, lam, d).tolist()
+    f_s, f_l = [r[0] for r in fu], [r[1] for r in fu]
     var_s = noise.sigma_s**2 * abs(s) / noise.s_max  # Eq. (4)
-    out = cov + v[:, None] * cov[2] + (cov[:, 2] + v * cov[2, 2])[:, None] * v
-    out += var_s * (f_s[:, None] * f_s) + noise.sigma_lambda**2 * (f_l[:, None] * f_l)
-    out[3, 3] += noise.sigma_psi**2
-    return 0.5 * (out + out.T)
+    var_l = noise.sigma_lambda**2
+    # 4 x 4 in Python floats: the operations of the matrix expression
+    # Sigma + v Sigma_theta^T + (Sigma_theta + v Sigma_thetatheta) v^T + F_U Sigma_U F_U^T,
+    # element by element in its order (the same numbers; 17 us against 27 us a call)
+    c = np.asarray(cov, dtype=float).tolist()
+    w = [c[i][2] + v[i] * c[2][2] for i in range(4)]  # Sigma_theta + v Sigma_thetatheta
+    out = [
+        [
+            ((c[i][j] + v[i] * c[2][j]) + w[i] * v[j])
+            + (var_s * (f_s[i] * f_s[j]) + var_l * (f_l[i] * f_l[j]))
+            for j in range(4)
+        ]
+        for i in range(4)
+    ]
+    out[3][3] += noise.sigma_psi**2
+    return np.array([[0.5 * (out[i][j] + out[j][i]) for j in range(4)] for i in range(4)])
 
 
 # --- the trajectory as a table ----------------------------------------------------------------
@@ -1079,7 +1097,7 @@ class ViewpointPlanner:
         first: failure code per candidate (``OK`` = safe) and what the plan needs.
 
         Steps 1-2 (arc, Eq. 3, worst positions) run on all candidates at once; steps 3-4 (swept
-        region, recovery) on the survivors in order, ``SURVIVOR_BATCH`` at a time. With
+        region, recovery) on the survivors in order, in batches (:data:`SURVIVOR_BATCHES`). With
         ``first_only`` the evaluation ends at the first batch holding a safe candidate, and the
         candidates after it are left at ``UNKNOWN``: the first safe candidate is the same.
         ``turn`` (a steering angle) replaces the arcs to the trajectory by arcs of that constant
@@ -1117,8 +1135,9 @@ class ViewpointPlanner:
         nf = len(fr)
         line_fr = self._line_fr
         pose = np.asarray(x[:3], dtype=float)[None]
-        batch = SURVIVOR_BATCH if first_only else max(1, len(survivors))
-        for a in range(0, len(survivors), batch):
+        batch = SURVIVOR_BATCHES[0] if first_only else max(1, len(survivors))
+        a = 0
+        while a < len(survivors):
             live = survivors[a : a + batch]
             n = len(live)
             # step 3: swept region, Eq. (3) at each fraction of the step
@@ -1170,6 +1189,8 @@ class ViewpointPlanner:
             if first_only and len(passed):
                 code[survivors[a + batch :]] = UNKNOWN
                 break
+            a += batch
+            batch *= SURVIVOR_BATCHES[1]
         # duplicates share the verdict of the step they repeat
         for i in same.nonzero()[0].tolist():
             code[i] = code[i - 1]
