@@ -198,3 +198,23 @@ def test_pairs_in_two_chunks_choose_as_all_at_once(seed: int) -> None:
     assert chunked.ids == whole.ids
     assert chunked.reason == whole.reason
     assert chunked.pan == whole.pan
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 100_000), symmetric=st.booleans())
+def test_nearest_landmarks_equal_the_tree_query(seed: int, symmetric: bool) -> None:
+    """LandmarkPlanner._nearest (all distances, for small maps) returns the tree's answer:
+    the same distances bit for bit and the same order, ties included (a map symmetric about
+    the x axis queried on it has equal distances; the tree orders those)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 30))
+    pts = rng.uniform(-8.0, 8.0, (n, 2)).round(2)
+    if symmetric:
+        pts = np.concatenate([pts, pts * [1.0, -1.0]])
+    lp = LandmarkPlanner(_scenario([], [(float(x), float(y)) for x, y in pts]))
+    q = np.array([rng.uniform(-8.0, 8.0), 0.0 if symmetric else rng.uniform(-8.0, 8.0)])
+    k = min(lp.max_candidates, len(lp.xy))
+    dist, idx = lp._nearest(q, k)
+    tree_dist, tree_idx = lp._kd.query(q, k=k)
+    assert np.array_equal(dist, np.atleast_1d(tree_dist))
+    assert np.array_equal(idx, np.atleast_1d(tree_idx))

@@ -387,6 +387,29 @@ def test_recovery_arcs_are_the_shortest_single_arcs(doorway: ViewpointPlanner, s
             assert tb.u[tb.nearest(rec.point[r][None])[0]] == pytest.approx(rec.u[r])
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_table_nearest_equals_the_tree_query(doorway: ViewpointPlanner, seed: int) -> None:
+    """The table's nearest point by all distances (few query points) is the tree's; where two
+    table points are equally near, the tree's choice (a table with a point every metre, queried
+    half way between two: exactly equidistant)."""
+    from scipy.spatial import cKDTree
+
+    from viewplan_ros.viewpoint import _Table
+
+    rng = np.random.default_rng(seed)
+    tb = doorway.table
+    tree = cKDTree(tb.pts)
+    for m in (1, 2, 4, 12):
+        q = rng.uniform(-1.0, 1.0, (m, 2)) + tb.pts[rng.integers(0, tb.n, m)]
+        assert np.array_equal(tb.nearest(q), tree.query(q)[1])
+    coarse = _Table(TargetTrajectory.straight((0.0, 0.0), (8.0, 0.0)), 1.0, 2.0)
+    q = np.array([[rng.integers(0, 8) + 0.5, 0.0]])
+    d2 = ((coarse.pts - q) ** 2).sum(axis=1)
+    assert np.sort(d2)[0] == np.sort(d2)[1]  # a tie
+    assert coarse.nearest(q)[0] == cKDTree(coarse.pts).query(q)[1][0]
+
+
 # --- beyond the paper: end ellipse, landing, re-join manoeuvre -------------------------------
 
 

@@ -48,6 +48,10 @@ FloatArray = NDArray[np.float64]
 # [m] the sight line stops this short of the landmark so that the face it lies on does not hide it
 OCCLUSION_EPS = 1e-3
 
+# maps of up to this many landmarks find the nearest ones without the tree (see
+# LandmarkPlanner._nearest)
+NEAREST_BRUTE = 512
+
 # pairs tested for visibility before the others (LandmarkPlanner._choose_at): the choice is the
 # first visible pair in order either way
 PAIRS_FIRST = 12
@@ -136,6 +140,7 @@ class LandmarkPlanner:
         self.xy = np.array([[lm.x, lm.y] for lm in scenario.landmarks], dtype=float).reshape(-1, 2)
         self.max_candidates = int(max_candidates)
         self._kd = cKDTree(self.xy) if len(self.xy) else None
+        self._lx, self._ly = self.xy[:, 0].copy(), self.xy[:, 1].copy()
         # beyond the paper: a corner the two cameras would see differently is not chosen, by the
         # detector's own rule (viewplan_ros.corners), so the planner never aims at a landmark
         # the detector will not report
@@ -230,9 +235,7 @@ class LandmarkPlanner:
         if self._kd is None:
             return LandmarkChoice((), empty, None, 'no landmarks in the map')
         k = min(self.max_candidates, len(self.xy))
-        dist, idx = self._kd.query(np.asarray(x[:2], dtype=float), k=k)
-        dist = np.atleast_1d(dist)
-        idx = np.atleast_1d(idx)
+        dist, idx = self._nearest(np.asarray(x[:2], dtype=float), k)
         if avoid:
             keep = ~np.isin(self.ids[idx], np.fromiter(avoid, dtype=int))
             idx, dist = idx[keep], dist[keep]
@@ -256,6 +259,24 @@ class LandmarkPlanner:
         if not robust.any():
             return choice
         return self._choose(x, cov, idx[robust], dist[robust])
+
+    def _nearest(self, p: FloatArray, k: int) -> tuple[FloatArray, NDArray[np.int_]]:
+        """The ``k`` landmarks nearest to ``p``: distances and indices, nearest first, exactly as
+        the tree's query returns them. On maps of up to :data:`NEAREST_BRUTE` landmarks from all
+        the squared distances, summed as the tree sums them (a third of the query's time); the
+        order of equal distances is the tree's own, so where the first ``k + 1`` hold a tie the
+        tree answers."""
+        assert self._kd is not None
+        if len(self.xy) <= NEAREST_BRUTE:
+            dx, dy = self._lx - p[0], self._ly - p[1]
+            d2 = dx * dx + dy * dy
+            order = np.argsort(d2, kind='stable')
+            first = d2[order[: k + 1]]
+            if not (first[1:] == first[:-1]).any():
+                idx = order[:k]
+                return np.sqrt(d2[idx]), idx
+        dist, idx = self._kd.query(p, k=k)
+        return np.atleast_1d(dist), np.atleast_1d(idx)
 
     def _choose(
         self, x: FloatArray, cov: FloatArray, idx: NDArray[np.int_], dist: FloatArray

@@ -701,6 +701,10 @@ def _cov_one(
     return np.array([[0.5 * (out[i][j] + out[j][i]) for j in range(4)] for i in range(4)])
 
 
+# _Table.nearest computes all distances (instead of querying the tree) for up to this many
+# query-table point pairs
+NEAREST_BRUTE = 8192
+
 # --- the trajectory as a table ----------------------------------------------------------------
 
 
@@ -732,6 +736,7 @@ class _Table:
         self.n = n + m
         self.length = float(trajectory.length)
         self.kd = cKDTree(self.pts)
+        self._px, self._py = self.pts[:, 0].copy(), self.pts[:, 1].copy()
         self._last: tuple[bytes, NDArray[np.int_]] | None = None  # the last single query
 
     def nearest(self, p: FloatArray) -> NDArray[np.int_]:
@@ -742,8 +747,18 @@ class _Table:
             key = q.tobytes()
             if self._last is not None and self._last[0] == key:
                 return self._last[1].copy()
-        _, i = self.kd.query(q)
-        i = np.asarray(i, dtype=int)
+        i = None
+        if len(q) * self.n <= NEAREST_BRUTE:
+            # all squared distances, summed as the tree sums them; a tie is the tree's to order
+            dx = self._px - q[:, 0:1]
+            dy = self._py - q[:, 1:2]
+            d2 = dx * dx + dy * dy
+            two = np.partition(d2, 1, axis=1)[:, :2]
+            if not (two[:, 0] == two[:, 1]).any():
+                i = d2.argmin(axis=1)
+        if i is None:
+            _, i = self.kd.query(q)
+            i = np.asarray(i, dtype=int)
         if len(q) == 1:
             self._last = (key, i.copy())
         return i
