@@ -464,18 +464,40 @@ def _input_box(
     """Displacements (n, 8, 3) of ``(x, y, theta)`` from the means (n, 4) by Eq. (1) itself
     when the travel and steering errors of the inputs ``[s_i, lambda_i]`` sit at the points
     :data:`_BOX` of the box ``|e| <= t`` sigmas (see :func:`predict_parts`)."""
-    z = mean[:, 2] - x[2]
+    px, py, z_c, _, _, _ = _arc_box(x, s, lam, d, noise, t)
+    return _input_box_from(px, py, z_c, x, mean)
+
+
+def _input_box_from(
+    px: FloatArray, py: FloatArray, z_c: FloatArray, x: FloatArray, mean: FloatArray
+) -> FloatArray:
+    """:func:`_input_box` from :func:`_arc_box`'s box columns and the means."""
+    box = np.empty((len(mean), len(_BOX), 3))
+    box[:, :, 0] = px[:, :-1] - mean[:, 0:1]
+    box[:, :, 1] = py[:, :-1] - mean[:, 1:2]
+    box[:, :, 2] = z_c[:, :-1] - (mean[:, 2] - x[2])[:, None]
+    return box
+
+
+def _arc_box(
+    x: FloatArray, s: FloatArray, lam: FloatArray, d: float, noise: MotionNoise, t: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Eq. (1) in the chord form at the input-box points and, in the last column, at the input
+    itself (:data:`_BOX_AND_INPUT`) for n inputs ``[s_i, lambda_i]`` from one state: the front
+    positions ``x``, ``y`` and the heading changes (n, 9) each, and of the input itself the
+    chord and the cosine and sine of its direction (n,). The last column is the same numbers as
+    :func:`_arc_means` (the same operations on the same operands: a zero error leaves the input
+    as it is)."""
     sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
-    s_c = s[:, None] + t * _BOX[None, :, 0] * sig_s[:, None]
-    lam_c = lam[:, None] + t * _BOX[None, :, 1] * noise.sigma_lambda
+    s_c = s[:, None] + t * _BOX_AND_INPUT[None, :, 0] * sig_s[:, None]
+    lam_c = lam[:, None] + t * _BOX_AND_INPUT[None, :, 1] * noise.sigma_lambda
     z_c = s_c * np.sin(lam_c) / d
     chord_c = s_c * _sinc(0.5 * z_c)
     alpha_c = x[2] + lam_c + 0.5 * z_c
-    box = np.empty((len(s), len(_BOX), 3))
-    box[:, :, 0] = x[0] + chord_c * np.cos(alpha_c) - mean[:, 0:1]
-    box[:, :, 1] = x[1] + chord_c * np.sin(alpha_c) - mean[:, 1:2]
-    box[:, :, 2] = z_c - z[:, None]
-    return box
+    cos_c, sin_c = np.cos(alpha_c), np.sin(alpha_c)
+    px = x[0] + chord_c * cos_c
+    py = x[1] + chord_c * sin_c
+    return px, py, z_c, chord_c[:, -1], cos_c[:, -1], sin_c[:, -1]
 
 
 @dataclass(frozen=True)
@@ -529,25 +551,14 @@ def _predict_checks(
     if t is None:
         mean, out, _ = _predict_many(x, cov, s, lam, d, noise)
         return _Pred(mean, out[:, :2, :2], out[:, 2, 2], None, None, out)
-    # Eq. (1) at the box points and, in the last column, at the input itself (the mean): one
-    # pass; every number is the one _arc_means and _input_box compute (the same operations on
-    # the same operands: adding a zero error leaves the input as it is)
-    sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
-    s_c = s[:, None] + t * _BOX_AND_INPUT[None, :, 0] * sig_s[:, None]
-    lam_c = lam[:, None] + t * _BOX_AND_INPUT[None, :, 1] * noise.sigma_lambda
-    z_c = s_c * np.sin(lam_c) / d
-    chord_c = s_c * _sinc(0.5 * z_c)
-    alpha_c = x[2] + lam_c + 0.5 * z_c
-    cos_c, sin_c = np.cos(alpha_c), np.sin(alpha_c)
-    px = x[0] + chord_c * cos_c
-    py = x[1] + chord_c * sin_c
+    # Eq. (1) at the box points and at the input itself (the mean) in one pass
+    px, py, z_c, chord, ca, sa = _arc_box(x, s, lam, d, noise, t)
     n = s.size
     mean = np.empty((n, 4))
     mean[:, 0] = px[:, -1]
     mean[:, 1] = py[:, -1]
     mean[:, 2] = x[2] + z_c[:, -1]
     mean[:, 3] = x[3]
-    chord, ca, sa = chord_c[:, -1], cos_c[:, -1], sin_c[:, -1]
     c = np.asarray(cov, dtype=float)
     c00, c01, c02 = float(c[0, 0]), float(c[0, 1]), float(c[0, 2])
     c10, c11, c12 = float(c[1, 0]), float(c[1, 1]), float(c[1, 2])
@@ -560,11 +571,8 @@ def _predict_checks(
     prior[:, 0, 1] = (c01 + va * c21) + vb * r0
     prior[:, 1, 0] = (c10 + vb * c20) + va * r1
     prior[:, 1, 1] = (c11 + vb * c21) + vb * r1
-    box = np.empty((n, len(_BOX), 2))  # the input box of predict_parts
-    box[:, :, 0] = px[:, :-1] - mean[:, 0:1]
-    box[:, :, 1] = py[:, :-1] - mean[:, 1:2]
-    box_theta = z_c[:, :-1] - (mean[:, 2] - x[2])[:, None]
-    return _Pred(mean, prior, c22, box, box_theta)
+    box = _input_box_from(px, py, z_c, x, mean)  # the input box of predict_parts
+    return _Pred(mean, prior, c22, box[:, :, :2], box[:, :, 2])
 
 
 def _support_across(
