@@ -116,3 +116,31 @@ def test_trapped_planner_commands_a_reverse_step(ros_env) -> None:
             assert -1.0 <= s <= -0.05 and abs(lam) <= math.radians(30) + 1e-12, (s, lam)
             assert commands[0].velocity[0] == np.float64(s / 3.0)
         assert proc.poll() is None, proc.stdout.read()
+
+
+def test_a_re_stamp_no_new_viewpoint_follows_is_planned_from_after_the_timeout(ros_env) -> None:
+    """Liveness (viewplan_ros.pose_gate): a pose taken for a re-stamp of the viewpoint planned
+    from, and followed by no new viewpoint for ``restamp_timeout``, is planned from: one more
+    command, stamped with it, and no further one."""
+    args = ('-p', f'scenario:={SCENARIO}', '-p', 'restamp_timeout:=1.5')
+    with node_process('viewplan_ros.planner_node', ros_env, *args) as proc:
+        with probe_node(ros_env) as (node, spin_until):
+            commands: list[JointState] = []
+            node.create_subscription(JointState, 'command', commands.append, RELIABLE_QOS)
+            pose_pub = node.create_publisher(PoseWithCovarianceStamped, 'pose', LATCHED_QOS)
+            assert spin_until(lambda: pose_pub.get_subscription_count() > 0, 60.0), describe(proc)
+            cov = np.diag([1e-4, 1e-4, 1e-5, 0.0])
+            now = node.get_clock().now().nanoseconds * 1e-9
+            pose_pub.publish(ros_convert.pose_message(now, np.zeros(4), cov))
+            assert spin_until(lambda: len(commands) == 1, 20.0), describe(proc)
+            moved = np.array([0.3, 0.0, 0.0, 0.0])  # inside the window: taken for a re-stamp
+            pose_pub.publish(ros_convert.pose_message(now + 1.0, moved, cov))
+            spin_until(lambda: len(commands) > 1, 0.8)
+            assert len(commands) == 1
+            assert spin_until(lambda: len(commands) == 2, 10.0), describe(proc)
+            assert ros_convert.from_time(commands[1].header.stamp) == np.float64(
+                ros_convert.from_time(ros_convert.to_time(now + 1.0))
+            )
+            spin_until(lambda: False, 2.5)
+            assert len(commands) == 2
+        assert proc.poll() is None, proc.stdout.read()

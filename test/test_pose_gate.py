@@ -79,15 +79,59 @@ def test_identical_state_after_a_step_is_the_same_viewpoint_even_late() -> None:
     assert gate.classify(20.0 + 0.2, x, cov) == 'restamped'
 
 
+def test_a_viewpoint_re_anchored_earlier_counts_from_its_capture() -> None:
+    """The CI case (planner respawned, the localizer a command late): planned from a prediction
+    stamped 137.0 s, the viewpoint re-published re-anchored to 135.4 s (the same estimate), the
+    next viewpoint captured at 138.4 s. The earlier pose is the re-stamp, and the next one, 3 s
+    after the capture but 1.4 s after the stamp planned from, is new (before: a re-stamp, never
+    planned from; the robot waited for ever)."""
+    x, cov = np.array([2.09, 0.0, 0.01]), np.diag([1e-4, 2e-4, 1e-6])
+    gate = PoseGate(T, 0.75)
+    gate.planned(137.0, x, cov, 0.89)
+    assert gate.classify(135.4, x + 1e-9, cov) == 'stale'  # an older, different estimate
+    assert gate.classify(135.4, x, cov) == 'restamped'
+    gate.restamped(135.4)
+    assert gate.classify(137.0, x, cov) == 'restamped'  # the prediction once more: same state
+    assert gate.classify(138.4, x + [0.89, 0.0, 0.0], cov) == 'new'
+
+
+def test_a_held_re_stamp_is_planned_from_when_no_new_viewpoint_follows() -> None:
+    """Liveness: a pose taken for a re-stamp is handed back once the timeout has passed without
+    a new viewpoint, not before, and only once; a plan in between drops it."""
+    x, cov = np.array([1.0, 0.0, 0.0]), np.diag([1e-4, 1e-4, 1e-6])
+    gate = PoseGate(T, 0.75)
+    gate.planned(16.5, x, cov, 0.0)
+    assert gate.classify(17.6, x, cov) == 'restamped'
+    gate.restamped(17.6)
+    gate.hold(17.6, x, cov, now=17.7)
+    assert gate.overdue(17.7 + 2 * T - 0.1, 2 * T) is None
+    held = gate.overdue(17.7 + 2 * T, 2 * T)
+    assert held is not None and held[0] == 17.6 and np.array_equal(held[1], x)
+    assert gate.overdue(100.0, 2 * T) is None
+    gate.hold(18.2, x, cov, now=18.3)
+    gate.planned(19.0, x, cov, 0.4)  # a new viewpoint came and was planned from
+    assert gate.overdue(100.0, 2 * T) is None
+
+
 # --- an event simulation: base, localizer and planner with random delays --------------------
 
 
-def _simulate(seed: int, gated: bool, cycles: int = 14) -> dict[str, object]:
+def _simulate(
+    seed: int,
+    gated: bool,
+    cycles: int = 14,
+    late_localizer: float = 0.0,
+    hold: bool = True,
+) -> dict[str, object]:
     """Base (one pending command, 0.2 s ticks, waits at a viewpoint without a command), the real
     :class:`LocalizerCore`, and a planner that plans from every pose the rule lets through
     (``gated``) or from every newer pose (the old rule). Delays in simulated seconds: pose to
     planner, command to base and to localizer (independently), trigger, detections (late, or
-    lost, now and then). Returns what each node saw."""
+    lost, now and then). With ``late_localizer`` > 0 that share of the commands reaches the
+    localizer 1-4 s after the base (a loaded machine: the localizer then predicts the next
+    viewpoint from its late receipt and re-anchors it to the earlier capture). ``hold``: the
+    planner node's liveness rule (a re-stamped pose no new viewpoint follows within two cycles
+    is planned from). Returns what each node saw."""
     rng = random.Random(seed)
     loc = LocalizerCore(SCENARIO, LocalizerConfig(detection_timeout=1.5))
     gate = PoseGate(T, 0.75)
@@ -122,8 +166,28 @@ def _simulate(seed: int, gated: bool, cycles: int = 14) -> dict[str, object]:
     while t_tick < 400.0:
         at(t_tick, 'tick')
         t_tick += 0.1
+
+    def plan(t: float, stamp: float, xyt: np.ndarray, cov3: np.ndarray, index: int) -> None:
+        nonlocal last_stamp, commands
+        u = STOP if rng.random() < 0.2 else STEP
+        gate.planned(stamp, xyt, cov3, float(u[0]))
+        last_stamp = stamp
+        planned_indices.append(index)
+        commands += 1
+        send(t + rng.uniform(0.01, 1.0), 'base_command', (stamp, u))
+        late = rng.random() < late_localizer
+        delay = rng.uniform(1.0, 4.0) if late else rng.uniform(0.01, 1.0)
+        send(t + delay, 'loc_command', (stamp, u))
+
+    held_index = -1
+    timeouts = 0
     while queue and len(arrivals) <= cycles:
         t, _, kind, payload = heapq.heappop(queue)
+        if gated and hold:
+            overdue = gate.overdue(t, 2.0 * T)
+            if overdue is not None:
+                timeouts += 1
+                plan(t, *overdue, held_index)
         if kind == 'trigger':
             loc.on_capture(float(payload))  # type: ignore[arg-type]
         elif kind == 'detections':
@@ -165,17 +229,13 @@ def _simulate(seed: int, gated: bool, cycles: int = 14) -> dict[str, object]:
                 new = gate.classify(est.stamp, xyt, cov3)
                 if new == 'restamped':
                     gate.restamped(est.stamp)
+                    gate.hold(est.stamp, xyt, cov3, t)
+                    held_index = est.index
                 new_pose = new == 'new'
             else:
                 new_pose = last_stamp is None or est.stamp > last_stamp + 1e-6
             if new_pose:
-                u = STOP if rng.random() < 0.2 else STEP
-                gate.planned(est.stamp, xyt, cov3, float(u[0]))
-                last_stamp = est.stamp
-                planned_indices.append(est.index)
-                commands += 1
-                send(t + rng.uniform(0.01, 1.0), 'base_command', (est.stamp, u))
-                send(t + rng.uniform(0.01, 1.0), 'loc_command', (est.stamp, u))
+                plan(t, est.stamp, xyt, cov3, est.index)
         due = loc.due(t)
         if due is not None:
             send(t + rng.uniform(0.01, 1.2), 'pose', due)
@@ -187,6 +247,8 @@ def _simulate(seed: int, gated: bool, cycles: int = 14) -> dict[str, object]:
         'base_replaced': base['replaced'],
         'localizer_delivered': delivered['loc_command'],
         'localizer_viewpoint': loc.viewpoint,
+        'arrivals': len(arrivals) - 1,
+        'timeouts': timeouts,
     }
 
 
@@ -203,6 +265,26 @@ def test_one_plan_per_viewpoint_under_random_delays(seed: int) -> None:
     assert r['base_replaced'] == 0, r
     assert r['base_executed'] == r['base_delivered'], r
     assert r['localizer_viewpoint'] == r['localizer_delivered'], r
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_no_stall_when_the_localizer_hears_of_commands_late(seed: int) -> None:
+    """A fifth of the commands reach the localizer 1-4 s after the base: every run still
+    completes its cycles (the held re-stamp is planned from when no new viewpoint follows).
+    Without that rule 88 of the first 300 seeds stalled; with it none, and 10 plan a viewpoint
+    twice, 8 of which do so without it as well (a stop followed by a re-stamp later than the
+    window: the limit in docs/reliability.md)."""
+    r = _simulate(seed, gated=True, late_localizer=0.2)
+    assert r['arrivals'] == 14, r
+
+
+def test_without_the_hold_rule_late_commands_stall_some_run() -> None:
+    """The simulation can fail that way: without the rule some of the first 20 seeds stall."""
+    stalled = [
+        s for s in range(20) if _simulate(s, True, late_localizer=0.2, hold=False)['arrivals'] < 14
+    ]
+    assert stalled, stalled
 
 
 def test_the_old_rule_plans_some_viewpoint_twice() -> None:

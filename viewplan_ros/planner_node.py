@@ -16,7 +16,9 @@ the command that leaves that viewpoint, stamped with the viewpoint's capture tim
   Nor is the viewpoint planned from when the localizer publishes it again with a newer stamp,
   its capture instant (``restamped_poses``; the rule and why it matters are in
   :mod:`viewplan_ros.pose_gate`): a second command for one viewpoint made the localizer count
-  a step the base never took.
+  a step the base never took. Such a pose that no new viewpoint follows within
+  ``restamp_timeout`` (two cycles) is planned from after all (``restamp_timeouts``): taken
+  wrongly for a re-stamp, it would leave the robot waiting for ever.
 * A pose newer than that but, after the first command, older than ``stale_age`` seconds (the
   localizer or this planner was down, or far behind, while the base waited at that viewpoint)
   is not planned from either: the planner commands a stop (``s = 0``, no pan change) stamped
@@ -178,6 +180,15 @@ PARAMS = (
         read_only=True,
     ),
     Param(
+        'restamp_timeout',
+        0.0,
+        'A pose taken for a re-stamp of the viewpoint planned from is planned from after all '
+        'when no new viewpoint follows within this time [s] (0 = two cycles).',
+        0.0,
+        600.0,
+        read_only=True,
+    ),
+    Param(
         'max_consecutive_stops',
         5,
         'Stop commands in a row without progress (no safe step, and the position variance not '
@@ -222,6 +233,7 @@ class PlannerParams:
     goal_settle: float
     stale_age: float
     stamp_tolerance: float
+    restamp_timeout: float
     max_consecutive_stops: int
     publish_markers: bool
     state_file: str
@@ -263,6 +275,7 @@ class PlannerNode(Node):
             'observe_stops': 0,
             'stale_poses': 0,
             'restamped_poses': 0,
+            'restamp_timeouts': 0,
             'malformed_poses': 0,
             'future_poses': 0,
             'resumed': 0,
@@ -289,6 +302,10 @@ class PlannerNode(Node):
         self.map_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
         self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
+        self.restamp_timeout = (
+            self.p.restamp_timeout if self.p.restamp_timeout > 0 else 2.0 * self.cycle_time
+        )
+        self.create_timer(0.1 * self.cycle_time, self._check_held)  # on the node's (sim) clock
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnose, clock=steady)
         if self.awaited:
@@ -338,12 +355,19 @@ class PlannerNode(Node):
             return
         if kind == 'restamped':
             # the viewpoint planned from, re-anchored to its capture instant: one command per
-            # viewpoint (viewplan_ros.pose_gate); later poses are compared with this stamp
+            # viewpoint (viewplan_ros.pose_gate); later poses are compared with this stamp.
+            # Held: planned from after all if no new viewpoint follows (_check_held)
             self.counts['restamped_poses'] += 1
             self.gate.restamped(stamp)
+            self.gate.hold(stamp, xyt, cov3, now)
             self._save()
             self._diagnose()
             return
+        self._plan_or_observe(stamp, xyt, cov3, now)
+
+    def _plan_or_observe(
+        self, stamp: float, xyt: np.ndarray, cov3: np.ndarray, now: float
+    ) -> None:
         if self.commanded and now - stamp > self.stale_age:
             self.counts['stale_poses'] += 1
             self.counts['observe_stops'] += 1
@@ -355,6 +379,26 @@ class PlannerNode(Node):
             self._command(stamp, np.zeros(3))
             self._diagnose()
             return
+        self._plan_from(stamp, xyt, cov3)
+
+    def _check_held(self) -> None:
+        """Plan from a held re-stamped pose that no new viewpoint followed (see
+        :mod:`viewplan_ros.pose_gate`)."""
+        if self.state != 'running':
+            return
+        now = self._now()
+        held = self.gate.overdue(now, self.restamp_timeout)
+        if held is None:
+            return
+        stamp, xyt, cov3 = held
+        self.counts['restamp_timeouts'] += 1
+        self.get_logger().warning(
+            f'pose stamped {stamp:.3f} s, taken for a re-stamp, was followed by no new viewpoint '
+            f'for {self.restamp_timeout:g} s: planning from it'
+        )
+        self._plan_or_observe(stamp, xyt, cov3, now)
+
+    def _plan_from(self, stamp: float, xyt: np.ndarray, cov3: np.ndarray) -> None:
         x = np.array([xyt[0], xyt[1], xyt[2], self.phi])
         cov = np.zeros((4, 4))
         cov[:3, :3] = cov3

@@ -23,6 +23,28 @@ those planned from after a command that moved the robot (re-anchoring changes th
 any motion changes the state): that covers a base that waited longer than the window. After a
 stop (no travel) an identical state is what the next viewpoint looks like when nothing was
 observed, so there only the window decides.
+
+The capture instant can also be *earlier* than the stamp planned from: a command that reached
+the localizer late (a loaded machine; a planner restarted while the base waited) makes it
+predict the next viewpoint from its own receipt, after the base's real arrival, and the trigger
+then moves that viewpoint back (measured in CI: planned from a prediction stamped 137.0 s, the
+viewpoint re-anchored to 135.4 s, the next one captured at 138.4 s, 1.4 s after the stamp
+planned from and inside the window: it was taken for a re-stamp and never planned from, and the
+robot waited for ever). An older pose with exactly the state and covariance planned from is
+that re-anchored viewpoint: its stamp becomes the one later poses are compared with, so the next
+viewpoint counts from the real capture instant (and one stamped before the late prediction is
+not taken for stale).
+
+Neither rule can be sure: when the localizer learns of a command late, it can also shift the
+*next* viewpoint's stamp back into the window before the planner ever sees the earlier capture
+instant (the event simulation of ``test_pose_gate`` finds it: planned from a late prediction
+stamped 16.5 s, a stop; the next viewpoint published at 17.6 s). Taken for a re-stamp, it is
+never planned from and the robot waits for ever. So a re-stamped pose is held
+(:meth:`PoseGate.hold`), and if no new viewpoint follows within a timeout (the planner node's
+``restamp_timeout``, two cycles by default: a genuine re-stamp is followed by the next
+viewpoint's estimate within ``detection_timeout`` of the capture), it is planned from after
+all (:meth:`PoseGate.overdue`): a robot that stands waiting gets its command late rather than
+never.
 """
 
 from __future__ import annotations
@@ -56,6 +78,9 @@ class PoseGate:
     last_stamp: float | None = None
     _state: tuple[FloatArray, FloatArray] | None = field(default=None, repr=False)
     _moved: bool = False
+    # the newest re-stamped pose (stamp, state, covariance) and when it came (see overdue)
+    _held: tuple[float, FloatArray, FloatArray] | None = field(default=None, repr=False)
+    _held_at: float = 0.0
 
     @property
     def window(self) -> float:
@@ -67,16 +92,18 @@ class PoseGate:
         ``'restamped'`` (the viewpoint planned from, published again with a newer stamp)."""
         if self.last_stamp is None:
             return 'new'
+        same = (
+            self._state is not None
+            and np.array_equal(np.asarray(xyt, dtype=float), self._state[0])
+            and np.array_equal(np.asarray(cov3, dtype=float), self._state[1])
+        )
+        if stamp < self.last_stamp - STAMP_EPS and same:
+            return 'restamped'  # re-anchored to an earlier capture instant than planned from
         if stamp <= self.last_stamp + STAMP_EPS:
             return 'stale'
         if stamp - self.last_stamp < self.window:
             return 'restamped'
-        if (
-            self._moved
-            and self._state is not None
-            and np.array_equal(np.asarray(xyt, dtype=float), self._state[0])
-            and np.array_equal(np.asarray(cov3, dtype=float), self._state[1])
-        ):
+        if self._moved and same:
             return 'restamped'
         return 'new'
 
@@ -85,7 +112,23 @@ class PoseGate:
         self.last_stamp = float(stamp)
         self._state = (np.array(xyt, dtype=float), np.array(cov3, dtype=float))
         self._moved = travel != 0.0
+        self._held = None
+
+    def hold(self, stamp: float, xyt: FloatArray, cov3: FloatArray, now: float) -> None:
+        """Keep a pose classified ``restamped`` at clock time ``now`` (see :meth:`overdue`)."""
+        if self._held is None or stamp >= self._held[0]:
+            self._held = (float(stamp), np.array(xyt, dtype=float), np.array(cov3, dtype=float))
+            self._held_at = float(now)
+
+    def overdue(self, now: float, timeout: float) -> tuple[float, FloatArray, FloatArray] | None:
+        """The held pose, once ``timeout`` has passed since it came without a new viewpoint
+        (the robot would wait for ever if it was one); it is then no longer held."""
+        if self._held is None or now - self._held_at < timeout:
+            return None
+        held, self._held = self._held, None
+        return held
 
     def restamped(self, stamp: float) -> None:
-        """The viewpoint planned from was re-published at ``stamp`` (its capture instant)."""
+        """The viewpoint planned from was re-published at ``stamp`` (its capture instant, later
+        or earlier than the stamp planned from): later poses are compared with it."""
         self.last_stamp = float(stamp)
