@@ -89,8 +89,11 @@ def test_a_viewpoint_re_anchored_earlier_counts_from_its_capture() -> None:
     gate = PoseGate(T, 0.75)
     gate.planned(137.0, x, cov, 0.89)
     assert gate.classify(135.4, x + 1e-9, cov) == 'stale'  # an older, different estimate
+    assert gate.classify(137.0 - T, x, cov) == 'stale'  # a cycle older: not this viewpoint
     assert gate.classify(135.4, x, cov) == 'restamped'
+    gate.hold(135.4, x, cov, now=136.0)  # not held: the very estimate planned from
     gate.restamped(135.4)
+    assert gate.overdue(1000.0, 2 * T) is None
     assert gate.classify(137.0, x, cov) == 'restamped'  # the prediction once more: same state
     assert gate.classify(138.4, x + [0.89, 0.0, 0.0], cov) == 'new'
 
@@ -228,8 +231,8 @@ def _simulate(
             if gated:
                 new = gate.classify(est.stamp, xyt, cov3)
                 if new == 'restamped':
-                    gate.restamped(est.stamp)
                     gate.hold(est.stamp, xyt, cov3, t)
+                    gate.restamped(est.stamp)
                     held_index = est.index
                 new_pose = new == 'new'
             else:

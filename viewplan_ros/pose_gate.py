@@ -31,9 +31,9 @@ then moves that viewpoint back (measured in CI: planned from a prediction stampe
 viewpoint re-anchored to 135.4 s, the next one captured at 138.4 s, 1.4 s after the stamp
 planned from and inside the window: it was taken for a re-stamp and never planned from, and the
 robot waited for ever). An older pose with exactly the state and covariance planned from is
-that re-anchored viewpoint: its stamp becomes the one later poses are compared with, so the next
-viewpoint counts from the real capture instant (and one stamped before the late prediction is
-not taken for stale).
+that re-anchored viewpoint (if less than a cycle older: a pose older than that is stale): its
+stamp becomes the one later poses are compared with, so the next viewpoint counts from the real
+capture instant (and one stamped before the late prediction is not taken for stale).
 
 Neither rule can be sure: when the localizer learns of a command late, it can also shift the
 *next* viewpoint's stamp back into the window before the planner ever sees the earlier capture
@@ -97,7 +97,7 @@ class PoseGate:
             and np.array_equal(np.asarray(xyt, dtype=float), self._state[0])
             and np.array_equal(np.asarray(cov3, dtype=float), self._state[1])
         )
-        if stamp < self.last_stamp - STAMP_EPS and same:
+        if self.last_stamp - self.cycle_time < stamp < self.last_stamp - STAMP_EPS and same:
             return 'restamped'  # re-anchored to an earlier capture instant than planned from
         if stamp <= self.last_stamp + STAMP_EPS:
             return 'stale'
@@ -115,7 +115,11 @@ class PoseGate:
         self._held = None
 
     def hold(self, stamp: float, xyt: FloatArray, cov3: FloatArray, now: float) -> None:
-        """Keep a pose classified ``restamped`` at clock time ``now`` (see :meth:`overdue`)."""
+        """Keep a pose classified ``restamped`` at clock time ``now`` (see :meth:`overdue`); one
+        older than the stamp planned from (re-anchored earlier, the very estimate planned from)
+        is not held: it is certainly no new viewpoint."""
+        if self.last_stamp is not None and stamp < self.last_stamp - STAMP_EPS:
+            return
         if self._held is None or stamp >= self._held[0]:
             self._held = (float(stamp), np.array(xyt, dtype=float), np.array(cov3, dtype=float))
             self._held_at = float(now)
