@@ -91,8 +91,7 @@ def test_a_viewpoint_re_anchored_earlier_counts_from_its_capture() -> None:
     assert gate.classify(135.4, x + 1e-9, cov) == 'stale'  # an older, different estimate
     assert gate.classify(137.0 - T, x, cov) == 'stale'  # a cycle older: not this viewpoint
     assert gate.classify(135.4, x, cov) == 'restamped'
-    gate.hold(135.4, x, cov, now=136.0)  # not held: the very estimate planned from
-    gate.restamped(135.4)
+    gate.restamped(135.4, x, cov, now=136.0)  # not held: the very estimate planned from
     assert gate.overdue(1000.0, 2 * T) is None
     assert gate.classify(137.0, x, cov) == 'restamped'  # the prediction once more: same state
     assert gate.classify(138.4, x + [0.89, 0.0, 0.0], cov) == 'new'
@@ -105,8 +104,7 @@ def test_a_held_re_stamp_is_planned_from_when_no_new_viewpoint_follows() -> None
     gate = PoseGate(T, 0.75)
     gate.planned(16.5, x, cov, 0.0)
     assert gate.classify(17.6, x, cov) == 'restamped'
-    gate.restamped(17.6)
-    gate.hold(17.6, x, cov, now=17.7)
+    gate.restamped(17.6, x, cov, now=17.7)
     assert gate.overdue(17.7 + 2 * T - 0.1, 2 * T) is None
     held = gate.overdue(17.7 + 2 * T, 2 * T)
     assert held is not None and held[0] == 17.6 and np.array_equal(held[1], x)
@@ -231,8 +229,7 @@ def _simulate(
             if gated:
                 new = gate.classify(est.stamp, xyt, cov3)
                 if new == 'restamped':
-                    gate.hold(est.stamp, xyt, cov3, t)
-                    gate.restamped(est.stamp)
+                    gate.restamped(est.stamp, xyt, cov3, t)
                     held_index = est.index
                 new_pose = new == 'new'
             else:

@@ -358,8 +358,7 @@ class PlannerNode(Node):
             # viewpoint (viewplan_ros.pose_gate); later poses are compared with this stamp.
             # Held: planned from after all if no new viewpoint follows (_check_held)
             self.counts['restamped_poses'] += 1
-            self.gate.hold(stamp, xyt, cov3, now)
-            self.gate.restamped(stamp)
+            self.gate.restamped(stamp, xyt, cov3, now)
             self._save()
             self._diagnose()
             return

@@ -115,7 +115,8 @@ class PoseGate:
         self._held = None
 
     def hold(self, stamp: float, xyt: FloatArray, cov3: FloatArray, now: float) -> None:
-        """Keep a pose classified ``restamped`` at clock time ``now`` (see :meth:`overdue`); one
+        """Keep a pose classified ``restamped`` that came at clock time ``now`` (see
+        :meth:`overdue`; :meth:`restamped` calls it when given the pose); one
         older than the stamp planned from (re-anchored earlier, the very estimate planned from)
         is not held: it is certainly no new viewpoint."""
         if self.last_stamp is not None and stamp < self.last_stamp - STAMP_EPS:
@@ -132,7 +133,16 @@ class PoseGate:
         held, self._held = self._held, None
         return held
 
-    def restamped(self, stamp: float) -> None:
+    def restamped(
+        self,
+        stamp: float,
+        xyt: FloatArray | None = None,
+        cov3: FloatArray | None = None,
+        now: float | None = None,
+    ) -> None:
         """The viewpoint planned from was re-published at ``stamp`` (its capture instant, later
-        or earlier than the stamp planned from): later poses are compared with it."""
+        or earlier than the stamp planned from): later poses are compared with it. Given the
+        pose and the clock time ``now`` it came at, it is also held (:meth:`hold`)."""
+        if xyt is not None and cov3 is not None and now is not None:
+            self.hold(stamp, xyt, cov3, now)  # before the stamp moves: hold compares with it
         self.last_stamp = float(stamp)
