@@ -502,6 +502,14 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def jobs_arg(parser: argparse.ArgumentParser, jobs: int | None) -> int:
+    """A command's ``--jobs``: refused below 1 (through ``parser``), default the CPUs
+    available (:func:`default_jobs`)."""
+    if jobs is not None and jobs < 1:
+        parser.error('--jobs must be >= 1')
+    return default_jobs() if jobs is None else jobs
+
+
 def summarize(scenario: str, kind: str, results: Sequence[RunResult]) -> dict[str, object]:
     """The summary JSON of DESIGN.md: means over runs (time to goal: over the runs that got
     there), min_clearance_m the smallest over all runs (:func:`run_summary.summarize`)."""
@@ -652,9 +660,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error('--threshold must be > 0')
     if not args.k_sigma > 0.0:
         parser.error('--k-sigma must be > 0')
-    if args.jobs is not None and args.jobs < 1:
-        parser.error('--jobs must be >= 1')
-    jobs = default_jobs() if args.jobs is None else args.jobs
+    jobs = jobs_arg(parser, args.jobs)
     try:
         scenario = load_scenario(args.scenario)
         sim = Simulator(

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from viewplan_ros.evaluate import EvalConfig, Simulator, default_jobs, evaluate, run_seed
+from viewplan_ros.evaluate import EvalConfig, Simulator, evaluate, jobs_arg, run_seed
 from viewplan_ros.scenario import load_scenario
 
 DEFAULT_SPACINGS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2)
@@ -199,9 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         '--merge', nargs='*', metavar='JSON', help='render the tables from saved --json files'
     )
     args = parser.parse_args(argv)
-    if args.jobs is not None and args.jobs < 1:
-        parser.error('--jobs must be >= 1')
-    jobs = default_jobs() if args.jobs is None else args.jobs
+    jobs = jobs_arg(parser, args.jobs)
     if args.merge:
         merged = [row for f in args.merge for row in json.loads(Path(f).read_text())]
         order = {p.stem: i for i, p in enumerate(sorted(_root().glob('*.yaml')))}
