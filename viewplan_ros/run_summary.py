@@ -53,6 +53,14 @@ from viewplan_ros.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
+# What perception and fusion did in a run (None where the source cannot know it):
+# ``fusions``: observation batches fused with at least one landmark; ``empty_batches``: batches
+# that associated or fused nothing; ``wrong_associations``: associations of a segment with a
+# landmark it did not come from (the simulation knows); ``max_nees``: the largest NEES of the
+# pose (x, y, theta) against the truth after a fusion; ``false_goals``: 1 when the goal was
+# declared while the true pose was outside the goal tolerance. Summed over runs, ``max_nees``
+# the largest.
+PERCEPTION_FIELDS = ('fusions', 'empty_batches', 'wrong_associations', 'max_nees', 'false_goals')
 RUN_FIELDS = (
     'reached_goal',
     'collisions',
@@ -60,6 +68,7 @@ RUN_FIELDS = (
     'time_to_goal_s',
     'path_length_m',
     'min_clearance_m',
+    *PERCEPTION_FIELDS,
 )
 SUMMARY_FIELDS = ('scenario', 'planner', 'runs', *RUN_FIELDS, 'per_run')
 
@@ -170,6 +179,8 @@ def run_entry(log: RunLog) -> dict[str, object]:
             log.sim_path_length if log.sim_path_length is not None else path_length(xy)
         ),
         'min_clearance_m': clearance,
+        # filled from the truth by bringup (see PERCEPTION_FIELDS); None: not measured
+        **{k: getattr(log, k, None) for k in PERCEPTION_FIELDS},
     }
 
 
@@ -190,8 +201,20 @@ def summarize(
         'time_to_goal_s': float(np.mean(times)) if times else None,
         'path_length_m': float(np.mean([float(r['path_length_m']) for r in runs])) if n else 0.0,
         'min_clearance_m': float(min(clearances)) if clearances else None,
+        **{k: _total(k, runs) for k in PERCEPTION_FIELDS},
         'per_run': [dict(r) for r in runs],
     }
+
+
+def _total(key: str, runs: Sequence[dict[str, object]]) -> float | int | None:
+    """A :data:`PERCEPTION_FIELDS` entry over runs: the sum (``max_nees``: the largest), None
+    when no run knows it."""
+    known = [r[key] for r in runs if r.get(key) is not None]
+    if not known:
+        return None
+    if key == 'max_nees':
+        return float(max(float(v) for v in known))  # type: ignore[arg-type]
+    return int(sum(int(v) for v in known))  # type: ignore[call-overload]
 
 
 # --- progress ----------------------------------------------------------------------------------
