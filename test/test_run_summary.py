@@ -21,6 +21,7 @@ from viewplan_ros.run_summary import (
     along_trajectory,
     min_clearance,
     path_length,
+    perception_line,
     plot_run,
     run_entry,
     status_line,
@@ -188,3 +189,170 @@ def test_base_sim_figures_win_over_late_samples(corridor: Scenario) -> None:
     assert plain['path_length_m'] == pytest.approx(4.0)
     assert e['path_length_m'] == 7.0
     assert e['min_clearance_m'] == pytest.approx(min(0.05, plain['min_clearance_m']))
+
+
+# --- perception against the truth (PERCEPTION_FIELDS) ------------------------------------------
+
+
+@pytest.fixture
+def two_marks(corridor: Scenario, repo: Path) -> Scenario:
+    """The test corridor with two landmarks 1 m apart on the left wall face (y = 0.6)."""
+    data = yaml.safe_load((repo / 'config' / 'scenarios' / 'corridor_8m.yaml').read_text())
+    data['obstacles'] = [list(map(list, o)) for o in corridor.obstacles]
+    data['landmarks'] = [
+        {'id': 1, 'x': 2.0, 'y': 0.6, 'z_min': 0.2, 'z_max': 1.8},
+        {'id': 2, 'x': 3.0, 'y': 0.6, 'z_min': 0.2, 'z_max': 1.8},
+    ]
+    return parse_scenario(data, 'two_marks')
+
+
+def _seen(camera: tuple[float, float, float], landmark: tuple[float, float]) -> np.ndarray:
+    """Where ``landmark`` appears in the ROS stereo_camera frame of the camera pose (x, y, yaw)."""
+    x, y, yaw = camera
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = np.array(landmark) - np.array([x, y])
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+
+
+def test_wrong_association_uses_the_true_camera_pose_and_pan(two_marks: Scenario) -> None:
+    """A point of landmark 2 associated with landmark 1 is wrong; the right ones are not, seen
+    from the true pose with the pan (the capture's head yaw, else ground_truth + joint_states),
+    never from the estimate. The bound is chi-square on the covariance plus a 5 cm floor."""
+    from viewplan_ros.run_summary import (
+        WRONG_ASSOCIATION_CHI2,
+        WRONG_ASSOCIATION_FLOOR,
+        DetectionSample,
+        association_distance2,
+    )
+
+    theta, pan = 0.1, 0.6  # the head looks left, towards the wall
+    cam = (0.5, 0.05, theta + pan)
+    tight = np.eye(2) * 1e-6
+    log = RunLog(two_marks)
+    log.truth = [(9.8, 0.5, 0.05, theta), (10.2, 0.5, 0.05, theta)]
+    log.pans = [(9.9, pan), (10.1, pan)]
+    log.triggers = [(10.0, 0.5, 0.05)]
+    log.captures = [(10.0, 0.5, 0.05, theta + pan)]
+    # the estimate is 0.4 m off: the check must not use it
+    log.poses = [PoseSample(10.0, np.array([0.9, 0.05, theta]), np.eye(3) * 1e-4)]
+    log.detections = {
+        10.0: [
+            DetectionSample(1, _seen(cam, (2.0, 0.6)), tight),  # right
+            DetectionSample(1, _seen(cam, (3.0, 0.6)), tight),  # landmark 2's, called 1: wrong
+            DetectionSample(2, _seen(cam, (3.0, 0.6)) + [0.1, 0.0], tight),  # 10 cm off: right
+            DetectionSample(-1, np.array([1.0, 0.0]), tight),  # unassociated: not checked
+        ]
+    }
+    assert run_entry(log)['wrong_associations'] == 1
+    log.captures = []  # no camera_trigger pose: ground_truth plus the joint_states pan
+    assert run_entry(log)['wrong_associations'] == 1
+    log.pans = [(9.9, 0.0), (10.1, 0.0)]  # the head straight ahead: all three look wrong
+    assert run_entry(log)['wrong_associations'] == 3
+    log.pans = []  # no pan, no trigger pose: nothing can be checked
+    assert run_entry(log)['wrong_associations'] is None
+
+    # the bound: the floor alone at a tight covariance, the covariance at a loose one
+    floor2 = WRONG_ASSOCIATION_FLOOR**2
+    det = DetectionSample(1, _seen(cam, (2.0, 0.6)), tight)
+    off = DetectionSample(1, det.xy + [0.0, 0.25], tight)
+    assert association_distance2(cam, det, (2.0, 0.6)) == pytest.approx(0.0, abs=1e-9)
+    assert association_distance2(cam, off, (2.0, 0.6)) == pytest.approx(
+        0.0625 / (floor2 + 1e-6), rel=1e-6
+    )
+    assert association_distance2(cam, off, (2.0, 0.6)) > WRONG_ASSOCIATION_CHI2
+    loose = DetectionSample(1, off.xy, np.diag([0.04, 0.04]))  # 20 cm sigma covers 25 cm
+    assert association_distance2(cam, loose, (2.0, 0.6)) < WRONG_ASSOCIATION_CHI2
+    # batches that associated nothing: zero wrong, not unknown; no batches: unknown
+    log.detections = {10.0: [DetectionSample(-1, np.array([1.0, 0.0]), tight)]}
+    assert run_entry(log)['wrong_associations'] == 0
+    log.detections = {}
+    assert run_entry(log)['wrong_associations'] is None
+
+
+def test_max_nees_of_fused_poses_against_interpolated_truth(two_marks: Scenario) -> None:
+    """max_nees: the last pose per viewpoint, only when it carries a non-empty observation,
+    against the truth interpolated at the capture instant, the heading error wrapped."""
+    from viewplan_ros.run_summary import DetectionSample, pose_nees
+
+    log = RunLog(two_marks)
+    seen = [DetectionSample(1, np.array([1.5, 0.5]), np.eye(2) * 1e-4)]
+    nothing = [DetectionSample(-1, np.array([1.5, 0.5]), np.eye(2) * 1e-4)]
+    log.triggers = [(10.0, 0.1, 0.0), (13.0, 1.0, 0.0), (16.0, 2.0, 0.0)]
+    log.detections = {10.0: seen, 13.0: nothing, 16.0: seen}
+    # truth: x from 0 to 0.2 across the first capture (0.1 there); the heading crosses +-pi
+    # across the second (pi there), and stays near pi after it
+    log.truth = [
+        (9.8, 0.0, 0.0, 0.0),
+        (10.2, 0.2, 0.0, 0.0),
+        (12.9, 1.0, 0.0, math.pi - 0.01),
+        (13.1, 1.0, 0.0, -math.pi + 0.01),
+        (15.9, 2.0, 0.0, math.pi),
+        (16.1, 2.0, 0.0, math.pi),
+    ]
+    var = np.diag([0.01, 0.01, 1e-4])
+    log.poses = [
+        # viewpoint 0, fused with its own batch: error 0.1 m in x -> NEES 1
+        PoseSample(10.0, np.array([0.2, 0.0, 0.0]), var),
+        # viewpoint 1: first a prediction with a predicted stamp (huge error), then the fused
+        # estimate (carrying viewpoint 0's batch) with the capture stamp: heading 0.02 rad
+        # short of pi -> NEES 4
+        PoseSample(13.2, np.array([1.0, 0.0, 0.5]), var),
+        PoseSample(13.0, np.array([1.0, 0.0, math.pi - 0.02]), var),
+        # viewpoint 2 carries viewpoint 1's batch, which associated nothing: not fused,
+        # whatever its error (NEES 100)
+        PoseSample(16.0, np.array([3.0, 0.0, math.pi]), var),
+    ]
+    e = run_entry(log)
+    assert e['max_nees'] == pytest.approx(4.0, rel=1e-6)
+    assert pose_nees(np.array([0.0, 0.0, math.pi]), var, np.array([0.0, 0.0, -math.pi])) == (
+        pytest.approx(0.0, abs=1e-12)
+    )
+    log.detections[13.0] = seen  # now viewpoint 2 is fused: its 1 m error counts
+    assert run_entry(log)['max_nees'] == pytest.approx(100.0, rel=1e-6)
+    log.truth = [(t, x, y, yaw) for t, x, y, yaw in log.truth if t > 11.0]
+    log.detections = {10.0: seen}  # only viewpoint 1 fused; its truth is there
+    assert run_entry(log)['max_nees'] == pytest.approx(4.0, rel=1e-6)
+    log.detections = {}
+    assert run_entry(log)['max_nees'] is None
+
+
+def test_false_goal_and_localizer_counters(corridor: Scenario) -> None:
+    """false_goals: the planner's goal with the robot standing outside the tolerance; the
+    fusion counts come from the localizer's diagnostics; summed over runs, max_nees the max."""
+    log = _straight_log(corridor, steps=7)  # stops at x = 7: 1 m from the goal at (8, 0)
+    log.goal_tolerance = 0.5
+    assert run_entry(log)['false_goals'] == 0  # no goal declared
+    log.goal_declared = True
+    assert run_entry(log)['false_goals'] == 1
+    log.goal_tolerance = 1.2
+    assert run_entry(log)['false_goals'] == 0
+    log.goal_tolerance = None
+    assert run_entry(log)['false_goals'] is None
+    log.goal_tolerance = 0.5
+    log.truth.append((40.0, 7.6, 0.0, 0.0))  # where it stood last: 0.4 m from the goal
+    assert run_entry(log)['false_goals'] == 0
+
+    assert run_entry(log)['fusions'] is None and run_entry(log)['empty_batches'] is None
+    log.localizer_counters = {'fused': 3, 'fused_late': 12, 'empty': 2, 'gated': 7}
+    a = run_entry(log)
+    assert (a['fusions'], a['empty_batches']) == (15, 2)
+    b = dict(a, false_goals=1, max_nees=9.5, wrong_associations=2)
+    a['max_nees'], a['wrong_associations'] = 3.0, None
+    s = summarize('corridor_test', [a, b])
+    assert s['fusions'] == 30 and s['empty_batches'] == 4
+    assert s['false_goals'] == 1 and s['wrong_associations'] == 2 and s['max_nees'] == 9.5
+    assert perception_line(s) == (
+        '30 fusions, 4 empty batches, 2 wrong associations, max NEES 9.50, 1 false goals'
+    )
+    assert 'max NEES ?' in perception_line(run_entry(RunLog(corridor)))
+
+
+def test_goal_tolerance_from_the_parameter_file(repo: Path) -> None:
+    """bringup takes base_sim's goal_tolerance from the parameter file (0.5 m in the shipped
+    one), else base_sim's declared default."""
+    from viewplan_ros.bringup import base_sim_goal_tolerance, validate_params_file
+
+    params = validate_params_file(repo / 'config' / 'viewplan.yaml')
+    assert base_sim_goal_tolerance(params) == 0.5
+    assert base_sim_goal_tolerance({'/robot1/base_sim': {'goal_tolerance': 0.7}}) == 0.7
+    assert base_sim_goal_tolerance({}) == 0.3

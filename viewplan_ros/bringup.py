@@ -20,9 +20,9 @@
    ``rate_factor``: it publishes ``/clock``). Each child's output goes to ``LOG_DIR/NAME.log``.
    The localizer and the planner also get ``-p state_file:=LOG_DIR/state/NAME.json`` (removed
    first, so every run starts afresh): their restart hand-over (see below).
-4. Watches ``command``, ``pose``, ``ground_truth``, ``camera_trigger``, ``target_trajectory``
-   and ``diagnostics`` with its own node and shows progress on stderr (one refreshed line on a
-   terminal, plain lines otherwise).
+4. Watches ``command``, ``pose``, ``ground_truth``, ``camera_trigger``, ``target_trajectory``,
+   ``detections``, ``joint_states`` and ``diagnostics`` with its own node and shows progress on
+   stderr (one refreshed line on a terminal, plain lines otherwise).
 5. Ends at the first of (the reason is printed):
 
    * ``goal``: the planner's diagnostics say ``goal_reached: True`` (it stops commanding); the
@@ -95,8 +95,10 @@ viewpoint until it has discovered them, however late they come). A run without `
 here waits for nothing: its nodes subscribe and wait for the trigger. (``--only NODE ...`` is the
 older debugging form: it starts only these nodes and waits only for them.)
 
-Exit status: 0 only when the goal was reached without collision; 1 for every other end; 2 for
-invalid input (scenario, parameter file, a missing node module), before anything started.
+Exit status: 0 only when the goal was reached without collision and without a false goal (the
+planner declaring the goal while the true pose is outside base_sim's ``goal_tolerance``:
+``false_goals`` in the summary); 1 for every other end; 2 for invalid input (scenario, parameter
+file, a missing node module), before anything started.
 """
 
 from __future__ import annotations
@@ -125,9 +127,11 @@ from viewplan_ros.errors import ParameterError, ScenarioError
 from viewplan_ros.faults import FaultSpec, parse_spec
 from viewplan_ros.run_summary import (
     CommandSample,
+    DetectionSample,
     PoseSample,
     RunLog,
     ViewpointEllipses,
+    perception_line,
     plot_run,
     run_entry,
     status_line,
@@ -297,6 +301,21 @@ def default_params_file() -> Path | None:
         return share if share.is_file() else None
     except Exception:  # noqa: BLE001 - no ament index: run without a parameter file
         return None
+
+
+def base_sim_goal_tolerance(params: dict[str, dict[str, Any]]) -> float | None:
+    """base_sim's ``goal_tolerance`` [m]: the last section of the parameter file that sets it
+    (``/**``, ``base_sim`` or ``/ns/base_sim``), else its declared default."""
+    value: Any = None
+    for key, section in params.items():
+        if (key == '/**' or key.rstrip('/').rsplit('/', 1)[-1] == 'base_sim') and (
+            'goal_tolerance' in section
+        ):
+            value = section['goal_tolerance']
+    if value is None:
+        declared = _node_params('sim_nodes.base_sim_node') or {}
+        value = getattr(declared.get('goal_tolerance'), 'default', None)
+    return None if value is None else float(value)
 
 
 def ros_environment(
@@ -574,6 +593,13 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
                 DiagnosticArray, 'diagnostics', self._on_diagnostics, TELEMETRY_QOS
             )
             self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
+            # the pan, for the true camera pose of a detection without its camera_trigger
+            self.create_subscription(JointState, 'joint_states', self._on_joints, TELEMETRY_QOS)
+
+        def _on_joints(self, msg: JointState) -> None:
+            if 'pan' in msg.name and len(msg.position) == len(msg.name):
+                t = ros_convert.from_time(msg.header.stamp)
+                log.pans.append((t, float(msg.position[list(msg.name).index('pan')])))
 
         def _on_detections(self, msg: PointCloud2) -> None:
             try:
@@ -853,8 +879,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INVALID
     params_file = opts.params or default_params_file()
     try:
-        if params_file is not None:
-            validate_params_file(params_file)
+        param_values = validate_params_file(params_file) if params_file is not None else {}
         if opts.rate is not None and not (math.isfinite(opts.rate) and opts.rate > 0):
             raise ParameterError(f'--rate: must be a positive number, got {opts.rate}')
         if opts.timeout <= 0 or not math.isfinite(opts.timeout):
@@ -1148,6 +1173,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     log.viewpoint_counter = end.sim_viewpoints
     log.sim_path_length = end.sim_path_length
     log.sim_min_clearance = end.sim_min_clearance
+    # perception against the truth (run_summary.perception)
+    log.goal_declared = end.planner_goal
+    log.goal_tolerance = base_sim_goal_tolerance(param_values)
+    log.localizer_counters = end.diagnostics.get('localizer')
+    log.captures = sorted(end.captures)
+    log.detections = {
+        ns * 1e-9: [DetectionSample(d.landmark_id, d.xy, d.cov) for d in rows]
+        for ns, rows in end.detections.items()
+    }
     entry = run_entry(log)
     log.outcome = reason if reason != 'goal' or entry['reached_goal'] else 'goal (planner only)'
     summary = summarize(scenario.name, [entry])
@@ -1163,7 +1197,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
     if reason == 'goal' and not entry['reached_goal']:
         detail = 'the planner reports the goal, base_sim (true pose) does not'
+    elif entry['false_goals']:
+        detail = (
+            'the planner reports the goal, the true pose is outside the goal tolerance '
+            f'({log.goal_tolerance:g} m)'
+        )
     progress.message(f'bringup: ended: {reason}' + (f': {detail}' if detail else ''))
+    progress.message('bringup: perception: ' + perception_line(entry))
     unclean = {n: c for n, c in codes.items() if c not in (0, None) and c != -signal.SIGINT}
     if unclean:
         progress.message(
@@ -1180,7 +1220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except Exception as exc:  # noqa: BLE001 - the summary matters more than the plot
             progress.message(f'bringup: plot failed: {exc}')
     print(json.dumps(summary, indent=2), flush=True)
-    return EXIT_GOAL if entry['reached_goal'] and not entry['collisions'] else EXIT_NOT_REACHED
+    ok = entry['reached_goal'] and not entry['collisions'] and not entry['false_goals']
+    return EXIT_GOAL if ok else EXIT_NOT_REACHED
 
 
 if __name__ == '__main__':

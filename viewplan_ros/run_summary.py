@@ -1,8 +1,9 @@
 """What a run over DDS produced, as numbers and a picture: the summary JSON, progress, the plot.
 
 No rclpy here: :mod:`viewplan_ros.bringup` fills a :class:`RunLog` from the topics it watches
-(``ground_truth``, ``pose``, ``command``, ``camera_trigger``, ``target_trajectory``, and
-``base_sim``'s diagnostics), and this module turns it into
+(``ground_truth``, ``pose``, ``command``, ``camera_trigger``, ``target_trajectory``,
+``detections``, ``joint_states``, and the diagnostics of ``base_sim``, the planner and the
+localizer), and this module turns it into
 
 * the summary of DESIGN.md (:func:`run_entry`, :func:`summarize`: the same fields and the same
   means as ``viewplan-evaluate``'s, so the two can be compared line by line);
@@ -22,6 +23,39 @@ Definitions (per run):
     smallest true distance from that polyline to the obstacle regions (the obstacles grown by
     the robot's half width, :meth:`Scenario.obstacle_regions`); 0 after a collision, ``None`` in a
     map without obstacles.
+
+Perception against the truth (:data:`PERCEPTION_FIELDS`, :func:`perception`; ``None`` where the
+run did not deliver what a field needs):
+
+``fusions``, ``empty_batches``
+    the localizer's final ``diagnostics`` counters: ``fused + fused_late`` (batches fused with at
+    least one landmark, on time or folded in late) and ``empty`` (batches with no landmark
+    associated). A restarted localizer (``--respawn``) counts from its restart.
+``wrong_associations``
+    detections (points of ``detections`` with a landmark id of the map) that are not where their
+    landmark is, seen from the true camera pose at their capture stamp. The true camera pose is
+    the ``camera_trigger`` pose of that stamp (base_sim's true pan axis and head yaw theta + phi,
+    at the capture instant); without one, ``ground_truth`` interpolated at the stamp plus the pan
+    of ``joint_states``. The detection ``o`` (ROS ``stereo_camera`` frame, covariance ``C``, Eq. 8)
+    goes into the map, ``m = X + R(theta + phi) o``, and is wrong when
+    ``(m - L)^T (R C R^T + f^2 I)^-1 (m - L) >`` :data:`WRONG_ASSOCIATION_CHI2` (chi-square,
+    2 dof, 99.9 %) with the floor ``f =`` :data:`WRONG_ASSOCIATION_FLOOR` (what Eq. 8 does not
+    model: edge quantisation, a pole's radius). One count per point; every batch received.
+``max_nees``
+    the largest NEES ``e^T P^-1 e`` over (x, y, theta), heading error wrapped to [-pi, pi), of a
+    *fused* published ``pose`` against ``ground_truth`` linearly interpolated at its viewpoint's
+    capture instant (the ``camera_trigger`` stamp within a quarter cycle of the pose's stamp: an
+    unanchored pose carries a predicted stamp until it is re-published with the capture's; the
+    base stands still at a viewpoint or passes it at that instant). Per viewpoint the last
+    publication counts; it is fused when the batch of the viewpoint it carries was non-empty:
+    the previous capture's batch (the pose of viewpoint k+1 is e4, with the observation of k),
+    or for the first viewpoint its own. Truth across a gap of more than :data:`TRUTH_MAX_GAP`
+    cycles between samples is not interpolated (that viewpoint is skipped).
+``false_goals``
+    1 when the planner declared the goal (its ``diagnostics`` ``goal_reached``) while the true
+    position where the robot then stood (the last ``ground_truth`` sample: no command follows a
+    goal, so the base stays at the viewpoint it was declared from) was farther from the goal than
+    base_sim's ``goal_tolerance``; 0 when it was within it or no goal was declared.
 
 Ellipses in the plot: when :attr:`RunLog.ellipses` is set (bringup sets it from the localizer
 library replayed on the run's ``detections`` and ``command``, :func:`viewplan_ros.replay.replay`),
@@ -61,6 +95,14 @@ FloatArray = NDArray[np.float64]
 # declared while the true pose was outside the goal tolerance. Summed over runs, ``max_nees``
 # the largest.
 PERCEPTION_FIELDS = ('fusions', 'empty_batches', 'wrong_associations', 'max_nees', 'false_goals')
+# wrong_associations: chi-square quantile, 2 dof, 99.9 %, and an isotropic floor [m] added to a
+# detection's covariance (see the module text)
+WRONG_ASSOCIATION_CHI2 = 13.815510557964274
+WRONG_ASSOCIATION_FLOOR = 0.05
+# max_nees: truth is interpolated only across gaps of at most this many cycles (T)
+TRUTH_MAX_GAP = 0.25
+# a detection batch or trigger belongs to a capture when their stamps differ by at most this [s]
+STAMP_MATCH_S = 1e-3
 RUN_FIELDS = (
     'reached_goal',
     'collisions',
@@ -91,6 +133,16 @@ class CommandSample:
     speed: float
 
 
+@dataclass(frozen=True)
+class DetectionSample:
+    """A point of ``detections``: its landmark id (-1: none), position ``[x forward, y left]`` in
+    the ROS ``stereo_camera`` frame [m] and the 2x2 covariance of it [m^2]."""
+
+    landmark_id: int
+    xy: FloatArray
+    cov: FloatArray
+
+
 @dataclass
 class RunLog:
     """Everything a run published that the summary and the plot need (times are simulated)."""
@@ -113,6 +165,14 @@ class RunLog:
     # per viewpoint, from the localizer library replayed on the run's detections (Fig. 11's
     # predicted e2 and estimated e3); None: derived from the published poses instead
     ellipses: list[ViewpointEllipses] | None = None
+    # perception against the truth (PERCEPTION_FIELDS, see the module text):
+    # camera_trigger's true head pose per capture: t, x, y, yaw = theta + phi
+    captures: list[tuple[float, float, float, float]] = field(default_factory=list)
+    pans: list[tuple[float, float]] = field(default_factory=list)  # joint_states: t, pan [rad]
+    detections: dict[float, list[DetectionSample]] = field(default_factory=dict)  # by stamp [s]
+    goal_declared: bool = False  # the planner's diagnostics said goal_reached
+    goal_tolerance: float | None = None  # base_sim's goal_tolerance [m]
+    localizer_counters: dict[str, object] | None = None  # the localizer's last diagnostics
 
     @property
     def viewpoints(self) -> int:
@@ -179,8 +239,7 @@ def run_entry(log: RunLog) -> dict[str, object]:
             log.sim_path_length if log.sim_path_length is not None else path_length(xy)
         ),
         'min_clearance_m': clearance,
-        # filled from the truth by bringup (see PERCEPTION_FIELDS); None: not measured
-        **{k: getattr(log, k, None) for k in PERCEPTION_FIELDS},
+        **perception(log),  # against the truth (see the module text); None: not measured
     }
 
 
@@ -215,6 +274,204 @@ def _total(key: str, runs: Sequence[dict[str, object]]) -> float | int | None:
     if key == 'max_nees':
         return float(max(float(v) for v in known))  # type: ignore[arg-type]
     return int(sum(int(v) for v in known))  # type: ignore[call-overload]
+
+
+# --- perception against the truth --------------------------------------------------------------
+
+
+def wrap(angle: float) -> float:
+    """``angle`` in [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def pose_nees(xyt: FloatArray, cov: FloatArray, truth: FloatArray) -> float:
+    """``e^T P^-1 e`` of ``e = xyt - truth`` over (x, y, theta), the heading error wrapped."""
+    e = np.asarray(xyt, dtype=float)[:3] - np.asarray(truth, dtype=float)[:3]
+    e[2] = wrap(float(e[2]))
+    return float(e @ np.linalg.solve(np.asarray(cov, dtype=float)[:3, :3], e))
+
+
+def association_distance2(
+    camera: Sequence[float], detection: DetectionSample, landmark: Sequence[float]
+) -> float:
+    """Squared Mahalanobis distance between a detection put into the map from the camera pose
+    ``camera = (x, y, yaw)`` and the landmark ``(x, y)`` it was associated with, under the
+    detection's covariance plus :data:`WRONG_ASSOCIATION_FLOOR` (see the module text)."""
+    c, s = math.cos(camera[2]), math.sin(camera[2])
+    rot = np.array([[c, -s], [s, c]])
+    m = np.array(camera[:2], dtype=float) + rot @ np.asarray(detection.xy, dtype=float)
+    d = m - np.asarray(landmark, dtype=float)
+    cov = rot @ np.asarray(detection.cov, dtype=float) @ rot.T
+    cov = cov + WRONG_ASSOCIATION_FLOOR**2 * np.eye(2)
+    return float(d @ np.linalg.solve(cov, d))
+
+
+class _Series:
+    """Samples ``(t, values...)`` sorted by t, interpolated linearly (``angle``: the last column
+    across the shorter way round)."""
+
+    def __init__(self, rows: Sequence[Sequence[float]], angle: bool) -> None:
+        a = np.array(sorted(rows, key=lambda r: r[0]), dtype=float)
+        self.t = a[:, 0] if len(a) else np.zeros(0)
+        self.v = a[:, 1:] if len(a) else np.zeros((0, 0))
+        self.angle = angle
+
+    def at(self, t: float, max_gap: float) -> FloatArray | None:
+        """The values at ``t``; None outside the samples or across a gap above ``max_gap``."""
+        n = len(self.t)
+        if n == 0 or not self.t[0] - 1e-9 <= t <= self.t[-1] + 1e-9:
+            return None
+        i = int(np.searchsorted(self.t, t, side='right'))
+        if i == 0:
+            return self.v[0].copy()
+        if i >= n or abs(self.t[i - 1] - t) <= 1e-9:
+            return self.v[i - 1].copy()
+        t0, t1 = self.t[i - 1], self.t[i]
+        if t1 - t0 > max_gap:
+            return None
+        f = (t - t0) / (t1 - t0)
+        a, b = self.v[i - 1], self.v[i]
+        d = b - a
+        if self.angle:
+            d[-1] = wrap(float(d[-1]))
+        return a + f * d
+
+
+def _truth(log: RunLog) -> _Series:
+    return _Series([(t, x, y, yaw) for t, x, y, yaw in log.truth], angle=True)
+
+
+def _capture_stamps(log: RunLog) -> list[float]:
+    """The distinct capture stamps (camera_trigger), sorted."""
+    out: list[float] = []
+    for t in sorted([t for t, *_ in log.triggers] + [t for t, *_ in log.captures]):
+        if not out or t - out[-1] > STAMP_MATCH_S:
+            out.append(t)
+    return out
+
+
+def _batch_at(log: RunLog, stamp: float) -> list[DetectionSample] | None:
+    for t, rows in log.detections.items():
+        if abs(t - stamp) <= STAMP_MATCH_S:
+            return rows
+    return None
+
+
+def camera_pose_at(log: RunLog, t: float, truth: _Series | None = None) -> FloatArray | None:
+    """The true camera pose ``(x, y, theta + phi)`` at ``t``: the ``camera_trigger`` pose of that
+    capture, else ``ground_truth`` interpolated plus the ``joint_states`` pan; None if unknown."""
+    for tc, x, y, yaw in log.captures:
+        if abs(tc - t) <= STAMP_MATCH_S:
+            return np.array([x, y, yaw])
+    truth = truth or _truth(log)
+    base = truth.at(t, TRUTH_MAX_GAP * log.scenario.robot.cycle_time)
+    pan = _Series(log.pans, angle=True).at(t, TRUTH_MAX_GAP * log.scenario.robot.cycle_time)
+    if base is None or pan is None:
+        return None
+    return np.array([base[0], base[1], base[2] + pan[0]])
+
+
+def count_wrong_associations(log: RunLog) -> int | None:
+    """``wrong_associations`` (see the module text): over the detections that could be checked
+    against a true camera pose. None without detections, or when none of the associated ones
+    could be checked; 0 when batches came but associated nothing."""
+    if not log.detections:
+        return None
+    landmarks = {lm.id: (lm.x, lm.y) for lm in log.scenario.landmarks}
+    truth = _truth(log)
+    associated = checked = wrong = 0
+    for stamp, rows in log.detections.items():
+        assoc = [r for r in rows if int(r.landmark_id) in landmarks]
+        associated += len(assoc)
+        camera = camera_pose_at(log, stamp, truth) if assoc else None
+        if camera is None:
+            continue
+        for r in assoc:
+            checked += 1
+            d2 = association_distance2(camera, r, landmarks[int(r.landmark_id)])
+            wrong += d2 > WRONG_ASSOCIATION_CHI2
+    return None if associated and not checked else wrong
+
+
+def fused_poses(log: RunLog) -> list[tuple[float, PoseSample]]:
+    """``(capture stamp, pose)``: per viewpoint (capture) the last ``pose`` published for it (its
+    stamp within a quarter cycle of the capture: a predicted stamp is re-anchored later), when
+    the observation it carries was non-empty (see ``max_nees`` in the module text)."""
+    ids = {lm.id for lm in log.scenario.landmarks}
+    captures = _capture_stamps(log)
+    tol = 0.25 * log.scenario.robot.cycle_time
+    last: dict[int, PoseSample] = {}
+    for p in log.poses:  # arrival order: the last one wins
+        i = min(range(len(captures)), key=lambda i: abs(captures[i] - p.stamp), default=None)
+        if i is not None and abs(captures[i] - p.stamp) <= tol:
+            last[i] = p
+    out = []
+    for i in sorted(last):
+        batch = _batch_at(log, captures[max(i - 1, 0)])
+        if batch and any(int(r.landmark_id) in ids for r in batch):
+            out.append((captures[i], last[i]))
+    return out
+
+
+def max_pose_nees(log: RunLog) -> float | None:
+    """``max_nees`` (see the module text); None when no fused pose has a true pose."""
+    truth = _truth(log)
+    gap = TRUTH_MAX_GAP * log.scenario.robot.cycle_time
+    values = []
+    for t, p in fused_poses(log):
+        x = truth.at(t, gap)
+        if x is not None:
+            values.append(pose_nees(p.xyt, p.cov, x))
+    return float(max(values)) if values else None
+
+
+def false_goal(log: RunLog) -> int | None:
+    """``false_goals`` (see the module text); None when a goal was declared but the true
+    position or the tolerance is unknown."""
+    if not log.goal_declared:
+        return 0
+    if log.truth:
+        _t, x, y, _yaw = max(log.truth, key=lambda r: r[0])
+    elif log.triggers:
+        _t, x, y = max(log.triggers, key=lambda r: r[0])
+    else:
+        return None
+    if log.goal_tolerance is None:
+        return None
+    gx, gy = log.scenario.goal
+    return int(math.hypot(x - gx, y - gy) > log.goal_tolerance)
+
+
+def perception(log: RunLog) -> dict[str, object]:
+    """The :data:`PERCEPTION_FIELDS` of one run (see the module text)."""
+    counters = log.localizer_counters
+    fusions = empty = None
+    if counters is not None and 'fused' in counters:
+        fusions = int(counters.get('fused', 0)) + int(counters.get('fused_late', 0))  # type: ignore[call-overload]
+        empty = int(counters.get('empty', 0))  # type: ignore[call-overload]
+    return {
+        'fusions': fusions,
+        'empty_batches': empty,
+        'wrong_associations': count_wrong_associations(log),
+        'max_nees': max_pose_nees(log),
+        'false_goals': false_goal(log),
+    }
+
+
+def perception_line(entry: dict[str, object]) -> str:
+    """The :data:`PERCEPTION_FIELDS` of a ``per_run`` entry (or a summary) as one line."""
+
+    def text(key: str) -> str:
+        v = entry.get(key)
+        if v is None:
+            return '?'
+        return f'{float(v):.2f}' if key == 'max_nees' else str(v)  # type: ignore[arg-type]
+
+    return (
+        f'{text("fusions")} fusions, {text("empty_batches")} empty batches, '
+        f'{text("wrong_associations")} wrong associations, max NEES {text("max_nees")}, '
+        f'{text("false_goals")} false goals'
+    )
 
 
 # --- progress ----------------------------------------------------------------------------------
