@@ -26,6 +26,7 @@ EXECUTABLES = {
     'viewplan-plan': 'viewplan_ros.plan_cli:main',
     'viewplan-replay': 'viewplan_ros.replay:main',
     'viewplan-bench': 'viewplan_ros.bench:main',
+    'viewplan-sweep': 'viewplan_ros.sweep:cli_main',
 }
 
 

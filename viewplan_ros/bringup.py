@@ -47,9 +47,10 @@
 
    Then it stops every child (SIGINT; SIGTERM, then SIGKILL, after a grace period; the recorder
    last, so the bag gets every node's last messages and is closed with its metadata), writes the
-   summary and the plot, and prints the summary. The summary also holds every node's last
-   ``diagnostics`` values by node name (``node_diagnostics``): the counters of what each node
-   received, refused and did.
+   summary and the plot, and prints the summary. The summary also holds how the run ended
+   (``outcome``: the reason, or ``goal (planner only)`` when the truth is outside the goal
+   tolerance) and every node's last ``diagnostics`` values by node name
+   (``node_diagnostics``): the counters of what each node received, refused and did.
 
 What a dead node means for the robot, and ``--respawn``:
 
@@ -1183,8 +1184,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for ns, rows in end.detections.items()
     }
     entry = run_entry(log)
-    log.outcome = reason if reason != 'goal' or entry['reached_goal'] else 'goal (planner only)'
+    planner_only = reason == 'goal' and (not entry['reached_goal'] or entry['false_goals'])
+    log.outcome = 'goal (planner only)' if planner_only else reason
     summary = summarize(scenario.name, [entry])
+    summary['outcome'] = log.outcome  # bringup only: the end reason (viewplan-sweep reads it)
     # every node's last diagnostics (counters of faults seen, commands, ...), by node name
     summary['node_diagnostics'] = {k: end.diagnostics[k] for k in sorted(end.diagnostics)}
     if end.died is not None:
