@@ -53,11 +53,13 @@ def test_false_associations_below_half_a_percent(path: Path) -> None:
 # figures (docs/detector.md), well above those before the reporting rules were judged again from
 # the pair's pose (0.61, 0.36, 0.22, 0.37, 0.33).
 IN_VIEW_FLOOR = {
+    'aliased_walls': 0.72,  # measured 0.794 (462/582)
     'corridor_8m': 0.85,
     'doorway_turn': 0.52,
     'gap_field': 0.33,
     'lab_13m': 0.56,
     'open_hall': 0.42,
+    'wide_hall': 0.74,  # measured 0.807 (446/553)
 }
 
 
