@@ -57,9 +57,11 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry import LineString, Point
 
-from viewplan_ros import ekf, motion, run_summary, stereo
+from sim_nodes.render import StereoRenderer
+from viewplan_ros import ekf, motion, run_summary, sim_perception, stereo, truth
 from viewplan_ros.errors import ViewplanError
 from viewplan_ros.scenario import Scenario, load_scenario
+from viewplan_ros.segment_association import SegmentDetector
 from viewplan_ros.trajectory import TargetTrajectory, plan_target_trajectory
 from viewplan_ros.viewpoint import (
     Plan,
@@ -83,7 +85,12 @@ class EvalConfig:
     """Monte Carlo settings. ``initial_sigma_xy`` [m] and ``initial_sigma_theta`` [rad] are the
     start pose's uncertainty (the robot is placed by hand); the truth is drawn from it.
     ``gate_lock_inflation``: the covariance inflation after a gate lock, as the localizer does
-    (:func:`viewplan_ros.ekf.update`); ``()`` switches it off."""
+    (:func:`viewplan_ros.ekf.update`); ``()`` switches it off (ideal perception only: rendered
+    perception fuses in the localizer's own code). ``perception``: ``'rendered'`` (images, the
+    detector and the localizer core, :mod:`viewplan_ros.sim_perception`) or ``'ideal'`` (the
+    planned landmarks observed with their right ids). ``true_goal_tolerance`` [m]: the true
+    distance from the goal that base_sim counts as reached (``goal_tolerance`` in
+    config/viewplan.yaml); a goal declared farther away is a false goal."""
 
     spacing: float = 0.5
     threshold: float = 0.3
@@ -93,6 +100,8 @@ class EvalConfig:
     initial_sigma_theta: float = math.radians(0.5)
     arc_samples: int = 10
     gate_lock_inflation: tuple[float, ...] = ekf.GATE_LOCK_INFLATION
+    perception: str = 'rendered'
+    true_goal_tolerance: float = 0.5
 
 
 @dataclass
@@ -112,7 +121,7 @@ class Cycle:
 
 @dataclass
 class RunResult:
-    """Outcome of one run; the first six fields are the summary's ``per_run`` entries."""
+    """Outcome of one run; :meth:`as_dict` is the summary's ``per_run`` entry."""
 
     reached_goal: bool
     collisions: int
@@ -124,6 +133,11 @@ class RunResult:
     goal_error_m: float = math.nan
     narrow_viewpoints: int = 0
     open_viewpoints: int = 0
+    fusions: int = 0
+    empty_batches: int = 0
+    wrong_associations: int = 0
+    max_nees: float | None = None
+    false_goals: int = 0
     cycles: list[Cycle] = field(default_factory=list)
     true_path: list[FloatArray] = field(default_factory=list)
 
@@ -135,6 +149,11 @@ class RunResult:
             'time_to_goal_s': self.time_to_goal_s,
             'path_length_m': float(self.path_length_m),
             'min_clearance_m': float(self.min_clearance_m),
+            'fusions': int(self.fusions),
+            'empty_batches': int(self.empty_batches),
+            'wrong_associations': int(self.wrong_associations),
+            'max_nees': self.max_nees,
+            'false_goals': int(self.false_goals),
         }
 
 
@@ -171,6 +190,18 @@ class Simulator:
         self.narrow_table = self.map.in_narrow(tb.pts)
         self.narrow_length = float(np.count_nonzero(self.narrow_table[:-1]) * tb.du)
         self.open_length = float(tb.length - self.narrow_length)
+        if self.config.perception not in sim_perception.PERCEPTIONS:
+            raise ValueError(
+                f'unknown perception {self.config.perception!r} '
+                f'(choose from {", ".join(sim_perception.PERCEPTIONS)})'
+            )
+        self._renderer: StereoRenderer | None = None
+        self._detector: SegmentDetector | None = None
+        if self.config.perception == 'rendered':
+            self._renderer = StereoRenderer(scenario)
+            self._detector = SegmentDetector.from_scenario(
+                scenario, sim_perception.detector_config(scenario)
+            )
 
     # --- commands of each planner -----------------------------------------------------------
 
@@ -296,16 +327,47 @@ class Simulator:
         vp = self.planner
         vp.reset()  # the planner remembers the stops of a run (ViewpointPlanner.plan)
         trunc = sc.noise.truncate_sigma
-        x_est, cov = self._initial()
+        eye: sim_perception.RenderedPerception | None = None
+        if self._renderer is not None and self._detector is not None:
+            eye = sim_perception.RenderedPerception(sc, self._renderer, self._detector)
+            x_est, cov = eye.initial
+        else:
+            x_est, cov = self._initial()
         x_true = x_est.copy()
         e = rng.standard_normal(3)
         if trunc is not None:
             e = np.clip(e, -trunc, trunc)
         x_true[:3] += e * np.sqrt(np.diag(cov)[:3])
-        choice = vp.landmarks.select(x_est, cov)
-        if choice.pan is not None:
-            x_est[3] = x_true[3] = choice.pan
-        selected = choice.ids
+        period = float(sc.robot.cycle_time)
+        stamp = 0.0  # capture instant of the current viewpoint (the base never waits here)
+        fusions = empty = wrong = 0
+        max_nees: float | None = None
+
+        def account(associated: int, fused: int, bad: int, x: FloatArray, c: FloatArray) -> None:
+            nonlocal fusions, empty, wrong, max_nees
+            wrong += bad
+            if fused:
+                fusions += 1
+                nees = truth.pose_nees(x, c, x_true)
+                max_nees = nees if max_nees is None else max(max_nees, nees)
+            else:
+                empty += 1
+
+        start_view: sim_perception.Fused | None = None
+        if eye is None:
+            choice = vp.landmarks.select(x_est, cov)
+            if choice.pan is not None:
+                x_est[3] = x_true[3] = choice.pan
+            selected = choice.ids
+        else:
+            # as over DDS: the head starts at pan 0 and the first plan waits for the start
+            # image's detections (LocalizerCore publishes viewpoint 0 once they are fused)
+            selected = ()
+            eye.capture(stamp, x_true, x_est, cov, rng)
+            start_view = eye.fuse()
+            account(start_view.associated, start_view.fused, start_view.wrong,
+                    start_view.x, start_view.cov)  # fmt: skip
+            x_est, cov = eye.published(stamp)
         steps = 0
         decision = self.decide(kind, x_est, cov, steps)
         tree, regions = self.map.tree, self.map.obstacle_regions
@@ -332,9 +394,14 @@ class Simulator:
                 narrow += 1
             else:
                 opened += 1
-            obs = self._observe(x_true, selected, rng)
-            # execute U_k on the truth
             u_cmd = decision.command
+            obs: list[ekf.LandmarkObservation] = []
+            if eye is None:
+                obs = self._observe(x_true, selected, rng)
+            elif start_view is None:  # viewpoint 0 was captured before the first plan
+                eye.capture(stamp, x_true, x_est, cov, rng)
+            x_capture = x_true
+            # execute U_k on the truth
             if u_cmd[0] != 0.0:  # a step (reverse: the planner's back-up manoeuvre)
                 u_exec = motion.sample_input(u_cmd, self.noise, rng, trunc)
             else:
@@ -351,23 +418,41 @@ class Simulator:
             elif u_exec[0] != 0.0:
                 path_length += abs(float(u_exec[0]))
                 true_path.append(x_next[:2].copy())
-            # localizer: fuse at k (e3), predict through U_k (e4)
-            res = ekf.update(x_est, cov, obs, inflate=cfg.gate_lock_inflation if locked else ())
-            locked = res.all_gated
+            if eye is None:
+                # localizer: fuse at k (e3), predict through U_k (e4)
+                res = ekf.update(
+                    x_est, cov, obs, inflate=cfg.gate_lock_inflation if locked else ()
+                )
+                locked = res.all_gated
+                account(len(obs), len(res.fused), 0, res.x, res.cov)
+                view = sim_perception.Fused(
+                    x_est, cov, res.x, res.cov, len(obs), len(res.fused), 0
+                )
+                x_est, cov = motion.predict(res.x, res.cov, u_cmd, self.d, self.noise, True)
+            else:
+                # the localizer core: the command leaving k, then the detections of k fused at
+                # k while the robot moves, and the estimate it publishes for k+1
+                eye.command(stamp, u_cmd)
+                if start_view is not None:
+                    view, start_view = start_view, None
+                else:
+                    view = eye.fuse()
+                    account(view.associated, view.fused, view.wrong, view.x, view.cov)
+                stamp += period
+                x_est, cov = eye.published(stamp)
             if record:
                 result_cycles.append(
                     Cycle(
-                        x_true.copy(),
-                        x_est.copy(),
-                        cov.copy(),
-                        res.x.copy(),
-                        res.cov.copy(),
-                        selected,
-                        len(res.fused),
+                        x_capture.copy(),
+                        view.prior_x.copy(),
+                        view.prior_cov.copy(),
+                        view.x.copy(),
+                        view.cov.copy(),
+                        tuple(selected),
+                        view.fused,
                         u_cmd.copy(),
                     )
                 )
-            x_est, cov = motion.predict(res.x, res.cov, u_cmd, self.d, self.noise, True)
             x_true = x_next
             prev_s = float(u_cmd[0])
             path += 1
@@ -380,6 +465,10 @@ class Simulator:
             selected = decision.landmarks
             steps += decision.status == 'step'
             decision = self.decide(kind, x_est, cov, steps)
+        goal_error = float(np.hypot(*(x_true[:2] - np.asarray(sc.goal))))
+        false_goal = outcome == 'goal' and goal_error > cfg.true_goal_tolerance
+        if false_goal:
+            outcome = 'false_goal'  # declared from an estimate that was wrong
         reached = outcome == 'goal'
         return RunResult(
             reached_goal=reached,
@@ -389,9 +478,14 @@ class Simulator:
             path_length_m=path_length,
             min_clearance_m=0.0 if collision else clearance,
             outcome=outcome,
-            goal_error_m=float(np.hypot(*(x_true[:2] - np.asarray(sc.goal)))),
+            goal_error_m=goal_error,
             narrow_viewpoints=narrow,
             open_viewpoints=opened,
+            fusions=fusions,
+            empty_batches=empty,
+            wrong_associations=wrong,
+            max_nees=max_nees,
+            false_goals=int(false_goal),
             cycles=result_cycles,
             true_path=true_path,
         )
@@ -613,6 +707,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument('--scenario', required=True, metavar='FILE', help='scenario YAML file')
     parser.add_argument('--planner', required=True, choices=PLANNERS)
+    parser.add_argument(
+        '--perception',
+        choices=sim_perception.PERCEPTIONS,
+        default=EvalConfig.perception,
+        help='rendered (default): images rendered from the truth, the segment detector and the '
+        "localizer's own fusion, as over DDS; ideal: the planned landmarks observed with their "
+        'right ids (isolates the planner)',
+    )
     parser.add_argument('--runs', type=int, default=100, metavar='N', help='runs (default 100)')
     parser.add_argument('--seed', type=int, default=0, metavar='N', help='base seed (default 0)')
     parser.add_argument('--summary', metavar='FILE.json', help='write the summary JSON here')
@@ -666,7 +768,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sim = Simulator(
             scenario,
             planner_config=PlannerConfig(k_sigma=args.k_sigma),
-            config=EvalConfig(spacing=args.spacing, threshold=args.threshold),
+            config=EvalConfig(
+                spacing=args.spacing, threshold=args.threshold, perception=args.perception
+            ),
         )
     except ViewplanError as exc:
         print(f'viewplan-evaluate: error: {exc}', file=sys.stderr)

@@ -84,6 +84,15 @@ from shapely.ops import unary_union
 
 from viewplan_ros import motion
 from viewplan_ros.scenario import Scenario
+from viewplan_ros.truth import (
+    WRONG_ASSOCIATION_CHI2,
+    WRONG_ASSOCIATION_FLOOR,
+    pose_nees,
+    wrap,
+)
+from viewplan_ros.truth import association_distance2 as _distance2
+
+__all__ = ['WRONG_ASSOCIATION_CHI2', 'WRONG_ASSOCIATION_FLOOR', 'pose_nees', 'wrap']
 
 FloatArray = NDArray[np.float64]
 
@@ -95,10 +104,6 @@ FloatArray = NDArray[np.float64]
 # declared while the true pose was outside the goal tolerance. Summed over runs, ``max_nees``
 # the largest.
 PERCEPTION_FIELDS = ('fusions', 'empty_batches', 'wrong_associations', 'max_nees', 'false_goals')
-# wrong_associations: chi-square quantile, 2 dof, 99.9 %, and an isotropic floor [m] added to a
-# detection's covariance (see the module text)
-WRONG_ASSOCIATION_CHI2 = 13.815510557964274
-WRONG_ASSOCIATION_FLOOR = 0.05
 # max_nees: truth is interpolated only across gaps of at most this many cycles (T)
 TRUTH_MAX_GAP = 0.25
 # a detection batch or trigger belongs to a capture when their stamps differ by at most this [s]
@@ -279,31 +284,11 @@ def _total(key: str, runs: Sequence[dict[str, object]]) -> float | int | None:
 # --- perception against the truth --------------------------------------------------------------
 
 
-def wrap(angle: float) -> float:
-    """``angle`` in [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def pose_nees(xyt: FloatArray, cov: FloatArray, truth: FloatArray) -> float:
-    """``e^T P^-1 e`` of ``e = xyt - truth`` over (x, y, theta), the heading error wrapped."""
-    e = np.asarray(xyt, dtype=float)[:3] - np.asarray(truth, dtype=float)[:3]
-    e[2] = wrap(float(e[2]))
-    return float(e @ np.linalg.solve(np.asarray(cov, dtype=float)[:3, :3], e))
-
-
 def association_distance2(
     camera: Sequence[float], detection: DetectionSample, landmark: Sequence[float]
 ) -> float:
-    """Squared Mahalanobis distance between a detection put into the map from the camera pose
-    ``camera = (x, y, yaw)`` and the landmark ``(x, y)`` it was associated with, under the
-    detection's covariance plus :data:`WRONG_ASSOCIATION_FLOOR` (see the module text)."""
-    c, s = math.cos(camera[2]), math.sin(camera[2])
-    rot = np.array([[c, -s], [s, c]])
-    m = np.array(camera[:2], dtype=float) + rot @ np.asarray(detection.xy, dtype=float)
-    d = m - np.asarray(landmark, dtype=float)
-    cov = rot @ np.asarray(detection.cov, dtype=float) @ rot.T
-    cov = cov + WRONG_ASSOCIATION_FLOOR**2 * np.eye(2)
-    return float(d @ np.linalg.solve(cov, d))
+    """:func:`viewplan_ros.truth.association_distance2` of one ``detections`` row."""
+    return _distance2(camera, detection.xy, detection.cov, landmark)
 
 
 class _Series:

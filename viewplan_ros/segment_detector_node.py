@@ -156,6 +156,31 @@ class DetectorParams:
     diagnostics_period: float
 
 
+def detector_config(p: DetectorParams, scenario_sigma_pixel: float) -> DetectorConfig:
+    """The detector's configuration from the node's parameters (a negative ``sigma_pixel``:
+    the scenario's ``noise.sigma_pixel``)."""
+    sigma_pixel = p.sigma_pixel if p.sigma_pixel >= 0.0 else scenario_sigma_pixel
+    return DetectorConfig(
+        extraction=ExtractionParams(
+            edge_threshold=p.edge_threshold,
+            min_length=p.min_length,
+            max_gap=p.max_gap,
+            max_slope=p.max_slope,
+            row_step=p.row_step,
+        ),
+        matching=MatchParams(min_similarity=p.min_similarity),
+        region_sigma=p.region_sigma,
+        sigma_pixel=float(sigma_pixel),
+        gate_chi2=p.gate_chi2,
+        pair_gate_chi2=p.pair_gate_chi2,
+        extent_tolerance_px=p.extent_tolerance_px,
+        min_coverage=p.min_coverage,
+        check_occlusion=p.check_occlusion,
+        max_range=p.max_range,
+        corner_margin_deg=p.corner_margin_deg,
+    )
+
+
 def _stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
@@ -205,26 +230,7 @@ class SegmentDetectorNode(Node):
             raise ParameterError('parameter scenario: a scenario file is required')
         self.scenario = load_scenario(p.scenario)
         cam = self.scenario.camera
-        sigma_pixel = p.sigma_pixel if p.sigma_pixel >= 0.0 else self.scenario.noise.sigma_pixel
-        config = DetectorConfig(
-            extraction=ExtractionParams(
-                edge_threshold=p.edge_threshold,
-                min_length=p.min_length,
-                max_gap=p.max_gap,
-                max_slope=p.max_slope,
-                row_step=p.row_step,
-            ),
-            matching=MatchParams(min_similarity=p.min_similarity),
-            region_sigma=p.region_sigma,
-            sigma_pixel=float(sigma_pixel),
-            gate_chi2=p.gate_chi2,
-            pair_gate_chi2=p.pair_gate_chi2,
-            extent_tolerance_px=p.extent_tolerance_px,
-            min_coverage=p.min_coverage,
-            check_occlusion=p.check_occlusion,
-            max_range=p.max_range,
-            corner_margin_deg=p.corner_margin_deg,
-        )
+        config = detector_config(p, self.scenario.noise.sigma_pixel)
         self.detector = SegmentDetector.from_scenario(self.scenario, config)
         self.size = (int(cam.image_height), int(cam.image_width))
 

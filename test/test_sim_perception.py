@@ -1,0 +1,119 @@
+"""Rendered perception in the Monte Carlo: the node's detector configuration, the truth checks,
+and seeded runs that go through the renderer, the detector and the localizer core."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from viewplan_ros import ekf, stereo, truth
+from viewplan_ros.evaluate import EvalConfig, Simulator, evaluate, run_seed
+from viewplan_ros.scenario import load_scenario
+from viewplan_ros.sim_perception import detector_config
+from viewplan_ros.trajectory import TargetTrajectory
+
+SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
+
+
+def test_detector_config_is_the_nodes_default() -> None:
+    """The Monte Carlo's detector is configured exactly as the node with default parameters."""
+    from viewplan_ros.segment_detector_node import PARAMS, DetectorParams
+    from viewplan_ros.segment_detector_node import detector_config as node_config
+
+    sc = load_scenario(SCENARIOS / 'lab_13m.yaml')
+    defaults = DetectorParams(**{p.name: p.default for p in PARAMS})
+    assert node_config(defaults, sc.noise.sigma_pixel) == detector_config(sc)
+
+
+def test_pose_nees_is_chi_square_3_for_a_consistent_estimate() -> None:
+    """Errors drawn from the covariance give NEES with mean 3 (3 dof), the heading wrapped."""
+    rng = np.random.default_rng(4)
+    a = rng.standard_normal((3, 3))
+    cov = a @ a.T * 0.01 + np.diag([1e-4, 1e-4, 1e-5])
+    truth_pose = np.array([1.0, -2.0, math.pi - 0.01])
+    errors = rng.multivariate_normal(np.zeros(3), cov, 4000)
+    nees = [
+        truth.pose_nees(truth_pose + e + [0.0, 0.0, 2 * math.pi], cov, truth_pose) for e in errors
+    ]
+    assert np.mean(nees) == pytest.approx(3.0, abs=0.15)
+    assert np.mean(np.array(nees) > truth.NEES_CHI2_999_3DOF) < 0.004
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(-3.0, 3.0),
+    st.floats(-math.pi, math.pi),
+    st.floats(-1.0, 1.0),
+    st.floats(1.0, 7.0),
+    st.integers(0, 2**31 - 1),
+)
+def test_a_right_association_is_not_wrong_and_another_landmark_is(
+    y: float, theta: float, pan: float, rng_range: float, seed: int
+) -> None:
+    """A landmark observed from the truth (pixel noise, quantisation) is its own; the same
+    detection labelled as a landmark 0.6 m away is wrong."""
+    sc = load_scenario(SCENARIOS / 'corridor_8m.yaml')
+    rig = sc.camera.rig
+    x_true = np.array([0.0, y, theta, pan])
+    bearing = theta + pan
+    lm = x_true[:2] + rng_range * np.array([math.cos(bearing), math.sin(bearing)])
+    o = ekf.simulate_observation(x_true, lm, rig, 1.0, np.random.default_rng(seed))
+    assert o is not None
+    assert not truth.wrong_association(x_true, o.o, o.cov, lm)
+    side = np.array([-math.sin(bearing), math.cos(bearing)])
+    other = lm + 0.6 * side
+    assert truth.wrong_association(x_true, o.o, o.cov, other)
+
+
+def test_wrong_association_uses_the_true_camera_heading() -> None:
+    """The check is made in the camera frame of the true pose, pan included."""
+    x_true = np.array([0.0, 0.0, 0.3, 0.5])
+    lm = np.array([2.0 * math.cos(0.8), 2.0 * math.sin(0.8)])
+    o = stereo.landmark_in_camera(x_true, lm)
+    cov = np.diag([1e-4, 1e-3])
+    assert not truth.wrong_association(x_true, o, cov, lm)
+    x_unpanned = np.array([0.0, 0.0, 0.3, 0.0])
+    assert truth.wrong_association(x_unpanned, o, cov, lm)
+
+
+@pytest.fixture(scope='module')
+def corridor() -> Simulator:
+    sc = load_scenario(SCENARIOS / 'corridor_8m.yaml')
+    return Simulator(sc, TargetTrajectory.straight((sc.start.x, sc.start.y), sc.goal))
+
+
+def test_rendered_is_the_default_and_fuses_detections(corridor: Simulator) -> None:
+    """Rendered runs reach the goal, fuse at most viewpoints, and the NEES after a fusion is
+    that of a consistent filter within reason; seeded runs repeat exactly."""
+    assert EvalConfig().perception == 'rendered'
+    summary, results = evaluate(corridor, 'online', 6, seed=3)
+    assert summary['reached_goal'] == 6 and summary['collisions'] == 0
+    assert summary['false_goals'] == 0
+    for r in results:
+        assert r.fusions + r.empty_batches == r.viewpoints
+        assert r.fusions >= 0.8 * r.viewpoints
+        assert r.max_nees is not None and 0.0 <= r.max_nees < 200.0
+    again = corridor.run('online', run_seed(3, 4))
+    assert again.as_dict() == results[4].as_dict()
+
+
+def test_rendered_and_ideal_differ_only_in_perception(corridor: Simulator) -> None:
+    """The same seed draws the same start and inputs; ideal perception makes no wrong
+    associations by construction and its summary carries the same keys."""
+    sc = corridor.scenario
+    ideal = Simulator(sc, corridor.trajectory, config=EvalConfig(perception='ideal'))
+    a = ideal.run('online', run_seed(0, 1))
+    b = corridor.run('online', run_seed(0, 1))
+    assert a.wrong_associations == 0
+    assert set(a.as_dict()) == set(b.as_dict())
+    assert a.reached_goal and b.reached_goal
+
+
+def test_unknown_perception_is_refused(corridor: Simulator) -> None:
+    with pytest.raises(ValueError, match='unknown perception'):
+        Simulator(corridor.scenario, corridor.trajectory, config=EvalConfig(perception='x'))
