@@ -9,8 +9,9 @@ from setuptools import setup
 PACKAGE = 'viewplan_ros'
 HERE = Path(__file__).resolve().parent
 
-# Every executable of DESIGN.md, as ``name -> module:function``. An executable is installed only
-# once its module exists, so a fresh checkout never ships an entry point that cannot start.
+# Every executable (docs/interfaces.md "Nodes", README "Commands"), as ``name -> module:function``.
+# An executable is installed only once its module exists, so a fresh checkout never ships an
+# entry point that cannot start.
 EXECUTABLES = {
     # nodes: `ros2 run viewplan_ros <name>`
     'base_sim': 'sim_nodes.base_sim_node:main',

@@ -49,7 +49,7 @@ def test_round_trip(items: list[tuple[int, float, float, int]], sec: int, nsec: 
     assert len(rows) == len(dets)
     for d, r in zip(dets, rows, strict=True):
         assert r.landmark_id == d.landmark_id
-        # ROS x forward = c_y, y left = -c_x (DESIGN.md)
+        # ROS x forward = c_y, y left = -c_x (docs/interfaces.md, "Frames")
         assert r.x == d.o[1] and r.y == -d.o[0]
         assert np.allclose(stereo.covariance_ros_to_camera(r.cov), d.cov, rtol=0, atol=0)
         assert r.xl == d.xl and r.xr == d.xr

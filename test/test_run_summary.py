@@ -100,7 +100,7 @@ def test_collision_and_unreached_goal(corridor: Scenario) -> None:
 
 
 def test_summary_matches_design_fields_and_means(corridor: Scenario) -> None:
-    """Summary keys are DESIGN.md's (those of viewplan-evaluate); means and counts over runs."""
+    """Summary keys are docs/interfaces.md's (viewplan-evaluate's); means and counts over runs."""
     from viewplan_ros import evaluate
 
     a = _straight_log(corridor)

@@ -5,7 +5,7 @@
     viewplan-replay BAG [--scenario FILE] [--detections {library,recorded}] [--json FILE]
 
 Reads a bag written by ``viewplan-bringup --record`` (or any rosbag2 bag with the topics of
-DESIGN.md) and replays, viewpoint by viewpoint in capture order:
+docs/interfaces.md) and replays, viewpoint by viewpoint in capture order:
 
 1. the capture (``camera_trigger`` stamp) anchors the viewpoint in the localizer library
    (:class:`viewplan_ros.localizer.LocalizerCore`, the one the ``localizer`` node runs);

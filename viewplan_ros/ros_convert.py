@@ -2,9 +2,10 @@
 
 This is the node boundary: it imports message types and is not part of the algorithm library.
 
-The ``command`` contract (DESIGN.md, README "Topics"): ``sensor_msgs/JointState`` with
+The ``command`` contract (docs/interfaces.md, "command"): ``sensor_msgs/JointState`` with
 ``name = [travel, steering, pan]``, ``position = [s (m), lambda (rad), psi (rad)]``,
-``velocity = [s/T, 0, psi/T]``, header stamp = the cycle's start (viewpoint) time.
+``velocity = [s/T, 0, psi/T]``, frame ``base_link``, header stamp = the stamp of the ``pose``
+planned from (the viewpoint the command leaves).
 
 ``pose``: ``geometry_msgs/PoseWithCovarianceStamped`` in ``map``; the 6x6 covariance is
 (x, y, z, roll, pitch, yaw) and carries the x, y, theta block of the 4x4 state covariance. The

@@ -5,8 +5,8 @@ No rclpy here: :mod:`viewplan_ros.bringup` fills a :class:`RunLog` from the topi
 ``detections``, ``joint_states``, and the diagnostics of ``base_sim``, the planner and the
 localizer), and this module turns it into
 
-* the summary of DESIGN.md (:func:`run_entry`, :func:`summarize`: the same fields and the same
-  means as ``viewplan-evaluate``'s, so the two can be compared line by line);
+* the summary JSON of docs/interfaces.md (:func:`run_entry`, :func:`summarize`: the same fields
+  and the same means as ``viewplan-evaluate``'s, so the two can be compared line by line);
 * the one-line progress status (:func:`status_line`);
 * the plot (:func:`plot_run`): the run like the paper's Fig. 11 and a time chart like Fig. 12.
 
@@ -219,7 +219,7 @@ def min_clearance(scenario: Scenario, xy: FloatArray) -> float | None:
 
 
 def run_entry(log: RunLog) -> dict[str, object]:
-    """The ``per_run`` entry of one run (DESIGN.md summary fields)."""
+    """The ``per_run`` entry of one run (:data:`RUN_FIELDS`, docs/interfaces.md)."""
     xy = np.array([(x, y) for _t, x, y, _yaw in log.truth], dtype=float).reshape(-1, 2)
     start = log.start_time
     reached = bool(log.reached_goal) and log.collisions == 0
@@ -251,7 +251,8 @@ def run_entry(log: RunLog) -> dict[str, object]:
 def summarize(
     scenario: str, runs: Sequence[dict[str, object]], planner: str = 'online'
 ) -> dict[str, object]:
-    """The summary JSON of DESIGN.md over ``per_run`` entries (means as ``viewplan-evaluate``)."""
+    """The summary JSON (docs/interfaces.md) over ``per_run`` entries, means as in
+    ``viewplan-evaluate``."""
     n = len(runs)
     times = [float(r['time_to_goal_s']) for r in runs if r['time_to_goal_s'] is not None]
     clearances = [float(r['min_clearance_m']) for r in runs if r['min_clearance_m'] is not None]
