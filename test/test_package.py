@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pkgutil
+import shutil
 import signal
 import subprocess
 import sys
@@ -30,6 +31,44 @@ def library_modules() -> list[str]:
             if not any(leaf.endswith(m) or leaf.startswith(m) for m in ROS_MODULES):
                 out.append(info.name)
     return sorted(out)
+
+
+# The project's first design draft lived outside the repository (next to the work tree). A
+# user's clone does not have it, so no tracked file may point to it; the repository's own docs
+# (docs/interfaces.md, the README) are the contract. Spelled in pieces so that this file does
+# not match itself.
+OUT_OF_TREE = ('DESIGN' + '.md', '..' + '/shared')
+
+
+def tracked_files() -> list[Path]:
+    """Every file ``git ls-files`` lists for the checkout (skip outside a git checkout)."""
+    if not (REPO / '.git').exists() or shutil.which('git') is None:
+        pytest.skip('not a git checkout (or no git): there are no tracked files to check')
+    result = subprocess.run(
+        ['git', 'ls-files', '-z'], cwd=REPO, capture_output=True, timeout=60, check=False
+    )
+    assert result.returncode == 0, result.stderr.decode(errors='replace')
+    names = result.stdout.decode('utf-8', errors='surrogateescape').split('\0')
+    return [REPO / name for name in names if name]
+
+
+def test_no_tracked_file_points_outside_the_repository() -> None:
+    """No tracked file mentions the out-of-tree design draft or the directory it lives in."""
+    files = tracked_files()
+    assert REPO / 'README.md' in files
+    hits = []
+    for path in files:
+        if not path.is_file():  # deleted in the work tree but not yet in git
+            continue
+        text = path.read_bytes().decode('utf-8', errors='replace')
+        for number, line in enumerate(text.splitlines(), 1):
+            found = [s for s in OUT_OF_TREE if s in line]
+            if found:
+                hits.append(f'{path.relative_to(REPO)}:{number}: {found}: {line.strip()[:120]}')
+    assert not hits, (
+        'tracked files point outside the repository (cite docs/interfaces.md or the README '
+        'instead):\n' + '\n'.join(hits)
+    )
 
 
 def test_library_imports_without_rclpy() -> None:
