@@ -73,7 +73,10 @@ def _renders(repo, view):  # noqa: ANN001, ANN202
     return results, true_cols
 
 
-@pytest.mark.parametrize(('k', 'least'), [(2, 4), (3, 5)])
+# Viewpoint 3 associates nothing now: landmark 8 is the one landmark given, and its window
+# (189 px at 3 sigma) holds two obstacle corners, so a lone edge there could be either
+# (SegmentDetector.aliased); a stop, not a wrong fusion.
+@pytest.mark.parametrize(('k', 'least'), [(2, 4), (3, 0)])
 def test_wide_prior_associates_a_landmark_in_view(repo, k: int, least: int) -> None:
     results, true_cols = _renders(repo, VIEWS[k])
     found = 0

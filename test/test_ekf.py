@@ -131,13 +131,16 @@ def test_simulated_observation_statistics() -> None:
 
 def _locked_case():  # noqa: ANN202
     """An estimate 0.15 m across from the truth with a 2 cm covariance: the truth's
-    observation fails the gate."""
+    observations of two landmarks fail the gate."""
     rng = np.random.default_rng(3)
     truth = np.array([0.0, 0.15, 0.0, 0.0])
     est = np.array([0.0, 0.0, 0.0, 0.0])
     cov = np.diag([0.02**2, 0.02**2, np.radians(0.5) ** 2, 1e-8])
-    obs = ekf.simulate_observation(truth, np.array([2.5, 0.9]), RIG, 1.0, rng, image_width=640)
-    assert obs is not None
+    obs = [
+        ekf.simulate_observation(truth, lm, RIG, 1.0, rng, image_width=640)
+        for lm in (np.array([2.5, 0.9]), np.array([3.0, -0.7]))
+    ]
+    assert all(o is not None for o in obs)
     return est, cov, obs
 
 
@@ -145,13 +148,69 @@ def test_gate_lock_inflation_lets_the_truth_back_in() -> None:
     """Without inflation every observation of a drifted estimate is gated; with it the update
     inflates the pose covariance until the observation passes, and reports the factor."""
     est, cov, obs = _locked_case()
-    plain = ekf.update(est, cov, [obs])
+    obs = obs[:1]
+    plain = ekf.update(est, cov, obs)
     assert plain.all_gated and plain.inflation == 1.0
     np.testing.assert_array_equal(plain.x, est)
-    wide = ekf.update(est, cov, [obs], inflate=ekf.GATE_LOCK_INFLATION)
+    wide = ekf.update(est, cov, obs, inflate=ekf.GATE_LOCK_INFLATION)
     assert wide.fused == (0,) and not wide.all_gated
     assert wide.inflation in ekf.GATE_LOCK_INFLATION and wide.inflation > 1.0
     assert abs(wide.x[1] - 0.15) < abs(est[1] - 0.15) / 2  # pulled towards the truth
     # a passing observation is never re-tried: inflation stays 1
-    ok = ekf.update(np.array([0.0, 0.15, 0.0, 0.0]), cov, [obs], inflate=ekf.GATE_LOCK_INFLATION)
+    ok = ekf.update(np.array([0.0, 0.15, 0.0, 0.0]), cov, obs, inflate=ekf.GATE_LOCK_INFLATION)
     assert ok.fused == (0,) and ok.inflation == 1.0
+
+
+def test_an_inflated_prior_needs_the_set_minimum() -> None:
+    """With a minimum of two landmarks, one alone under a widened prior is not fused."""
+    est, cov, obs = _locked_case()
+    for one in obs:
+        lone = ekf._update(est, 64.0 * cov, [one], ekf.GATE_CHI2_999, 3, min_landmarks=2)
+        assert lone.fused == () and lone.all_gated
+        np.testing.assert_array_equal(lone.x, est)
+        assert ekf._update(est, 64.0 * cov, [one], ekf.GATE_CHI2_999, 3).fused == (0,)
+
+
+def test_jointly_incompatible_landmarks_are_refused() -> None:
+    """Two landmarks that each pass the gate but pull the estimate apart (each alone at NIS
+    11, together far beyond the 4-dof gate) are refused, not fused, and counted as gated."""
+    x = np.array([0.0, 0.0, 0.0, 0.0])
+    cov = np.diag([0.05**2, 0.05**2, np.radians(2.0) ** 2, 0.0])
+    lms = (np.array([3.0, 1.0]), np.array([3.0, -1.0]))
+    base = [stereo.landmark_in_camera(x, lm) for lm in lms]
+    covs = [stereo.triangulation_covariance(stereo.project_camera(o, RIG), RIG, 1.0) for o in base]
+
+    def observed(scale: float) -> list[ekf.LandmarkObservation]:
+        # landmark 1 seen 'scale' metres to the left of where it is, landmark 2 to the right
+        return [
+            ekf.LandmarkObservation(lms[0], base[0] + [-scale, 0.0], covs[0], 1),
+            ekf.LandmarkObservation(lms[1], base[1] + [scale, 0.0], covs[1], 2),
+        ]
+
+    unit = [ekf.innovation_nis(x, cov, o) for o in observed(0.01)]
+    scale = 0.01 * np.sqrt(11.0 / max(unit))
+    obs = observed(scale)
+    assert all(ekf.innovation_nis(x, cov, o) <= ekf.GATE_CHI2_999 for o in obs)
+    res = ekf.update(x, cov, obs)
+    assert res.refused == 'joint' and res.fused == () and res.all_gated
+    np.testing.assert_array_equal(res.x, x)
+    # the same two, consistent with one pose: fused
+    agree = ekf.update(x, cov, observed(0.0))
+    assert agree.refused == '' and agree.fused == (0, 1)
+
+
+def test_consistent_batches_are_rarely_refused() -> None:
+    """Observations of the truth drawn from the prior are refused about as often as the
+    99.9 % gates say (here: under 1 %)."""
+    rng = np.random.default_rng(12)
+    cov = np.diag([0.08**2, 0.08**2, np.radians(4.0) ** 2, 0.0])
+    lms = [np.array([3.0, 1.2]), np.array([4.0, -0.8]), np.array([2.5, -1.5])]
+    refused = 0
+    trials = 600
+    for _ in range(trials):
+        truth = np.zeros(4)
+        truth[:3] = rng.multivariate_normal(np.zeros(3), cov[:3, :3])
+        obs = [ekf.simulate_observation(truth, lm, RIG, 1.0, rng) for lm in lms]
+        res = ekf.update(np.zeros(4), cov, [o for o in obs if o is not None])
+        refused += bool(res.refused)
+    assert refused / trials < 0.01

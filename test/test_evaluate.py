@@ -22,6 +22,8 @@ from viewplan_ros.scenario import load_scenario
 from viewplan_ros.trajectory import TargetTrajectory
 
 CORRIDOR = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
+# the planner's own regressions isolate it from perception
+IDEAL = EvalConfig(perception='ideal')
 
 
 @pytest.fixture(scope='module')
@@ -32,8 +34,10 @@ def sim() -> Simulator:
 
 
 def test_online_closed_loop_reaches_the_goal_without_collision(sim: Simulator) -> None:
-    """Closed-loop online runs on corridor_8m reach the goal and never collide."""
-    summary, results = evaluate(sim, 'online', 25, seed=11)
+    """Closed-loop online runs on corridor_8m reach the goal and never collide (the planner
+    alone: ideal perception; test_sim_perception runs the rendered loop)."""
+    ideal = Simulator(sim.scenario, sim.trajectory, config=IDEAL)
+    summary, results = evaluate(ideal, 'online', 25, seed=11)
     assert summary['collisions'] == 0
     assert summary['reached_goal'] == 25
     assert all(r.min_clearance_m > 0.0 for r in results)
@@ -44,16 +48,21 @@ def test_online_closed_loop_reaches_the_goal_without_collision(sim: Simulator) -
 
 
 def test_summary_has_exactly_the_design_fields(sim: Simulator) -> None:
-    """Summary keys are DESIGN.md's, per_run entries carry the per-run fields only."""
+    """Summary keys are the contract's (docs/interfaces.md), per_run entries carry the
+    per-run fields only; the perception totals are the sums of the runs'."""
     summary, _ = evaluate(sim, 'fixed', 3, seed=1)
     assert tuple(summary) == SUMMARY_FIELDS
     assert set(summary) == {
         'scenario', 'planner', 'runs', 'reached_goal', 'collisions', 'viewpoints',
-        'time_to_goal_s', 'path_length_m', 'min_clearance_m', 'per_run',
+        'time_to_goal_s', 'path_length_m', 'min_clearance_m', 'fusions', 'empty_batches',
+        'wrong_associations', 'max_nees', 'false_goals', 'per_run',
     }  # fmt: skip
     assert len(summary['per_run']) == 3
     for run in summary['per_run']:
         assert tuple(run) == RUN_FIELDS
+    for key in ('fusions', 'empty_batches', 'wrong_associations', 'false_goals'):
+        assert summary[key] == sum(r[key] for r in summary['per_run'])
+    assert summary['max_nees'] == max(r['max_nees'] for r in summary['per_run'])
     assert summary['scenario'] == 'corridor_8m' and summary['planner'] == 'fixed'
     json.dumps(summary)  # serialisable
 
@@ -104,7 +113,9 @@ def test_baselines_run(sim: Simulator, kind: str) -> None:
     summary, results = evaluate(sim, kind, 3, seed=2)
     assert summary['runs'] == 3
     assert all(r.viewpoints > 0 and r.path_length_m > 0 for r in results)
-    assert all(r.outcome in ('goal', 'collision', 'stuck', 'max_cycles') for r in results)
+    assert all(
+        r.outcome in ('goal', 'false_goal', 'collision', 'stuck', 'max_cycles') for r in results
+    )
 
 
 def test_fixed_spacing_sets_the_viewpoints() -> None:
@@ -170,9 +181,10 @@ def test_plot_of_a_recorded_run(sim: Simulator, tmp_path: Path) -> None:
 )
 def test_online_reaches_the_goal_on_every_shipped_scenario(name: str) -> None:
     """A small seeded Monte Carlo on each shipped scenario (its own planned trajectory): every
-    run reaches the goal, none collides (docs/evaluation.md has the 1000-run figures)."""
+    run reaches the goal, none collides, with ideal perception (the planner alone;
+    docs/evaluation.md has the 1000-run figures of both)."""
     sc = load_scenario(CORRIDOR.parent / f'{name}.yaml')
-    summary, results = evaluate(Simulator(sc), 'online', 3, seed=0)
+    summary, results = evaluate(Simulator(sc, config=IDEAL), 'online', 3, seed=0)
     assert summary['collisions'] == 0
     assert [r.outcome for r in results] == ['goal'] * 3
 
@@ -185,7 +197,7 @@ def test_runs_that_collided_with_one_eq3_ellipse_reach_the_goal(name: str, runs:
     """The five collisions of 5000 runs (seed 0) with the worst positions of one 4-sigma
     ellipse of Eq. (3): with the prior's ellipse plus the exact input box each reaches the
     goal without touching an obstacle region."""
-    sim = Simulator(load_scenario(CORRIDOR.parent / f'{name}.yaml'))
+    sim = Simulator(load_scenario(CORRIDOR.parent / f'{name}.yaml'), config=IDEAL)
     for i in runs:
         r = sim.run('online', run_seed(0, i))
         assert r.collisions == 0 and r.min_clearance_m > 0.0, (name, i)
@@ -205,7 +217,7 @@ def test_runs_that_stood_trapped_back_up_and_reach_the_goal(name: str, runs: tup
     """Runs (seed 0) that stood for ever where no forward plan was safe, before the back-up
     manoeuvre (past the goal beside it, or facing a region nearer than the turning circle):
     each backs up, reaches the goal and touches no obstacle region."""
-    sim = Simulator(load_scenario(CORRIDOR.parent / f'{name}.yaml'))
+    sim = Simulator(load_scenario(CORRIDOR.parent / f'{name}.yaml'), config=IDEAL)
     for i in runs:
         r = sim.run('online', run_seed(0, i), record=True)
         assert r.reached_goal and r.collisions == 0 and r.min_clearance_m > 0.0, (name, i)

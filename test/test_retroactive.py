@@ -193,22 +193,22 @@ def test_capture_before_the_predicted_receipt_arrival_still_anchors() -> None:
 
 def test_gate_lock_inflates_at_the_second_gated_viewpoint() -> None:
     """Every observation gated at two viewpoints in a row: the second is fused with the pose
-    covariance inflated (counted); one gated viewpoint alone is not."""
+    covariance inflated (counted) when two landmarks agree; one gated viewpoint alone is not."""
     rng = np.random.default_rng(3)
     truth = np.array([0.0, 0.15, 0.0, 0.0])
-    lm = np.array([2.5, 0.9])
+    lms = (np.array([2.5, 0.9]), np.array([3.0, -0.7]))
     tight = np.diag([0.02**2, 0.02**2, np.radians(0.5) ** 2, 0.0])
     est = RetroactiveEstimator(X0, tight, 0.0, D, NOISE, T)
 
-    def obs() -> LandmarkObservation:
-        o = ekf.simulate_observation(truth, lm, RIG, 1.0, rng, image_width=640)
-        assert o is not None
-        return o
+    def obs() -> list[LandmarkObservation]:
+        out = [ekf.simulate_observation(truth, lm, RIG, 1.0, rng, image_width=640) for lm in lms]
+        assert all(o is not None for o in out)
+        return out  # type: ignore[return-value]
 
-    assert est.apply_observations(0.0, [obs()]) == 'fused'
-    assert est.counters.gated == 1 and est.counters.gate_lock_inflations == 0
+    assert est.apply_observations(0.0, obs()) == 'fused'
+    assert est.counters.gated == 2 and est.counters.gate_lock_inflations == 0
     np.testing.assert_array_equal(est.latest.x, X0)
     est.apply_command(0.0, np.zeros(3))  # a stop: the next viewpoint is the same place
-    assert est.apply_observations(T, [obs()]) == 'fused'
+    assert est.apply_observations(T, obs()) == 'fused'
     assert est.counters.gate_lock_inflations == 1
     assert est.latest.x[1] > 0.03  # pulled towards the truth (0 without the rule)

@@ -231,6 +231,32 @@ def test_goal_within_tolerance(corridor: ViewpointPlanner) -> None:
     assert beside.status == 'goal'
 
 
+def test_the_goal_needs_its_worst_position_inside_the_tolerance(
+    corridor: ViewpointPlanner,
+) -> None:
+    """At the goal with an uncertain estimate (3 sigma 0.6 m): a stop to observe, not the goal;
+    the same estimate with a tight covariance is the goal. goal_sigma = 0 is the old rule."""
+    g = corridor.goal
+    x = np.array([g[0] - 0.05, g[1], 0.0, 0.0])
+    wide = np.diag([0.2**2, 0.2**2, 1e-4, 0.0])
+    corridor.reset()
+    unsure = corridor.plan(x, wide)
+    assert unsure.status == 'stop' and 'worst position' in unsure.reason
+    assert corridor.goal_worst(x, wide) == pytest.approx(0.05 + 3 * 0.2)
+    corridor.reset()
+    assert corridor.plan(x, np.diag([1e-4, 1e-4, 1e-5, 0.0])).status == 'goal'
+    import dataclasses
+
+    old = ViewpointPlanner(
+        corridor.scenario,
+        corridor.trajectory,
+        dataclasses.replace(corridor.config, goal_sigma=0.0),
+        corridor.map,
+    )
+    assert old.plan(x, wide).status == 'goal'
+    corridor.reset()
+
+
 def test_last_step_ends_on_the_goal(corridor: ViewpointPlanner) -> None:
     """The last viewpoint is the goal itself."""
     plan = corridor.plan(np.array([7.3, 0.0, 0.0, 0.0]), np.diag([1e-6, 1e-6, 1e-7, 0.0]))

@@ -52,6 +52,30 @@ DEFAULT_ITERATIONS = 3
 # covariance is scaled by each factor in turn (standard deviations x2, x4, x8) until an
 # observation passes the gate.
 GATE_LOCK_INFLATION = (4.0, 16.0, 64.0)
+# Landmarks a fusion under an inflated prior needs, jointly compatible (see :func:`update`).
+# One: two was measured and changed nothing on gap_field with rendered perception (89 of 100
+# runs at the goal either way, the same runs), since the detector already refuses a lone
+# landmark that another edge of the map could explain; with ideal perception it left the
+# robot standing in the gap of gap_field run 746, one landmark in view and every observation
+# gated.
+INFLATED_MIN_LANDMARKS = 1
+# chi-square 99.9 % quantiles by degrees of freedom (2 per landmark; 3 for the pose move)
+_CHI2_999 = {
+    1: 10.827566170662733, 2: 13.815510557964274, 3: 16.266236196238129,
+    4: 18.46682695290317, 6: 22.457744484825323, 8: 26.12448155837614,
+    10: 29.588298445074418, 12: 32.90949040736021, 14: 36.12327368039813,
+    16: 39.25235479620648, 18: 42.31239633167996, 20: 45.31474661812586,
+}  # fmt: skip
+
+
+def chi2_999(dof: int) -> float:
+    """The chi-square quantile at 99.9 % for ``dof`` degrees of freedom (tabulated up to 20,
+    Wilson-Hilferty beyond, within 0.3 % there)."""
+    if dof in _CHI2_999:
+        return _CHI2_999[dof]
+    z = 3.090232306167813  # the standard normal's 99.9 % quantile
+    h = 2.0 / (9.0 * dof)
+    return float(dof * (1.0 - h + z * math.sqrt(h)) ** 3)
 
 
 @dataclass(frozen=True)
@@ -85,11 +109,13 @@ class UpdateResult:
     fused: tuple[int, ...]
     gated: tuple[int, ...]
     inflation: float = 1.0
+    refused: str = ''  # why a batch that passed the gate was not fused ('' when it was)
 
     @property
     def all_gated(self) -> bool:
-        """There were observations and the gate rejected every one of them."""
-        return bool(self.gated) and not self.fused
+        """There were observations and the gate rejected every one of them (a refused batch
+        counts as rejected)."""
+        return (bool(self.gated) or bool(self.refused)) and not self.fused
 
 
 def linearize(
@@ -138,7 +164,21 @@ def update(
     :mod:`viewplan_ros.retroactive`): a filter whose estimate has drifted beyond its own
     covariance rejects every correct observation, its covariance never grows back, and the
     robot standing there sees the same thing for ever (measured: gap_field run 22, the truth
-    3.2 sigma across the estimate, 20 stops with every observation gated at NIS 17-19).
+    3.2 sigma across the estimate, 20 stops with every observation gated at NIS 17-19). The
+    retry needs :data:`INFLATED_MIN_LANDMARKS` landmarks and passes the checks below against the
+    inflated prior.
+
+    Beyond the paper, a batch that passed the per-landmark gate is still *refused* (``refused``
+    says why, nothing is fused, and it counts as gated) when, at the final linearisation,
+
+    * ``'joint'``: the landmarks are not jointly compatible with the prior: the stacked
+      innovation ``Y - H X^`` at the last iterate fails the chi-square gate of ``2 m`` degrees
+      of freedom (99.9 %, :func:`chi2_999`) under ``H Sigma H^T + Sigma_V``; or
+    * ``'moved'``: the update moves the pose ``(x, y, theta)`` beyond the prior's 99.9 % region
+      (3 degrees of freedom).
+
+    Each landmark alone passing at the prior's linearisation does not make the set compatible,
+    and the iterated update can walk away from a prior it only touched at the first step.
     """
     result = _update(x, cov, observations, gate_chi2, iterations)
     if not result.all_gated:
@@ -147,7 +187,7 @@ def update(
         wide = np.array(cov, dtype=float)
         wide[:3, :] *= math.sqrt(factor)
         wide[:, :3] *= math.sqrt(factor)
-        retry = _update(x, wide, observations, gate_chi2, iterations)
+        retry = _update(x, wide, observations, gate_chi2, iterations, INFLATED_MIN_LANDMARKS)
         if retry.fused:
             return dataclasses.replace(retry, inflation=float(factor))
     return result
@@ -159,6 +199,7 @@ def _update(
     observations: Sequence[LandmarkObservation],
     gate_chi2: float | None,
     iterations: int,
+    min_landmarks: int = 1,
 ) -> UpdateResult:
     prior = np.array(x, dtype=float)
     fused = []
@@ -172,6 +213,8 @@ def _update(
             fused.append(i)
     if not fused:
         return UpdateResult(prior, np.array(cov, dtype=float), (), tuple(gated))
+    if len(fused) < min_landmarks:
+        return UpdateResult(prior, np.array(cov, dtype=float), (), tuple(range(len(at_prior))))
 
     kept = [observations[i] for i in fused]
     n = 2 * len(kept)
@@ -194,6 +237,26 @@ def _update(
         kf.update(z, HJacobian=lambda _x, h=h_all: h, Hx=lambda xx, h=h_all: h @ xx, R=r_all)
         point = np.asarray(kf.x, dtype=float)  # Eq. (A.5); Eq. (A.6), (A.7) in Joseph form
     p = 0.5 * (kf.P + kf.P.T)
+    refused = ''
+    if gate_chi2 is not None:
+        # the final linearisation: joint compatibility of the set, and the move it makes
+        lins = [linearize(point, obs) for obs in kept]
+        y = np.concatenate([lin[0] for lin in lins])
+        h = np.concatenate([lin[1] for lin in lins])
+        r = np.zeros((n, n))
+        for k, lin in enumerate(lins):
+            r[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = lin[2]
+        nu = y - h @ prior
+        s = h @ np.asarray(cov, dtype=float) @ h.T + r
+        move = (point - prior)[:3]
+        if float(nu @ np.linalg.solve(s, nu)) > chi2_999(n):
+            refused = 'joint'
+        elif float(move @ np.linalg.solve(np.asarray(cov)[:3, :3], move)) > chi2_999(3):
+            refused = 'moved'
+    if refused:
+        return UpdateResult(
+            prior, np.array(cov, dtype=float), (), tuple(range(len(at_prior))), refused=refused
+        )
     return UpdateResult(point, p, tuple(fused), tuple(gated))
 
 

@@ -163,6 +163,15 @@ PARAMS = (
         read_only=True,
     ),
     Param(
+        'goal_sigma',
+        _DEFAULT.goal_sigma,
+        'The goal is declared only when the estimate plus this many standard deviations of its '
+        'position lies within goal_tolerance (0: the estimate alone).',
+        0.0,
+        10.0,
+        read_only=True,
+    ),
+    Param(
         'stale_age',
         10.0,
         'After the first command, a pose stamped more than this before now is stale and '
@@ -231,6 +240,7 @@ class PlannerParams:
     visibility_k_sigma: float
     goal_tolerance: float
     goal_settle: float
+    goal_sigma: float
     stale_age: float
     stamp_tolerance: float
     restamp_timeout: float
@@ -258,6 +268,7 @@ class PlannerNode(Node):
             visibility_k_sigma=self.p.visibility_k_sigma,
             goal_tolerance=self.p.goal_tolerance,
             goal_settle=self.p.goal_settle,
+            goal_sigma=self.p.goal_sigma,
         )
         self.planner = ViewpointPlanner(self.scenario, self.trajectory, config, self.map)
         self.cycle_time = self.scenario.robot.cycle_time

@@ -27,12 +27,16 @@ What is counted and ignored, never fused (:class:`Counters`):
 * ``unmatched``: the stamp matches no viewpoint in the history (between viewpoints, or newer
   than the newest);
 * ``gated``: single landmarks rejected by the EKF's chi-square gate (the rest of the batch is
-  fused).
+  fused);
+* ``refused``: batches that passed the gate landmark by landmark but were not jointly compatible
+  with the prior at the final linearisation, or moved the estimate beyond the prior's 99.9 %
+  region (:func:`viewplan_ros.ekf.update`); nothing of them is fused.
 
 Gate lock (beyond the paper): when the gate rejected every observation of a viewpoint and of the
 one before it, the estimate is taken to have drifted beyond its own covariance, and the update
 is retried with the pose covariance inflated (:data:`viewplan_ros.ekf.GATE_LOCK_INFLATION`,
-counted as ``gate_lock_inflations``); see :func:`viewplan_ros.ekf.update`. The evaluation
+counted as ``gate_lock_inflations``); the retry must pass the same joint checks as any fusion,
+see :func:`viewplan_ros.ekf.update`. The evaluation
 (:mod:`viewplan_ros.evaluate`) applies the same rule.
 
 Commands: a command not stamped later than the previous one is a duplicate or out-of-order
@@ -93,6 +97,7 @@ class Counters:
     non_finite: int = 0
     unmatched: int = 0
     gated: int = 0
+    refused: int = 0
     gate_lock_inflations: int = 0
     commands: int = 0
     stale_commands: int = 0
@@ -265,6 +270,7 @@ class RetroactiveEstimator:
             view.all_gated = result.all_gated
             if count:
                 self.counters.gated += len(result.gated)
+                self.counters.refused += bool(result.refused)
                 self.counters.gate_lock_inflations += result.inflation > 1.0
         else:
             view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()

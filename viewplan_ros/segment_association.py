@@ -34,6 +34,13 @@ covariance and the map, :meth:`SegmentDetector.detect`
    leave the image although the landmarks are in plain view. Not for corners, and only when a
    third landmark supports the pair or one of the pair passed step 1.
 
+8. searches again, wider (``wide_sigma``, beyond the paper), when steps 1-7 associated
+   nothing, or one landmark while several were searched: the truth lies beyond the 3-sigma
+   windows more often than 1 in 370 (the executed input is Gaussian to the truncated box of
+   ``noise.truncate_sigma`` in each of its three components, so the prior's 3-sigma ellipsoid
+   holds only 97 % of it), and the windows then miss the landmarks or catch the wrong edge. The
+   wide search associates a landmark pair or nothing (``mode == 'wide'``).
+
 Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
 
 This module imports no rclpy and no message types.
@@ -41,6 +48,7 @@ This module imports no rclpy and no message types.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections.abc import Sequence
@@ -137,7 +145,15 @@ class DetectorConfig:
     ``report_from_pair``: when a landmark pair was associated, judge the reporting rules of
     section 3.3 (window inside both images, occlusion within the lateral uncertainty, corners,
     range) again from the pose the pair implies, fused with the prediction, for the landmarks
-    the predicted pose alone would not report.
+    the predicted pose alone would not report;
+    ``wide_sigma``: when the search at ``region_sigma`` associates nothing, or a single landmark
+    while several were searched, search again with windows and gates this many standard
+    deviations wide and take the result only if it associates a landmark pair (step 8 of the
+    module docstring; 0 switches it off); ``pairs_only``: never associate a single landmark
+    (the wide search's own setting); ``report_when_empty``: when the reporting rules leave
+    nothing, report the associations of landmarks that are not corners all the same (measured
+    on gap_field, 15 rendered runs: 65 such associations right and 1 wrong, in batches that
+    would have been empty; the localizer's gates and joint check judge them).
     """
 
     extraction: ExtractionParams = field(default_factory=ExtractionParams)
@@ -159,6 +175,9 @@ class DetectorConfig:
     corner_margin_deg: float = 8.0
     single_fallback: bool = False
     report_from_pair: bool = True
+    wide_sigma: float = 5.0
+    pairs_only: bool = False
+    report_when_empty: bool = True
 
 
 @dataclass
@@ -375,6 +394,9 @@ class SegmentDetector:
         if self._union is not None:
             shapely.prepare(self._union)
         self._lm_index = {lm.id: i for i, lm in enumerate(self.landmarks)}
+        # every vertical edge the map shows: landmarks and obstacle corners (see aliased)
+        corners_xy = np.array([v for poly in obstacles for v in poly], dtype=float).reshape(-1, 2)
+        self._edges = np.concatenate([self._xy, corners_xy]) if len(corners_xy) else self._xy
         # the obstacles each landmark lies on (their own faces never "occlude" them sideways)
         self._own = {
             lm.id: {
@@ -386,6 +408,20 @@ class SegmentDetector:
         for i, lm in enumerate(self.landmarks):
             for k in self._own[lm.id]:
                 self._own_mask[i, k] = True
+        # the wide search of step 8: the same detector with windows and gates wide_sigma wide
+        self._wide: SegmentDetector | None = None
+        cfg = self.config
+        if cfg.wide_sigma > cfg.region_sigma and not cfg.pairs_only:
+            scale = (cfg.wide_sigma / cfg.region_sigma) ** 2
+            self._wide = copy.copy(self)
+            self._wide._wide = None
+            self._wide.config = dataclasses.replace(
+                cfg,
+                region_sigma=cfg.wide_sigma,
+                gate_chi2=cfg.gate_chi2 * scale,
+                pair_gate_chi2=cfg.pair_gate_chi2 * scale,
+                pairs_only=True,
+            )
 
     @classmethod
     def from_scenario(
@@ -408,6 +444,43 @@ class SegmentDetector:
         return cls(lms, scenario.obstacles, cam.rig, cam.height, config)  # type: ignore[attr-defined]
 
     # -- regions --
+
+    def aliased(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
+        """Whether another vertical edge of the map, seen from the predicted pose ``x``, is
+        predicted inside ``landmark``'s search window (both images): an obstacle corner or
+        another landmark in plain sight from the mean. (A corner spans the whole wall height,
+        and the extent check would reject it for a landmark on a face; but a window that holds
+        one is wide for its surroundings, and the truth then lies beyond it often enough: with
+        corners counted for every landmark, doorway_turn reached the goal in 99 of 100 rendered
+        runs with 1 false goal, against 96 and 3 without the rule; gap_field 89 against 94,
+        every failure a stop without a false goal or a collision.)
+
+        One landmark alone cannot be told from such an edge (beyond the paper; measured:
+        doorway_turn and gap_field, rendered, the single landmark associated with the
+        neighbouring edge under a 6-7 deg heading sigma, the estimate then 0.5 m off with a
+        0.1 m 3-sigma and a false goal)."""
+        pts = self._edges
+        keep = np.hypot(*(pts - landmark.xy).T) > CORNER_TOLERANCE
+        pts = pts[keep]
+        if not len(pts):
+            return False
+        r = stereo.rotation(stereo.camera_angle(x))
+        o = (pts - np.asarray(x[:2], dtype=float)) @ r  # Eq. (12), R^T (P - X) per row
+        front = o[:, 1] > 0.1
+        if not front.any():
+            return False
+        o = o[front]
+        pts = pts[front]
+        a, f = self.rig.half_baseline, self.rig.focal_length
+        xl = f * (o[:, 0] + a) / o[:, 1]  # Eq. (11)
+        xr = f * (o[:, 0] - a) / o[:, 1]
+        k = self.config.region_sigma
+        hl = k * math.sqrt(float(region.cov[0, 0]))
+        hr = k * math.sqrt(float(region.cov[1, 1]))
+        near = (np.abs(xl - region.image[0]) <= hl) & (np.abs(xr - region.image[1]) <= hr)
+        if not near.any():
+            return False
+        return bool((~self._sight_blocked(x, pts[near])).any())
 
     def occluded(self, x: FloatArray, landmark: MapLandmark) -> bool:
         """Whether an obstacle hides ``landmark`` from the camera at ``x`` (line of sight)."""
@@ -637,6 +710,26 @@ class SegmentDetector:
         geometry: ImageGeometry | None = None,
     ) -> DetectionResult:
         """Detections in one rectified pair, given the predicted pose ``x`` and its ``cov``."""
+        result = self._detect(left, right, x, cov, geometry)
+        wide = self._wide
+        if wide is not None and (
+            result.mode == 'none' or (result.mode == 'single' and len(result.regions) > 1)
+        ):
+            again = wide._detect(left, right, x, cov, geometry)
+            if again.mode == 'pair':
+                again.mode = 'wide'
+                return again
+        return result
+
+    def _detect(
+        self,
+        left: NDArray[np.uint8],
+        right: NDArray[np.uint8],
+        x: FloatArray,
+        cov: FloatArray,
+        geometry: ImageGeometry | None = None,
+    ) -> DetectionResult:
+        """Steps 1-7 at this detector's configuration."""
         if left.shape != right.shape or left.ndim != 2:
             raise ValueError(f'expected two equal 2-D images, got {left.shape} and {right.shape}')
         x = np.asarray(x, dtype=float)
@@ -760,9 +853,16 @@ class SegmentDetector:
             p_hat,
             cov3,
             result,
-            single_given=len(regions) == 1 or len(gated) == 1,
+            single_given=(len(regions) == 1 or len(gated) == 1) and not cfg.pairs_only,
             windowed=windowed,
         )
+        window_of = {lm.id: r for lm, r in regions}
+        if result.mode == 'single':
+            (lid,) = set(assignment.values())
+            if self.aliased(x, by_id[lid], window_of[lid]):
+                result.ambiguous += 1
+                result.mode = 'none'
+                assignment = {}
         if not cfg.associate_border:
             inside = {r.landmark_id for _, r in regions if r.inside}
             if (
@@ -782,7 +882,13 @@ class SegmentDetector:
                     result.implied_pose, result.implied_cov, float(x[3]), extra, geometry
                 )
             result.reported = sorted(inside)
-            assignment = {k: v for k, v in assignment.items() if v in inside}
+            kept = {k: v for k, v in assignment.items() if v in inside}
+            if not kept and cfg.report_when_empty:
+                # nothing passed the reporting rules: report the associations of landmarks on
+                # faces anyway (not corners), and let the filter's gates judge them
+                kept = {k: v for k, v in assignment.items() if not by_id[v].corner}
+                result.reported = sorted(set(kept.values()))
+            assignment = kept
         else:
             result.reported = sorted(r.landmark_id for _, r in regions)
         for idx, pr in enumerate(pairs):
@@ -955,6 +1061,12 @@ class SegmentDetector:
         singles = [(d2, lid, idx) for lid in ids for idx, d2 in gated[lid]]
         if singles and (single_given or cfg.single_fallback):
             _, lid, idx = min(singles)
+            if single_given and len(gated[lid]) > 1:
+                # beyond the paper: two edges in the window of the one landmark given, and
+                # nothing else to tell them apart; the nearer is no more likely the landmark
+                # (measured: doorway_turn run 78 of 200, rendered, a 7 deg heading sigma)
+                result.ambiguous += 1
+                return assignment
             assignment[idx] = lid
             result.mode = 'single'
         return assignment

@@ -245,6 +245,10 @@ class PlannerConfig:
     ``s_step``: the decrement of 3.2.2 step (2); also the resolution of the answer.
     ``goal_tolerance``: the goal counts as reached when the estimate is this close to it and no
     safe step ends on the goal point itself; ``goal_settle``: closer than this, no step is tried.
+    ``goal_sigma``: beyond the paper, the goal is declared only when the *worst position*, the
+    estimate plus ``goal_sigma`` times the largest standard deviation of its position, is within
+    ``goal_tolerance`` of the goal; otherwise the robot stops there and observes (0: the
+    estimate alone decides).
     ``k_sigma``: the k of the prior's k-sigma ellipse in the worst positions (the paper's 3
     for the whole spread; 4 here, the input's part bounded by its truncation box; see the
     module docstring); ``visibility_k_sigma``: the k of the landmarks' image
@@ -262,6 +266,7 @@ class PlannerConfig:
     goal_tolerance: float = 0.4
     goal_settle: float = 0.1
     goal_landing: float = 0.2
+    goal_sigma: float = 3.0
     table_step: float = 0.01
     sweep_fractions: tuple[float, ...] = (0.0, 1.0 / 3.0, 2.0 / 3.0)
     arc_samples: int = 12
@@ -1232,6 +1237,13 @@ class ViewpointPlanner:
         """Distance of the estimate from the goal [m]."""
         return float(np.hypot(*(np.asarray(x[:2]) - self.goal)))
 
+    def goal_worst(self, x: FloatArray, cov: FloatArray) -> float:
+        """The worst position's distance from the goal [m]: the estimate's distance plus
+        ``goal_sigma`` times the largest standard deviation of the position."""
+        c = np.asarray(cov, dtype=float)[:2, :2]
+        sigma = math.sqrt(max(float(np.linalg.eigvalsh(c)[-1]), 0.0))
+        return self.goal_distance(x) + self.config.goal_sigma * sigma
+
     def at_goal(self, x: FloatArray) -> bool:
         """The estimate is within ``goal_tolerance`` of the goal."""
         return self.goal_distance(x) <= self.config.goal_tolerance
@@ -1242,6 +1254,15 @@ class ViewpointPlanner:
         x = np.asarray(x, dtype=float)
         cov = np.asarray(cov, dtype=float)
         dist = self.goal_distance(x)
+        if dist <= self.config.goal_tolerance:
+            worst = self.goal_worst(x, cov)
+            if worst > self.config.goal_tolerance and (
+                dist <= self.config.goal_settle or self.project(x) >= self.table.length - 1e-9
+            ):
+                # where the estimate alone would declare the goal: observe until it is sure
+                return self._stop(
+                    x, cov, 'stop', f'at the goal, but the worst position is {worst:.3f} m from it'
+                )
         if dist <= self.config.goal_settle:
             return self._stop(x, cov, 'goal', f'the estimate is {dist:.3f} m from the goal')
         passed = self.project(x) >= self.table.length - 1e-9
@@ -1268,6 +1289,16 @@ class ViewpointPlanner:
         plan: Plan = search(x, cov)  # type: ignore[operator]
         on_goal = plan.status == 'step' and abs(plan.u - self.table.length) < 1e-6
         if dist <= self.config.goal_tolerance and not on_goal:
+            worst = self.goal_worst(x, cov)
+            if worst > self.config.goal_tolerance:
+                if plan.status == 'step':
+                    return plan  # closer first
+                return self._stop(
+                    x,
+                    cov,
+                    'stop',
+                    f'near the goal, but the worst position is {worst:.3f} m from it',
+                )
             return self._stop(
                 x,
                 cov,

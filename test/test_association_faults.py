@@ -1,0 +1,119 @@
+"""The detector under a prior that is wrong beyond its 3 sigma, on rendered images: the cases of
+the rendered Monte Carlo where it associated nothing, or the wrong edge (seed 0; the states are
+those of the runs, the images rendered again from the truth)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_nodes.render import StereoRenderer
+from viewplan_ros import truth
+from viewplan_ros.scenario import Scenario, load_scenario
+from viewplan_ros.segment_association import DetectionResult, SegmentDetector
+from viewplan_ros.sim_perception import detector_config
+
+SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
+
+
+def _cov(rows: list[list[float]]) -> np.ndarray:
+    cov = np.zeros((4, 4))
+    cov[:3, :3] = rows
+    return cov
+
+
+def _detect(
+    sc: Scenario, x_true: np.ndarray, prior: np.ndarray, cov: np.ndarray, **overrides: object
+) -> DetectionResult:
+    left, right = StereoRenderer(sc).render(x_true, np.random.default_rng(0))
+    config = dataclasses.replace(detector_config(sc), **overrides)
+    return SegmentDetector.from_scenario(sc, config).detect(left, right, prior, cov)
+
+
+def _wrong(sc: Scenario, x_true: np.ndarray, result: DetectionResult) -> list[bool]:
+    lms = {lm.id: np.array([lm.x, lm.y]) for lm in sc.landmarks}
+    return [
+        truth.wrong_association(x_true, d.o, d.cov, lms[d.landmark_id]) for d in result.associated
+    ]
+
+
+def test_the_wide_search_finds_landmarks_beyond_the_3_sigma_windows() -> None:
+    """corridor_8m run 33, t = 39 s: the heading 12.9 deg off against a 3.8 deg sigma. The
+    3-sigma windows catch nothing; the wide search associates three landmarks, all right."""
+    sc = load_scenario(SCENARIOS / 'corridor_8m.yaml')
+    x_true = np.array([6.5765, 0.1717, 0.2809, 0.3927])
+    prior = np.array([6.5194, -0.019, 0.0555, 0.3927])
+    cov = _cov(
+        [
+            [6.34809e-03, 2.22420e-04, -9.06300e-05],
+            [2.22420e-04, 3.00499e-03, 3.62626e-03],
+            [-9.06300e-05, 3.62626e-03, 4.42716e-03],
+        ]
+    )
+    narrow = _detect(sc, x_true, prior, cov, wide_sigma=0.0)
+    assert narrow.mode == 'none' and not narrow.associated
+    wide = _detect(sc, x_true, prior, cov)
+    assert wide.mode == 'wide'
+    assert len(wide.associated) >= 2
+    assert not any(_wrong(sc, x_true, wide))
+
+
+@pytest.mark.parametrize(
+    ('name', 'x_true', 'prior', 'rows'),
+    [
+        (  # corridor_8m run 33, t = 42 s: took landmark 18 for its neighbour's edge
+            'corridor_8m',
+            [6.9043, 0.3297, 0.3705, -0.4907],
+            [6.8688, 0.0, 0.0549, -0.4907],
+            [[0.009846, 0.000247, -0.000232], [0.000247, 0.006729, 0.006111],
+             [-0.000232, 0.006111, 0.005809]],
+        ),
+        (  # doorway_turn run 184, t = 48 s: landmark 14 for landmark 15's edge
+            'doorway_turn',
+            [8.001, 1.2589, -0.565, -0.9382],
+            [7.5047, 1.2974, -1.0036, -0.9382],
+            [[0.017633, 0.002899, 0.015786], [0.002899, 0.012995, 0.003802],
+             [0.015786, 0.003802, 0.014925]],
+        ),
+        (  # doorway_turn run 78, t = 51 s: two edges in the one landmark's window
+            'doorway_turn',
+            [7.1648, 1.1549, -1.4602, -0.6791],
+            [7.4504, 1.2883, -1.228, -0.6791],
+            [[0.017772, 0.004181, 0.015914], [0.004181, 0.014388, 0.004443],
+             [0.015914, 0.004443, 0.014987]],
+        ),
+    ],
+)  # fmt: skip
+def test_a_lone_landmark_that_could_be_another_edge_is_not_associated(
+    name: str, x_true: list[float], prior: list[float], rows: list[list[float]]
+) -> None:
+    """One landmark given, and another edge of the map (a corner, a landmark) predicted in its
+    window, or two edges found there: nothing is associated (counted ambiguous). Each of these
+    was a wrong association fused, then a false goal or a collision."""
+    sc = load_scenario(SCENARIOS / f'{name}.yaml')
+    result = _detect(sc, np.array(x_true), np.array(prior), _cov(rows))
+    assert result.associated == []
+    assert result.ambiguous >= 1
+
+
+def test_aliased_sees_the_corner_beside_a_landmark() -> None:
+    """A window that holds another map edge is aliased; shrunk to a pixel, it is not."""
+    sc = load_scenario(SCENARIOS / 'doorway_turn.yaml')
+    det = SegmentDetector.from_scenario(sc, detector_config(sc))
+    x = np.array([7.4504, 1.2883, -1.228, -0.6791])
+    cov = _cov([[0.017772, 0.004181, 0.015914], [0.004181, 0.014388, 0.004443],
+                [0.015914, 0.004443, 0.014987]])  # fmt: skip
+    geometry = None
+    from viewplan_ros.segments import ImageGeometry
+
+    cam = sc.camera
+    geometry = ImageGeometry.centred(cam.image_width, cam.image_height, cam.height)
+    regions = det.regions(x, cov, geometry)
+    assert regions
+    lm, region = regions[0]
+    assert det.aliased(x, lm, region)
+    tiny = dataclasses.replace(region, cov=np.eye(2) * 1e-6)
+    assert not det.aliased(x, lm, tiny)
