@@ -138,6 +138,7 @@ class RunResult:
     wrong_associations: int = 0
     max_nees: float | None = None
     false_goals: int = 0
+    nees_above: int = 0  # fusions whose NEES exceeds truth.NEES_CHI2_999_3DOF
     cycles: list[Cycle] = field(default_factory=list)
     true_path: list[FloatArray] = field(default_factory=list)
 
@@ -340,16 +341,17 @@ class Simulator:
         x_true[:3] += e * np.sqrt(np.diag(cov)[:3])
         period = float(sc.robot.cycle_time)
         stamp = 0.0  # capture instant of the current viewpoint (the base never waits here)
-        fusions = empty = wrong = 0
+        fusions = empty = wrong = above = 0
         max_nees: float | None = None
 
         def account(associated: int, fused: int, bad: int, x: FloatArray, c: FloatArray) -> None:
-            nonlocal fusions, empty, wrong, max_nees
+            nonlocal fusions, empty, wrong, above, max_nees
             wrong += bad
             if fused:
                 fusions += 1
                 nees = truth.pose_nees(x, c, x_true)
                 max_nees = nees if max_nees is None else max(max_nees, nees)
+                above += nees > truth.NEES_CHI2_999_3DOF
             else:
                 empty += 1
 
@@ -486,6 +488,7 @@ class Simulator:
             wrong_associations=wrong,
             max_nees=max_nees,
             false_goals=int(false_goal),
+            nees_above=above,
             cycles=result_cycles,
             true_path=true_path,
         )

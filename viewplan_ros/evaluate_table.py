@@ -49,6 +49,8 @@ def _brief(summary: dict[str, object], results: list) -> dict[str, object]:  # t
     out['viewpoints_sd'] = float(np.std([r.viewpoints for r in results])) if results else None
     reached = [r.goal_error_m for r in results if r.reached_goal]
     out['goal_error_max_m'] = float(max(reached)) if reached else None
+    fusions = sum(r.fusions for r in results)
+    out['nees_above_share'] = sum(r.nees_above for r in results) / fusions if fusions else None
     return out
 
 
@@ -86,15 +88,25 @@ def run_scenario(
     seed: int,
     spacings: Sequence[float],
     jobs: int = 1,
+    rendered_runs: int = 0,
 ) -> dict[str, object]:
     """All figures of one scenario (``jobs`` worker processes for the planners' runs; the
-    spacing sweep stops at its first collision and stays in this process)."""
+    spacing sweep stops at its first collision and stays in this process). The planners run
+    with ideal perception (the planner alone); ``rendered_runs`` online runs with rendered
+    perception (the product) go beside them; ``baseline_runs = 0`` skips the baselines."""
     sc = load_scenario(path)
-    sim = Simulator(sc)
+    sim = Simulator(sc, config=EvalConfig(perception='ideal'))
     rows: dict[str, object] = {'scenario': sc.name, 'length_m': sim.planner.table.length}
     t0 = time.perf_counter()
     s_on, r_on = evaluate(sim, 'online', runs, seed, progress=True, jobs=jobs)
     rows['online'] = _brief(s_on, r_on)
+    if rendered_runs:
+        seen = Simulator(sc, sim.trajectory, config=EvalConfig(perception='rendered'))
+        s_r, r_r = evaluate(seen, 'online', rendered_runs, seed, progress=True, jobs=jobs)
+        rows['rendered'] = _brief(s_r, r_r)
+    if not baseline_runs:
+        rows['seconds'] = time.perf_counter() - t0
+        return rows
     n_narrow = sum(r.narrow_viewpoints for r in r_on)
     n_open = sum(r.open_viewpoints for r in r_on)
     rows['narrow_length_m'] = sim.narrow_length
@@ -126,7 +138,41 @@ def markdown(all_rows: Sequence[dict], runs: int, baseline_runs: int, seed: int)
         f'Measured with `python -m viewplan_ros.evaluate_table --runs {runs} '
         f'--baseline-runs {baseline_runs} --seed {seed}`.',
         '',
-        '### Planners',
+        '### Perception: ideal and rendered (online planner)',
+        '',
+        '*Ideal*: the planned landmarks observed from the truth with their right ids (the '
+        'planner alone). *Rendered*: images rendered from the truth, the segment detector and '
+        "the localizer's own fusion, as over DDS (the product). NEES: of the pose after a "
+        'fusion, against the truth; the last column is the share of fusions above '
+        'χ²₃(99.9 %) = 16.27.',
+        '',
+        '| scenario | perception | runs | reached goal | collisions | false goals | stuck '
+        '| viewpoints (mean ± sd) | fusions / viewpoint | empty batches / run '
+        '| wrong associations | max NEES | NEES > 16.27 |',
+        '| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: '
+        '| ---: |',
+    ]
+    for rows in all_rows:
+        for label, key in (('ideal', 'online'), ('rendered', 'rendered')):
+            s = rows.get(key)
+            if s is None:
+                continue
+            n, vp = s['runs'], float(s['viewpoints'])
+            share = s.get('nees_above_share')
+            out.append(
+                f'| {rows["scenario"]} | {label} | {n} | {s["reached_goal"]} | '
+                f'{s["collisions"]} | {s.get("false_goals", "—")} | {s["stuck"]} | '
+                f'{_fmt(vp)} ± {_fmt(s["viewpoints_sd"])} | '
+                f'{_fmt(s["fusions"] / (n * vp) if n and vp else None, 2)} | '
+                f'{_fmt(s["empty_batches"] / n if n else None, 2)} | '
+                f'{s["wrong_associations"]} | {_fmt(s["max_nees"], 1)} | '
+                f'{"—" if share is None else f"{100 * share:.2f} %"} |'
+            )
+    if not all('offline' in rows for rows in all_rows):
+        return '\n'.join(out) + '\n'
+    out += [
+        '',
+        '### Planners (ideal perception)',
         '',
         '| scenario | planner | runs | reached goal | collisions | stuck | viewpoints (mean ± sd) '
         '| time to goal [s] | path [m] | min clearance [m] |',
@@ -186,7 +232,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run every scenario and print (or write) the tables."""
     parser = argparse.ArgumentParser(prog='python -m viewplan_ros.evaluate_table')
     parser.add_argument('--runs', type=int, default=1000)
-    parser.add_argument('--baseline-runs', type=int, default=200)
+    parser.add_argument('--baseline-runs', type=int, default=200, help='0: no baselines')
+    parser.add_argument(
+        '--rendered-runs',
+        type=int,
+        default=None,
+        help='online runs with rendered perception (default: --runs; 0: none)',
+    )
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--scenarios', nargs='*', default=None)
     parser.add_argument('--spacings', default=','.join(f'{s:g}' for s in DEFAULT_SPACINGS))
@@ -214,7 +266,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     spacings = [float(s) for s in args.spacings.split(',') if s]
     all_rows = []
     for path in paths:
-        rows = run_scenario(path, args.runs, args.baseline_runs, args.seed, spacings, jobs)
+        rendered = args.runs if args.rendered_runs is None else args.rendered_runs
+        rows = run_scenario(
+            path, args.runs, args.baseline_runs, args.seed, spacings, jobs, rendered
+        )
         all_rows.append(rows)
         print(f'{rows["scenario"]}: {rows["seconds"]:.0f} s', file=sys.stderr, flush=True)
         if args.json:

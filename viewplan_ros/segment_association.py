@@ -39,7 +39,8 @@ covariance and the map, :meth:`SegmentDetector.detect`
    windows more often than 1 in 370 (the executed input is Gaussian to the truncated box of
    ``noise.truncate_sigma`` in each of its three components, so the prior's 3-sigma ellipsoid
    holds only 97 % of it), and the windows then miss the landmarks or catch the wrong edge. The
-   wide search associates a landmark pair or nothing (``mode == 'wide'``).
+   wide search associates a landmark pair that a third landmark confirms, or nothing
+   (``mode == 'wide'``).
 
 Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
 
@@ -148,12 +149,15 @@ class DetectorConfig:
     the predicted pose alone would not report;
     ``wide_sigma``: when the search at ``region_sigma`` associates nothing, or a single landmark
     while several were searched, search again with windows and gates this many standard
-    deviations wide and take the result only if it associates a landmark pair (step 8 of the
-    module docstring; 0 switches it off); ``pairs_only``: never associate a single landmark
-    (the wide search's own setting); ``report_when_empty``: when the reporting rules leave
-    nothing, report the associations of landmarks that are not corners all the same (measured
-    on gap_field, 15 rendered runs: 65 such associations right and 1 wrong, in batches that
-    would have been empty; the localizer's gates and joint check judge them).
+    deviations wide and take the result only if it associates a landmark pair that
+    ``wide_support`` other landmarks confirm (step 8 of the module docstring; 0 switches it
+    off; measured on the seeded set of test_segments_scenarios: without the support, 2 of the
+    17 extra associations on doorway_turn were false, with it none); ``pairs_only``: never
+    associate a single landmark (the wide search's own setting); ``report_when_empty``: when
+    the reporting rules leave nothing, report the associations of landmarks that are not
+    corners all the same (measured on gap_field, 15 rendered runs: 65 such associations right
+    and 1 wrong, in batches that would have been empty; the localizer's gates and joint check
+    judge them).
     """
 
     extraction: ExtractionParams = field(default_factory=ExtractionParams)
@@ -177,6 +181,7 @@ class DetectorConfig:
     report_from_pair: bool = True
     wide_sigma: float = 5.0
     pairs_only: bool = False
+    wide_support: int = 1
     report_when_empty: bool = True
 
 
@@ -716,7 +721,7 @@ class SegmentDetector:
             result.mode == 'none' or (result.mode == 'single' and len(result.regions) > 1)
         ):
             again = wide._detect(left, right, x, cov, geometry)
-            if again.mode == 'pair':
+            if again.mode == 'pair' and again.support >= self.config.wide_support:
                 again.mode = 'wide'
                 return again
         return result

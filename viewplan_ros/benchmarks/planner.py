@@ -3,9 +3,10 @@
 * one planning cycle (:meth:`~viewplan_ros.viewpoint.ViewpointPlanner.plan`, landmarks included)
   on ``corridor_8m``, from the estimates (e4) that closed-loop runs actually meet: median and 99th
   percentile (targets 2 ms and 10 ms);
-* ``viewplan-evaluate`` throughput on ``corridor_8m``, online planner (target 20 runs/s): as the
-  command runs by default, one worker process per available CPU (``--jobs``), and in one process
-  (per wall and per CPU second);
+* ``viewplan-evaluate`` throughput on ``corridor_8m``, online planner, ideal perception (target
+  20 runs/s): one worker process per available CPU (``--jobs``), and in one process (per wall
+  and per CPU second); and with rendered perception, as the command runs by default (target
+  10 runs/s on the available CPUs);
 * viewpoints on an open stretch (a straight 20 m trajectory with nothing near it) against the lower
   bound ``ceil(length / s_max)`` (target 1.25x), and on ``open_hall``;
 * scale: the planning cycle on generated maps with 10, 100 and 1000 obstacles and as many
@@ -22,7 +23,7 @@ import numpy as np
 
 from viewplan_ros import motion
 from viewplan_ros.benchmarks import Row, time_calls
-from viewplan_ros.evaluate import Simulator, default_jobs, evaluate, run_seed
+from viewplan_ros.evaluate import EvalConfig, Simulator, default_jobs, evaluate, run_seed
 from viewplan_ros.scenario import Scenario, load_scenario, paper_settings, parse_scenario
 from viewplan_ros.trajectory import TargetTrajectory
 from viewplan_ros.viewpoint import ViewpointPlanner
@@ -100,7 +101,8 @@ def run(quick: bool = False) -> list[Row]:
     """The planner rows of the benchmark table."""
     rows: list[Row] = []
     sc = load_scenario(SCENARIOS / 'corridor_8m.yaml')
-    sim = Simulator(sc, TargetTrajectory.straight((sc.start.x, sc.start.y), sc.goal))
+    straight = TargetTrajectory.straight((sc.start.x, sc.start.y), sc.goal)
+    sim = Simulator(sc, straight, config=EvalConfig(perception='ideal'))
     states = _states(sim, 2 if quick else 10)
     c0 = time.process_time()
     t = _cycle_times(sim.planner, states, 1 if quick else 3) * 1e3
@@ -118,6 +120,14 @@ def run(quick: bool = False) -> list[Row]:
     rate = 2 * n / (time.perf_counter() - t0)
     rows.append(Row(SECTION, f'evaluate throughput, corridor_8m online, {jobs} processes', rate,
                     'runs/s', '>= 20', rate >= 20))  # fmt: skip
+    # the product's perception: rendered pairs, the detector and the localizer core
+    seen = Simulator(sc, straight, config=EvalConfig(perception='rendered'))
+    m = 5 if quick else 40
+    t0 = time.perf_counter()
+    evaluate(seen, 'online', 2 * m, seed=7, jobs=jobs)
+    rate_r = 2 * m / (time.perf_counter() - t0)
+    rows.append(Row(SECTION, f'evaluate throughput, rendered perception, {jobs} processes',
+                    rate_r, 'runs/s', '>= 10', rate_r >= 10))  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         sim.run('online', run_seed(7, i))
@@ -127,7 +137,7 @@ def run(quick: bool = False) -> list[Row]:
     rows.append(Row(SECTION, 'evaluate throughput per CPU second', cpu_rate, 'runs/s'))
 
     for scen in (open_stretch(), load_scenario(SCENARIOS / 'open_hall.yaml')):
-        osim = Simulator(scen)
+        osim = Simulator(scen, config=EvalConfig(perception='ideal'))
         runs = [osim.run('online', run_seed(5, i)) for i in range(3 if quick else 20)]
         reached = [r for r in runs if r.reached_goal]
         bound = math.ceil(osim.planner.table.length / osim.s_max)
