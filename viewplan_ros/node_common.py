@@ -9,15 +9,24 @@ with a reason, and the node keeps its old value (:func:`refuse_changes_outside` 
 range cannot express). A parameter the node reads only at start-up must be ``read_only``, so that
 a run-time change is refused with that reason rather than accepted and ignored. At start-up a bad
 value stops the node with one line, ``error: NODE: parameter NAME: reason``, and exit status 2.
+
+Stop signals: :func:`run_node` catches SIGINT and SIGTERM itself (:func:`catch_stop_signals`)
+before ``rclpy.init`` and keeps rclpy's handlers out, so a signal at any moment after ``main``
+started, while rclpy initialises, while the node is built or while it spins, is recorded and
+ends the node cleanly with status 0 at the next check (after init, after construction, within
+:data:`SPIN_STEP_S` while spinning), never as an exception that some library could swallow.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from types import FrameType
 from typing import Any, TypeVar
 
 import rclpy
@@ -29,7 +38,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -37,6 +46,7 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
+from rclpy.signals import SignalHandlerOptions
 
 from viewplan_ros.errors import ParameterError, ViewplanError
 
@@ -265,6 +275,42 @@ def _header(node: Node) -> Any:
     return Header(stamp=node.get_clock().now().to_msg())
 
 
+# --- stop signals ------------------------------------------------------------------------------
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# The longest a spinning node waits before it sees a recorded stop signal [s].
+SPIN_STEP_S = 0.1
+
+# The stop signals received since catch_stop_signals, oldest first.
+stop_signals: list[int] = []
+
+
+def _record_stop_signal(signum: int, _frame: FrameType | None) -> None:
+    stop_signals.append(signum)
+
+
+def catch_stop_signals() -> Callable[[], None]:
+    """From now on record SIGINT and SIGTERM in :data:`stop_signals` instead of acting on them.
+
+    The handler only appends: it raises nothing (Python's ``KeyboardInterrupt`` is an exception
+    that a library's bare ``except:`` swallows, and rclpy shuts the context down under a node
+    being built), so whoever calls this checks :data:`stop_signals` at its own safe points.
+    Returns the function that puts the previous handlers back. Outside the main thread, where
+    Python cannot set handlers, nothing changes and the function returned does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    del stop_signals[:]
+    previous = {s: signal.signal(s, _record_stop_signal) for s in STOP_SIGNALS}
+
+    def restore() -> None:
+        for s, handler in previous.items():
+            # None: a handler set from C (rclpy's); the default action is the honest fallback
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+
+    return restore
+
+
 # --- main -------------------------------------------------------------------------------------
 
 
@@ -273,25 +319,50 @@ def run_node(factory: Callable[[], Node], args: Iterable[str] | None = None) -> 
 
     A :class:`~viewplan_ros.errors.ViewplanError` (bad scenario, bad parameter) raised while the
     node starts is logged once, without a traceback, and the process exits with status 2.
-    Ctrl-C and an external shutdown end the process with status 0.
+    SIGINT, SIGTERM and an external shutdown end the process with status 0, at any moment: the
+    signals are caught (:func:`catch_stop_signals`) before ``rclpy.init``, rclpy installs none of
+    its own, and a signal is checked for after init, after construction and at every spin step.
     """
-    rclpy.init(args=list(args) if args is not None else None)
+    restore = catch_stop_signals()
+    try:
+        return _run_node(factory, args)
+    finally:
+        restore()
+
+
+def _run_node(factory: Callable[[], Node], args: Iterable[str] | None) -> int:
+    rclpy.init(
+        args=list(args) if args is not None else None,
+        # outside the main thread nothing was caught: rclpy's handlers then, as before
+        signal_handler_options=SignalHandlerOptions.NO
+        if threading.current_thread() is threading.main_thread()
+        else None,
+    )
     node: Node | None = None
+    executor: SingleThreadedExecutor | None = None
     status = 0
     try:
-        node = factory()
-        rclpy.spin(node)
+        if not stop_signals:
+            node = factory()
+        if not stop_signals:
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop_signals and executor.context.ok():
+                executor.spin_once(timeout_sec=SPIN_STEP_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ViewplanError, InvalidParameterValueException, InvalidParameterTypeException) as exc:
         print(f'error: {exc}', file=sys.stderr)
         status = 2
     except Exception:
-        # SIGINT shuts the context down from the signal handler; a callback or the executor
-        # that was mid-call then fails with "context is not valid". That is a clean stop.
+        # An external shutdown (or rclpy's own SIGINT handler, outside the main thread) makes a
+        # callback or the executor that was mid-call fail with "context is not valid". That is
+        # a clean stop.
         if rclpy.ok():
             raise
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
