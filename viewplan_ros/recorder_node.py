@@ -23,16 +23,20 @@ Reliable topics are subscribed *keep all*: a message the recorder's DDS reader h
 acknowledged stays queued until the callback has written it (a keep-last queue would drop the
 oldest when the recorder falls behind, after the publisher had been told it was delivered).
 
-Ending: SIGINT and SIGTERM are caught by ``main`` (rclpy's handlers are disabled) as its first
-step, and a signal only asks the spin loop to stop. The recorder then *drains*: it keeps
+Ending: SIGINT and SIGTERM are caught by ``main`` as its first step
+(:func:`viewplan_ros.node_common.catch_stop_signals`; rclpy's handlers are disabled), and a
+signal only asks the spin loop to stop. The recorder then *drains*: it keeps
 writing until no message has arrived for :data:`QUIET_S`, at most :data:`DRAIN_S` (a second
 signal ends the drain at once), so what was published before the signal and is still queued or
 in flight reaches the bag. Then :class:`BagRecorder` writes the MCAP summary and
 ``metadata.yaml`` (:meth:`BagRecorder.close`, also called from ``destroy_node`` and on any error),
 always from the main thread. A signal that arrives before the bag was opened ends the recorder
-without a bag directory (it had subscribed to nothing yet); one during Python's own start-up,
-before ``main`` runs, does the same with Python's default behaviour. Only SIGKILL leaves a bag
-without metadata.
+without a bag directory (it had subscribed to nothing yet). One that arrives before ``main``
+runs ends the process at once, with no bag, by the signal's default action: run as
+``python -m``, the module sets SIGINT's action back to the default before its imports, as
+Python's ``KeyboardInterrupt`` can be lost there (ruamel.yaml, which rosbags imports, wraps the
+import of its C extension in a bare ``except:``; a SIGINT then left the recorder recording for
+ever). Only SIGKILL leaves a bag without metadata.
 
 ``python -m viewplan_ros.recorder_node --output DIR [--topics T ...] [--exclude T ...]
 [--ros-args ...]`` runs it alone; ``viewplan-bringup --record DIR`` runs it as a child process.
@@ -40,15 +44,20 @@ without metadata.
 
 from __future__ import annotations
 
+import signal
+
+if __name__ == '__main__':
+    # Until main catches them, SIGINT ends the process at once like SIGTERM: not as a
+    # KeyboardInterrupt, which a bare except in the imports below may swallow (see above).
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 import argparse
 import importlib
-import signal
 import sys
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import rclpy
@@ -67,6 +76,8 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+
+from viewplan_ros.node_common import catch_stop_signals, stop_signals
 
 BAG_VERSION = 9
 
@@ -235,16 +246,20 @@ class RecorderNode(Node):
     ) -> None:
         super().__init__(node_name, **kwargs)
         self.bag = BagRecorder(output)
-        self._exclude = {self.resolve_topic_name(t) for t in exclude}
-        self._subs: dict[str, Any] = {}
-        self.skipped: dict[str, str] = {}
-        for spec in topics:
-            topic = self.resolve_topic_name(spec.name)
-            if topic not in self._exclude:
-                self._subscribe(topic, spec.msgtype, spec_qos(spec))
-        if discover:
-            self._discover()
-            self.create_timer(discovery_period, self._discover)
+        try:
+            self._exclude = {self.resolve_topic_name(t) for t in exclude}
+            self._subs: dict[str, Any] = {}
+            self.skipped: dict[str, str] = {}
+            for spec in topics:
+                topic = self.resolve_topic_name(spec.name)
+                if topic not in self._exclude:
+                    self._subscribe(topic, spec.msgtype, spec_qos(spec))
+            if discover:
+                self._discover()
+                self.create_timer(discovery_period, self._discover)
+        except BaseException:
+            self.bag.close()  # no one else holds the bag yet: leave it readable, not torn
+            raise
         self.get_logger().info(f'recording to {self.bag.path} ({len(self._subs)} topics)')
 
     @property
@@ -307,13 +322,6 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-_stop_signal: list[int] = []
-
-
-def _on_signal(signum: int, _frame: FrameType | None) -> None:
-    _stop_signal.append(signum)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line of ``python -m viewplan_ros.recorder_node``."""
     p = argparse.ArgumentParser(
@@ -358,13 +366,11 @@ def drain(node: RecorderNode, executor: SingleThreadedExecutor, signals: list[in
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Record until SIGINT or SIGTERM, drain, close the bag; exit 0 if the bag was closed."""
-    del _stop_signal[:]
-    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    restore = catch_stop_signals()
     try:
         return _run(list(sys.argv[1:] if argv is None else argv))
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        restore()
 
 
 def _run(args_all: list[str]) -> int:
@@ -381,9 +387,9 @@ def _run(args_all: list[str]) -> int:
     executor: SingleThreadedExecutor | None = None
     status = 0
     try:
-        if _stop_signal:  # stopped before anything was subscribed: no bag at all
+        if stop_signals:  # stopped before anything was subscribed: no bag at all
             print(
-                f'recorder: stopped by {signal.Signals(_stop_signal[0]).name} before recording '
+                f'recorder: stopped by {signal.Signals(stop_signals[0]).name} before recording '
                 f'started; no bag written to {opts.output}',
                 file=sys.stderr,
                 flush=True,
@@ -398,10 +404,10 @@ def _run(args_all: list[str]) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         print(f'recording {opts.output}', flush=True)
-        while not _stop_signal and rclpy.ok():
+        while not stop_signals and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-        if _stop_signal:
-            drain(node, executor, _stop_signal)
+        if stop_signals:
+            drain(node, executor, stop_signals)
     except Exception as exc:  # noqa: BLE001 - any failure must still close the bag
         print(f'error: recorder: {exc}', file=sys.stderr)
         status = 1
