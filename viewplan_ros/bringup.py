@@ -45,7 +45,8 @@
      ``child_died: {node, exit_code, then, viewpoints, base_mode, true_pose}``;
    * ``interrupted``: Ctrl-C (SIGINT) or SIGTERM.
 
-   Then it stops every child (SIGINT; SIGTERM, then SIGKILL, after a grace period; the recorder
+   Then it stops every child (SIGINT, or SIGTERM to one not yet in the graph, which may still
+   be importing; SIGTERM, then SIGKILL, after a grace period; the recorder
    last, so the bag gets every node's last messages and is closed with its metadata), writes the
    summary and the plot, and prints the summary. The summary also holds how the run ended
    (``outcome``: the reason, or ``goal (planner only)`` when the truth is outside the goal
@@ -115,7 +116,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -472,14 +473,25 @@ class Child:
         return '\n'.join(text.rstrip().splitlines()[-lines:])
 
 
-def stop_children(children: Sequence[Child], grace: float = GRACE_S) -> dict[str, int | None]:
-    """SIGINT every running child, then SIGTERM and SIGKILL after ``grace`` each; exit codes."""
+def stop_children(
+    children: Sequence[Child], grace: float = GRACE_S, starting: Collection[str] = ()
+) -> dict[str, int | None]:
+    """SIGINT every running child, then SIGTERM and SIGKILL after ``grace`` each; exit codes.
+
+    A child named in ``starting`` (not yet in the ROS graph, so perhaps still importing, before
+    its ``main`` catches signals) gets SIGTERM first instead: there SIGINT is Python's
+    ``KeyboardInterrupt``, which a library's bare ``except:`` can swallow (OpenCV's loader,
+    ruamel.yaml's), while SIGTERM's default action ends the process at once. A child past that
+    point treats SIGTERM as it treats SIGINT.
+    """
     running = [c for c in children if c.proc is not None and c.proc.poll() is None]
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
         for c in running:
             if c.proc is not None and c.proc.poll() is None:
                 try:
-                    c.proc.send_signal(sig)
+                    c.proc.send_signal(
+                        signal.SIGTERM if sig == signal.SIGINT and c.name in starting else sig
+                    )
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + grace
@@ -975,6 +987,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     progress = _Progress(err)
     reason = 'interrupted'
     detail = ''
+    starting: set[str] = set()  # children stopped while perhaps still starting (SIGTERM first)
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     context = rclpy.Context()
     rclpy.init(
@@ -1038,6 +1051,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         first = [c for c in children if c.name != 'base_sim']
         last = [c for c in children if c.name == 'base_sim']
         for c in first:
+            if _signals:  # interrupted while starting: start nothing more (the loop below ends)
+                break
             c.start(env)
             progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
 
@@ -1061,7 +1076,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 subscribed(n) for n in elsewhere
             )
 
-        if (first or elsewhere) and not spin_for(NODES_READY_S, ready):
+        if (first or elsewhere) and not spin_for(NODES_READY_S, ready) and not _signals:
             late = ', '.join(
                 [c.name for c in first if not subscribed(c.name)]
                 + [f'{n} (elsewhere)' for n in elsewhere if not subscribed(n)]
@@ -1069,6 +1084,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress.message(f'bringup: warning: not subscribed after {NODES_READY_S:g} s: {late}')
         spin_for(1.0)
         for c in last:
+            if _signals:
+                break
             c.start(env)
             progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
 
@@ -1161,9 +1178,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         for s, h in previous.items():
             signal.signal(s, h)
         progress.show(log, time.monotonic() - t0, force=True)
-        codes = stop_children(children)
+        # children not (yet) in the graph may still be importing: SIGTERM first (stop_children)
+        try:
+            in_graph = {n for n, _ns in monitor.get_node_names_and_namespaces()}
+        except Exception:  # noqa: BLE001 - no graph: treat every child as starting
+            in_graph = set()
+        starting = {c.name for c in [*children, *([recorder] if recorder else [])]} - in_graph
+        codes = stop_children(children, starting=starting)
         if recorder is not None:
-            codes.update(stop_children([recorder]))
+            codes.update(stop_children([recorder], starting=starting))
         executor.shutdown()
         monitor.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -1207,7 +1230,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     progress.message(f'bringup: ended: {reason}' + (f': {detail}' if detail else ''))
     progress.message('bringup: perception: ' + perception_line(entry))
-    unclean = {n: c for n, c in codes.items() if c not in (0, None) and c != -signal.SIGINT}
+    stopped = {n: -signal.SIGTERM if n in starting else -signal.SIGINT for n in codes}
+    unclean = {n: c for n, c in codes.items() if c not in (0, None, stopped[n])}
     if unclean:
         progress.message(
             'bringup: exit codes: ' + ', '.join(f'{n} {c}' for n, c in unclean.items())
