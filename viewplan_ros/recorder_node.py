@@ -7,9 +7,10 @@ MCAP storage and a ``metadata.yaml``, which ``ros2 bag info`` and ``ros2 bag pla
 
 Topics:
 
-* the system's topics of DESIGN.md (:data:`SYSTEM_TOPICS`) are subscribed at start-up, with the
-  QoS their publishers offer (transient local for ``pose``, ``target_trajectory``, ``markers``
-  and ``camera_trigger``), so nothing published after the recorder starts is missed;
+* the system's topics (:data:`SYSTEM_TOPICS`, docs/interfaces.md) are subscribed at start-up,
+  with the QoS their publishers offer (transient local for ``camera_trigger``, the stereo images
+  and ``camera_info``, ``pose``, ``target_trajectory`` and ``markers``), so nothing published
+  after the recorder starts is missed;
 * every other topic is found by polling the graph (``get_topic_names_and_types``) every
   ``discovery_period`` seconds and subscribed with a QoS that matches all its publishers
   (reliable only if every publisher is, transient local only if every publisher is).
@@ -99,7 +100,7 @@ class TopicSpec:
     latched: bool = False
 
 
-# The topics of DESIGN.md ("Topics"), subscribed before any node starts. Transient local ones
+# The topics of docs/interfaces.md, subscribed before any node starts. Transient local ones
 # are those whose publishers offer TRANSIENT_LOCAL (node_common.LATCHED_QOS and IMAGE_QOS,
 # base_sim's trigger).
 SYSTEM_TOPICS: tuple[TopicSpec, ...] = (
@@ -344,7 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         '--no-discovery',
         action='store_true',
-        help="record only this package's topics (DESIGN.md), not others found in the graph",
+        help="record only this package's topics (docs/interfaces.md), not others found in "
+        'the graph',
     )
     return p
 
