@@ -97,7 +97,11 @@ def test_rendered_is_the_default_and_fuses_detections(corridor: Simulator) -> No
     for r in results:
         assert r.fusions + r.empty_batches == r.viewpoints
         assert r.fusions >= 0.8 * r.viewpoints
-        assert r.max_nees is not None and 0.0 <= r.max_nees < 200.0
+        assert r.max_nees is not None and r.max_nees >= 0.0
+    # consistency: few fusions beyond the 99.9 % NEES bound (a consistent filter: 0.1 %)
+    above = sum(r.nees_above for r in results)
+    assert above <= 0.05 * sum(r.fusions for r in results)
+    assert summary['max_nees'] == max(r.max_nees for r in results)
     again = corridor.run('online', run_seed(3, 4))
     assert again.as_dict() == results[4].as_dict()
 

@@ -355,21 +355,16 @@ class Simulator:
             else:
                 empty += 1
 
-        start_view: sim_perception.Fused | None = None
         if eye is None:
             choice = vp.landmarks.select(x_est, cov)
             if choice.pan is not None:
                 x_est[3] = x_true[3] = choice.pan
             selected = choice.ids
         else:
-            # as over DDS: the head starts at pan 0 and the first plan waits for the start
-            # image's detections (LocalizerCore publishes viewpoint 0 once they are fused)
+            # as over DDS: the head starts at pan 0, and the first command is planned from the
+            # start estimate (the detector waits for the localizer's pose of viewpoint 0, which
+            # comes after detection_timeout; its detections are fused at 0 later)
             selected = ()
-            eye.capture(stamp, x_true, x_est, cov, rng)
-            start_view = eye.fuse()
-            account(start_view.associated, start_view.fused, start_view.wrong,
-                    start_view.x, start_view.cov)  # fmt: skip
-            x_est, cov = eye.published(stamp)
         steps = 0
         decision = self.decide(kind, x_est, cov, steps)
         tree, regions = self.map.tree, self.map.obstacle_regions
@@ -400,7 +395,7 @@ class Simulator:
             obs: list[ekf.LandmarkObservation] = []
             if eye is None:
                 obs = self._observe(x_true, selected, rng)
-            elif start_view is None:  # viewpoint 0 was captured before the first plan
+            else:
                 eye.capture(stamp, x_true, x_est, cov, rng)
             x_capture = x_true
             # execute U_k on the truth
@@ -435,11 +430,8 @@ class Simulator:
                 # the localizer core: the command leaving k, then the detections of k fused at
                 # k while the robot moves, and the estimate it publishes for k+1
                 eye.command(stamp, u_cmd)
-                if start_view is not None:
-                    view, start_view = start_view, None
-                else:
-                    view = eye.fuse()
-                    account(view.associated, view.fused, view.wrong, view.x, view.cov)
+                view = eye.fuse()
+                account(view.associated, view.fused, view.wrong, view.x, view.cov)
                 stamp += period
                 x_est, cov = eye.published(stamp)
             if record:

@@ -15,8 +15,10 @@ what the nodes run over DDS:
 
 This is the non-stop cycle of section 3.2.4 (Fig. 9): the command leaving viewpoint k is planned
 from the estimate at k, which holds the observations up to k-1; the detections of k are fused
-at k while the robot moves and predicted through that command. At the start, as over DDS, the
-first plan waits for the start image's detections.
+at k while the robot moves and predicted through that command. Viewpoint 0 is no different:
+over DDS the detector needs the localizer's pose of viewpoint 0, which comes after
+``detection_timeout`` without detections, so the first command is planned from the start
+estimate and the start image is fused at 0 afterwards. The head starts at pan 0.
 
 The simulation knows which landmark each segment came from, so it counts associations that are
 wrong (:func:`viewplan_ros.truth.wrong_association`) and the NEES of every fused estimate.
