@@ -11,7 +11,8 @@ ground truth (``landmark_views``):
   paper's pixel error) of the associated landmark's true columns in both images;
 * *false*: anything else (a wrong landmark, a distractor edge, an invisible landmark);
 * *in region*: the detected columns lie inside the landmark's predicted 3-sigma interval in both
-  images, recomputed here from Eq. (13), (14) independently of the detector's own window;
+  images (``wide_sigma`` for an association of the wide search, ``mode == 'wide'``), recomputed
+  here from Eq. (13), (14) independently of the detector's own window;
 * *truth in region*: for every visible landmark the detector searched, whether its true columns
   lie inside that interval (the check that Eq. 14's covariance is right);
 * *recall*: correct associations / landmarks visible in both images whose whole extent is in the
@@ -273,7 +274,9 @@ def evaluate(
             image = stereo.project(x_hat, xy, rig)  # Eq. (13)
             cov_i = stereo.projection_covariance(x_hat, cov, xy, rig)  # Eq. (14)
             sig = np.sqrt(np.diag(cov_i) + config.sigma_pixel**2)
-            if np.all(np.abs(np.array([d.xl, d.xr]) - image) <= config.region_sigma * sig):
+            # the region of the search that made the association: the wide one's for 'wide'
+            k = config.wide_sigma if result.mode == 'wide' else config.region_sigma
+            if np.all(np.abs(np.array([d.xl, d.xr]) - image) <= k * sig):
                 report.in_region += 1
             v = views[d.landmark_id]
             u_l, u_r = d.xl + geometry.cx_left, d.xr + geometry.cx_right
