@@ -1,18 +1,22 @@
 """``viewplan-evaluate``: Monte Carlo evaluation of the planners in one process, no DDS.
 
-Each run simulates the cycle of DESIGN.md ("The cycle", Fig. 9) with the library code the nodes
-use:
+Each run simulates the cycle of docs/interfaces.md ("The cycle", Fig. 9) with the library code
+the nodes use:
 
 * truth: every command is executed with an input drawn by :func:`viewplan_ros.motion.sample_input`
   from Eq. (4), truncated at the scenario's ``truncate_sigma``; the true pose follows Eq. (1);
-* observations: at every viewpoint the landmarks chosen by the previous plan are observed from the
-  *true* pose with :func:`viewplan_ros.ekf.simulate_observation` (Eq. 11 columns, pixel noise,
-  quantisation, Eq. 5 and 8), unless an obstacle hides them from the true pose or they fall out of
-  the image;
-* estimation: the observations made at viewpoint k are fused into the state held at k
-  (:func:`viewplan_ros.ekf.update`, e3 of Fig. 9) and the result is predicted through the command
-  already being executed (:func:`viewplan_ros.motion.predict` with the localizer's second-order
-  input noise, e4); the next command is planned from that (the non-stop scheme of 3.2.4);
+* perception ``rendered`` (the default, ``--perception``): the product's own, in one process
+  (:mod:`viewplan_ros.sim_perception`): the stereo pair rendered from the *true* pose, the
+  segment detector given the localizer's published prediction, and the detections fused by
+  :class:`viewplan_ros.localizer.LocalizerCore` at their viewpoint while the robot moves on;
+* perception ``ideal`` (the planner alone): at every viewpoint the landmarks chosen by the
+  previous plan are observed from the *true* pose with their right ids
+  (:func:`viewplan_ros.ekf.simulate_observation`: Eq. 11 columns, pixel noise, quantisation,
+  Eq. 5 and 8), unless an obstacle hides them from the true pose or they fall out of the image,
+  and fused into the state held at k (:func:`viewplan_ros.ekf.update`, e3 of Fig. 9);
+* either way the estimate at k is predicted through the command already being executed
+  (:func:`viewplan_ros.motion.predict` with the second-order input noise, e4), and the next
+  command is planned from that (the non-stop scheme of 3.2.4);
 * collision: the *true* executed arc (sampled every few cm) touching an obstacle region ends the
   run as a collision; ``min_clearance_m`` is the true distance to the obstacle regions.
 
@@ -75,7 +79,7 @@ from viewplan_ros.viewpoint import (
 FloatArray = NDArray[np.float64]
 
 PLANNERS = ('online', 'offline', 'fixed', 'threshold')
-# the summary JSON of DESIGN.md, shared with viewplan-bringup (one definition of its fields)
+# the summary JSON (docs/interfaces.md), shared with viewplan-bringup (one definition)
 RUN_FIELDS = run_summary.RUN_FIELDS
 SUMMARY_FIELDS = run_summary.SUMMARY_FIELDS
 
@@ -527,7 +531,8 @@ def evaluate(
     progress: bool = False,
     jobs: int = 1,
 ) -> tuple[dict[str, object], list[RunResult]]:
-    """``runs`` seeded runs of planner ``kind``: the summary of DESIGN.md and the results.
+    """``runs`` seeded runs of planner ``kind``: the summary JSON (docs/interfaces.md) and the
+    results.
 
     ``jobs`` > 1 spreads the runs over that many worker processes (forked, so each inherits
     ``sim`` as built). Run ``i`` depends on ``run_seed(seed, i)`` alone (the planner is reset
@@ -600,7 +605,7 @@ def jobs_arg(parser: argparse.ArgumentParser, jobs: int | None) -> int:
 
 
 def summarize(scenario: str, kind: str, results: Sequence[RunResult]) -> dict[str, object]:
-    """The summary JSON of DESIGN.md: means over runs (time to goal: over the runs that got
+    """The summary JSON (docs/interfaces.md): means over runs (time to goal: over the runs that got
     there), min_clearance_m the smallest over all runs (:func:`run_summary.summarize`)."""
     return run_summary.summarize(scenario, [r.as_dict() for r in results], kind)
 

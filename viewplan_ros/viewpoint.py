@@ -71,10 +71,11 @@ k. The paper's worst positions are those of the 3-sigma ellipse of Eq. (3). Here
 sources of that spread are bounded apart, each by what it is. The *prior* (the estimate's error,
 ``F_X Sigma F_X^T``) is Gaussian and unbounded: its ``k_sigma``-sigma ellipse (k = 4). The
 *input* error of this step is not: the simulator and base_sim draw each input error from a
-Gaussian truncated at ``truncate_sigma`` (DESIGN.md), so the executed input lies in a box, and
-the box's image is computed with Eq. (1) itself at its corners and edge midpoints
-(:func:`predict_parts`), not linearised: at a corner the travel and steering errors multiply (a
-0.1 m step with both at 3 sigma ends 18 mm farther across than Eq. 3 predicts). A worst position
+Gaussian truncated at the scenario's ``noise.truncate_sigma`` (docs/interfaces.md), so the
+executed input lies in a box, and the box's image is computed with Eq. (1) itself at its
+corners and edge midpoints (:func:`predict_parts`), not linearised: at a corner the travel and
+steering errors multiply (a 0.1 m step with both at 3 sigma ends 18 mm farther across than
+Eq. 3 predicts). A worst position
 is the Minkowski sum's extreme across the trajectory (:func:`box_support`); the end ring is its
 support points in 16 directions; the outmost heading adds the box's largest heading change to
 the prior's k-sigma. Measured (seed 0, online): with one k = 4 ellipse of the whole Eq. (3)
