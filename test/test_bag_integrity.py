@@ -13,10 +13,30 @@ generator: during start-up (possibly before the bag exists) or while it writes. 
 
 Through bringup, the test also subscribes as a witness: every message it received on a reliable
 system topic before the signal must be in the bag too.
+
+Start-up, where a signal used to be lost (a SIGINT during an import became a ``KeyboardInterrupt``
+that ruamel.yaml's bare ``except:`` swallowed, and the recorder recorded for ever), is covered
+densely and, where it can be, without timing:
+
+* real signals from this process at fixed delays over the recorder's first 0.5 s (SIGINT every
+  20 ms, SIGTERM every 50 ms) and over a node's (``base_sim``, every 100 ms);
+* a signal the child sends itself at an exact point: the first import of one of the modules its
+  start-up imports (an audit hook; spread over all of them, and ruamel.yaml's C extension), or
+  the first call or return of one function of rclpy or rosbags (a profile hook: rclpy's context
+  initialised, the bag opened, the first subscription or publisher, the first spin);
+* ``viewplan-bringup --record`` signalled just after it started the recorder, and while its nodes
+  start.
+
+Whatever the moment, the assertion is the same and needs no luck: the process exits within
+:data:`EXIT_TIMEOUT` (a lost signal is a process that never exits), leaving no bag or a bag that
+opens and whose metadata matches its content; after ``main`` has started, with status 0 and no
+traceback; through bringup, no child outlives it.
 """
 
 from __future__ import annotations
 
+import os
+import re
 import signal
 import subprocess
 import sys
@@ -42,19 +62,28 @@ from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
 from ros_harness import private_context
 
 SEED = 20261213
-RECORDER_RUNS = 8  # interruptions of the recorder alone
-BRINGUP_RUNS = 2  # interruptions of viewplan-bringup --record
+RECORDER_RUNS = 8  # seeded moments of the recorder alone (the start-up ones: STARTUP_DELAYS)
+BRINGUP_RUNS = 3  # interruptions of viewplan-bringup --record
 BRINGUP_EXIT_S = 40.0  # bringup stops its nodes and then the recorder within this [s]
-EXIT_TIMEOUT = 20.0  # a signalled recorder must have closed its bag and exited by then [s]
+EXIT_TIMEOUT = 10.0  # a signalled process must have exited (bag closed) by then [s]
+START_TIMEOUT = 60.0  # a child signalling itself at a point of its start-up reaches it by then [s]
+# start-up, densely: (signal, delay after the recorder's start [s])
+STARTUP_DELAYS = [(int(signal.SIGINT), round(0.02 * i, 3)) for i in range(26)] + [
+    (int(signal.SIGTERM), round(0.05 * i, 3)) for i in range(11)
+]
+IMPORT_POINTS = 16  # first imports (spread over all the recorder imports) signalled at
+RECORDER = 'viewplan_ros.recorder_node'
+SCENARIO = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 TICK = 0.002  # publishing period of the fast topics [s]
 AFTER_S = 1.0  # publishing goes on this long after the signal [s]
 
 
 def _plan() -> list[tuple[str, int, float]]:
-    """(phase, signal, delay) of every recorder run, drawn once from :data:`SEED`.
+    """(phase, signal, delay) of every recorder run.
 
-    ``startup``: the delay counts from the recorder's start (so the signal may come while it
-    imports, opens the bag or subscribes); ``writing``: from the moment every publisher matched.
+    ``writing``: the delay counts from the moment every publisher matched, drawn once from
+    :data:`SEED`; ``startup``: from the recorder's start (so the signal comes while Python starts,
+    the recorder imports, opens the bag or subscribes), :data:`STARTUP_DELAYS`.
     """
     rng = np.random.default_rng(SEED)
     runs = []
@@ -62,8 +91,9 @@ def _plan() -> list[tuple[str, int, float]]:
         phase = 'startup' if i % 2 == 0 else 'writing'
         sig = (signal.SIGINT, signal.SIGTERM)[int(rng.integers(2))]
         delay = float(rng.uniform(0.0, 2.5) if phase == 'startup' else rng.uniform(0.0, 1.5))
-        runs.append((phase, int(sig), round(delay, 3)))
-    return runs
+        if phase == 'writing':  # (the same draws as before the start-up grid replaced the rest)
+            runs.append((phase, int(sig), round(delay, 3)))
+    return runs + [('startup', sig, delay) for sig, delay in STARTUP_DELAYS]
 
 
 @dataclass
@@ -216,11 +246,21 @@ def test_recorder_interrupted(
     if not bag.exists():
         # stopped before the bag was opened: then the recorder had subscribed to nothing
         assert not any(pub.record.owed.values()), f'no bag, but publishers had matched: {err}'
+        assert_stopped_at_startup(proc.returncode, err)
         print(f'integrity: {phase} {signal.Signals(sig).name} +{delay} s: no bag (before start)')
         return
     assert proc.returncode == 0, err
     figures = check_bag(bag, pub.record)
     print(f'integrity: {phase} {signal.Signals(sig).name} +{delay} s: {figures}')
+
+
+def assert_stopped_at_startup(status: int, err: str) -> None:
+    """A process stopped before it had anything to close: 0 (its ``main`` had caught the signal),
+    or killed by the signal's default action (before ``main``), or Python's own start-up failing
+    with the ``KeyboardInterrupt`` (``init_import_site``, before any code of ours ran)."""
+    assert status in (0, -signal.SIGINT, -signal.SIGTERM) or (
+        status == 1 and 'init_import_site' in err
+    ), f'exit status {status}: {err[-2000:]}'
 
 
 def check_bag(bag: Path, record: Published) -> dict[str, int]:
@@ -255,6 +295,217 @@ def check_bag(bag: Path, record: Published) -> dict[str, int]:
     return dict(figures)
 
 
+# Runs MODULE in a child and signals itself at one exact point of its start-up, no timing involved:
+#   imports - the import statements MODULE's module code runs, in order, one 'NAME#K' a line
+#             (the K-th import of NAME; nothing is signalled, main is not run)
+#   import  - at the import WHERE ('NAME#K'), running MODULE as `python -m` does
+#   call / return - at the first call of (return from) the function WHERE ('file/suffix.py:name'),
+#             in MODULE.main(ARGS) called after MODULE was imported
+_INJECT = r"""
+import collections, importlib, os, runpy, signal, sys
+how, where, sig, module, *args = sys.argv[1:]
+sig = int(sig)
+def fire():
+    print(f'inject: {signal.Signals(sig).name} at {how} {where}', file=sys.stderr, flush=True)
+    os.kill(os.getpid(), sig)
+if how in ('imports', 'import'):
+    seen, fired = collections.Counter(), []
+    def hook(event, a):
+        if event == 'import':
+            seen[a[0]] += 1
+            point = f'{a[0]}#{seen[a[0]]}'
+            if how == 'imports':
+                print(point)
+            elif point == where and not fired:
+                fired.append(point)
+                fire()
+    sys.addaudithook(hook)
+    sys.argv = [module, *args]
+    runpy.run_module(module, run_name='__main__' if how == 'import' else '_', alter_sys=True)
+else:
+    path, name = where.split(':')
+    main = importlib.import_module(module).main
+    def profile(frame, event, arg):
+        code = frame.f_code
+        if event == how and code.co_name == name and code.co_filename.endswith(path):
+            sys.setprofile(None)
+            fire()
+    sys.setprofile(profile)
+    raise SystemExit(main(args))
+"""
+
+
+def _inject(
+    log: Path, env: dict[str, str], how: str, where: str, sig: int, module: str, *args: str
+) -> tuple[int, str]:
+    """Run :data:`_INJECT` with its output in ``log``; (exit status, output). Fails if the child
+    is still running :data:`EXIT_TIMEOUT` after it signalled itself (:data:`START_TIMEOUT` after
+    its start if it never did)."""
+    mark = f'inject: {signal.Signals(sig).name} at {how} {where}' if how != 'imports' else ''
+    with log.open('w') as out:
+        proc = subprocess.Popen(
+            [sys.executable, '-c', _INJECT, how, where, str(sig), module, *args],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    try:
+        since, limit = time.monotonic(), START_TIMEOUT
+        while proc.poll() is None and time.monotonic() - since < limit:
+            if mark and limit == START_TIMEOUT and mark in log.read_text(errors='replace'):
+                since, limit = time.monotonic(), EXIT_TIMEOUT
+            time.sleep(0.02)
+        running = proc.poll() is None
+    finally:
+        _stop_process(proc)
+    text = log.read_text(errors='replace')
+    assert not running, f'{module} still running after a signal at {how} {where}: {text[-2000:]}'
+    assert mark in text, f'{module} never reached {how} {where}: {text[-2000:]}'
+    return proc.returncode, text
+
+
+@pytest.fixture(scope='module')
+def recorder_imports(tmp_path_factory: pytest.TempPathFactory) -> list[str]:
+    """The imports of the recorder's start-up, in order ('NAME#K': the K-th import of NAME)."""
+    log = tmp_path_factory.mktemp('imports') / 'imports.txt'
+    status, out = _inject(log, dict(os.environ), 'imports', '-', 0, RECORDER)
+    points = out.split()
+    assert status == 0 and '_ruamel_yaml#1' in points and len(points) > 100, out[-2000:]
+    return points
+
+
+def _check_stopped_recorder(bag: Path, status: int, err: str) -> str:
+    """No bag, or a bag that opens with its metadata matching; exit status as it should be."""
+    if not bag.exists():
+        assert_stopped_at_startup(status, err)
+        return 'no bag'
+    assert status == 0, err[-2000:]
+    assert 'Traceback' not in err, err[-2000:]
+    return f'bag with {sum(len(v) for v in read_bag(bag).values())} messages'
+
+
+@pytest.mark.parametrize('point', [*range(IMPORT_POINTS), '_ruamel_yaml'])
+def test_recorder_signal_during_import(
+    tmp_path: Path, ros_env: dict[str, str], recorder_imports: list[str], point: int | str
+) -> None:
+    """SIGINT at one import of the recorder's start-up (spread over all of them; and every
+    import of ruamel.yaml's C extension): it exits at once, with no bag. (Before, SIGINT was a
+    KeyboardInterrupt there; raised at ruamel.yaml's second import of its C extension, in a bare
+    ``except:``, it was swallowed, and the recorder recorded until killed.)"""
+    if isinstance(point, str):
+        where = [p for p in recorder_imports if p.split('#')[0] == point]
+    else:
+        where = [recorder_imports[point * len(recorder_imports) // IMPORT_POINTS]]
+    for i, at in enumerate(where):
+        bag = tmp_path / f'bag{i}'
+        status, err = _inject(
+            tmp_path / f'out{i}.txt',
+            ros_env,
+            'import',
+            at,
+            signal.SIGINT,
+            RECORDER,
+            '--output',
+            str(bag),
+        )
+        print(f'integrity: SIGINT at import {at}: {_check_stopped_recorder(bag, status, err)}')
+
+
+# (how, where): points of a start-up after main began, in rclpy and rosbags
+RECORDER_STAGES = [
+    ('return', 'rclpy/context.py:init'),  # rclpy initialised (rclpy would install handlers now)
+    ('call', 'rosbags/rosbag2/writer.py:open'),  # the bag being opened
+    ('call', 'rclpy/node.py:create_subscription'),  # the first subscription
+    ('call', 'rclpy/executors.py:spin_once'),  # the first spin
+]
+NODE_STAGES = [
+    ('return', 'rclpy/context.py:init'),
+    ('call', 'rclpy/node.py:create_publisher'),  # the node being built
+    ('call', 'rclpy/executors.py:spin_once'),
+]
+
+
+@pytest.mark.parametrize('sig', [int(signal.SIGINT), int(signal.SIGTERM)])
+@pytest.mark.parametrize(('how', 'where'), RECORDER_STAGES)
+def test_recorder_signal_at_stage(
+    tmp_path: Path, ros_env: dict[str, str], how: str, where: str, sig: int
+) -> None:
+    """A signal at an exact point of the recorder's start-up, after its ``main`` began: it
+    exits with 0, no traceback, and no bag or a readable one."""
+    bag = tmp_path / 'bag'
+    status, err = _inject(
+        tmp_path / 'out.txt', ros_env, how, where, sig, RECORDER, '--output', str(bag)
+    )
+    figures = _check_stopped_recorder(bag, status, err)
+    assert status == 0 and 'Traceback' not in err, err[-2000:]
+    print(f'integrity: {signal.Signals(sig).name} at {how} {where}: {figures}')
+
+
+@pytest.mark.parametrize('sig', [int(signal.SIGINT), int(signal.SIGTERM)])
+@pytest.mark.parametrize(('how', 'where'), NODE_STAGES)
+def test_node_signal_at_stage(
+    tmp_path: Path, ros_env: dict[str, str], how: str, where: str, sig: int
+) -> None:
+    """A signal at an exact point of a node's start-up (``run_node``, shared by every node):
+    while rclpy initialises, while the node is built, before it spins. It exits with 0 and no
+    traceback (before, one right after rclpy's context init, before rclpy installed its handlers,
+    ended in a KeyboardInterrupt traceback)."""
+    status, err = _inject(
+        tmp_path / 'out.txt',
+        ros_env,
+        how,
+        where,
+        sig,
+        'sim_nodes.base_sim_node',
+        '--ros-args',
+        '-p',
+        f'scenario:={SCENARIO}',
+    )
+    assert status == 0 and 'Traceback' not in err, f'exit status {status}: {err[-2000:]}'
+
+
+@pytest.mark.parametrize('sig', [int(signal.SIGINT), int(signal.SIGTERM)])
+@pytest.mark.parametrize('delay', [0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+def test_node_signalled_during_startup(ros_env: dict[str, str], delay: float, sig: int) -> None:
+    """``base_sim`` signalled from outside in its first 0.5 s (its imports): it exits."""
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'sim_nodes.base_sim_node',
+            '--ros-args',
+            '-p',
+            f'scenario:={SCENARIO}',
+        ],
+        env=ros_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        time.sleep(delay)
+        proc.send_signal(sig)
+        try:
+            _out, err = proc.communicate(timeout=EXIT_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f'base_sim still running {EXIT_TIMEOUT} s after a signal at +{delay} s')
+    finally:
+        _stop_process(proc)
+    # before run_node, base_sim imports under Python's own SIGINT handling: a KeyboardInterrupt,
+    # which a C extension being imported may turn into an ImportError (numpy's does): status 1
+    if not (sig == signal.SIGINT and proc.returncode == 1 and 'Error' in err):
+        assert_stopped_at_startup(proc.returncode, err)
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs (a zombie has ended)."""
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return False
+    return stat.rsplit(')', 1)[1].split()[0] != 'Z'
+
+
 @pytest.mark.parametrize('run', range(BRINGUP_RUNS))
 def test_bringup_record_interrupted(
     tmp_path: Path, repo: Path, ros_env: dict[str, str], run: int
@@ -267,10 +518,14 @@ def test_bringup_record_interrupted(
     rng = np.random.default_rng([SEED, run])
     sig = (signal.SIGINT, signal.SIGTERM)[run % 2]
     # run 0: during start-up, a moment after bringup started the recorder (while it and the nodes
-    # start); run 1: while driving, a moment after the k-th command (counted by the witness).
+    # start); run 1: while driving, a moment after the k-th command (counted by the witness);
+    # run 2: a moment after bringup started the localizer (the nodes importing, initialising).
     # Counted from events, so the moment's phase does not depend on the machine's load.
     delay = float(rng.uniform(0.0, 2.0) if run % 2 == 0 else rng.uniform(0.0, 0.5))
+    if run == 2:
+        delay = float(rng.uniform(0.0, 0.3))
     after_commands = 0 if run % 2 == 0 else int(rng.integers(2, 10))
+    anchor = 'started localizer' if run == 2 else 'started recorder'
     bag = tmp_path / 'bag'
     scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
     cmd = [sys.executable, '-m', 'viewplan_ros.bringup', '--scenario', str(scenario)]
@@ -303,7 +558,7 @@ def test_bringup_record_interrupted(
         try:
             start = time.monotonic()
             while proc.poll() is None and not (
-                'started recorder' in (tmp_path / 'bringup.err').read_text(errors='replace')
+                anchor in (tmp_path / 'bringup.err').read_text(errors='replace')
                 and len(witnessed['/command']) >= after_commands
             ):
                 assert time.monotonic() - start < BRINGUP_EXIT_S, 'no recorder, or no commands'
@@ -330,6 +585,10 @@ def test_bringup_record_interrupted(
             node.destroy_node()
 
     err = (tmp_path / 'bringup.err').read_text(errors='replace')
+    pids = dict(re.findall(r'started (\w+) \(pid (\d+)\)', err))
+    assert pids and not [n for n, pid in pids.items() if _alive(int(pid))], (
+        f'children still running after bringup ended: {err[-2000:]}'
+    )
     if not bag.is_dir():  # acceptable only if the recorder had not subscribed to anything yet
         assert not any(before.values()) and not any(pub.record.owed.values()), err[-2000:]
         print(f'integrity: bringup {signal.Signals(sig).name} at start-up: no bag (before start)')
