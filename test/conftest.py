@@ -4,9 +4,19 @@ from __future__ import annotations
 
 import itertools
 import os
+import signal
 from pathlib import Path
 
 import pytest
+
+# A shell without job control starts background commands with SIGINT ignored, and an ignored
+# signal stays ignored across exec: every node and recorder the tests start would then ignore
+# the SIGINT they are stopped with (CI ran `bash .ci/run` so, and every SIGINT case of
+# test_bag_integrity failed while SIGTERM passed). Handled here, it is reset to the default
+# action in each child, as under a terminal or ros2 launch (which handles SIGINT itself);
+# viewplan-bringup does the same for its children.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / 'config' / 'scenarios'
