@@ -223,15 +223,9 @@ def _update(
     # R, and filterpy's update reads nothing else of it
     kf = ExtendedKalmanFilter(dim_x=prior.size, dim_z=n)
     for it in range(max(1, iterations)):
-        z = np.empty(n)
-        h_all = np.empty((n, prior.size))
-        r_all = np.zeros((n, n))
-        for k, obs in enumerate(kept):
-            # Eq. (A.2)-(A.4) at the current iterate
-            y, h, sigma_v = at_prior[fused[k]] if it == 0 else linearize(point, obs)
-            z[2 * k : 2 * k + 2] = y
-            h_all[2 * k : 2 * k + 2] = h
-            r_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = sigma_v
+        # Eq. (A.2)-(A.4) at the current iterate
+        lins = [at_prior[i] for i in fused] if it == 0 else [linearize(point, o) for o in kept]
+        z, h_all, r_all = _stacked(lins, prior.size)
         kf.x = prior.copy()
         kf.P = np.array(cov, dtype=float)
         kf.update(z, HJacobian=lambda _x, h=h_all: h, Hx=lambda xx, h=h_all: h @ xx, R=r_all)
@@ -240,12 +234,7 @@ def _update(
     refused = ''
     if gate_chi2 is not None:
         # the final linearisation: joint compatibility of the set, and the move it makes
-        lins = [linearize(point, obs) for obs in kept]
-        y = np.concatenate([lin[0] for lin in lins])
-        h = np.concatenate([lin[1] for lin in lins])
-        r = np.zeros((n, n))
-        for k, lin in enumerate(lins):
-            r[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = lin[2]
+        y, h, r = _stacked([linearize(point, obs) for obs in kept], prior.size)
         nu = y - h @ prior
         s = h @ np.asarray(cov, dtype=float) @ h.T + r
         move = (point - prior)[:3]
@@ -258,6 +247,22 @@ def _update(
             prior, np.array(cov, dtype=float), (), tuple(range(len(at_prior))), refused=refused
         )
     return UpdateResult(point, p, tuple(fused), tuple(gated))
+
+
+def _stacked(
+    lins: Sequence[tuple[FloatArray, FloatArray, FloatArray]], dim_x: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Several landmarks' :func:`linearize` as one observation: stacked ``Y`` and ``H``, and
+    the block-diagonal ``Sigma_V``."""
+    n = 2 * len(lins)
+    z = np.empty(n)
+    h_all = np.empty((n, dim_x))
+    r_all = np.zeros((n, n))
+    for k, (y, h, sigma_v) in enumerate(lins):
+        z[2 * k : 2 * k + 2] = y
+        h_all[2 * k : 2 * k + 2] = h
+        r_all[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = sigma_v
+    return z, h_all, r_all
 
 
 def pixel_sigma(sigma_pixel: float, quantize: bool) -> float:
