@@ -348,7 +348,7 @@ class Simulator:
         fusions = empty = wrong = above = 0
         max_nees: float | None = None
 
-        def account(associated: int, fused: int, bad: int, x: FloatArray, c: FloatArray) -> None:
+        def account(fused: int, bad: int, x: FloatArray, c: FloatArray) -> None:
             nonlocal fusions, empty, wrong, above, max_nees
             wrong += bad
             if fused:
@@ -425,17 +425,15 @@ class Simulator:
                     x_est, cov, obs, inflate=cfg.gate_lock_inflation if locked else ()
                 )
                 locked = res.all_gated
-                account(len(obs), len(res.fused), 0, res.x, res.cov)
-                view = sim_perception.Fused(
-                    x_est, cov, res.x, res.cov, len(obs), len(res.fused), 0
-                )
+                account(len(res.fused), 0, res.x, res.cov)
+                view = sim_perception.Fused(x_est, cov, res.x, res.cov, len(res.fused), 0)
                 x_est, cov = motion.predict(res.x, res.cov, u_cmd, self.d, self.noise, True)
             else:
                 # the localizer core: the command leaving k, then the detections of k fused at
                 # k while the robot moves, and the estimate it publishes for k+1
                 eye.command(stamp, u_cmd)
                 view = eye.fuse()
-                account(view.associated, view.fused, view.wrong, view.x, view.cov)
+                account(view.fused, view.wrong, view.x, view.cov)
                 stamp += period
                 x_est, cov = eye.published(stamp)
             if record:

@@ -57,7 +57,6 @@ class Fused:
     prior_cov: FloatArray
     x: FloatArray
     cov: FloatArray
-    associated: int  # detections with a landmark id
     fused: int  # observations the filter took (0: an empty batch)
     wrong: int  # associations of a segment with a landmark it did not come from
 
@@ -78,7 +77,7 @@ class RenderedPerception:
         self.core = LocalizerCore(scenario, localizer or LocalizerConfig())
         self.cycle = float(scenario.robot.cycle_time)
         self.landmarks = {lm.id: np.array([lm.x, lm.y]) for lm in scenario.landmarks}
-        self._pending: tuple[float, list[RosDetection], int, FloatArray] | None = None
+        self._pending: tuple[float, list[RosDetection], int] | None = None
 
     @property
     def initial(self) -> tuple[FloatArray, FloatArray]:
@@ -114,7 +113,7 @@ class RenderedPerception:
                     stereo.covariance_camera_to_ros(d.cov),
                 )
             )
-        self._pending = (stamp, dets, wrong, np.asarray(x_true, dtype=float).copy())
+        self._pending = (stamp, dets, wrong)
 
     def command(self, stamp: float, u: FloatArray) -> None:
         """The command leaving the viewpoint captured at ``stamp``."""
@@ -123,7 +122,7 @@ class RenderedPerception:
     def fuse(self) -> Fused:
         """The detections of the last capture reach the localizer and are fused there."""
         assert self._pending is not None, 'fuse() before capture()'
-        stamp, dets, wrong, _ = self._pending
+        stamp, dets, wrong = self._pending
         self._pending = None
         est = self.core.estimator
         assert est is not None
@@ -137,7 +136,6 @@ class RenderedPerception:
             view.prior_cov.copy(),
             view.x.copy(),
             view.cov.copy(),
-            len(dets),
             fused,
             wrong,
         )
