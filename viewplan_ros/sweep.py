@@ -78,10 +78,8 @@ def parse_seeds(text: str) -> list[int]:
     for part in parts:
         if not part:
             raise ValueError(f'empty item in {text!r}')
-        lo_text, sep, hi_text = part.partition('-')
         try:
-            lo = int(lo_text)
-            hi = int(hi_text) if sep else lo
+            lo, hi = _span(part)
         except ValueError:
             raise ValueError(f'{part!r} is not a seed or a range LO-HI of seeds') from None
         if lo < 0 or hi >= 2**31:
@@ -92,12 +90,17 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def _span(text: str) -> tuple[int, int]:
+    """``LO-HI`` or one integer ``N`` (``N-N``); ValueError when either is not an integer."""
+    lo_text, sep, hi_text = text.partition('-')
+    lo = int(lo_text)
+    return lo, int(hi_text) if sep else lo
+
+
 def parse_domains(text: str) -> tuple[int, int]:
     """``LO-HI`` (or one id) of ROS domain ids, within 0..232."""
-    lo_text, sep, hi_text = text.partition('-')
     try:
-        lo = int(lo_text)
-        hi = int(hi_text) if sep else lo
+        lo, hi = _span(text)
     except ValueError:
         raise ValueError(f'{text!r} is not LO-HI') from None
     if not 0 <= lo <= hi <= MAX_DOMAIN:
