@@ -111,7 +111,7 @@ from shapely.geometry import LineString, Point
 
 from viewplan_ros.dubins import sample, shortest_path
 from viewplan_ros.landmarks import LandmarkChoice, LandmarkPlanner
-from viewplan_ros.motion import MotionNoise, input_jacobian, sinc, worst_positions
+from viewplan_ros.motion import MotionNoise, ellipse_axes, input_jacobian, sinc, worst_positions
 from viewplan_ros.regions import PlanningMap
 from viewplan_ros.scenario import Scenario
 from viewplan_ros.trajectory import TargetTrajectory
@@ -1241,9 +1241,8 @@ class ViewpointPlanner:
     def goal_worst(self, x: FloatArray, cov: FloatArray) -> float:
         """The worst position's distance from the goal [m]: the estimate's distance plus
         ``goal_sigma`` times the largest standard deviation of the position."""
-        c = np.asarray(cov, dtype=float)[:2, :2]
-        sigma = math.sqrt(max(float(np.linalg.eigvalsh(c)[-1]), 0.0))
-        return self.goal_distance(x) + self.config.goal_sigma * sigma
+        major, _, _ = ellipse_axes(np.asarray(cov, dtype=float)[:2, :2], self.config.goal_sigma)
+        return self.goal_distance(x) + major
 
     def at_goal(self, x: FloatArray) -> bool:
         """The estimate is within ``goal_tolerance`` of the goal."""
