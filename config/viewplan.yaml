@@ -1,6 +1,6 @@
 # One parameter file for every node (`--ros-args --params-file config/viewplan.yaml`).
 # Each node reads its own section; the scenario file is passed separately (parameter `scenario`).
-# Every parameter is documented in the README ("Parameters") and declared with a range.
+# Every parameter is declared with a range in its node (PARAMS) and listed in docs/parameters.md.
 /**/base_sim:
   ros__parameters:
     use_sim_time: false       # base_sim owns simulated time and publishes /clock (true refused)
