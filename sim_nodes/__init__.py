@@ -6,5 +6,5 @@
 * :mod:`sim_nodes.ros_messages` — message conversions at the node boundary;
 * :mod:`sim_nodes.base_sim_node`, :mod:`sim_nodes.stereo_camera_sim_node` — the two nodes.
 
-See docs/sim.md (README, "Simulator") for topics, parameters and conventions.
+See docs/sim.md (the simulator), docs/interfaces.md (topics), docs/parameters.md (parameters).
 """

@@ -40,7 +40,7 @@ EXAMPLES = int(
     os.environ.get('VIEWPLAN_FUZZ_EXAMPLES', '500')
 )  # in-process cases (each one to three stacked mutations)
 
-# The schema's sections and which numbers must be positive / non-negative (README table).
+# The schema's sections and which numbers must be positive / non-negative (docs/interfaces.md).
 SECTIONS = {
     (): {'name', 'robot', 'camera', 'noise', 'start', 'goal', 'obstacles', 'landmarks'},
     ('robot',): {'half_width', 'wheelbase', 'max_steering_deg', 's_max', 'cycle_time'},

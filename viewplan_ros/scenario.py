@@ -1,6 +1,6 @@
 """Scenario files: a known map plus a mission, loaded into typed, immutable values.
 
-The format is documented in the README ("Scenario files"). Lengths are metres; a key ending in
+The format is in docs/interfaces.md ("Scenario files"). Lengths are metres; a key ending in
 ``_deg`` is in degrees and is converted to radians here, once, so nothing downstream sees degrees.
 Every problem raises :class:`~viewplan_ros.errors.ScenarioError` naming the file, the key and what
 is wrong, before anything starts. Missing and unknown keys are errors.

@@ -41,7 +41,7 @@ the input ``U = [s, lambda, psi]`` that reaches it (3.2.2):
    *stop* (``s = 0``) with the reason; it never returns an unsafe step. A stop costs one cycle:
    the robot observes again where it stands, which shrinks ``Sigma``, and re-plans.
 
-Beyond the paper (each measured on the shipped scenarios, seed 0; docs/evaluation.md):
+Beyond the paper (each measured on the shipped scenarios, seed 0; docs/planning.md):
 
 * *End ellipse.* The whole k-sigma ellipse at the viewpoint (16 points of its boundary) must
   clear the obstacle regions, not only its two worst positions across the trajectory: a short
