@@ -218,3 +218,32 @@ def test_nearest_landmarks_equal_the_tree_query(seed: int, symmetric: bool) -> N
     tree_dist, tree_idx = lp._kd.query(q, k=k)
     assert np.array_equal(dist, np.atleast_1d(tree_dist))
     assert np.array_equal(idx, np.atleast_1d(tree_idx))
+
+
+def test_beyond_the_nearest_when_none_of_them_is_visible() -> None:
+    """gap_field, between two crates (rendered perception, seed 0, run 6): every one of the 12
+    nearest landmarks is behind, beside, a corner or tried in vain, and the landmarks in view are
+    farther. The choice must come from the whole map, visible with its whole 3-sigma area, not
+    fall back to a partly visible crate corner (the run stood there until declared stuck)."""
+    sc = load_scenario(CORRIDOR.parent / 'gap_field.yaml')
+    lp = LandmarkPlanner(sc)
+    assert lp.max_candidates == 12
+    x = np.array([6.870329, 2.586672, -0.006820, 1.084411])
+    cov = np.array(
+        [
+            [0.009172, -0.000691, -0.000953, 0.0],
+            [-0.000691, 0.007072, 0.006814, 0.0],
+            [-0.000953, 0.006814, 0.006648, 0.0],
+            [0.0, 0.0, 0.0, 0.0],
+        ]
+    )
+    tried = frozenset({21, 22, 24})
+    nearest = set(lp.ids[lp._nearest(x[:2], 12)[1]].tolist())
+    among = lp._select_among(x, cov, 12, tried)
+    assert among.reason not in landmarks.WHOLLY_VISIBLE  # the 12 nearest have none
+    choice = lp.select(x, cov, tried)
+    assert choice.reason.startswith(landmarks.WHOLLY_VISIBLE)
+    assert choice.ids and not set(choice.ids) & (nearest | tried)
+    assert choice.pan is not None
+    assert lp.visible(x, cov, choice.positions, np.full(len(choice.ids), choice.pan)).all()
+    assert not lp.occluded(x, choice.positions).any()

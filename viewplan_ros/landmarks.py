@@ -29,6 +29,7 @@ query), so the cost does not grow with the size of the map.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -55,6 +56,10 @@ NEAREST_BRUTE = 512
 # pairs tested for visibility before the others (LandmarkPlanner._choose_at): the choice is the
 # first visible pair in order either way
 PAIRS_FIRST = 12
+# the reasons of a choice visible with its whole k-sigma area (section 3.3's rule)
+VISIBLE_PAIR = 'nearest visible pair'
+VISIBLE_SINGLE = 'nearest visible landmark'
+WHOLLY_VISIBLE = (VISIBLE_PAIR, VISIBLE_SINGLE)
 
 
 @dataclass(frozen=True)
@@ -230,11 +235,31 @@ class LandmarkPlanner:
         them (and from the mean alone only if there are none).
 
         ``avoid``: landmark ids not to choose (those that earlier stops looked at in vain, see
-        :meth:`viewplan_ros.viewpoint.ViewpointPlanner.plan`)."""
-        empty = np.zeros((0, 2))
+        :meth:`viewplan_ros.viewpoint.ViewpointPlanner.plan`).
+
+        Beyond the paper: when none of the ``max_candidates`` nearest is visible with its whole
+        k-sigma area (or all of them were tried), every landmark of the map is considered. The
+        nearest are most often behind the robot or beside it, and the landmarks ahead are the
+        ones in view (measured: gap_field, rendered perception, run 6 of seed 0 stood between
+        two crates choosing the crate corners 0.7 m away in turn, whose 3-sigma windows leave
+        the image and which the detector never associated, until it was declared stuck; the
+        wall landmark 3.1 m ahead, 13th nearest, was in view)."""
         if self._kd is None:
-            return LandmarkChoice((), empty, None, 'no landmarks in the map')
+            return LandmarkChoice((), np.zeros((0, 2)), None, 'no landmarks in the map')
         k = min(self.max_candidates, len(self.xy))
+        choice = self._select_among(x, cov, k, avoid)
+        if k < len(self.xy) and choice.reason not in WHOLLY_VISIBLE:
+            wider = self._select_among(x, cov, len(self.xy), avoid)
+            if wider.reason in WHOLLY_VISIBLE:
+                return dataclasses.replace(wider, reason=f'{wider.reason} (beyond the nearest)')
+        return choice
+
+    def _select_among(
+        self, x: FloatArray, cov: FloatArray, k: int, avoid: frozenset[int]
+    ) -> LandmarkChoice:
+        """:meth:`select` among the ``k`` nearest landmarks."""
+        empty = np.zeros((0, 2))
+        assert self._kd is not None
         dist, idx = self._nearest(np.asarray(x[:2], dtype=float), k)
         if avoid:
             keep = ~np.isin(self.ids[idx], np.fromiter(avoid, dtype=int))
@@ -325,14 +350,14 @@ class LandmarkPlanner:
                         (int(self.ids[idx[a]]), int(self.ids[idx[b]])),
                         pts[[a, b]],
                         float(pan[m]),
-                        'nearest visible pair',
+                        VISIBLE_PAIR,
                     ), [a, b]
         pan1 = np.minimum(np.maximum(rel, -lim), lim)
         vis1 = self.visible(x, cov, pts, pan1)
         if vis1.any():
             m = int(np.argmax(vis1))  # idx is sorted by distance
             return LandmarkChoice(
-                (int(self.ids[idx[m]]),), pts[[m]], float(pan1[m]), 'nearest visible landmark'
+                (int(self.ids[idx[m]]),), pts[[m]], float(pan1[m]), VISIBLE_SINGLE
             ), [m]
         # beyond the paper: nothing is visible with its whole k-sigma area; look at the nearest
         # landmark whose predicted columns are in both images (the detector may still find it,
