@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -146,18 +148,22 @@ def _locked_case():  # noqa: ANN202
 
 def test_gate_lock_inflation_lets_the_truth_back_in() -> None:
     """Without inflation every observation of a drifted estimate is gated; with it the update
-    inflates the pose covariance until the observation passes, and reports the factor."""
+    inflates the pose covariance until the observations pass, and reports the factor. One
+    landmark alone is not enough under an inflated prior (:data:`ekf.INFLATED_MIN_LANDMARKS`)."""
+    assert ekf.INFLATED_MIN_LANDMARKS == 2
     est, cov, obs = _locked_case()
-    obs = obs[:1]
     plain = ekf.update(est, cov, obs)
     assert plain.all_gated and plain.inflation == 1.0
     np.testing.assert_array_equal(plain.x, est)
     wide = ekf.update(est, cov, obs, inflate=ekf.GATE_LOCK_INFLATION)
-    assert wide.fused == (0,) and not wide.all_gated
+    assert wide.fused == (0, 1) and not wide.all_gated and not wide.confirmed
     assert wide.inflation in ekf.GATE_LOCK_INFLATION and wide.inflation > 1.0
     assert abs(wide.x[1] - 0.15) < abs(est[1] - 0.15) / 2  # pulled towards the truth
+    lone = ekf.update(est, cov, obs[:1], inflate=ekf.GATE_LOCK_INFLATION)
+    assert lone.fused == () and lone.all_gated and lone.inflation == 1.0
+    np.testing.assert_array_equal(lone.x, est)
     # a passing observation is never re-tried: inflation stays 1
-    ok = ekf.update(np.array([0.0, 0.15, 0.0, 0.0]), cov, obs, inflate=ekf.GATE_LOCK_INFLATION)
+    ok = ekf.update(np.array([0.0, 0.15, 0.0, 0.0]), cov, obs[:1], inflate=ekf.GATE_LOCK_INFLATION)
     assert ok.fused == (0,) and ok.inflation == 1.0
 
 
@@ -214,3 +220,44 @@ def test_consistent_batches_are_rarely_refused() -> None:
         res = ekf.update(np.zeros(4), cov, [o for o in obs if o is not None])
         refused += bool(res.refused)
     assert refused / trials < 0.01
+
+
+def _turned_case(n: int) -> tuple[np.ndarray, np.ndarray, list[ekf.LandmarkObservation]]:
+    """The truth at the origin, the prediction's heading 3.9 sigma off (a sharp turn, the
+    linearised prediction overconfident) and noise-free observations of ``n`` landmarks."""
+    cov = np.diag([0.05**2, 0.05**2, np.radians(3.8) ** 2, 0.0])
+    est = np.array([0.0, 0.0, 3.9 * np.radians(3.8), 0.0])
+    lms = [np.array([3.0, 1.2]), np.array([4.0, -0.8]), np.array([2.5, -1.5])][:n]
+    obs = []
+    for i, lm in enumerate(lms):
+        o = stereo.landmark_in_camera(np.zeros(4), lm)
+        c = stereo.triangulation_covariance(stereo.project_camera(o, RIG), RIG, 1.0)
+        obs.append(ekf.LandmarkObservation(lm, o, c, i))
+    return est, cov, obs
+
+
+def test_three_rejected_landmarks_are_fused_under_an_inflated_prior() -> None:
+    """Three landmarks rejected against an overconfident prior (no gate lock) are retried under
+    the inflated prior at once and fused, all three jointly compatible (``confirmed``)."""
+    est, cov, obs = _turned_case(3)
+    plain = ekf._update(est, cov, obs, ekf.GATE_CHI2_999, ekf.DEFAULT_ITERATIONS)
+    assert plain.all_gated and plain.fused == ()
+    res = ekf.update(est, cov, obs)
+    assert res.confirmed and res.inflation in ekf.GATE_LOCK_INFLATION
+    assert res.fused == (0, 1, 2) and not res.all_gated
+    assert abs(res.x[2]) < 0.2 * abs(est[2])  # the heading comes back to the truth
+    # with two landmarks the prior stands: no retry without a gate lock
+    est2, cov2, two = _turned_case(2)
+    kept = ekf.update(est2, cov2, two)
+    assert kept.all_gated and not kept.confirmed and kept.inflation == 1.0
+    np.testing.assert_array_equal(kept.x, est2)
+
+
+def test_a_wrong_landmark_spoils_the_confirmed_retry() -> None:
+    """The same three, one of them associated with the wrong map landmark (1.5 m along the
+    wall): no inflated prior makes the set jointly compatible, and nothing is fused."""
+    est, cov, obs = _turned_case(3)
+    wrong = dataclasses.replace(obs[1], landmark=obs[1].landmark + np.array([1.5, 0.0]))
+    res = ekf.update(est, cov, [obs[0], wrong, obs[2]])
+    assert res.fused == () and res.all_gated and not res.confirmed
+    np.testing.assert_array_equal(res.x, est)

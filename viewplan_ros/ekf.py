@@ -52,13 +52,20 @@ DEFAULT_ITERATIONS = 3
 # covariance is scaled by each factor in turn (standard deviations x2, x4, x8) until an
 # observation passes the gate.
 GATE_LOCK_INFLATION = (4.0, 16.0, 64.0)
-# Landmarks a fusion under an inflated prior needs, jointly compatible (see :func:`update`).
-# One: two was measured and changed nothing on gap_field with rendered perception (89 of 100
-# runs at the goal either way, the same runs), since the detector already refuses a lone
-# landmark that another edge of the map could explain; with ideal perception it left the
-# robot standing in the gap of gap_field run 746, one landmark in view and every observation
-# gated.
-INFLATED_MIN_LANDMARKS = 1
+# Landmarks a fusion under an inflated prior needs, jointly compatible (see :func:`update`): a
+# wider prior asks for more evidence: under it a lone landmark's window holds more edges than
+# the landmark's own, and one landmark cannot show that its association is wrong. The one
+# run that needed a lone landmark here (gap_field, ideal perception, seed 0, run 746,
+# standing in the gap with one landmark in view) reaches the goal with two since the landmark
+# planner looks beyond the nearest landmarks (:meth:`LandmarkPlanner.select`).
+INFLATED_MIN_LANDMARKS = 2
+# Landmarks that make a batch rejected against the prior worth a retry under the inflated prior
+# without a gate lock (see :func:`update`): three landmarks jointly compatible with each other
+# under a prior only twice as wide say the prior is wrong, not the associations. (Measured:
+# corridor_8m, rendered perception, seed 0, run 184: a 28 deg turn put the truth 3.9 sigma
+# from the predicted heading, the three correctly associated landmarks were refused as
+# 'moved', the next two stops saw nothing at 19 deg off, and the robot drove into the wall.)
+CONFIRMED_LANDMARKS = 3
 # chi-square 99.9 % quantiles by degrees of freedom (2 per landmark; 3 for the pose move)
 _CHI2_999 = {
     1: 10.827566170662733, 2: 13.815510557964274, 3: 16.266236196238129,
@@ -110,6 +117,7 @@ class UpdateResult:
     gated: tuple[int, ...]
     inflation: float = 1.0
     refused: str = ''  # why a batch that passed the gate was not fused ('' when it was)
+    confirmed: bool = False  # fused under an inflated prior by CONFIRMED_LANDMARKS landmarks
 
     @property
     def all_gated(self) -> bool:
@@ -166,7 +174,9 @@ def update(
     robot standing there sees the same thing for ever (measured: gap_field run 22, the truth
     3.2 sigma across the estimate, 20 stops with every observation gated at NIS 17-19). The
     retry needs :data:`INFLATED_MIN_LANDMARKS` landmarks and passes the checks below against the
-    inflated prior.
+    inflated prior. Without a gate lock, a rejected batch of :data:`CONFIRMED_LANDMARKS` or
+    more landmarks is retried the same way at once, and a retry then needs that many landmarks
+    jointly compatible (a wider prior asks for more evidence); ``confirmed`` says so.
 
     Beyond the paper, a batch that passed the per-landmark gate is still *refused* (``refused``
     says why, nothing is fused, and it counts as gated) when, at the final linearisation,
@@ -183,13 +193,19 @@ def update(
     result = _update(x, cov, observations, gate_chi2, iterations)
     if not result.all_gated:
         return result
-    for factor in inflate:
+    if inflate:
+        factors, need, confirmed = tuple(inflate), INFLATED_MIN_LANDMARKS, False
+    elif gate_chi2 is not None and len(observations) >= CONFIRMED_LANDMARKS:
+        factors, need, confirmed = GATE_LOCK_INFLATION, CONFIRMED_LANDMARKS, True
+    else:
+        return result
+    for factor in factors:
         wide = np.array(cov, dtype=float)
         wide[:3, :] *= math.sqrt(factor)
         wide[:, :3] *= math.sqrt(factor)
-        retry = _update(x, wide, observations, gate_chi2, iterations, INFLATED_MIN_LANDMARKS)
+        retry = _update(x, wide, observations, gate_chi2, iterations, need)
         if retry.fused:
-            return dataclasses.replace(retry, inflation=float(factor))
+            return dataclasses.replace(retry, inflation=float(factor), confirmed=confirmed)
     return result
 
 

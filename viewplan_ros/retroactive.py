@@ -36,8 +36,10 @@ Gate lock (beyond the paper): when the gate rejected every observation of a view
 one before it, the estimate is taken to have drifted beyond its own covariance, and the update
 is retried with the pose covariance inflated (:data:`viewplan_ros.ekf.GATE_LOCK_INFLATION`,
 counted as ``gate_lock_inflations``); the retry must pass the same joint checks as any fusion,
-see :func:`viewplan_ros.ekf.update`. The evaluation
-(:mod:`viewplan_ros.evaluate`) applies the same rule.
+see :func:`viewplan_ros.ekf.update`. A rejected batch of at least
+:data:`viewplan_ros.ekf.CONFIRMED_LANDMARKS` landmarks is retried that way at once, and is fused
+only if that many are jointly compatible under the inflated prior (``confirmed_inflations``).
+The evaluation (:mod:`viewplan_ros.evaluate`) applies the same rule.
 
 Commands: a command not stamped later than the previous one is a duplicate or out-of-order
 command and is ignored (``stale_commands``), as is a non-finite one (``bad_commands``).
@@ -99,6 +101,7 @@ class Counters:
     gated: int = 0
     refused: int = 0
     gate_lock_inflations: int = 0
+    confirmed_inflations: int = 0
     commands: int = 0
     stale_commands: int = 0
     bad_commands: int = 0
@@ -271,7 +274,9 @@ class RetroactiveEstimator:
             if count:
                 self.counters.gated += len(result.gated)
                 self.counters.refused += bool(result.refused)
-                self.counters.gate_lock_inflations += result.inflation > 1.0
+                wide = result.inflation > 1.0
+                self.counters.gate_lock_inflations += wide and not result.confirmed
+                self.counters.confirmed_inflations += wide and result.confirmed
         else:
             view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
 
