@@ -117,3 +117,27 @@ def test_aliased_sees_the_corner_beside_a_landmark() -> None:
     assert det.aliased(x, lm, region)
     tiny = dataclasses.replace(region, cov=np.eye(2) * 1e-6)
     assert not det.aliased(x, lm, tiny)
+
+
+def test_the_wide_search_looks_beyond_the_image_edge() -> None:
+    """doorway_turn run 26, t = 21 s: 0.52 m and 16.8 deg off after a sharp turn. Of the seven
+    landmarks in view five are predicted outside the image and were never searched; the wide
+    search takes them in up to ``wide_outside_px`` beyond the edge, and its pair, confirmed by a
+    third landmark, is one of them; what it reports is right."""
+    sc = load_scenario(SCENARIOS / 'doorway_turn.yaml')
+    x_true = np.array([4.7812, 3.8308, 0.9778, -1.5708])
+    prior = np.array([4.9209, 3.328, 0.6853, -1.5708])
+    cov = _cov(
+        [
+            [0.02096, -0.003348, -0.009126],
+            [-0.003348, 0.024899, 0.015335],
+            [-0.009126, 0.015335, 0.012789],
+        ]
+    )
+    inside = _detect(sc, x_true, prior, cov, wide_outside_px=0.0)
+    assert not inside.associated
+    wide = _detect(sc, x_true, prior, cov)
+    assert wide.mode == 'wide' and wide.associated and wide.support >= 1
+    assert not any(_wrong(sc, x_true, wide))
+    assert wide.pair_landmarks is not None
+    assert set(wide.pair_landmarks) - {r.landmark_id for r in inside.regions}

@@ -157,7 +157,12 @@ class DetectorConfig:
     the reporting rules leave nothing, report the associations of landmarks that are not
     corners all the same (measured on gap_field, 15 rendered runs: 65 such associations right
     and 1 wrong, in batches that would have been empty; the localizer's gates and joint check
-    judge them).
+    judge them); ``outside_px``: a landmark whose predicted column lies this far outside an
+    image [px] is still searched, in the part of its window inside the image (0: only those
+    predicted inside, see :meth:`SegmentDetector.regions`); ``wide_outside_px``: the wide
+    search's ``outside_px`` (measured: doorway_turn, rendered perception, seed 0, run 26 was
+    0.5 m and 17 deg off after a sharp turn; five of the seven landmarks in view were predicted
+    outside the image and never searched, and the robot stood until declared stuck).
     """
 
     extraction: ExtractionParams = field(default_factory=ExtractionParams)
@@ -183,6 +188,8 @@ class DetectorConfig:
     pairs_only: bool = False
     wide_support: int = 1
     report_when_empty: bool = True
+    outside_px: float = 0.0
+    wide_outside_px: float = 160.0
 
 
 @dataclass
@@ -426,6 +433,7 @@ class SegmentDetector:
                 gate_chi2=cfg.gate_chi2 * scale,
                 pair_gate_chi2=cfg.pair_gate_chi2 * scale,
                 pairs_only=True,
+                outside_px=max(cfg.outside_px, cfg.wide_outside_px),
             )
 
     @classmethod
@@ -690,9 +698,12 @@ class SegmentDetector:
             # but paired with a segment in the window of landmark 11, predicted 780 px left of
             # the image with a 512 px sigma; the pair failed, nothing was reported, and six
             # stops repeated that view until no_safe_step. test_detector_wide_prior.)
+            # (Up to outside_px beyond the edge in the wide search: a heading several sigma off
+            # after a sharp turn moves every landmark in view by a hundred pixels or more.)
             u_l = float(region.image[0]) + geometry.cx_left
             u_r = float(region.image[1]) + geometry.cx_right
-            if not (0.0 <= u_l <= geometry.width - 1 and 0.0 <= u_r <= geometry.width - 1):
+            lo, hi = -cfg.outside_px, geometry.width - 1 + cfg.outside_px
+            if not (lo <= u_l <= hi and lo <= u_r <= hi):
                 continue
             out.append((lm, region))
         # The nearest ones only: far landmarks cost as much to search and say little (their
