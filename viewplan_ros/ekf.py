@@ -33,12 +33,13 @@ from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
 from viewplan_ros import stereo
+from viewplan_ros.chi2 import CHI2_999_2DOF, chi2_999
 from viewplan_ros.stereo import StereoRig
 
 FloatArray = NDArray[np.float64]
 
 # chi-square quantile, 2 degrees of freedom, 99.9 %: a correct observation fails it 1 in 1000.
-GATE_CHI2_999 = 13.815510557964274
+GATE_CHI2_999 = CHI2_999_2DOF
 
 # Linearisations per update. The paper linearises once, at the prediction. With its own noise
 # figures (3 deg of steering error per step) the predicted heading is uncertain by ~5 deg, and a
@@ -66,23 +67,6 @@ INFLATED_MIN_LANDMARKS = 2
 # from the predicted heading, the three correctly associated landmarks were refused as
 # 'moved', the next two stops saw nothing at 19 deg off, and the robot drove into the wall.)
 CONFIRMED_LANDMARKS = 3
-# chi-square 99.9 % quantiles by degrees of freedom (2 per landmark; 3 for the pose move)
-_CHI2_999 = {
-    1: 10.827566170662733, 2: 13.815510557964274, 3: 16.266236196238129,
-    4: 18.46682695290317, 6: 22.457744484825323, 8: 26.12448155837614,
-    10: 29.588298445074418, 12: 32.90949040736021, 14: 36.12327368039813,
-    16: 39.25235479620648, 18: 42.31239633167996, 20: 45.31474661812586,
-}  # fmt: skip
-
-
-def chi2_999(dof: int) -> float:
-    """The chi-square quantile at 99.9 % for ``dof`` degrees of freedom (tabulated up to 20,
-    Wilson-Hilferty beyond, within 0.3 % there)."""
-    if dof in _CHI2_999:
-        return _CHI2_999[dof]
-    z = 3.090232306167813  # the standard normal's 99.9 % quantile
-    h = 2.0 / (9.0 * dof)
-    return float(dof * (1.0 - h + z * math.sqrt(h)) ** 3)
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from viewplan_ros import stereo
+from viewplan_ros.chi2 import CHI2_999_2DOF
 from viewplan_ros.ekf import LandmarkObservation
 from viewplan_ros.retroactive import RetroactiveEstimator
 from viewplan_ros.scenario import Scenario
@@ -79,7 +80,7 @@ class LocalizerConfig:
     stamp_tolerance: float = 0.75
     initial_sigma_xy: float = 0.01
     initial_sigma_theta: float = 0.0087
-    gate_chi2: float | None = 13.815510557964274
+    gate_chi2: float | None = CHI2_999_2DOF
     accept_out_of_order: bool = False
     second_order: bool = True
 

@@ -61,6 +61,7 @@ from numpy.typing import NDArray
 from shapely.geometry import Point, Polygon
 
 from viewplan_ros import stereo
+from viewplan_ros.chi2 import CHI2_3SIGMA_2DOF, CHI2_3SIGMA_3DOF
 from viewplan_ros.corners import CORNER_TOLERANCE, cameras, corner_faces, corner_unreliable
 from viewplan_ros.segment_matching import MatchParams, MatchTables, SegmentPair
 from viewplan_ros.segments import (
@@ -73,10 +74,6 @@ from viewplan_ros.segments import (
     search_regions,
 )
 from viewplan_ros.stereo import FloatArray, StereoRig
-
-# chi-square quantiles at the 3-sigma probability 0.9973 for 2 and 3 degrees of freedom.
-CHI2_3SIGMA_2DOF = 11.829
-CHI2_3SIGMA_3DOF = 14.156
 
 
 @dataclass(frozen=True)

@@ -18,17 +18,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from viewplan_ros import stereo
+from viewplan_ros.chi2 import CHI2_999_2DOF, CHI2_999_3DOF
 
 FloatArray = NDArray[np.float64]
 
 # chi-square quantile, 3 degrees of freedom, 99.9 %: the share of fused estimates above it is
 # what a consistent filter would have by chance, 1 in 1000.
-NEES_CHI2_999_3DOF = 16.266236196238129
+NEES_CHI2_999_3DOF = CHI2_999_3DOF
 # A detection is wrong when its position, seen from the true pose, is farther from its landmark
 # than this chi-square bound (2 dof, 99.9 %) under its own covariance (Eq. 8) plus an isotropic
 # floor: the floor covers what Eq. (8) does not model, the half-pixel quantisation of the edge
 # and a pole's radius (the edge of a pole is its silhouette, 2 cm from its centre).
-WRONG_ASSOCIATION_CHI2 = 13.815510557964274
+WRONG_ASSOCIATION_CHI2 = CHI2_999_2DOF
 WRONG_ASSOCIATION_FLOOR = 0.05  # m
 
 
