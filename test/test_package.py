@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from importlib import metadata
 from pathlib import Path
 
@@ -136,8 +135,20 @@ def test_node_executable_starts_takes_ros_args_and_exits_cleanly(target, ros_env
         text=True,
     )
     try:
-        time.sleep(3.0)
+        # SIGINT once the node is in the graph (started), however long its imports take on a
+        # loaded machine; a signal during the imports is test_bag_integrity's start-up case
+        from ros_harness import probe_node
+
+        with probe_node(ros_env, 'smoke_probe') as (probe, spin):
+            started = spin(
+                lambda: (
+                    proc.poll() is not None
+                    or any(ns == '/smoke' for _, ns in probe.get_node_names_and_namespaces())
+                ),
+                60.0,
+            )
         assert proc.poll() is None, f'{module} exited early:\n{proc.stdout.read()}'
+        assert started, f'{module} not in the graph after 60 s'
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
         assert proc.returncode == 0, f'{module} exited {proc.returncode}:\n{out}'
