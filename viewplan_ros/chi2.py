@@ -30,8 +30,9 @@ CHI2_3SIGMA_3DOF = 14.156
 
 
 def chi2_999(dof: int) -> float:
-    """The chi-square quantile at 99.9 % for ``dof`` degrees of freedom (tabulated up to 20,
-    Wilson-Hilferty beyond, within 0.3 % there)."""
+    """The chi-square quantile at 99.9 % for ``dof`` degrees of freedom: tabulated for 1-4 and
+    the even ones up to 20 (the gates' own), Wilson-Hilferty for the others (1.2 % high at 5
+    degrees of freedom, within 0.3 % from 22 on)."""
     if dof in _CHI2_999:
         return _CHI2_999[dof]
     h = 2.0 / (9.0 * dof)
