@@ -33,6 +33,15 @@ else:
 _domains = itertools.count((os.getpid() % 50) * 2 if not _range else 0)
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every test that takes ``ros_env`` starts ROS processes or talks DDS: the ``integration``
+    marker (``pytest -m "not integration"`` runs the others). Tests that start processes
+    without ``ros_env`` carry the marker themselves."""
+    for item in items:
+        if 'ros_env' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.integration)
+
+
 @pytest.fixture
 def ros_env() -> dict[str, str]:
     """Environment for a child ROS process on its own domain, discovering only localhost."""

@@ -460,6 +460,7 @@ def _bad_files(tmp: Path) -> dict[str, Path]:
     return out
 
 
+@pytest.mark.integration
 def test_command_line_tools_exit_cleanly_on_bad_scenarios(tmp_path: Path) -> None:
     """viewplan-plan, viewplan-evaluate and viewplan-bringup on bad files: exit status non-zero,
     an `error:` line naming the file, no traceback (all runs in parallel, bounded)."""
