@@ -283,6 +283,15 @@ class BaseCore:
             return self._true.copy()
         return arc_states(c.true0, c.executed, np.array([self.tau]), self.wheelbase)[0]
 
+    def true_states_at(self, times: Sequence[float]) -> FloatArray:
+        """True ``[x, y, theta, phi]`` (N x 4) at simulated ``times`` of the current cycle
+        (clipped to it; the state now when not moving)."""
+        c = self._cycle
+        if c is None:
+            return np.repeat(self._true[None, :], len(times), axis=0)
+        taus = np.clip((np.asarray(times, dtype=float) - c.t0) / self.cycle_time, 0.0, 1.0)
+        return arc_states(c.true0, c.executed, taus, self.wheelbase)
+
     def odometry(self) -> tuple[FloatArray, FloatArray]:
         """Dead-reckoned ``[x, y, theta, phi]`` and its 4x4 covariance now (Eq. 1, 3, 4)."""
         c = self._cycle
@@ -356,12 +365,27 @@ class BaseCore:
         self._pending = (u, stamp)
         return CommandOutcome('pending', '', tuple(events))
 
+    @property
+    def cycle_end(self) -> float | None:
+        """Simulated time at which the current cycle reaches its viewpoint (None if not moving)."""
+        return None if self._cycle is None else self._cycle.t0 + self.cycle_time
+
     def advance(self, dt: float) -> list[Event]:
         """Let ``dt`` seconds of simulated time pass; return the events in time order."""
         if not dt >= 0.0:
             raise ValueError(f'dt must be >= 0, got {dt!r}')
+        return self._advance_to(self.time + dt)
+
+    def skip_to_viewpoint(self) -> list[Event]:
+        """Let the rest of the current cycle pass at once: simulated time jumps to the viewpoint
+        it ends at (or to a collision on the way), exactly as :meth:`advance` would get there.
+        Does nothing unless the base is moving. The events in time order."""
+        end = self.cycle_end
+        return [] if end is None else self._advance_to(end)
+
+    def _advance_to(self, end: float) -> list[Event]:
+        """Advance simulated time to ``end`` (not before now); the events in time order."""
         events: list[Event] = []
-        end = self.time + dt
         while self._cycle is not None:
             c = self._cycle
             t_done = c.t0 + self.cycle_time

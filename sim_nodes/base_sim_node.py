@@ -7,6 +7,15 @@ and the telemetry (``ground_truth``, ``odom``, ``joint_states``). If the process
 ticks are skipped and simulated time runs slower, never jumps: every node sees one consistent
 clock. This node runs with ``use_sim_time: false`` (it *is* the clock) and refuses ``true``.
 
+``skip_ahead`` (``viewplan-bringup --rate max``): simulated time as fast as the pipeline allows.
+As soon as the command that leaves the next viewpoint is pending (the pipeline has answered the
+last capture), the rest of the cycle passes at once: simulated time jumps to that viewpoint,
+which is triggered, and the pending command starts there, exactly as the timed mode would get
+there (the same arc, collisions and events; ``ground_truth`` also gets the skipped part of the
+arc at the timed mode's spacing). Until then time runs at ``rate_factor`` as usual, so a
+pipeline slower than a cycle finds the base waiting at the viewpoint, as in the timed mode, and
+every timeout counted in simulated time means what it means there.
+
 Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global):
 
 * sub ``command`` (sensor_msgs/JointState): ``name [travel, steering, pan]``,
@@ -79,6 +88,12 @@ PARAMS = (
     Param('scenario', '', 'path of the scenario YAML (map and mission); required', read_only=True),
     Param('rate_factor', 20.0, 'simulated seconds per real second', 0.01, 1000.0),
     Param(
+        'skip_ahead',
+        False,
+        'as fast as the pipeline allows (--rate max): once the next command is pending, the rest '
+        'of the cycle passes at once; rate_factor paces the time until then',
+    ),
+    Param(
         'publish_rate',
         100.0,
         'real-time tick rate [Hz]: /clock, ground_truth, odom and joint_states once per tick',
@@ -137,6 +152,7 @@ class BaseSimParams:
 
     scenario: str
     rate_factor: float
+    skip_ahead: bool
     publish_rate: float
     seed: int
     start_time: float
@@ -169,6 +185,8 @@ class BaseSimNode(Node):
             goal_tolerance=self.params.goal_tolerance,
         )
         self._rate_factor = self.params.rate_factor
+        self._skip_ahead = self.params.skip_ahead
+        self._skips = 0
         self._diag_period = self.params.diagnostic_period
         self._ticks = 0
         # tick from which trigger_delay counts (None: still awaiting the planner)
@@ -200,7 +218,9 @@ class BaseSimNode(Node):
         self.clock_pub.publish(rm.clock(self.core.time))
         self.get_logger().info(
             f"scenario '{self.scenario.name}' ({self.params.scenario}); "
-            f'{self._rate_factor:g}x real time, cycle T = {self.core.cycle_time:g} s, '
+            f'{self._rate_factor:g}x real time'
+            + (', skipping ahead to each viewpoint once its command is pending' * self._skip_ahead)
+            + f', cycle T = {self.core.cycle_time:g} s, '
             f'seed {self.params.seed}'
         )
         if self.params.await_planner:
@@ -211,8 +231,9 @@ class BaseSimNode(Node):
     # --- callbacks ----------------------------------------------------------------------------
 
     def _reread(self) -> None:
-        """Pick up a run-time change of rate_factor or diagnostic_period."""
+        """Pick up a run-time change of rate_factor, skip_ahead or diagnostic_period."""
         self._rate_factor = float(self.get_parameter('rate_factor').value)
+        self._skip_ahead = bool(self.get_parameter('skip_ahead').value)
         self._diag_period = float(self.get_parameter('diagnostic_period').value)
 
     def _tick(self) -> None:
@@ -296,6 +317,25 @@ class BaseSimNode(Node):
         elif outcome.status == 'pending':
             log.debug(f'command stamped {stamp:.3f} s pending for the next viewpoint')
         self._handle(list(outcome.events))
+        if outcome.status == 'pending' and self._skip_ahead:
+            self._skip()
+
+    def _skip(self) -> None:
+        """``skip_ahead``: the rest of the cycle at once (see the module text)."""
+        end = self.core.cycle_end
+        if end is None:
+            return
+        # the skipped part of the true path, at the spacing the timed mode publishes it
+        step = self._rate_factor / self.params.publish_rate
+        times = np.arange(self.core.time + step, end, step)
+        for t, x in zip(times, self.core.true_states_at(times), strict=True):
+            self.truth_pub.publish(rm.pose_stamped(float(t), x[0], x[1], float(x[2])))
+        events = self.core.skip_to_viewpoint()
+        self._skips += 1
+        t = self.core.time
+        self.clock_pub.publish(rm.clock(t))
+        self._handle(events)
+        self._publish_telemetry(t)
 
     def _pan_at_start(self) -> float:
         """The commanded pan where a command received now would start: now if the base waits,
@@ -367,6 +407,8 @@ class BaseSimNode(Node):
             'mode': core.mode.value,
             'sim_time': f'{core.time:.6f}',
             'rate_factor': self._rate_factor,
+            'skip_ahead': self._skip_ahead,
+            'skips': self._skips,
             'viewpoints': c.viewpoints,
             'cycles': c.cycles,
             'commands': c.commands,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
@@ -19,8 +20,10 @@ from viewplan_ros import bringup
 from viewplan_ros.bringup import (
     NODES,
     NodeSpec,
+    build_parser,
     missing_modules,
     node_command,
+    parse_rate,
     ros_environment,
     validate_params_file,
 )
@@ -158,6 +161,20 @@ def test_environment_and_command_lines() -> None:
     assert 'rate_factor:=20.0' in joined and '__ns:=/r1' in joined
     cam = ' '.join(node_command(NODES[1], '/s.yaml', None, seed=7, rate=20))
     assert 'use_sim_time:=true' in cam and 'seed' not in cam and 'params-file' not in cam
+
+
+def test_rate_max() -> None:
+    """--rate max: base_sim gets skip_ahead (and keeps its rate_factor); numbers stay numbers;
+    anything else, zero or negative is refused by the parser (exit 2)."""
+    base = node_command(NODES[0], '/s.yaml', None, rate=parse_rate('max'))
+    assert 'skip_ahead:=true' in base and not any('rate_factor' in a for a in base)
+    assert parse_rate('MAX') == 'max' and parse_rate('12.5') == 12.5
+    for bad in ('0', '-1', 'nan', 'inf', 'fast'):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_rate(bad)
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(['--scenario', 's.yaml', '--rate', 'fast'])
+    assert exc.value.code == 2
 
 
 # --- supervision over DDS ----------------------------------------------------------------------

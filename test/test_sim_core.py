@@ -66,6 +66,44 @@ def run_cycles(core: BaseCore, commands: list[list[float]], stamp0: float = 1.0)
     return events
 
 
+def test_skip_to_viewpoint_lands_where_advance_does() -> None:
+    """skip_to_viewpoint (base_sim's skip_ahead) reaches the viewpoint at the same time and true
+    and dead-reckoned pose as advancing in ticks, starts the pending command there, and the
+    sampled true path lies on the same arc; a collision on the way stops it there too."""
+    cores = [BaseCore(scenario(CORRIDOR), np.random.default_rng(5)) for _ in range(2)]
+    for core in cores:
+        core.start()
+        core.submit(NAMES, [0.8, 0.2, 0.1], 1.0)
+        core.advance(0.4)
+        assert core.submit(NAMES, [0.5, -0.1, 0.0], 2.0).status == 'pending'
+    ticked, skipped = cores
+    end = skipped.cycle_end
+    assert end == pytest.approx(ticked.time + 2.6)
+    path = skipped.true_states_at([ticked.time + 0.2 * i for i in range(1, 13)])
+    events_ticked = []
+    for _ in range(13):
+        events_ticked.extend(ticked.advance(0.2))
+        if ticked.time < end - 1e-9:
+            assert np.allclose(ticked.true_state, path[_], atol=1e-12)
+    events_skipped = skipped.skip_to_viewpoint()
+    kinds = [type(e) for e in events_skipped]
+    assert kinds == [Viewpoint, CycleStart] == [type(e) for e in events_ticked]
+    assert skipped.time == end and events_skipped[0].time == events_ticked[0].time == end
+    assert np.allclose(events_skipped[0].true_state, events_ticked[0].true_state, atol=1e-12)
+    assert np.allclose(events_skipped[0].odom_cov, events_ticked[0].odom_cov, atol=1e-12)
+    assert np.allclose(events_skipped[1].executed, events_ticked[1].executed)
+    assert skipped.cycle_end == pytest.approx(end + skipped.cycle_time)
+    waiting = BaseCore(scenario(OPEN), np.random.default_rng(5))
+    assert waiting.cycle_end is None and waiting.skip_to_viewpoint() == []
+    wall = BaseCore(
+        scenario(CORRIDOR, sigma_s=0.0, sigma_steering_deg=0.0), np.random.default_rng(1)
+    )
+    wall.start()
+    wall.submit(NAMES, [1.0, 0.5, 0.0], 1.0)  # turns into the left wall within the cycle
+    hit = wall.skip_to_viewpoint()
+    assert [type(e) for e in hit][:1] == [Collision] and wall.mode is Mode.STOPPED
+
+
 def test_library_imports_no_rclpy() -> None:
     """The simulator's library modules import no rclpy."""
     code = (

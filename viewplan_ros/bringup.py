@@ -150,6 +150,7 @@ RECORDER_READY_S = 20.0  # how long to wait for the recorder's subscriptions
 NODES_READY_S = 30.0  # how long to wait for the nodes' subscriptions before starting base_sim
 SETTLE_S = 1.0  # wall seconds after the end event to let final messages arrive
 DRAIN_S = 30.0  # after a child died for good: wall seconds to watch for the robot to stop
+MAX_RATE = 'max'  # --rate max: base_sim's skip_ahead (simulated time as fast as the pipeline)
 
 
 @dataclass(frozen=True)
@@ -383,13 +384,14 @@ def node_command(
     scenario: str,
     params_file: str | None,
     seed: int | None = None,
-    rate: float | None = None,
+    rate: float | str | None = None,
     namespace: str | None = None,
     python: str = sys.executable,
     await_nodes: Sequence[str] = (),
     extra: Sequence[str] = (),
 ) -> list[str]:
     """The command line of one node process (``await_nodes``: see base_sim's parameter;
+    ``rate``: base_sim's ``rate_factor``, or :data:`MAX_RATE` for its ``skip_ahead``;
     ``extra``: more ROS arguments, e.g. ``-p name:=value`` or ``-r from:=to``)."""
     cmd = [python, '-m', spec.module, '--ros-args']
     if params_file:
@@ -398,8 +400,10 @@ def node_command(
     if spec.name == 'base_sim':
         if seed is not None:
             cmd += ['-p', f'seed:={int(seed)}']
-        if rate is not None:
-            cmd += ['-p', f'rate_factor:={_float(rate)}']
+        if rate == MAX_RATE:
+            cmd += ['-p', 'skip_ahead:=true']
+        elif rate is not None:
+            cmd += ['-p', f'rate_factor:={_float(float(rate))}']
         if await_nodes:
             # the start-up trigger waits until base_sim itself has discovered these nodes
             cmd += ['-p', f'await_nodes:=[{",".join(await_nodes)}]']
@@ -753,7 +757,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--summary', metavar='FILE.json', help='write the summary JSON here')
     p.add_argument('--plot', metavar='FILE.png', help='plot the run (Fig. 11 and 12) here')
     p.add_argument('--seed', type=int, help="base_sim's control-noise seed")
-    p.add_argument('--rate', type=float, metavar='FACTOR', help='simulated s per real s')
+    p.add_argument(
+        '--rate',
+        type=parse_rate,
+        metavar='FACTOR',
+        help="simulated s per real s, or 'max': as fast as the pipeline allows (base_sim's "
+        'skip_ahead)',
+    )
     p.add_argument(
         '--timeout', type=float, default=600.0, metavar='S', help='wall seconds (default 600)'
     )
@@ -797,6 +807,21 @@ def build_parser() -> argparse.ArgumentParser:
         'domain, and the start-up wait covers them too',
     )
     return p
+
+
+def parse_rate(text: str) -> float | str:
+    """``--rate``: a positive finite factor, or ``max`` (:data:`MAX_RATE`)."""
+    if text.strip().lower() == MAX_RATE:
+        return MAX_RATE
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a positive number or 'max', got {text!r}"
+        ) from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f'must be a positive number or max, got {text}')
+    return value
 
 
 def _node_list(text: str) -> list[str]:
@@ -893,8 +918,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     params_file = opts.params or default_params_file()
     try:
         param_values = validate_params_file(params_file) if params_file is not None else {}
-        if opts.rate is not None and not (math.isfinite(opts.rate) and opts.rate > 0):
-            raise ParameterError(f'--rate: must be a positive number, got {opts.rate}')
         if opts.timeout <= 0 or not math.isfinite(opts.timeout):
             raise ParameterError(f'--timeout: must be a positive number, got {opts.timeout}')
     except ParameterError as exc:
