@@ -8,7 +8,7 @@
     publish_rate: 100.0       # real-time ticks per second: /clock, ground_truth, odom, joint_states
     seed: 0                   # control-noise generator (Eq. 4)
     start_time: 0.0           # simulated time at start-up [s]
-    trigger_delay: 1.0        # real s before the start-up viewpoint is triggered (DDS discovery)
+    trigger_delay: 0.1        # real s after the awaited nodes are ready, before the start-up viewpoint
     await_planner: true       # start-up viewpoint waits for a command publisher + trigger subscriber
     collision_step: 0.02      # m of arc between collision checks (entry point then bisected)
     goal_tolerance: 0.5       # m, true distance counted as reached: the planner stops within 0.4 m of

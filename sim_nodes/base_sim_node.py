@@ -8,13 +8,19 @@ ticks are skipped and simulated time runs slower, never jumps: every node sees o
 clock. This node runs with ``use_sim_time: false`` (it *is* the clock) and refuses ``true``.
 
 ``skip_ahead`` (``viewplan-bringup --rate max``): simulated time as fast as the pipeline allows.
-As soon as the command that leaves the next viewpoint is pending (the pipeline has answered the
-last capture), the rest of the cycle passes at once: simulated time jumps to that viewpoint,
-which is triggered, and the pending command starts there, exactly as the timed mode would get
-there (the same arc, collisions and events; ``ground_truth`` also gets the skipped part of the
-arc at the timed mode's spacing). Until then time runs at ``rate_factor`` as usual, so a
-pipeline slower than a cycle finds the base waiting at the viewpoint, as in the timed mode, and
-every timeout counted in simulated time means what it means there.
+As soon as the pipeline has answered the viewpoint the current cycle left from (the command that
+leaves the next viewpoint is pending, and ``detections`` stamped with that viewpoint's capture
+have come, so nothing of it is still on its way), the rest of the cycle passes at once:
+simulated time jumps to the next viewpoint, which is triggered, and the pending command starts
+there, exactly as the timed mode would get there (the same arc, collisions and events;
+``ground_truth`` also gets the skipped part of the arc at the timed mode's spacing). Until then
+time runs at ``rate_factor`` as usual, so a pipeline slower than a cycle finds the base waiting
+at the viewpoint, as in the timed mode, and every timeout counted in simulated time means what
+it means there. (Skipping on the command alone ran the base ahead of perception: a command
+planned from a prediction the localizer published on its ``detection_timeout`` came before the
+detections, the jump timed out the next viewpoint at once, and so on; measured, a corridor_8m
+run under load fused 12 of 22 viewpoints and ended ``no_safe_step``.) Only the stamps of
+``detections`` are read.
 
 Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global):
 
@@ -25,6 +31,7 @@ Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global)
   ``await_planner``, plus ``trigger_delay``); the pose is the *true* stereo head pose (pan axis
   at the camera height, yaw = theta + phi). It stands for the hardware trigger line of a real
   robot; only the camera simulator may read the pose;
+* sub ``detections`` (sensor_msgs/PointCloud2), only with ``skip_ahead``: the header stamp;
 * pub ``ground_truth`` (PoseStamped, map), ``odom`` (nav_msgs/Odometry, odom -> base_link),
   ``joint_states`` (steering, pan: the commanded / dead-reckoned joint values), ``/clock``,
   ``diagnostics``.
@@ -45,7 +52,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, PointCloud2
 
 from sim_nodes import ros_messages as rm
 from sim_nodes.base_core import (
@@ -90,8 +97,10 @@ PARAMS = (
     Param(
         'skip_ahead',
         False,
-        'as fast as the pipeline allows (--rate max): once the next command is pending, the rest '
-        'of the cycle passes at once; rate_factor paces the time until then',
+        'as fast as the pipeline allows (--rate max): once the next command is pending and the '
+        "last viewpoint's detections have come, the rest of the cycle passes at once; "
+        'rate_factor paces the time until then',
+        read_only=True,
     ),
     Param(
         'publish_rate',
@@ -105,8 +114,9 @@ PARAMS = (
     Param('start_time', 0.0, 'simulated time at start-up [s]', 0.0, 1.0e9, read_only=True),
     Param(
         'trigger_delay',
-        1.0,
-        'real seconds after start-up before the start-up viewpoint is triggered (DDS discovery)',
+        0.1,
+        'real seconds after the awaited nodes are ready (or after start-up, with neither '
+        'await_planner nor await_nodes) before the start-up viewpoint is triggered',
         0.0,
         60.0,
         read_only=True,
@@ -121,9 +131,10 @@ PARAMS = (
     Param(
         'await_nodes',
         [''],
-        'node names that must be on the graph (their readers then matched) before the start-up '
-        'viewpoint, e.g. [stereo_camera_sim, segment_detector, recorder], with or without '
-        'await_planner; a reader the base has not discovered yet cannot be waited for otherwise',
+        'node names that must be on the graph with readers of their own (then matched) before '
+        'the start-up viewpoint, e.g. [stereo_camera_sim, segment_detector, recorder], with or '
+        'without await_planner; a reader the base has not discovered cannot be waited for '
+        'otherwise',
         read_only=True,
     ),
     Param(
@@ -187,6 +198,8 @@ class BaseSimNode(Node):
         self._rate_factor = self.params.rate_factor
         self._skip_ahead = self.params.skip_ahead
         self._skips = 0
+        self._left_from: float | None = None  # capture time of the viewpoint last arrived at
+        self._detected: float | None = None  # newest detections stamp (skip_ahead)
         self._diag_period = self.params.diagnostic_period
         self._ticks = 0
         # tick from which trigger_delay counts (None: still awaiting the planner)
@@ -208,6 +221,8 @@ class BaseSimNode(Node):
         self.command_sub = self.create_subscription(
             JointState, 'command', self._on_command, RELIABLE_QOS
         )
+        if self._skip_ahead:
+            self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
         refuse_changes_outside(self, lambda _n, _v: None, self._reread)
         # A steady clock: the tick must not depend on /clock, which this node itself publishes.
         self._timer = self.create_timer(
@@ -231,9 +246,8 @@ class BaseSimNode(Node):
     # --- callbacks ----------------------------------------------------------------------------
 
     def _reread(self) -> None:
-        """Pick up a run-time change of rate_factor, skip_ahead or diagnostic_period."""
+        """Pick up a run-time change of rate_factor or diagnostic_period."""
         self._rate_factor = float(self.get_parameter('rate_factor').value)
-        self._skip_ahead = bool(self.get_parameter('skip_ahead').value)
         self._diag_period = float(self.get_parameter('diagnostic_period').value)
 
     def _tick(self) -> None:
@@ -256,7 +270,6 @@ class BaseSimNode(Node):
             # is matched to it, and a trigger sent in between is lost to that reader. Every
             # reader of the trigger and of joint_states (the detector needs the pan) must be
             # matched, and a planner's command writer must be matched to us.
-            present = {name for name, _ns in self.get_node_names_and_namespaces()}
             # Without await_planner only the named nodes are awaited (a recorder: the bag then
             # gets the start-up trigger; measured: 1 of 2 fresh CI runs lost it otherwise).
             planner_up = not self.params.await_planner or (
@@ -264,8 +277,8 @@ class BaseSimNode(Node):
                 and self.count_subscribers('camera_trigger') > 0
             )
             if not (
-                all(n in present for n in self.params.await_nodes if n)
-                and planner_up
+                planner_up
+                and self._awaited_ready()
                 and self._all_matched(self.trigger_pub, 'camera_trigger')
                 and self._all_matched(self.joint_pub, 'joint_states')
             ):
@@ -274,6 +287,29 @@ class BaseSimNode(Node):
         return (
             self._ticks - self._ready_tick >= self.params.trigger_delay * self.params.publish_rate
         )
+
+    def _awaited_ready(self) -> bool:
+        """Every node of ``await_nodes`` is in the graph with subscriptions of its own.
+
+        A node's name reaches the graph with its participant, before its constructor has made
+        its readers; ``/clock`` and ``/parameter_events`` come with the node itself. Once its own
+        readers are discovered here, they are matched to this node's writers (checked next) and,
+        as discovery between two participants goes, to the other nodes' writers too."""
+        awaited = [n for n in self.params.await_nodes if n]
+        if not awaited:
+            return True
+        present = {(name, ns) for name, ns in self.get_node_names_and_namespaces()}
+        ns = self.get_namespace()
+        for name in awaited:
+            if (name, ns) not in present:
+                return False
+            try:
+                subs = self.get_subscriber_names_and_types_by_node(name, ns)
+            except Exception:  # noqa: BLE001 - gone from the graph again
+                return False
+            if not any(topic not in ('/clock', '/parameter_events') for topic, _ in subs):
+                return False
+        return True
 
     def _all_matched(self, publisher, topic: str) -> bool:
         return publisher.get_subscription_count() >= self.count_subscribers(topic)
@@ -317,13 +353,25 @@ class BaseSimNode(Node):
         elif outcome.status == 'pending':
             log.debug(f'command stamped {stamp:.3f} s pending for the next viewpoint')
         self._handle(list(outcome.events))
-        if outcome.status == 'pending' and self._skip_ahead:
-            self._skip()
+        if outcome.status == 'pending':
+            self._maybe_skip()
 
-    def _skip(self) -> None:
-        """``skip_ahead``: the rest of the cycle at once (see the module text)."""
+    def _on_detections(self, msg: PointCloud2) -> None:
+        """``skip_ahead``: the newest stamp the pipeline has answered (nothing else is read)."""
+        stamp = rm.from_time(msg.header.stamp)
+        if math.isfinite(stamp) and (self._detected is None or stamp > self._detected):
+            self._detected = stamp
+        self._maybe_skip()
+
+    def _maybe_skip(self) -> None:
+        """``skip_ahead``: the rest of the cycle at once once the pipeline has answered the
+        viewpoint the cycle left from (see the module text)."""
         end = self.core.cycle_end
-        if end is None:
+        if not (self._skip_ahead and end is not None and self.core.pending):
+            return
+        if self._left_from is None or self._detected is None:
+            return
+        if self._detected < self._left_from - 1e-6:
             return
         # the skipped part of the true path, at the spacing the timed mode publishes it
         step = self._rate_factor / self.params.publish_rate
@@ -353,6 +401,7 @@ class BaseSimNode(Node):
         urgent = False
         for ev in events:
             if isinstance(ev, Viewpoint):
+                self._left_from = ev.time
                 x = ev.true_state
                 self.trigger_pub.publish(
                     rm.pose_stamped(
@@ -367,6 +416,7 @@ class BaseSimNode(Node):
                     f'steering = {math.degrees(ev.commanded[1]):.2f} deg, '
                     f'pan += {math.degrees(ev.commanded[2]):.2f} deg'
                 )
+                urgent = True  # the mode is moving now: bringup reads it at the goal
             elif isinstance(ev, Collision):
                 self._last_collision = ev
                 log.error(
