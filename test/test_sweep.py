@@ -82,6 +82,17 @@ def _summary(reached: bool, viewpoints: int, **more: Any) -> dict[str, Any]:
     return {'per_run': [entry], 'outcome': outcome}
 
 
+def test_rate_max_by_default(tmp_path: Path) -> None:
+    """Each run is --rate max unless --rate gives a factor (then the timed mode at it)."""
+    parser = sweep.build_parser()
+    for argv, rate in (([], 'max'), (['--rate', '10'], '10.0'), (['--rate', 'MAX'], 'max')):
+        opts = parser.parse_args(['x.yaml', *argv])
+        cmd = sweep.bringup_command(Path('x.yaml'), 3, tmp_path, 'x_seed3', opts, [])
+        assert cmd[cmd.index('--rate') + 1] == rate and cmd.count('--rate') == 1
+    with pytest.raises(SystemExit):
+        parser.parse_args(['x.yaml', '--rate', '0'])
+
+
 def test_table_of_two_maps() -> None:
     """One row per map and one over all: counts, mean viewpoints, max NEES, failed seeds."""
     a = MapResult(Path('a.yaml'), 'corridor_8m')

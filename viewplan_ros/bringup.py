@@ -15,9 +15,13 @@
    else one derived from this process's id (1..100); discovery ``localhost`` unless
    ``--discovery subnet`` (or ``ROS_AUTOMATIC_DISCOVERY_RANGE`` in the environment) opens it.
 3. Starts, with ``--record``, the recorder (:mod:`viewplan_ros.recorder_node`) and waits until
-   it has subscribed; then every node as ``python -m MODULE --ros-args --params-file P
+   it has subscribed; then every node at once as ``python -m MODULE --ros-args --params-file P
    -p scenario:=S -p use_sim_time:=true`` (``base_sim`` with ``use_sim_time:=false``, ``seed`` and
-   ``rate_factor``: it publishes ``/clock``). Each child's output goes to ``LOG_DIR/NAME.log``.
+   ``rate_factor``, or ``skip_ahead:=true`` for ``--rate max``: it publishes ``/clock``, and
+   holds the start-up viewpoint until the other nodes are in its graph with their readers,
+   ``await_nodes``). ``bringup: viewpoint 0 at S s wall`` says when that viewpoint came,
+   counted from bringup's start (also ``wall_s`` in the summary, with ``end``). Each child's
+   output goes to ``LOG_DIR/NAME.log``.
    The localizer and the planner also get ``-p state_file:=LOG_DIR/state/NAME.json`` (removed
    first, so every run starts afresh): their restart hand-over (see below).
 4. Watches ``command``, ``pose``, ``ground_truth``, ``camera_trigger``, ``target_trajectory``,
@@ -27,7 +31,8 @@
 
    * ``goal``: the planner's diagnostics say ``goal_reached: True`` (it stops commanding); the
      run *reached the goal* if ``base_sim``'s diagnostics (the true pose) also say
-     ``goal_reached: True``;
+     ``goal_reached: True``. Bringup ends once ``base_sim`` has then reported waiting at a
+     viewpoint (or after ``SETTLE_S``);
    * ``collision``: ``base_sim``'s ``collisions`` counter is above 0;
    * ``no_safe_step``: the planner's ``no_safe_step: True`` (its ``reason`` is printed);
    * ``timeout``: ``--timeout`` wall seconds;
@@ -90,12 +95,12 @@ these nodes; the others are expected to run elsewhere on the same ROS domain (an
 with the complementary ``--nodes``, on another machine or network namespace). Everything else
 works as usual: the monitor watches the domain's topics, so every end reason applies (the
 planner's ``goal_reached`` and ``no_safe_step`` arrive over DDS from wherever it runs), and the
-start-up wait covers the nodes not started here as well: before starting ``base_sim`` bringup
-waits up to ``NODES_READY_S`` for every other node of the system to be in the graph with its
-subscriptions, and ``base_sim`` gets all of them in ``await_nodes`` (it holds the start-up
-viewpoint until it has discovered them, however late they come). A run without ``base_sim``
-here waits for nothing: its nodes subscribe and wait for the trigger. (``--only NODE ...`` is the
-older debugging form: it starts only these nodes and waits only for them.)
+start-up wait covers the nodes not started here as well: ``base_sim`` gets all of them in
+``await_nodes`` (it holds the start-up viewpoint until it has discovered them with their
+readers, however late they come; bringup warns after ``NODES_READY_S`` without it). A run
+without ``base_sim`` here waits for nothing: its nodes subscribe and wait for the trigger.
+(``--only NODE ...`` is the older debugging form: it starts only these nodes and waits only for
+them.)
 
 Exit status: 0 only when the goal was reached without collision and without a false goal (the
 planner declaring the goal while the true pose is outside base_sim's ``goal_tolerance``:
@@ -147,9 +152,10 @@ EXIT_INVALID = 2
 
 GRACE_S = 5.0  # after SIGINT, before SIGTERM; and again before SIGKILL
 RECORDER_READY_S = 20.0  # how long to wait for the recorder's subscriptions
-NODES_READY_S = 30.0  # how long to wait for the nodes' subscriptions before starting base_sim
+NODES_READY_S = 30.0  # after this long without the start-up viewpoint: a warning
 SETTLE_S = 1.0  # wall seconds after the end event to let final messages arrive
 DRAIN_S = 30.0  # after a child died for good: wall seconds to watch for the robot to stop
+T_START = time.monotonic()  # bringup's start (viewplan-bringup sets it before its imports)
 MAX_RATE = 'max'  # --rate max: base_sim's skip_ahead (simulated time as fast as the pipeline)
 
 
@@ -539,6 +545,7 @@ class EndState:
     sim_mode: str = ''  # base_sim's mode: waiting, moving, stopped
     sim_time: float = 0.0  # base_sim's simulated time at its last diagnostics [s]
     waiting_since: float | None = None  # sim time the base began waiting at this viewpoint
+    first_viewpoint: float | None = None  # wall s from bringup's start to the start-up trigger
     died: dict[str, Any] | None = None  # the child that died for good, for the summary
 
     def on_sim_mode(self, mode: str, sim_time: float | None, viewpoints: int) -> None:
@@ -548,6 +555,12 @@ class EndState:
         if mode != 'waiting' or self.sim_mode != 'waiting' or viewpoints != self.sim_viewpoints:
             self.waiting_since = sim_time if mode == 'waiting' else None
         self.sim_mode, self.sim_time = mode, sim_time
+
+    def stopped_at_goal(self) -> bool:
+        """The planner declared the goal, base_sim reported it and that it waits at a viewpoint:
+        its last diagnostics and truth are in (it publishes them at every viewpoint, cycle
+        start and the goal, so its last mode is current)."""
+        return self.planner_goal and self.sim_goal and self.sim_mode == 'waiting'
 
     def waited(self, seconds: float) -> bool:
         """The base has been waiting at one viewpoint for ``seconds`` of simulated time."""
@@ -1067,50 +1080,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise RuntimeError(
                     f'the recorder exited with code {recorder.returncode}: {recorder.tail(3)}'
                 )
-        # Every subscriber first, base_sim (the clock and the viewpoint trigger) last, once the
-        # others are in the graph with their subscriptions: the start-up trigger then reaches
-        # the camera live. (Measured: with all started at once, the camera missed base_sim's
-        # transient-local start-up trigger in 2 of 4 runs; started first, in none of 4.)
-        first = [c for c in children if c.name != 'base_sim']
-        last = [c for c in children if c.name == 'base_sim']
-        for c in first:
+        # Every node at once, base_sim (the clock and the viewpoint trigger) too: it holds the
+        # start-up viewpoint until every other node (await_nodes, with --nodes also those
+        # started elsewhere) is in its graph with its own readers and they are matched, so the
+        # trigger reaches the camera live however late a node comes. (Before base_sim waited
+        # for the readers, the camera missed the start-up trigger in 2 of 4 runs started at
+        # once; bringup then started base_sim last, which cost its import time and a second.)
+        for c in children:
             if _signals:  # interrupted while starting: start nothing more (the loop below ends)
                 break
             c.start(env)
             progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
-
-        def subscribed(name: str) -> bool:
-            ns_name = opts.namespace or '/'
-            if not ns_name.startswith('/'):
-                ns_name = '/' + ns_name
-            try:
-                subs = monitor.get_subscriber_names_and_types_by_node(name, ns_name)
-            except Exception:  # noqa: BLE001 - not in the graph yet
-                return False
-            # /clock (use_sim_time) and /parameter_events come with the node itself, before its
-            # constructor has built anything: wait for a subscription of its own
-            return any(name not in ('/clock', '/parameter_events') for name, _types in subs)
-
-        # with --nodes, the nodes started elsewhere are waited for as well (before base_sim)
-        elsewhere = [n for n in awaited if n not in {c.name for c in children}] if last else []
-
-        def ready() -> bool:
-            return all(subscribed(c.name) or c.returncode is not None for c in first) and all(
-                subscribed(n) for n in elsewhere
-            )
-
-        if (first or elsewhere) and not spin_for(NODES_READY_S, ready) and not _signals:
-            late = ', '.join(
-                [c.name for c in first if not subscribed(c.name)]
-                + [f'{n} (elsewhere)' for n in elsewhere if not subscribed(n)]
-            )
-            progress.message(f'bringup: warning: not subscribed after {NODES_READY_S:g} s: {late}')
-        spin_for(1.0)
-        for c in last:
-            if _signals:
-                break
-            c.start(env)
-            progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
+        late_warned = not any(c.name == 'base_sim' for c in children)
 
         settle_until: float | None = None
         died: Child | None = None  # the first child that died for good (no restart left)
@@ -1124,6 +1105,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
             progress.show(log, now - t0)
+            if end.first_viewpoint is None and log.triggers:
+                end.first_viewpoint = now - T_START
+                progress.message(f'bringup: viewpoint 0 at {end.first_viewpoint:.2f} s wall')
+            if not late_warned and now - t0 > NODES_READY_S:
+                late_warned = True
+                if not log.triggers:
+                    progress.message(
+                        f'bringup: warning: no start-up viewpoint after {NODES_READY_S:g} s: '
+                        f'base_sim waits for {", ".join(awaited) or "the planner"}'
+                    )
             dead = [
                 c
                 for c in [*children, *([recorder] if recorder else [])]
@@ -1175,7 +1166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 else:
                     continue
                 settle_until = now + SETTLE_S  # let base_sim's last diagnostics and truth arrive
-            elif now >= settle_until:
+            elif now >= settle_until or (reason == 'goal' and end.stopped_at_goal()):
                 break
         if died is not None:
             # the run ends child_died whatever followed; the detail says what did
@@ -1214,6 +1205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         monitor.destroy_node()
         rclpy.try_shutdown(context=context)
 
+    ended = time.monotonic()
     log.reached_goal = end.sim_goal
     log.goal_time = end.sim_goal_time
     log.collisions = end.collisions
@@ -1236,6 +1228,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary['outcome'] = log.outcome  # bringup only: the end reason (viewplan-sweep reads it)
     # every node's last diagnostics (counters of faults seen, commands, ...), by node name
     summary['node_diagnostics'] = {k: end.diagnostics[k] for k in sorted(end.diagnostics)}
+    # bringup only: wall seconds from its start to the start-up viewpoint and to the end
+    summary['wall_s'] = {
+        'first_viewpoint': None if end.first_viewpoint is None else round(end.first_viewpoint, 3),
+        'end': round(ended - T_START, 3),
+    }
     if end.died is not None:
         stop = log.truth[-1] if log.truth else None
         summary['child_died'] = {

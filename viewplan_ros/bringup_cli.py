@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from collections.abc import Sequence
 from types import FrameType
+
+_T0 = time.monotonic()  # the start, for bringup's "viewpoint 0 at ... s wall"
 
 _early: list[int] = []
 
@@ -27,6 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(s, _on_early_signal)
     from viewplan_ros import bringup
 
+    bringup.T_START = _T0
     # from here on bringup's own handler collects the signals (main keeps it while it runs)
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, bringup._on_signal)

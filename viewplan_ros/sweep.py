@@ -3,13 +3,15 @@
 ::
 
     viewplan-sweep [SCENARIO ...] [--seeds SPEC] [--json FILE] [--out-dir DIR] [--timeout S]
-                   [--rate FACTOR] [--params FILE] [--domains LO-HI] [-- BRINGUP_ARG ...]
+                   [--rate FACTOR|max] [--params FILE] [--domains LO-HI] [-- BRINGUP_ARG ...]
 
 For every scenario file (default: every ``*.yaml`` of ``config/scenarios/``) and every seed of
 ``--seeds`` (``0-19``, ``0,3,7``, ``0-4,10``; default ``0-19``) it runs
 ``viewplan-bringup --scenario F --seed N --summary OUT/NAME_seedN.json --log-dir
-OUT/NAME_seedN`` (plus ``--timeout``, ``--rate``, ``--params`` and whatever follows ``--``) as a
-child process, waits for it, and reads that run's summary JSON. Runs go one after another, each
+OUT/NAME_seedN --rate max`` (plus ``--timeout``, ``--params`` and whatever follows ``--``) as a
+child process, waits for it, and reads that run's summary JSON. ``--rate`` defaults to ``max``
+(simulated time as fast as the pipeline allows, see base_sim's ``skip_ahead``); a number runs the
+timed mode at that factor. Runs go one after another, each
 on its own ``ROS_DOMAIN_ID``: run i takes ``LO + i mod (HI - LO + 1)`` of ``--domains`` (default
 ``LO`` = ``$ROS_DOMAIN_ID`` if set, else 1 + this process id mod 100, and ``HI = LO + 19``), so
 a late participant of one run never meets the next. Each run's progress goes to
@@ -44,6 +46,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from viewplan_ros.bringup import MAX_RATE, parse_rate
 from viewplan_ros.cli import run_cli
 from viewplan_ros.errors import ScenarioError
 from viewplan_ros.run_summary import summarize
@@ -298,8 +301,7 @@ def bringup_command(
     cmd = [sys.executable, '-m', 'viewplan_ros.bringup_cli', '--scenario', str(scenario)]
     cmd += ['--seed', str(seed), '--summary', str(out / f'{stem}.json')]
     cmd += ['--log-dir', str(out / stem), '--timeout', repr(float(opts.timeout))]
-    if opts.rate is not None:
-        cmd += ['--rate', repr(float(opts.rate))]
+    cmd += ['--rate', MAX_RATE if opts.rate == MAX_RATE else repr(float(opts.rate))]
     if opts.params is not None:
         cmd += ['--params', str(opts.params)]
     return [*cmd, *extra]
@@ -365,7 +367,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar='S',
         help="each bringup's wall timeout (default 600)",
     )
-    p.add_argument('--rate', type=float, metavar='FACTOR', help='simulated s per real s')
+    p.add_argument(
+        '--rate',
+        type=parse_rate,
+        default=MAX_RATE,
+        metavar='FACTOR',
+        help="simulated s per real s, or 'max' (default): as fast as the pipeline allows",
+    )
     p.add_argument('--params', type=Path, metavar='FILE', help='ROS 2 parameter file')
     p.add_argument(
         '--domains',
