@@ -198,16 +198,76 @@ def missing_modules(specs: Sequence[NodeSpec]) -> list[NodeSpec]:
     return out
 
 
+@dataclass(frozen=True)
+class DeclaredParam:
+    """What validation reads of a node's :class:`viewplan_ros.node_common.Param`."""
+
+    name: str
+    default: Any
+    low: float | None = None
+    high: float | None = None
+
+
+def _sources_key() -> str:
+    """A digest of every source file of the node packages (path, size, modification time) and
+    the interpreter: the declared parameters cannot have changed while it is the same."""
+    import hashlib
+
+    h = hashlib.sha256(sys.version.encode())
+    for package in ('viewplan_ros', 'sim_nodes'):
+        spec = importlib.util.find_spec(package)
+        for root in (spec.submodule_search_locations or []) if spec else []:
+            for f in sorted(Path(root).glob('*.py')):
+                st = f.stat()
+                h.update(f'{f}:{st.st_size}:{st.st_mtime_ns}\n'.encode())
+    return h.hexdigest()
+
+
+def _params_cache_file() -> Path:
+    base = os.environ.get('XDG_CACHE_HOME') or str(Path.home() / '.cache')
+    return Path(base) / 'viewplan_ros' / 'declared_params.json'
+
+
+_PARAMS_CACHE: dict[str, Any] = {}
+
+
 def _node_params(module: str) -> dict[str, Any] | None:
-    """``{name: Param}`` of a node module's ``PARAMS`` (None if it declares none or won't load)."""
-    try:
-        mod = importlib.import_module(module)
-    except Exception:  # noqa: BLE001 - a module that fails to import is reported when it starts
+    """``{name: DeclaredParam}`` of a node module's ``PARAMS`` (None if it declares none or won't
+    load).
+
+    Importing a node module to read them costs what the node's own start costs (measured on a
+    loaded 2-core machine: 4.3 s for all five nodes, before any process could start), so they are
+    cached in ``$XDG_CACHE_HOME/viewplan_ros/declared_params.json`` (``~/.cache``), keyed by the
+    sources (:func:`_sources_key`): any edit, install or other Python reads them afresh."""
+    if not _PARAMS_CACHE:
+        _PARAMS_CACHE['key'] = key = _sources_key()
+        try:
+            data = json.loads(_params_cache_file().read_text(encoding='utf-8'))
+            _PARAMS_CACHE['modules'] = data['modules'] if data.get('key') == key else {}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            _PARAMS_CACHE['modules'] = {}
+    modules: dict[str, Any] = _PARAMS_CACHE['modules']
+    if module not in modules:
+        try:
+            mod = importlib.import_module(module)
+        except Exception:  # noqa: BLE001 - a module that fails to import is reported when it starts
+            return None
+        params = getattr(mod, 'PARAMS', None)
+        modules[module] = (
+            None if params is None else [[p.name, p.default, p.low, p.high] for p in params]
+        )
+        try:
+            path = _params_cache_file()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
+            tmp.write_text(json.dumps({'key': _PARAMS_CACHE['key'], 'modules': modules}))
+            os.replace(tmp, path)
+        except (OSError, TypeError, ValueError):
+            pass  # no cache: validation imports the modules every time
+    rows = modules[module]
+    if rows is None:
         return None
-    params = getattr(mod, 'PARAMS', None)
-    if params is None:
-        return None
-    return {p.name: p for p in params}
+    return {r[0]: DeclaredParam(*r) for r in rows}
 
 
 def _check_value(where: str, param: Any, value: Any) -> None:
@@ -614,6 +674,14 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
                 context=context,
                 parameter_overrides=[Parameter('use_sim_time', Parameter.Type.BOOL, True)],
             )
+            self.subscribed = False
+
+        def subscribe(self) -> None:
+            """Subscribe to the run's topics (once). base_sim awaits this node's readers: made
+            when this node has discovered every other, so it sees the run from viewpoint 0."""
+            if self.subscribed:
+                return
+            self.subscribed = True
             self.create_subscription(JointState, 'command', self._on_command, RELIABLE_QOS)
             self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
             self.create_subscription(PoseStamped, 'ground_truth', self._on_truth, TELEMETRY_QOS)
@@ -988,6 +1056,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             log_dir / 'recorder.log',
         )
     awaited = [name for name in expected if name != 'base_sim']
+    base_here = any(spec.name == 'base_sim' for spec in specs)
     if recorder is not None:
         # base_sim holds the start-up viewpoint until the recorder is in its graph too, so the
         # bag gets base_sim's first messages (measured by test_bag_integrity: without this, 2 of
@@ -1000,6 +1069,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         for old in (state_dir / f'{name}.json', state_dir / f'{name}.json.tmp'):
             old.unlink(missing_ok=True)
         extra[name] = [*extra.get(name, []), '-p', f'state_file:={state_dir / f"{name}.json"}']
+    if base_here:
+        # the monitor subscribes once it has discovered every node (see MonitorNode.subscribe):
+        # discovery is pairwise, and a run that is over in seconds (--rate max) can end before a
+        # late pair has met (measured: no localizer diagnostics, no perception in the summary)
+        awaited_by_base = [*awaited, 'bringup_monitor']
+    else:
+        awaited_by_base = awaited
     # a restarted planner holds its commands until these have matched its new writer
     extra['planner'] = [*extra.get('planner', []), '-p', 'await_subscribers:=[base_sim,localizer]']
     for spec in specs:
@@ -1010,7 +1086,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             opts.seed,
             opts.rate,
             opts.namespace,
-            await_nodes=awaited,
+            await_nodes=awaited_by_base,
             extra=extra.get(spec.name, ()),
         )
         children.append(Child(spec.name, cmd, log_dir / f'{spec.name}.log'))
@@ -1092,6 +1168,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             c.start(env)
             progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
         late_warned = not any(c.name == 'base_sim' for c in children)
+        ns_name = opts.namespace or '/'
+
+        def subscribed(name: str) -> bool:
+            try:
+                subs = monitor.get_subscriber_names_and_types_by_node(name, ns_name)
+            except Exception:  # noqa: BLE001 - not in the graph yet
+                return False
+            # /clock (use_sim_time) and /parameter_events come with the node itself, before its
+            # constructor has built anything: wait for a subscription of its own
+            return any(topic not in ('/clock', '/parameter_events') for topic, _types in subs)
+
+        # with --nodes, the nodes started elsewhere are waited for as well
+        elsewhere = [n for n in awaited if n not in {c.name for c in children}]
+
+        def all_discovered() -> bool:
+            return all(subscribed(c.name) or c.returncode is not None for c in children) and all(
+                subscribed(n) for n in elsewhere
+            )
+
+        if not base_here:
+            monitor.subscribe()
 
         settle_until: float | None = None
         died: Child | None = None  # the first child that died for good (no restart left)
@@ -1105,6 +1202,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
             progress.show(log, now - t0)
+            if not monitor.subscribed and all_discovered():
+                monitor.subscribe()
             if end.first_viewpoint is None and log.triggers:
                 end.first_viewpoint = now - T_START
                 progress.message(f'bringup: viewpoint 0 at {end.first_viewpoint:.2f} s wall')
@@ -1113,7 +1212,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if not log.triggers:
                     progress.message(
                         f'bringup: warning: no start-up viewpoint after {NODES_READY_S:g} s: '
-                        f'base_sim waits for {", ".join(awaited) or "the planner"}'
+                        f'base_sim waits for {", ".join(awaited_by_base)}; not discovered by '
+                        'bringup: '
+                        + (
+                            ', '.join(
+                                [c.name for c in children if not subscribed(c.name)]
+                                + [f'{n} (elsewhere)' for n in elsewhere if not subscribed(n)]
+                            )
+                            or 'none'
+                        )
                     )
             dead = [
                 c
