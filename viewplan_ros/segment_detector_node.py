@@ -26,9 +26,11 @@ segments.
 The pan angle: ``base_link`` is the front wheel (the pan axis) and ``stereo_camera`` the head after
 pan, so the base pose on ``pose`` has no room for ``phi`` (its yaw is the body heading theta). The
 pan joint of ``joint_states`` (the head's encoder, ``pan_joint``) is what the head actually did,
-interpolated at the capture stamp; its variance is ``sigma_pan_deg``^2 (0: the reading is exact,
-as the paper's sigma_psi = 0), uncorrelated with the pose. ``pan_joint: ''`` means a fixed head,
-``phi = 0``.
+interpolated at the capture stamp (a pair waits for a reading at or after its capture, so a pan
+moving on is never held at an older reading; only a pair that waited ``pose_wait`` in vain takes
+the nearest reading within ``pan_stamp_tolerance``, counted ``pan_unbracketed``); its variance is
+``sigma_pan_deg``^2 (0: the reading is exact, as the paper's sigma_psi = 0), uncorrelated with the
+pose. ``pan_joint: ''`` means a fixed head, ``phi = 0``.
 
 Bad input (an image of the wrong encoding or size, one that never gets its partner, a pair with
 no prediction or no pan reading, a detector failure) is counted and logged, never fatal.
@@ -73,6 +75,9 @@ from viewplan_ros.segment_association import (
 )
 from viewplan_ros.segment_matching import MatchParams
 from viewplan_ros.segments import ExtractionParams, ImageGeometry
+
+# A pan reading this close to a capture stamp is at the capture (seconds as float vs nanoseconds).
+_SAME_STAMP = 1e-6
 
 # camera_info: the latest matters, and a late joiner should still get one.
 CAMERA_INFO_QOS = IMAGE_QOS
@@ -252,6 +257,7 @@ class SegmentDetectorNode(Node):
             'unpaired': 0,
             'no_prediction': 0,
             'no_pan': 0,
+            'pan_unbracketed': 0,
             'bad_image': 0,
             'duplicate_image': 0,
             'bad_pose': 0,
@@ -408,22 +414,25 @@ class SegmentDetectorNode(Node):
                 best = (gap, xyt, cov3)
         return None if best is None else (best[1], best[2])
 
-    def pan_at(self, t: float) -> float | None:
-        """The pan joint at ``t`` (linear between readings), or None if none is close."""
+    def pan_at(self, t: float, bracketed: bool = True) -> float | None:
+        """The pan joint at ``t`` (linear between readings), or None if none is close; with
+        ``bracketed``, None too unless a reading at or after ``t`` has come."""
         if not self.params.pan_joint:
             return 0.0
         ts, vs = self.pan_t, self.pan_v
         if not ts:
             return None
-        k = bisect.bisect_left(ts, t)
+        k = bisect.bisect_left(ts, t - _SAME_STAMP)
         tol = self.params.pan_stamp_tolerance
-        if k < len(ts) and ts[k] == t:
-            return vs[k]
+        if k < len(ts) and abs(ts[k] - t) <= _SAME_STAMP:
+            return vs[k]  # a reading at the capture itself (base_sim publishes one)
         if 0 < k < len(ts):
             t0, t1 = ts[k - 1], ts[k]
             if t1 - t0 <= 2.0 * tol + 1e-9:
                 w = (t - t0) / (t1 - t0)
                 return (1.0 - w) * vs[k - 1] + w * vs[k]
+        if bracketed and k == len(ts):
+            return None  # the pan may have moved on since the newest reading: wait for one
         near = min((abs(ts[j] - t), j) for j in (k - 1, k) if 0 <= j < len(ts))
         return vs[near[1]] if near[0] <= tol else None
 
@@ -503,7 +512,12 @@ class SegmentDetectorNode(Node):
         for item in self.pending:
             if now - item[4] > self.params.pose_wait:
                 t = item[0] * 1e-9
-                if self.pan_at(t) is None:
+                pose, pan = self.pose_for(t), self.pan_at(t, bracketed=False)
+                if pose is not None and pan is not None:
+                    self.counters['pan_unbracketed'] += 1
+                    self._warn('unbracketed', f'pair stamped {t:.3f} s: no pan reading after it')
+                    self._process(item, pose, pan)
+                elif pan is None:
                     self.counters['no_pan'] += 1
                     self._warn('no_pan', f'pair stamped {t:.3f} s dropped: no pan reading')
                 else:
