@@ -8,19 +8,30 @@ ticks are skipped and simulated time runs slower, never jumps: every node sees o
 clock. This node runs with ``use_sim_time: false`` (it *is* the clock) and refuses ``true``.
 
 ``skip_ahead`` (``viewplan-bringup --rate max``): simulated time as fast as the pipeline allows.
-As soon as the pipeline has answered the viewpoint the current cycle left from (the command that
-leaves the next viewpoint is pending, and ``detections`` stamped with that viewpoint's capture
-have come, so nothing of it is still on its way), the rest of the cycle passes at once:
-simulated time jumps to the next viewpoint, which is triggered, and the pending command starts
-there, exactly as the timed mode would get there (the same arc, collisions and events;
-``ground_truth`` also gets the skipped part of the arc at the timed mode's spacing). Until then
-time runs at ``rate_factor`` as usual, so a pipeline slower than a cycle finds the base waiting
-at the viewpoint, as in the timed mode, and every timeout counted in simulated time means what
-it means there. (Skipping on the command alone ran the base ahead of perception: a command
-planned from a prediction the localizer published on its ``detection_timeout`` came before the
-detections, the jump timed out the next viewpoint at once, and so on; measured, a corridor_8m
-run under load fused 12 of 22 viewpoints and ended ``no_safe_step``.) Only the stamps of
-``detections`` are read.
+From each viewpoint's trigger (but the start-up one's) until ``detections`` stamped with its
+capture have come, simulated time stands still (at most ``hold_timeout`` real seconds, then it runs
+at ``rate_factor``, counted ``hold_timeouts``): the localizer's ``detection_timeout``, counted in
+simulated time, then never fires because the pipeline is slow, so the estimate for the next
+viewpoint always has these detections fused, the planner plans from it and the detector's prior for
+the next pair is that one estimate, in the order a fast enough pipeline has them in the timed mode.
+(The start-up viewpoint is not held: the detector's prior for it is the start pose, which the
+localizer publishes on its timeout when no detections have come, as in the timed mode.) (Without
+the hold, time ran at ``rate_factor`` after each trigger; on a loaded machine most estimates went
+out on the timeout, the command was planned without the last detections and the fused estimate
+re-published for the same viewpoint raced the next images to the detector: measured on lab_13m
+seeds 0-2, 28/33/29 viewpoints against 27/30/29 timed, 4 stops against 1.) As soon as the pipeline
+has answered the viewpoint the current cycle left from (the command that leaves the next viewpoint
+is pending, and ``detections`` stamped with that viewpoint's capture have come, so nothing of it is
+still on its way), the rest of the cycle passes at once: simulated time jumps to the next
+viewpoint, which is triggered, and the pending command starts there, exactly as the timed mode
+would get there (the same arc, collisions and events; ``ground_truth`` also gets the skipped part
+of the arc at the timed mode's spacing). Until then time runs at ``rate_factor`` as usual, so a
+pipeline slower than a cycle finds the base waiting at the viewpoint, as in the timed mode, and
+every timeout counted in simulated time means what it means there. (Skipping on the command alone
+ran the base ahead of perception: a command planned from a prediction the localizer published on
+its ``detection_timeout`` came before the detections, the jump timed out the next viewpoint at
+once, and so on; measured, a corridor_8m run under load fused 12 of 22 viewpoints and ended
+``no_safe_step``.) Only the stamps of ``detections`` are read.
 
 Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global):
 
@@ -32,6 +43,9 @@ Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global)
   at the camera height, yaw = theta + phi). It stands for the hardware trigger line of a real
   robot; only the camera simulator may read the pose;
 * sub ``detections`` (sensor_msgs/PointCloud2), only with ``skip_ahead``: the header stamp;
+* ``joint_states`` is also published at each capture instant, with the pan there, before the
+  trigger: the detector then reads the pan at the capture itself, not interpolated across the
+  corner where one cycle's pan motion ends and the next one's begins;
 * pub ``ground_truth`` (PoseStamped, map), ``odom`` (nav_msgs/Odometry, odom -> base_link),
   ``joint_states`` (steering, pan: the commanded / dead-reckoned joint values), ``/clock``,
   ``diagnostics``.
@@ -40,6 +54,7 @@ Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global)
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -100,6 +115,15 @@ PARAMS = (
         'as fast as the pipeline allows (--rate max): once the next command is pending and the '
         "last viewpoint's detections have come, the rest of the cycle passes at once; "
         'rate_factor paces the time until then',
+        read_only=True,
+    ),
+    Param(
+        'hold_timeout',
+        2.0,
+        'skip_ahead: the longest real time simulated time stands still at a viewpoint for its '
+        'detections [s]',
+        0.0,
+        60.0,
         read_only=True,
     ),
     Param(
@@ -164,6 +188,7 @@ class BaseSimParams:
     scenario: str
     rate_factor: float
     skip_ahead: bool
+    hold_timeout: float
     publish_rate: float
     seed: int
     start_time: float
@@ -198,6 +223,11 @@ class BaseSimNode(Node):
         self._rate_factor = self.params.rate_factor
         self._skip_ahead = self.params.skip_ahead
         self._skips = 0
+        self._hold_timeouts = 0
+        self._left_at = 0.0  # monotonic wall time of the last trigger (skip_ahead's hold)
+        self._hold_index = 0  # index of the last viewpoint triggered (0: the start-up one)
+        self._held_out: float | None = None  # the viewpoint whose hold timed out
+        self._telemetry_t: float | None = None  # stamp of the last telemetry published
         self._left_from: float | None = None  # capture time of the viewpoint last arrived at
         self._detected: float | None = None  # newest detections stamp (skip_ahead)
         self._diag_period = self.params.diagnostic_period
@@ -253,15 +283,35 @@ class BaseSimNode(Node):
     def _tick(self) -> None:
         """One real-time tick: advance simulated time, publish /clock, events, telemetry."""
         self._ticks += 1
-        events = self.core.advance(self._rate_factor / self.params.publish_rate)
+        dt = 0.0 if self._holding() else self._rate_factor / self.params.publish_rate
+        events = self.core.advance(dt)
         t = self.core.time
         self.clock_pub.publish(rm.clock(t))
         if not self.core.started and self._startup_due():
             events.extend(self.core.start())
         self._handle(events)
-        self._publish_telemetry(t)
+        if t != self._telemetry_t:  # time stood still: nothing new to say
+            self._publish_telemetry(t)
         if (self._ticks - self._last_diag_tick) >= self._diag_period * self.params.publish_rate:
             self._publish_diagnostics()
+
+    def _holding(self) -> bool:
+        """``skip_ahead``: simulated time stands still until the detections of the viewpoint
+        last triggered have come, for at most ``hold_timeout`` real seconds."""
+        if not self._skip_ahead or self._left_from is None or not self._hold_index:
+            return False
+        if self._detected is not None and self._detected >= self._left_from - 1e-6:
+            return False
+        if time.monotonic() - self._left_at < self.params.hold_timeout:
+            return True
+        if self._held_out != self._left_from:
+            self._held_out = self._left_from
+            self._hold_timeouts += 1
+            self.get_logger().warning(
+                f'no detections for the viewpoint at t = {self._left_from:.3f} s after '
+                f'{self.params.hold_timeout:g} s: simulated time runs on'
+            )
+        return False
 
     def _startup_due(self) -> bool:
         """Whether to trigger the start-up viewpoint now (see ``await_planner``)."""
@@ -402,6 +452,14 @@ class BaseSimNode(Node):
         for ev in events:
             if isinstance(ev, Viewpoint):
                 self._left_from = ev.time
+                self._left_at = time.monotonic()
+                self._hold_index = ev.index
+                # the pan at the capture instant itself, before the trigger (see the module text)
+                self.joint_pub.publish(
+                    rm.joint_state(
+                        ev.time, self.core.steering, float(ev.odom_state[3]), self.core.pan_rate
+                    )
+                )
                 x = ev.true_state
                 self.trigger_pub.publish(
                     rm.pose_stamped(
@@ -439,6 +497,7 @@ class BaseSimNode(Node):
 
     def _publish_telemetry(self, t: float) -> None:
         """ground_truth, odom and joint_states at simulated time t."""
+        self._telemetry_t = t
         x = self.core.true_state
         self.truth_pub.publish(rm.pose_stamped(t, x[0], x[1], float(x[2])))
         odom, cov = self.core.odometry()
@@ -459,6 +518,7 @@ class BaseSimNode(Node):
             'rate_factor': self._rate_factor,
             'skip_ahead': self._skip_ahead,
             'skips': self._skips,
+            'hold_timeouts': self._hold_timeouts,
             'viewpoints': c.viewpoints,
             'cycles': c.cycles,
             'commands': c.commands,

@@ -450,3 +450,79 @@ def test_start_up_viewpoint_awaits_the_planner(private_context: Any, scenario_fi
     finally:
         peer.destroy_node()
         node.destroy_node()
+
+
+def test_skip_ahead_holds_time_until_the_viewpoints_detections(
+    private_context: Any, scenario_file: Path
+) -> None:
+    """skip_ahead: from a viewpoint's trigger (not the start-up one) simulated time stands still
+    until detections stamped with its capture come, then the cycle is skipped once the next
+    command is pending; without detections time runs on after hold_timeout (counted). The
+    joint_states at the capture instant comes before the trigger."""
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import PointCloud2
+    from std_msgs.msg import Header
+
+    from sim_nodes.base_sim_node import BaseSimNode
+
+    node = BaseSimNode(
+        context=private_context,
+        parameter_overrides=[
+            Parameter('scenario', value=str(scenario_file)),
+            Parameter('skip_ahead', value=True),
+            Parameter('await_planner', value=False),
+            Parameter('trigger_delay', value=0.0),
+            Parameter('hold_timeout', value=0.3),
+        ],
+    )
+    sent: list[tuple[str, float]] = []
+    node.trigger_pub.publish = lambda m: sent.append(('trigger', from_time(m.header.stamp)))
+    node.joint_pub.publish = lambda m: sent.append(('joints', from_time(m.header.stamp)))
+
+    def command(stamp: float) -> None:
+        node._on_command(
+            JointState(
+                header=Header(stamp=to_time(stamp)),
+                name=['travel', 'steering', 'pan'],
+                position=[0.2, 0.0, 0.0],
+            )
+        )
+
+    def detections(stamp: float) -> None:
+        msg = PointCloud2()
+        msg.header.stamp = to_time(stamp)
+        node._on_detections(msg)
+
+    try:
+        node._timer.cancel()  # tick by hand
+        node._tick()
+        assert node.core.started
+        t0 = node._left_from
+        for _ in range(5):
+            node._tick()
+        assert node.core.time > t0  # the start-up viewpoint is not held
+        command(t0)  # leaves viewpoint 0 at once (the base waited there)
+        detections(t0)
+        command(t0 + node.core.cycle_time)  # pending for viewpoint 1: skip to it
+        t1 = node._left_from
+        assert node._skips == 1 and t1 > t0 and node.core.time == pytest.approx(t1)
+        assert sent.index(('joints', t1)) < sent.index(('trigger', t1))
+        for _ in range(10):
+            node._tick()
+        assert node.core.time == t1  # held: viewpoint 1's detections have not come
+        detections(t1)
+        node._tick()
+        assert node.core.time > t1
+        command(t1 + node.core.cycle_time)  # skip to viewpoint 2, held again
+        t2 = node._left_from
+        assert node._skips == 2 and t2 > t1
+        end = time.monotonic() + 0.2  # within hold_timeout 0.3 s of the trigger
+        while time.monotonic() < end:
+            node._tick()
+            assert node.core.time == t2
+        time.sleep(0.15)
+        node._tick()
+        node._tick()
+        assert node.core.time > t2 and node._hold_timeouts == 1
+    finally:
+        node.destroy_node()
