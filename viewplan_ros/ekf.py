@@ -29,7 +29,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
 from viewplan_ros import stereo
@@ -219,6 +218,8 @@ def _update(
     kept = [observations[i] for i in fused]
     n = 2 * len(kept)
     point = prior
+    from filterpy.kalman import ExtendedKalmanFilter  # (scipy.stats: 1.4 s, only to fuse)
+
     # one filter for every iteration: each sets its state and covariance and passes z, H and
     # R, and filterpy's update reads nothing else of it
     kf = ExtendedKalmanFilter(dim_x=prior.size, dim_z=n)

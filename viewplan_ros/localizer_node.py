@@ -30,6 +30,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+# ekf imports filterpy (and with it scipy.stats, 1.4 s) only when it first fuses, so that the
+# planner, which needs just LocalizerConfig, does not pay for it; this node fuses, and pays at
+# start-up rather than at the first detections.
+import filterpy.kalman  # noqa: F401
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
