@@ -24,7 +24,7 @@ producer may reorder or add fields.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -34,7 +34,9 @@ from std_msgs.msg import Header
 
 from viewplan_ros import stereo
 from viewplan_ros.ros_convert import psd_problem
-from viewplan_ros.segment_association import Detection
+
+if TYPE_CHECKING:  # the detector's module (shapely, the segment code): not for the localizer
+    from viewplan_ros.segment_association import Detection
 
 CAMERA_FRAME = 'stereo_camera'
 FLOAT_FIELDS = ('x', 'y', 'z', 'cxx', 'cxy', 'cyy', 'xl', 'xr')
