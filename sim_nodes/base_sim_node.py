@@ -7,6 +7,32 @@ and the telemetry (``ground_truth``, ``odom``, ``joint_states``). If the process
 ticks are skipped and simulated time runs slower, never jumps: every node sees one consistent
 clock. This node runs with ``use_sim_time: false`` (it *is* the clock) and refuses ``true``.
 
+``skip_ahead`` (``viewplan-bringup --rate max``): simulated time as fast as the pipeline allows.
+From each viewpoint's trigger (but the start-up one's) until ``detections`` stamped with its
+capture have come, simulated time stands still (at most ``hold_timeout`` real seconds, then it runs
+at ``rate_factor``, counted ``hold_timeouts``): the localizer's ``detection_timeout``, counted in
+simulated time, then never fires because the pipeline is slow, so the estimate for the next
+viewpoint always has these detections fused, the planner plans from it and the detector's prior for
+the next pair is that one estimate, in the order a fast enough pipeline has them in the timed mode.
+(The start-up viewpoint is not held: the detector's prior for it is the start pose, which the
+localizer publishes on its timeout when no detections have come, as in the timed mode.) (Without
+the hold, time ran at ``rate_factor`` after each trigger; on a loaded machine most estimates went
+out on the timeout, the command was planned without the last detections and the fused estimate
+re-published for the same viewpoint raced the next images to the detector: measured on lab_13m
+seeds 0-2, 28/33/29 viewpoints against 27/30/29 timed, 4 stops against 1.) As soon as the pipeline
+has answered the viewpoint the current cycle left from (the command that leaves the next viewpoint
+is pending, and ``detections`` stamped with that viewpoint's capture have come, so nothing of it is
+still on its way), the rest of the cycle passes at once: simulated time jumps to the next
+viewpoint, which is triggered, and the pending command starts there, exactly as the timed mode
+would get there (the same arc, collisions and events; ``ground_truth`` also gets the skipped part
+of the arc at the timed mode's spacing). Until then time runs at ``rate_factor`` as usual, so a
+pipeline slower than a cycle finds the base waiting at the viewpoint, as in the timed mode, and
+every timeout counted in simulated time means what it means there. (Skipping on the command alone
+ran the base ahead of perception: a command planned from a prediction the localizer published on
+its ``detection_timeout`` came before the detections, the jump timed out the next viewpoint at
+once, and so on; measured, a corridor_8m run under load fused 12 of 22 viewpoints and ended
+``no_safe_step``.) Only the stamps of ``detections`` are read.
+
 Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global):
 
 * sub ``command`` (sensor_msgs/JointState): ``name [travel, steering, pan]``,
@@ -16,6 +42,10 @@ Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global)
   ``await_planner``, plus ``trigger_delay``); the pose is the *true* stereo head pose (pan axis
   at the camera height, yaw = theta + phi). It stands for the hardware trigger line of a real
   robot; only the camera simulator may read the pose;
+* sub ``detections`` (sensor_msgs/PointCloud2), only with ``skip_ahead``: the header stamp;
+* ``joint_states`` is also published at each capture instant, with the pan there, before the
+  trigger: the detector then reads the pan at the capture itself, not interpolated across the
+  corner where one cycle's pan motion ends and the next one's begins;
 * pub ``ground_truth`` (PoseStamped, map), ``odom`` (nav_msgs/Odometry, odom -> base_link),
   ``joint_states`` (steering, pan: the commanded / dead-reckoned joint values), ``/clock``,
   ``diagnostics``.
@@ -24,6 +54,7 @@ Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global)
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -36,7 +67,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, PointCloud2
 
 from sim_nodes import ros_messages as rm
 from sim_nodes.base_core import (
@@ -79,6 +110,23 @@ PARAMS = (
     Param('scenario', '', 'path of the scenario YAML (map and mission); required', read_only=True),
     Param('rate_factor', 20.0, 'simulated seconds per real second', 0.01, 1000.0),
     Param(
+        'skip_ahead',
+        False,
+        'as fast as the pipeline allows (--rate max): once the next command is pending and the '
+        "last viewpoint's detections have come, the rest of the cycle passes at once; "
+        'rate_factor paces the time until then',
+        read_only=True,
+    ),
+    Param(
+        'hold_timeout',
+        2.0,
+        'skip_ahead: the longest real time simulated time stands still at a viewpoint for its '
+        'detections [s]',
+        0.0,
+        60.0,
+        read_only=True,
+    ),
+    Param(
         'publish_rate',
         100.0,
         'real-time tick rate [Hz]: /clock, ground_truth, odom and joint_states once per tick',
@@ -90,8 +138,9 @@ PARAMS = (
     Param('start_time', 0.0, 'simulated time at start-up [s]', 0.0, 1.0e9, read_only=True),
     Param(
         'trigger_delay',
-        1.0,
-        'real seconds after start-up before the start-up viewpoint is triggered (DDS discovery)',
+        0.1,
+        'real seconds after the awaited nodes are ready (or after start-up, with neither '
+        'await_planner nor await_nodes) before the start-up viewpoint is triggered',
         0.0,
         60.0,
         read_only=True,
@@ -106,9 +155,10 @@ PARAMS = (
     Param(
         'await_nodes',
         [''],
-        'node names that must be on the graph (their readers then matched) before the start-up '
-        'viewpoint, e.g. [stereo_camera_sim, segment_detector, recorder], with or without '
-        'await_planner; a reader the base has not discovered yet cannot be waited for otherwise',
+        'node names that must be on the graph with readers of their own (then matched) before '
+        'the start-up viewpoint, e.g. [stereo_camera_sim, segment_detector, recorder], with or '
+        'without await_planner; a reader the base has not discovered cannot be waited for '
+        'otherwise',
         read_only=True,
     ),
     Param(
@@ -137,6 +187,8 @@ class BaseSimParams:
 
     scenario: str
     rate_factor: float
+    skip_ahead: bool
+    hold_timeout: float
     publish_rate: float
     seed: int
     start_time: float
@@ -169,6 +221,15 @@ class BaseSimNode(Node):
             goal_tolerance=self.params.goal_tolerance,
         )
         self._rate_factor = self.params.rate_factor
+        self._skip_ahead = self.params.skip_ahead
+        self._skips = 0
+        self._hold_timeouts = 0
+        self._left_at = 0.0  # monotonic wall time of the last trigger (skip_ahead's hold)
+        self._hold_index = 0  # index of the last viewpoint triggered (0: the start-up one)
+        self._held_out: float | None = None  # the viewpoint whose hold timed out
+        self._telemetry_t: float | None = None  # stamp of the last telemetry published
+        self._left_from: float | None = None  # capture time of the viewpoint last arrived at
+        self._detected: float | None = None  # newest detections stamp (skip_ahead)
         self._diag_period = self.params.diagnostic_period
         self._ticks = 0
         # tick from which trigger_delay counts (None: still awaiting the planner)
@@ -190,6 +251,8 @@ class BaseSimNode(Node):
         self.command_sub = self.create_subscription(
             JointState, 'command', self._on_command, RELIABLE_QOS
         )
+        if self._skip_ahead:
+            self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
         refuse_changes_outside(self, lambda _n, _v: None, self._reread)
         # A steady clock: the tick must not depend on /clock, which this node itself publishes.
         self._timer = self.create_timer(
@@ -200,7 +263,9 @@ class BaseSimNode(Node):
         self.clock_pub.publish(rm.clock(self.core.time))
         self.get_logger().info(
             f"scenario '{self.scenario.name}' ({self.params.scenario}); "
-            f'{self._rate_factor:g}x real time, cycle T = {self.core.cycle_time:g} s, '
+            f'{self._rate_factor:g}x real time'
+            + (', skipping ahead to each viewpoint once its command is pending' * self._skip_ahead)
+            + f', cycle T = {self.core.cycle_time:g} s, '
             f'seed {self.params.seed}'
         )
         if self.params.await_planner:
@@ -218,15 +283,35 @@ class BaseSimNode(Node):
     def _tick(self) -> None:
         """One real-time tick: advance simulated time, publish /clock, events, telemetry."""
         self._ticks += 1
-        events = self.core.advance(self._rate_factor / self.params.publish_rate)
+        dt = 0.0 if self._holding() else self._rate_factor / self.params.publish_rate
+        events = self.core.advance(dt)
         t = self.core.time
         self.clock_pub.publish(rm.clock(t))
         if not self.core.started and self._startup_due():
             events.extend(self.core.start())
         self._handle(events)
-        self._publish_telemetry(t)
+        if t != self._telemetry_t:  # time stood still: nothing new to say
+            self._publish_telemetry(t)
         if (self._ticks - self._last_diag_tick) >= self._diag_period * self.params.publish_rate:
             self._publish_diagnostics()
+
+    def _holding(self) -> bool:
+        """``skip_ahead``: simulated time stands still until the detections of the viewpoint
+        last triggered have come, for at most ``hold_timeout`` real seconds."""
+        if not self._skip_ahead or self._left_from is None or not self._hold_index:
+            return False
+        if self._detected is not None and self._detected >= self._left_from - 1e-6:
+            return False
+        if time.monotonic() - self._left_at < self.params.hold_timeout:
+            return True
+        if self._held_out != self._left_from:
+            self._held_out = self._left_from
+            self._hold_timeouts += 1
+            self.get_logger().warning(
+                f'no detections for the viewpoint at t = {self._left_from:.3f} s after '
+                f'{self.params.hold_timeout:g} s: simulated time runs on'
+            )
+        return False
 
     def _startup_due(self) -> bool:
         """Whether to trigger the start-up viewpoint now (see ``await_planner``)."""
@@ -235,7 +320,6 @@ class BaseSimNode(Node):
             # is matched to it, and a trigger sent in between is lost to that reader. Every
             # reader of the trigger and of joint_states (the detector needs the pan) must be
             # matched, and a planner's command writer must be matched to us.
-            present = {name for name, _ns in self.get_node_names_and_namespaces()}
             # Without await_planner only the named nodes are awaited (a recorder: the bag then
             # gets the start-up trigger; measured: 1 of 2 fresh CI runs lost it otherwise).
             planner_up = not self.params.await_planner or (
@@ -243,8 +327,8 @@ class BaseSimNode(Node):
                 and self.count_subscribers('camera_trigger') > 0
             )
             if not (
-                all(n in present for n in self.params.await_nodes if n)
-                and planner_up
+                planner_up
+                and self._awaited_ready()
                 and self._all_matched(self.trigger_pub, 'camera_trigger')
                 and self._all_matched(self.joint_pub, 'joint_states')
             ):
@@ -253,6 +337,29 @@ class BaseSimNode(Node):
         return (
             self._ticks - self._ready_tick >= self.params.trigger_delay * self.params.publish_rate
         )
+
+    def _awaited_ready(self) -> bool:
+        """Every node of ``await_nodes`` is in the graph with subscriptions of its own.
+
+        A node's name reaches the graph with its participant, before its constructor has made
+        its readers; ``/clock`` and ``/parameter_events`` come with the node itself. Once its own
+        readers are discovered here, they are matched to this node's writers (checked next) and,
+        as discovery between two participants goes, to the other nodes' writers too."""
+        awaited = [n for n in self.params.await_nodes if n]
+        if not awaited:
+            return True
+        present = {(name, ns) for name, ns in self.get_node_names_and_namespaces()}
+        ns = self.get_namespace()
+        for name in awaited:
+            if (name, ns) not in present:
+                return False
+            try:
+                subs = self.get_subscriber_names_and_types_by_node(name, ns)
+            except Exception:  # noqa: BLE001 - gone from the graph again
+                return False
+            if not any(topic not in ('/clock', '/parameter_events') for topic, _ in subs):
+                return False
+        return True
 
     def _all_matched(self, publisher, topic: str) -> bool:
         return publisher.get_subscription_count() >= self.count_subscribers(topic)
@@ -296,6 +403,37 @@ class BaseSimNode(Node):
         elif outcome.status == 'pending':
             log.debug(f'command stamped {stamp:.3f} s pending for the next viewpoint')
         self._handle(list(outcome.events))
+        if outcome.status == 'pending':
+            self._maybe_skip()
+
+    def _on_detections(self, msg: PointCloud2) -> None:
+        """``skip_ahead``: the newest stamp the pipeline has answered (nothing else is read)."""
+        stamp = rm.from_time(msg.header.stamp)
+        if math.isfinite(stamp) and (self._detected is None or stamp > self._detected):
+            self._detected = stamp
+        self._maybe_skip()
+
+    def _maybe_skip(self) -> None:
+        """``skip_ahead``: the rest of the cycle at once once the pipeline has answered the
+        viewpoint the cycle left from (see the module text)."""
+        end = self.core.cycle_end
+        if not (self._skip_ahead and end is not None and self.core.pending):
+            return
+        if self._left_from is None or self._detected is None:
+            return
+        if self._detected < self._left_from - 1e-6:
+            return
+        # the skipped part of the true path, at the spacing the timed mode publishes it
+        step = self._rate_factor / self.params.publish_rate
+        times = np.arange(self.core.time + step, end, step)
+        for t, x in zip(times, self.core.true_states_at(times), strict=True):
+            self.truth_pub.publish(rm.pose_stamped(float(t), x[0], x[1], float(x[2])))
+        events = self.core.skip_to_viewpoint()
+        self._skips += 1
+        t = self.core.time
+        self.clock_pub.publish(rm.clock(t))
+        self._handle(events)
+        self._publish_telemetry(t)
 
     def _pan_at_start(self) -> float:
         """The commanded pan where a command received now would start: now if the base waits,
@@ -313,6 +451,15 @@ class BaseSimNode(Node):
         urgent = False
         for ev in events:
             if isinstance(ev, Viewpoint):
+                self._left_from = ev.time
+                self._left_at = time.monotonic()
+                self._hold_index = ev.index
+                # the pan at the capture instant itself, before the trigger (see the module text)
+                self.joint_pub.publish(
+                    rm.joint_state(
+                        ev.time, self.core.steering, float(ev.odom_state[3]), self.core.pan_rate
+                    )
+                )
                 x = ev.true_state
                 self.trigger_pub.publish(
                     rm.pose_stamped(
@@ -327,6 +474,7 @@ class BaseSimNode(Node):
                     f'steering = {math.degrees(ev.commanded[1]):.2f} deg, '
                     f'pan += {math.degrees(ev.commanded[2]):.2f} deg'
                 )
+                urgent = True  # the mode is moving now: bringup reads it at the goal
             elif isinstance(ev, Collision):
                 self._last_collision = ev
                 log.error(
@@ -349,6 +497,7 @@ class BaseSimNode(Node):
 
     def _publish_telemetry(self, t: float) -> None:
         """ground_truth, odom and joint_states at simulated time t."""
+        self._telemetry_t = t
         x = self.core.true_state
         self.truth_pub.publish(rm.pose_stamped(t, x[0], x[1], float(x[2])))
         odom, cov = self.core.odometry()
@@ -367,6 +516,9 @@ class BaseSimNode(Node):
             'mode': core.mode.value,
             'sim_time': f'{core.time:.6f}',
             'rate_factor': self._rate_factor,
+            'skip_ahead': self._skip_ahead,
+            'skips': self._skips,
+            'hold_timeouts': self._hold_timeouts,
             'viewpoints': c.viewpoints,
             'cycles': c.cycles,
             'commands': c.commands,

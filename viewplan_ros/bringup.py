@@ -15,9 +15,13 @@
    else one derived from this process's id (1..100); discovery ``localhost`` unless
    ``--discovery subnet`` (or ``ROS_AUTOMATIC_DISCOVERY_RANGE`` in the environment) opens it.
 3. Starts, with ``--record``, the recorder (:mod:`viewplan_ros.recorder_node`) and waits until
-   it has subscribed; then every node as ``python -m MODULE --ros-args --params-file P
+   it has subscribed; then every node at once as ``python -m MODULE --ros-args --params-file P
    -p scenario:=S -p use_sim_time:=true`` (``base_sim`` with ``use_sim_time:=false``, ``seed`` and
-   ``rate_factor``: it publishes ``/clock``). Each child's output goes to ``LOG_DIR/NAME.log``.
+   ``rate_factor``, or ``skip_ahead:=true`` for ``--rate max``: it publishes ``/clock``, and
+   holds the start-up viewpoint until the other nodes are in its graph with their readers,
+   ``await_nodes``). ``bringup: viewpoint 0 at S s wall`` says when that viewpoint came,
+   counted from bringup's start (also ``wall_s`` in the summary, with ``end``). Each child's
+   output goes to ``LOG_DIR/NAME.log``.
    The localizer and the planner also get ``-p state_file:=LOG_DIR/state/NAME.json`` (removed
    first, so every run starts afresh): their restart hand-over (see below).
 4. Watches ``command``, ``pose``, ``ground_truth``, ``camera_trigger``, ``target_trajectory``,
@@ -27,7 +31,8 @@
 
    * ``goal``: the planner's diagnostics say ``goal_reached: True`` (it stops commanding); the
      run *reached the goal* if ``base_sim``'s diagnostics (the true pose) also say
-     ``goal_reached: True``;
+     ``goal_reached: True``. Bringup ends once ``base_sim`` has then reported waiting at a
+     viewpoint (or after ``SETTLE_S``);
    * ``collision``: ``base_sim``'s ``collisions`` counter is above 0;
    * ``no_safe_step``: the planner's ``no_safe_step: True`` (its ``reason`` is printed);
    * ``timeout``: ``--timeout`` wall seconds;
@@ -90,12 +95,12 @@ these nodes; the others are expected to run elsewhere on the same ROS domain (an
 with the complementary ``--nodes``, on another machine or network namespace). Everything else
 works as usual: the monitor watches the domain's topics, so every end reason applies (the
 planner's ``goal_reached`` and ``no_safe_step`` arrive over DDS from wherever it runs), and the
-start-up wait covers the nodes not started here as well: before starting ``base_sim`` bringup
-waits up to ``NODES_READY_S`` for every other node of the system to be in the graph with its
-subscriptions, and ``base_sim`` gets all of them in ``await_nodes`` (it holds the start-up
-viewpoint until it has discovered them, however late they come). A run without ``base_sim``
-here waits for nothing: its nodes subscribe and wait for the trigger. (``--only NODE ...`` is the
-older debugging form: it starts only these nodes and waits only for them.)
+start-up wait covers the nodes not started here as well: ``base_sim`` gets all of them in
+``await_nodes`` (it holds the start-up viewpoint until it has discovered them with their
+readers, however late they come; bringup warns after ``NODES_READY_S`` without it). A run
+without ``base_sim`` here waits for nothing: its nodes subscribe and wait for the trigger.
+(``--only NODE ...`` is the older debugging form: it starts only these nodes and waits only for
+them.)
 
 Exit status: 0 only when the goal was reached without collision and without a false goal (the
 planner declaring the goal while the true pose is outside base_sim's ``goal_tolerance``:
@@ -147,9 +152,11 @@ EXIT_INVALID = 2
 
 GRACE_S = 5.0  # after SIGINT, before SIGTERM; and again before SIGKILL
 RECORDER_READY_S = 20.0  # how long to wait for the recorder's subscriptions
-NODES_READY_S = 30.0  # how long to wait for the nodes' subscriptions before starting base_sim
+NODES_READY_S = 30.0  # after this long without the start-up viewpoint: a warning
 SETTLE_S = 1.0  # wall seconds after the end event to let final messages arrive
 DRAIN_S = 30.0  # after a child died for good: wall seconds to watch for the robot to stop
+T_START = time.monotonic()  # bringup's start (viewplan-bringup sets it before its imports)
+MAX_RATE = 'max'  # --rate max: base_sim's skip_ahead (simulated time as fast as the pipeline)
 
 
 @dataclass(frozen=True)
@@ -191,16 +198,76 @@ def missing_modules(specs: Sequence[NodeSpec]) -> list[NodeSpec]:
     return out
 
 
+@dataclass(frozen=True)
+class DeclaredParam:
+    """What validation reads of a node's :class:`viewplan_ros.node_common.Param`."""
+
+    name: str
+    default: Any
+    low: float | None = None
+    high: float | None = None
+
+
+def _sources_key() -> str:
+    """A digest of every source file of the node packages (path, size, modification time) and
+    the interpreter: the declared parameters cannot have changed while it is the same."""
+    import hashlib
+
+    h = hashlib.sha256(sys.version.encode())
+    for package in ('viewplan_ros', 'sim_nodes'):
+        spec = importlib.util.find_spec(package)
+        for root in (spec.submodule_search_locations or []) if spec else []:
+            for f in sorted(Path(root).glob('*.py')):
+                st = f.stat()
+                h.update(f'{f}:{st.st_size}:{st.st_mtime_ns}\n'.encode())
+    return h.hexdigest()
+
+
+def _params_cache_file() -> Path:
+    base = os.environ.get('XDG_CACHE_HOME') or str(Path.home() / '.cache')
+    return Path(base) / 'viewplan_ros' / 'declared_params.json'
+
+
+_PARAMS_CACHE: dict[str, Any] = {}
+
+
 def _node_params(module: str) -> dict[str, Any] | None:
-    """``{name: Param}`` of a node module's ``PARAMS`` (None if it declares none or won't load)."""
-    try:
-        mod = importlib.import_module(module)
-    except Exception:  # noqa: BLE001 - a module that fails to import is reported when it starts
+    """``{name: DeclaredParam}`` of a node module's ``PARAMS`` (None if it declares none or won't
+    load).
+
+    Importing a node module to read them costs what the node's own start costs (measured on a
+    loaded 2-core machine: 4.3 s for all five nodes, before any process could start), so they are
+    cached in ``$XDG_CACHE_HOME/viewplan_ros/declared_params.json`` (``~/.cache``), keyed by the
+    sources (:func:`_sources_key`): any edit, install or other Python reads them afresh."""
+    if not _PARAMS_CACHE:
+        _PARAMS_CACHE['key'] = key = _sources_key()
+        try:
+            data = json.loads(_params_cache_file().read_text(encoding='utf-8'))
+            _PARAMS_CACHE['modules'] = data['modules'] if data.get('key') == key else {}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            _PARAMS_CACHE['modules'] = {}
+    modules: dict[str, Any] = _PARAMS_CACHE['modules']
+    if module not in modules:
+        try:
+            mod = importlib.import_module(module)
+        except Exception:  # noqa: BLE001 - a module that fails to import is reported when it starts
+            return None
+        params = getattr(mod, 'PARAMS', None)
+        modules[module] = (
+            None if params is None else [[p.name, p.default, p.low, p.high] for p in params]
+        )
+        try:
+            path = _params_cache_file()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
+            tmp.write_text(json.dumps({'key': _PARAMS_CACHE['key'], 'modules': modules}))
+            os.replace(tmp, path)
+        except (OSError, TypeError, ValueError):
+            pass  # no cache: validation imports the modules every time
+    rows = modules[module]
+    if rows is None:
         return None
-    params = getattr(mod, 'PARAMS', None)
-    if params is None:
-        return None
-    return {p.name: p for p in params}
+    return {r[0]: DeclaredParam(*r) for r in rows}
 
 
 def _check_value(where: str, param: Any, value: Any) -> None:
@@ -383,13 +450,14 @@ def node_command(
     scenario: str,
     params_file: str | None,
     seed: int | None = None,
-    rate: float | None = None,
+    rate: float | str | None = None,
     namespace: str | None = None,
     python: str = sys.executable,
     await_nodes: Sequence[str] = (),
     extra: Sequence[str] = (),
 ) -> list[str]:
     """The command line of one node process (``await_nodes``: see base_sim's parameter;
+    ``rate``: base_sim's ``rate_factor``, or :data:`MAX_RATE` for its ``skip_ahead``;
     ``extra``: more ROS arguments, e.g. ``-p name:=value`` or ``-r from:=to``)."""
     cmd = [python, '-m', spec.module, '--ros-args']
     if params_file:
@@ -398,8 +466,10 @@ def node_command(
     if spec.name == 'base_sim':
         if seed is not None:
             cmd += ['-p', f'seed:={int(seed)}']
-        if rate is not None:
-            cmd += ['-p', f'rate_factor:={_float(rate)}']
+        if rate == MAX_RATE:
+            cmd += ['-p', 'skip_ahead:=true']
+        elif rate is not None:
+            cmd += ['-p', f'rate_factor:={_float(float(rate))}']
         if await_nodes:
             # the start-up trigger waits until base_sim itself has discovered these nodes
             cmd += ['-p', f'await_nodes:=[{",".join(await_nodes)}]']
@@ -535,6 +605,7 @@ class EndState:
     sim_mode: str = ''  # base_sim's mode: waiting, moving, stopped
     sim_time: float = 0.0  # base_sim's simulated time at its last diagnostics [s]
     waiting_since: float | None = None  # sim time the base began waiting at this viewpoint
+    first_viewpoint: float | None = None  # wall s from bringup's start to the start-up trigger
     died: dict[str, Any] | None = None  # the child that died for good, for the summary
 
     def on_sim_mode(self, mode: str, sim_time: float | None, viewpoints: int) -> None:
@@ -544,6 +615,12 @@ class EndState:
         if mode != 'waiting' or self.sim_mode != 'waiting' or viewpoints != self.sim_viewpoints:
             self.waiting_since = sim_time if mode == 'waiting' else None
         self.sim_mode, self.sim_time = mode, sim_time
+
+    def stopped_at_goal(self) -> bool:
+        """The planner declared the goal, base_sim reported it and that it waits at a viewpoint:
+        its last diagnostics and truth are in (it publishes them at every viewpoint, cycle
+        start and the goal, so its last mode is current)."""
+        return self.planner_goal and self.sim_goal and self.sim_mode == 'waiting'
 
     def waited(self, seconds: float) -> bool:
         """The base has been waiting at one viewpoint for ``seconds`` of simulated time."""
@@ -597,6 +674,14 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
                 context=context,
                 parameter_overrides=[Parameter('use_sim_time', Parameter.Type.BOOL, True)],
             )
+            self.subscribed = False
+
+        def subscribe(self) -> None:
+            """Subscribe to the run's topics (once). base_sim awaits this node's readers: made
+            when this node has discovered every other, so it sees the run from viewpoint 0."""
+            if self.subscribed:
+                return
+            self.subscribed = True
             self.create_subscription(JointState, 'command', self._on_command, RELIABLE_QOS)
             self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
             self.create_subscription(PoseStamped, 'ground_truth', self._on_truth, TELEMETRY_QOS)
@@ -753,7 +838,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--summary', metavar='FILE.json', help='write the summary JSON here')
     p.add_argument('--plot', metavar='FILE.png', help='plot the run (Fig. 11 and 12) here')
     p.add_argument('--seed', type=int, help="base_sim's control-noise seed")
-    p.add_argument('--rate', type=float, metavar='FACTOR', help='simulated s per real s')
+    p.add_argument(
+        '--rate',
+        type=parse_rate,
+        metavar='FACTOR',
+        help="simulated s per real s, or 'max': as fast as the pipeline allows (base_sim's "
+        'skip_ahead)',
+    )
     p.add_argument(
         '--timeout', type=float, default=600.0, metavar='S', help='wall seconds (default 600)'
     )
@@ -797,6 +888,21 @@ def build_parser() -> argparse.ArgumentParser:
         'domain, and the start-up wait covers them too',
     )
     return p
+
+
+def parse_rate(text: str) -> float | str:
+    """``--rate``: a positive finite factor, or ``max`` (:data:`MAX_RATE`)."""
+    if text.strip().lower() == MAX_RATE:
+        return MAX_RATE
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a positive number or 'max', got {text!r}"
+        ) from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f'must be a positive number or max, got {text}')
+    return value
 
 
 def _node_list(text: str) -> list[str]:
@@ -893,8 +999,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     params_file = opts.params or default_params_file()
     try:
         param_values = validate_params_file(params_file) if params_file is not None else {}
-        if opts.rate is not None and not (math.isfinite(opts.rate) and opts.rate > 0):
-            raise ParameterError(f'--rate: must be a positive number, got {opts.rate}')
         if opts.timeout <= 0 or not math.isfinite(opts.timeout):
             raise ParameterError(f'--timeout: must be a positive number, got {opts.timeout}')
     except ParameterError as exc:
@@ -952,6 +1056,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             log_dir / 'recorder.log',
         )
     awaited = [name for name in expected if name != 'base_sim']
+    base_here = any(spec.name == 'base_sim' for spec in specs)
     if recorder is not None:
         # base_sim holds the start-up viewpoint until the recorder is in its graph too, so the
         # bag gets base_sim's first messages (measured by test_bag_integrity: without this, 2 of
@@ -964,6 +1069,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         for old in (state_dir / f'{name}.json', state_dir / f'{name}.json.tmp'):
             old.unlink(missing_ok=True)
         extra[name] = [*extra.get(name, []), '-p', f'state_file:={state_dir / f"{name}.json"}']
+    if base_here:
+        # the monitor subscribes once it has discovered every node (see MonitorNode.subscribe):
+        # discovery is pairwise, and a run that is over in seconds (--rate max) can end before a
+        # late pair has met (measured: no localizer diagnostics, no perception in the summary)
+        awaited_by_base = [*awaited, 'bringup_monitor']
+    else:
+        awaited_by_base = awaited
     # a restarted planner holds its commands until these have matched its new writer
     extra['planner'] = [*extra.get('planner', []), '-p', 'await_subscribers:=[base_sim,localizer]']
     for spec in specs:
@@ -974,7 +1086,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             opts.seed,
             opts.rate,
             opts.namespace,
-            await_nodes=awaited,
+            await_nodes=awaited_by_base,
             extra=extra.get(spec.name, ()),
         )
         children.append(Child(spec.name, cmd, log_dir / f'{spec.name}.log'))
@@ -1044,50 +1156,39 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise RuntimeError(
                     f'the recorder exited with code {recorder.returncode}: {recorder.tail(3)}'
                 )
-        # Every subscriber first, base_sim (the clock and the viewpoint trigger) last, once the
-        # others are in the graph with their subscriptions: the start-up trigger then reaches
-        # the camera live. (Measured: with all started at once, the camera missed base_sim's
-        # transient-local start-up trigger in 2 of 4 runs; started first, in none of 4.)
-        first = [c for c in children if c.name != 'base_sim']
-        last = [c for c in children if c.name == 'base_sim']
-        for c in first:
+        # Every node at once, base_sim (the clock and the viewpoint trigger) too: it holds the
+        # start-up viewpoint until every other node (await_nodes, with --nodes also those
+        # started elsewhere) is in its graph with its own readers and they are matched, so the
+        # trigger reaches the camera live however late a node comes. (Before base_sim waited
+        # for the readers, the camera missed the start-up trigger in 2 of 4 runs started at
+        # once; bringup then started base_sim last, which cost its import time and a second.)
+        for c in children:
             if _signals:  # interrupted while starting: start nothing more (the loop below ends)
                 break
             c.start(env)
             progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
+        late_warned = not any(c.name == 'base_sim' for c in children)
+        ns_name = opts.namespace or '/'
 
         def subscribed(name: str) -> bool:
-            ns_name = opts.namespace or '/'
-            if not ns_name.startswith('/'):
-                ns_name = '/' + ns_name
             try:
                 subs = monitor.get_subscriber_names_and_types_by_node(name, ns_name)
             except Exception:  # noqa: BLE001 - not in the graph yet
                 return False
             # /clock (use_sim_time) and /parameter_events come with the node itself, before its
             # constructor has built anything: wait for a subscription of its own
-            return any(name not in ('/clock', '/parameter_events') for name, _types in subs)
+            return any(topic not in ('/clock', '/parameter_events') for topic, _types in subs)
 
-        # with --nodes, the nodes started elsewhere are waited for as well (before base_sim)
-        elsewhere = [n for n in awaited if n not in {c.name for c in children}] if last else []
+        # with --nodes, the nodes started elsewhere are waited for as well
+        elsewhere = [n for n in awaited if n not in {c.name for c in children}]
 
-        def ready() -> bool:
-            return all(subscribed(c.name) or c.returncode is not None for c in first) and all(
+        def all_discovered() -> bool:
+            return all(subscribed(c.name) or c.returncode is not None for c in children) and all(
                 subscribed(n) for n in elsewhere
             )
 
-        if (first or elsewhere) and not spin_for(NODES_READY_S, ready) and not _signals:
-            late = ', '.join(
-                [c.name for c in first if not subscribed(c.name)]
-                + [f'{n} (elsewhere)' for n in elsewhere if not subscribed(n)]
-            )
-            progress.message(f'bringup: warning: not subscribed after {NODES_READY_S:g} s: {late}')
-        spin_for(1.0)
-        for c in last:
-            if _signals:
-                break
-            c.start(env)
-            progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
+        if not base_here:
+            monitor.subscribe()
 
         settle_until: float | None = None
         died: Child | None = None  # the first child that died for good (no restart left)
@@ -1101,6 +1202,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
             progress.show(log, now - t0)
+            if not monitor.subscribed and all_discovered():
+                monitor.subscribe()
+            if end.first_viewpoint is None and log.triggers:
+                end.first_viewpoint = now - T_START
+                progress.message(f'bringup: viewpoint 0 at {end.first_viewpoint:.2f} s wall')
+            if not late_warned and now - t0 > NODES_READY_S:
+                late_warned = True
+                if not log.triggers:
+                    progress.message(
+                        f'bringup: warning: no start-up viewpoint after {NODES_READY_S:g} s: '
+                        f'base_sim waits for {", ".join(awaited_by_base)}; not discovered by '
+                        'bringup: '
+                        + (
+                            ', '.join(
+                                [c.name for c in children if not subscribed(c.name)]
+                                + [f'{n} (elsewhere)' for n in elsewhere if not subscribed(n)]
+                            )
+                            or 'none'
+                        )
+                    )
             dead = [
                 c
                 for c in [*children, *([recorder] if recorder else [])]
@@ -1152,7 +1273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 else:
                     continue
                 settle_until = now + SETTLE_S  # let base_sim's last diagnostics and truth arrive
-            elif now >= settle_until:
+            elif now >= settle_until or (reason == 'goal' and end.stopped_at_goal()):
                 break
         if died is not None:
             # the run ends child_died whatever followed; the detail says what did
@@ -1191,6 +1312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         monitor.destroy_node()
         rclpy.try_shutdown(context=context)
 
+    ended = time.monotonic()
     log.reached_goal = end.sim_goal
     log.goal_time = end.sim_goal_time
     log.collisions = end.collisions
@@ -1213,6 +1335,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary['outcome'] = log.outcome  # bringup only: the end reason (viewplan-sweep reads it)
     # every node's last diagnostics (counters of faults seen, commands, ...), by node name
     summary['node_diagnostics'] = {k: end.diagnostics[k] for k in sorted(end.diagnostics)}
+    # bringup only: wall seconds from its start to the start-up viewpoint and to the end
+    summary['wall_s'] = {
+        'first_viewpoint': None if end.first_viewpoint is None else round(end.first_viewpoint, 3),
+        'end': round(ended - T_START, 3),
+    }
     if end.died is not None:
         stop = log.truth[-1] if log.truth else None
         summary['child_died'] = {
