@@ -131,6 +131,44 @@ def test_dp_matching_keeps_order_and_disparity() -> None:
     assert match_segments(left, right, (40.0, 60.0), p) == []
 
 
+def test_dp_matches_every_piece_of_an_edge_whatever_their_sub_pixel_columns() -> None:
+    """The upper and lower pieces of one edge (another polarity each, as at an occluding edge
+    whose background changes) are both matched, although the sub-pixel columns order them
+    upper-first in one image and lower-first in the other: pieces that share no row do not
+    constrain each other's order."""
+    p = MatchParams()
+    left = [_seg(100.1, 150, 300, 1), _seg(100.3, 0, 146, -1)]
+    right = [_seg(80.1, 0, 146, -1), _seg(80.3, 150, 300, 1)]
+    pairs = match_segments(left, right, (10.0, 30.0), p)
+    assert sorted((pr.left.top, pr.right.top) for pr in pairs) == [(0, 0), (150, 150)]
+    # two edges a few pixels apart that share their rows keep the column order
+    two = match_segments(
+        [_seg(100, 0, 200), _seg(104, 0, 200)],
+        [_seg(84, 0, 200), _seg(80, 0, 200)],
+        (10.0, 30.0),
+        p,
+    )
+    assert [(pr.left.u, pr.right.u) for pr in two] == [(100, 80), (104, 84)]
+
+
+def test_pieces_split_at_other_rows_in_each_image_match_as_one_edge() -> None:
+    """An edge of rows 0..300 whose polarity flips at row 100 in the left image and at row 150
+    in the right one (the cameras see the background change at different rows): each piece is
+    matched with its counterpart, scored on the edge's rows; pieces that share no row are not
+    matched, even in one column."""
+    p = MatchParams()
+    left = [_seg(100.0, 0, 98, -1), _seg(100.2, 102, 300, 1)]
+    right = [_seg(80.0, 0, 148, -1), _seg(80.1, 152, 300, 1)]
+    assert similarity(left[0], right[0], p) < p.min_similarity  # the pieces alone differ
+    pairs = match_segments(left, right, (10.0, 30.0), p)
+    assert sorted((pr.left.polarity, pr.right.top) for pr in pairs) == [(-1, 0), (1, 152)]
+    assert all(pr.similarity >= p.min_similarity for pr in pairs)
+    apart = match_segments(
+        [_seg(100.0, 0, 98, -1)], [_seg(80.0, 102, 300, -1), _seg(80.2, 0, 0, 1)], (10.0, 30.0), p
+    )
+    assert apart == []
+
+
 @settings(max_examples=50, deadline=None)
 @given(
     st.floats(-2.0, 2.0),

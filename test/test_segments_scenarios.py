@@ -12,10 +12,13 @@ from __future__ import annotations
 from functools import cache
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from viewplan_ros.scenario import load_scenario
+from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
 from viewplan_ros.segment_evaluation import EvaluationReport, evaluate
+from viewplan_ros.segments import ImageGeometry
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[1] / 'config' / 'scenarios').glob('*.yaml'))
 PAIRS = 250  # per scenario; one to five associations per pair
@@ -100,3 +103,76 @@ def test_recall_at_large_uncertainty() -> None:
     assert sum(b.frames_found for b in big) / frames >= 0.6, table
     assert report.in_region_rate >= 0.99, table
     assert report.false_rate < 0.005, table
+
+
+def _cov(xx: float, xy: float, xt: float, yy: float, yt: float, tt: float) -> np.ndarray:
+    return np.array([[xx, xy, xt, 0.0], [xy, yy, yt, 0.0], [xt, yt, tt, 0.0], [0.0] * 4])
+
+
+# Pairs of the detector bench (benchmarks/detector.py, seed 7) whose landmark, a corner seen
+# against a background that changes along it, was missed: its pieces were ordered differently
+# in the two images by their sub-pixel columns, or split at other rows in each image, so that
+# the DP matched one piece or none and the extent check saw too little of the edge.
+# (scenario, landmark, true state, predicted state, predicted covariance)
+OCCLUDING_CORNERS = [
+    (
+        'doorway_turn',
+        8,
+        [2.2957, 0.6872, 1.2377, -0.7297],
+        [2.2607, 0.721, 1.3094, -0.7297],
+        _cov(0.00415, 2.05e-05, 2.31e-05, 0.00148, 0.00099, 0.00184),
+    ),
+    (
+        'gap_field',
+        24,
+        [5.8021, 3.296, -1.54, 0.7382],
+        [5.7442, 3.2964, -1.5533, 0.7382],
+        _cov(0.00713, 0.000337, 0.000224, 0.00404, 0.00395, 0.00501),
+    ),
+    (
+        'open_hall',
+        21,
+        [2.3033, 3.3111, -0.6027, 0.5941],
+        [2.2842, 3.2469, -0.6396, 0.5941],
+        _cov(0.00641, 0.000236, 0.000184, 0.00315, 0.003, 0.00405),
+    ),
+    (
+        'lab_13m',
+        6,
+        [1.5642, 1.5497, -0.0827, -0.374],
+        [1.4256, 1.6314, 0.0206, -0.374],
+        _cov(0.00751, 0.000665, 0.000385, 0.00485, 0.00477, 0.00581),
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ('name', 'landmark', 'x_true', 'x_hat', 'cov'),
+    OCCLUDING_CORNERS,
+    ids=[f'{c[0]}-{c[1]}' for c in OCCLUDING_CORNERS],
+)
+def test_occluding_corner_is_associated(
+    name: str, landmark: int, x_true: list[float], x_hat: list[float], cov: np.ndarray
+) -> None:
+    """The corner is associated, at its true columns, under every one of four noise draws."""
+    from sim_nodes import render
+
+    scenario = load_scenario(next(p for p in SCENARIOS if p.stem == name))
+    cam = scenario.camera
+    geometry = ImageGeometry.centred(cam.image_width, cam.image_height, cam.height)
+    detector = SegmentDetector.from_scenario(
+        scenario, DetectorConfig(sigma_pixel=scenario.noise.sigma_pixel)
+    )
+    view = next(v for v in render.landmark_views(scenario, np.array(x_true)) if v.id == landmark)
+    assert view.visible
+    for seed in range(4):
+        left, right = render.render_pair(scenario, np.array(x_true), np.random.default_rng(seed))
+        result = detector.detect(left, right, np.array(x_hat), cov, geometry)
+        columns = [
+            (d.xl + geometry.cx_left, d.xr + geometry.cx_right)
+            for d in result.associated
+            if d.landmark_id == landmark
+        ]
+        assert len(columns) >= 1, (seed, result.mode, result.reported)
+        for u_l, u_r in columns:
+            assert abs(u_l - view.u_left) <= 3.0 and abs(u_r - view.u_right) <= 3.0, seed

@@ -15,6 +15,17 @@ pairs with the largest total similarity that keeps the left-to-right order in bo
 epipolar ordering constraint of opaque surfaces): pair ``(i, j)`` and ``(i', j')`` with ``i < i'``
 must have ``j < j'``.
 
+Beyond the paper, for the pieces an edge breaks into. An occluding edge in front of a background
+that changes along it (ceiling, a wall, the floor) flips its polarity or fades where the
+background does, and the two cameras, looking past the edge along different rays, see those
+changes at different rows: the edge is one, its pieces differ between the images. So
+
+* segments within ``collinear_px`` columns of each other form a *column* (:func:`columns`); in
+  the DP's order a column's pieces go from top to bottom (:func:`dp_order`), since the ordering
+  constraint binds along each row and pieces that share no row do not constrain each other;
+* the overlap and length terms are the better of the two segments' and of their columns' row
+  spans (the two segments must still share a row).
+
 This module imports no rclpy.
 """
 
@@ -29,7 +40,8 @@ from viewplan_ros.segments import Segment
 
 @dataclass(frozen=True)
 class MatchParams:
-    """Weights and limits of the similarity (see the module docstring)."""
+    """Weights and limits of the similarity (see the module docstring); ``collinear_px``: the
+    largest column difference [px] of two segments of one column (:func:`columns`)."""
 
     w_overlap: float = 0.5
     w_orientation: float = 0.25
@@ -38,6 +50,7 @@ class MatchParams:
     min_similarity: float = 0.85
     min_contrast_ratio: float = 0.6
     max_grey_diff: float = 15.0
+    collinear_px: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -93,20 +106,26 @@ class MatchTables:
 
     def __init__(self, left: list[Segment], right: list[Segment], params: MatchParams) -> None:
         self.left, self.right, self.params = left, right, params
-        self._u_left = np.array([g.u for g in left], dtype=float)
-        self._u_right = np.array([g.u for g in right], dtype=float)
-        # index order is column order (extract_segments returns its segments so): no sorting
+        at_l, at_r = _attributes(left), _attributes(right)
+        # rank of every segment in the DP's order (dp_order); when that is the index order, as
+        # it mostly is (extract_segments returns its segments in column order), no sorting
+        order_l, column_l = columns(at_l[0], at_l[3], params.collinear_px)
+        order_r, column_r = columns(at_r[0], at_r[3], params.collinear_px)
+        self._rank_left, self._rank_right = _ranks(order_l), _ranks(order_r)
         self._ordered = bool(
-            np.all(np.diff(self._u_left) >= 0.0) and np.all(np.diff(self._u_right) >= 0.0)
+            np.all(np.diff(self._rank_left) > 0) and np.all(np.diff(self._rank_right) > 0)
         )
         if not left or not right:
             self.sim = np.zeros((len(left), len(right)))
             self.disparity = np.zeros_like(self.sim)
             self.v_mid = np.zeros_like(self.sim)
             return
-        a = _attributes(left)[:, :, None]
-        b = _attributes(right)[:, None, :]
-        self.sim = _similarity_matrix(left, right, params, a, b)
+        a = at_l[:, :, None]
+        b = at_r[:, None, :]
+        top_l, bottom_l = _column_extent(at_l[3], at_l[4], column_l)
+        top_r, bottom_r = _column_extent(at_r[3], at_r[4], column_r)
+        lines = (top_l[:, None], bottom_l[:, None], top_r[None, :], bottom_r[None, :])
+        self.sim = _similarity_matrix(left, right, params, a, b, lines)
         self.sim[self.sim < params.min_similarity] = 0.0
         # middle row of the overlap and the disparity u_l - u_r there, for every (i, j)
         self.v_mid = 0.5 * (np.maximum(a[3], b[3]) + np.minimum(a[4], b[4]))
@@ -125,8 +144,8 @@ class MatchTables:
         if len(li) == 0 or len(ri) == 0:
             return []
         if not (ascending and self._ordered):
-            li = li[np.argsort(self._u_left[li], kind='stable')]
-            ri = ri[np.argsort(self._u_right[ri], kind='stable')]
+            li = li[np.argsort(self._rank_left[li], kind='stable')]
+            ri = ri[np.argsort(self._rank_right[ri], kind='stable')]
         sim = self.sim[li][:, ri]
         disparity = self.disparity[li][:, ri]
         d_lo, d_hi = disparity_range
@@ -179,6 +198,58 @@ def match_segments(
     return tables.match(np.arange(len(left)), np.arange(len(right)), disparity_range)
 
 
+def dp_order(segments: list[Segment], collinear_px: float) -> list[int]:
+    """The order of ``segments`` (indices) along the image row for the dynamic programming.
+
+    Column order, except that the pieces of one column (:func:`columns`) go from top to bottom.
+    The ordering constraint holds along each image row (an epipolar line): segments that share
+    no row do not constrain each other. Pieces of one edge share no row, and their sub-pixel
+    columns scatter by a few tenths of a pixel; ordered by those, the upper piece of an edge can
+    come first in one image and second in the other, and the DP could then match only one.
+    """
+    u = np.array([s.u for s in segments], dtype=float)
+    top = np.array([s.top for s in segments], dtype=float)
+    return columns(u, top, collinear_px)[0].tolist()
+
+
+def columns(
+    u: np.ndarray, top: np.ndarray, collinear_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The DP's order (:func:`dp_order`) of segments at columns ``u`` with first rows ``top``,
+    and per segment the index of its *column*: from the leftmost segment not yet in a column,
+    the segments whose ``u`` is within ``collinear_px`` of it."""
+    by_column = np.lexsort((top, u))
+    us = u[by_column].tolist()
+    label = np.empty(len(us), dtype=np.intp)
+    first, k = -np.inf, -1
+    for i, ui in enumerate(us):
+        if ui - first > collinear_px:
+            first, k = ui, k + 1
+        label[i] = k
+    column = np.empty(len(us), dtype=np.intp)
+    column[by_column] = label
+    return np.lexsort((u, top, column)), column
+
+
+def _column_extent(
+    top: np.ndarray, bottom: np.ndarray, column: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment, the first and last row of all the segments of its column (:func:`columns`)."""
+    n = int(column.max()) + 1 if len(column) else 0
+    c_top = np.full(n, np.inf)
+    c_bottom = np.full(n, -np.inf)
+    np.minimum.at(c_top, column, top)
+    np.maximum.at(c_bottom, column, bottom)
+    return c_top[column], c_bottom[column]
+
+
+def _ranks(order: np.ndarray) -> np.ndarray:
+    """``rank[i]``: the position of index ``i`` in ``order``."""
+    rank = np.empty(len(order), dtype=np.intp)
+    rank[order] = np.arange(len(order))
+    return rank
+
+
 def _attributes(segs: list[Segment]) -> np.ndarray:
     """Rows: u, v_mid, slope, top, bottom, polarity, strength, grey left, grey right."""
     return np.array(
@@ -197,25 +268,29 @@ def _similarity_matrix(
     params: MatchParams,
     a: np.ndarray | None = None,
     b: np.ndarray | None = None,
+    lines: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """:func:`similarity` of every left/right pair at once, shape (len(ls), len(rs)); ``a``,
     ``b``: the :func:`_attributes` of ``ls`` and ``rs`` as ``(9, n, 1)`` and ``(9, 1, m)``, if
-    already at hand."""
+    already at hand.
+
+    ``lines``: the first and last rows of each segment's column, left ``(n, 1)`` and right
+    ``(1, m)`` (:func:`columns`). The overlap and length terms are then the better of the
+    segments' and their columns' (the segments themselves must still share a row): the pieces of
+    one edge end where the background behind it changes, and the two cameras see it change at
+    other rows, so the pieces differ between the images where the edge does not.
+    """
     if a is None:
         a = _attributes(ls)[:, :, None]
     if b is None:
         b = _attributes(rs)[:, None, :]
     inter = np.minimum(a[4], b[4]) - np.maximum(a[3], b[3]) + 1.0
-    union = np.maximum(a[4], b[4]) - np.minimum(a[3], b[3]) + 1.0
-    la, lb = a[4] - a[3] + 1.0, b[4] - b[3] + 1.0
+    extent = _extent_terms(params, a[3], a[4], b[3], b[4])
+    if lines is not None:
+        extent = np.maximum(extent, _extent_terms(params, *lines))
     dangle = np.abs(np.arctan(a[2]) - np.arctan(b[2]))
     orient = np.maximum(0.0, 1.0 - dangle / params.max_angle_diff)
-    length = np.minimum(la, lb) / np.maximum(la, lb)
-    sim = (
-        params.w_overlap * np.maximum(inter, 0.0) / union
-        + params.w_orientation * orient
-        + params.w_length * length
-    )
+    sim = extent + params.w_orientation * orient
     lo, hi = np.minimum(a[6], b[6]), np.maximum(a[6], b[6])
     with np.errstate(divide='ignore', invalid='ignore'):
         contrast_ok = (hi > 0.0) & (lo >= params.min_contrast_ratio * hi)
@@ -225,6 +300,17 @@ def _similarity_matrix(
     grey_ok = ~(side > params.max_grey_diff)
     ok = (a[5] == b[5]) & (inter > 0.0) & contrast_ok & grey_ok
     return np.where(ok, sim, 0.0)
+
+
+def _extent_terms(
+    params: MatchParams, ta: np.ndarray, ba: np.ndarray, tb: np.ndarray, bb: np.ndarray
+) -> np.ndarray:
+    """The weighted overlap and length terms of row spans ``ta..ba`` and ``tb..bb``."""
+    overlap = np.maximum(np.minimum(ba, bb) - np.maximum(ta, tb) + 1.0, 0.0)
+    union = np.maximum(ba, bb) - np.minimum(ta, tb) + 1.0
+    la, lb = ba - ta + 1.0, bb - tb + 1.0
+    length = np.minimum(la, lb) / np.maximum(la, lb)
+    return params.w_overlap * overlap / union + params.w_length * length
 
 
 def _overlap_mid(a: Segment, b: Segment) -> float | None:
