@@ -32,6 +32,7 @@ import pytest
 from sim_nodes.render import landmark_views, render_pair
 from viewplan_ros.scenario import load_scenario
 from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
+from viewplan_ros.segment_matching import MatchParams
 
 VIEWS = {
     3: (
@@ -57,13 +58,16 @@ VIEWS = {
 }
 
 
-def _renders(repo, view):  # noqa: ANN001, ANN202
+def _renders(repo, view, matching: MatchParams | None = None):  # noqa: ANN001, ANN202
     """The detector's results on five noisy renders from the view's true pose, with its prior,
     and the landmarks truly visible there (by id)."""
     sc = load_scenario(repo / 'config' / 'scenarios' / 'lab_13m.yaml')
     truth, prior_x, prior_cov = (np.array(v, dtype=float) for v in view)
     det = SegmentDetector.from_scenario(
-        sc, DetectorConfig(sigma_pixel=float(sc.noise.sigma_pixel))
+        sc,
+        DetectorConfig(
+            sigma_pixel=float(sc.noise.sigma_pixel), matching=matching or MatchParams()
+        ),
     )
     true_cols = {v.id: v for v in landmark_views(sc, truth) if v.visible}
     results = []
@@ -103,8 +107,11 @@ AMBIGUOUS = (
 )
 
 
+# The stereo matching now takes the pieces of an edge together (segment_matching.columns): the
+# truth's pair then has the support of landmark 3 and wins in every render. The rule is checked
+# with the matching as the paper has it (collinear_px < 0), which reproduces the case recorded.
 def test_ambiguous_pair_hypotheses_associate_nothing_wrong(repo) -> None:
-    results, true_cols = _renders(repo, AMBIGUOUS)
+    results, true_cols = _renders(repo, AMBIGUOUS, MatchParams(collinear_px=-1.0))
     ambiguous = 0
     for result in results:
         ambiguous += result.ambiguous_pairs
@@ -112,3 +119,15 @@ def test_ambiguous_pair_hypotheses_associate_nothing_wrong(repo) -> None:
             view = true_cols[d.landmark_id]
             assert abs(d.xl + 320.0 - view.u_left) <= 3.0, (d.landmark_id, d.xl, view)
     assert ambiguous >= 1  # the case is still the one recorded
+
+
+def test_pieces_of_edges_resolve_the_ambiguous_view(repo) -> None:
+    """With the default matching the same view associates the truth's landmarks in every
+    render, each at its true columns."""
+    results, true_cols = _renders(repo, AMBIGUOUS)
+    for result in results:
+        assert result.associated, result.mode
+        for d in result.associated:
+            view = true_cols[d.landmark_id]
+            assert abs(d.xl + 320.0 - view.u_left) <= 3.0, (d.landmark_id, d.xl, view)
+            assert abs(d.xr + 320.0 - view.u_right) <= 3.0, (d.landmark_id, d.xr, view)

@@ -21,7 +21,7 @@ from viewplan_ros.segment_association import (
     implied_pose,
     implied_poses,
 )
-from viewplan_ros.segment_matching import MatchParams, match_segments, similarity
+from viewplan_ros.segment_matching import MatchParams, MatchTables, match_segments, similarity
 from viewplan_ros.segments import (
     ExtractionParams,
     ImageGeometry,
@@ -131,16 +131,19 @@ def test_dp_matching_keeps_order_and_disparity() -> None:
     assert match_segments(left, right, (40.0, 60.0), p) == []
 
 
-def test_dp_matches_every_piece_of_an_edge_whatever_their_sub_pixel_columns() -> None:
+def test_dp_matches_the_pieces_of_an_edge_whatever_their_sub_pixel_columns() -> None:
     """The upper and lower pieces of one edge (another polarity each, as at an occluding edge
-    whose background changes) are both matched, although the sub-pixel columns order them
-    upper-first in one image and lower-first in the other: pieces that share no row do not
-    constrain each other's order."""
+    whose background changes) make one pair spanning both, although the sub-pixel columns
+    order them upper-first in one image and lower-first in the other: pieces that share no row
+    do not constrain each other's order."""
     p = MatchParams()
     left = [_seg(100.1, 150, 300, 1), _seg(100.3, 0, 146, -1)]
     right = [_seg(80.1, 0, 146, -1), _seg(80.3, 150, 300, 1)]
     pairs = match_segments(left, right, (10.0, 30.0), p)
-    assert sorted((pr.left.top, pr.right.top) for pr in pairs) == [(0, 0), (150, 150)]
+    assert [(pr.left.top, pr.left.bottom, pr.right.top, pr.right.bottom) for pr in pairs] == [
+        (0, 300, 0, 300)
+    ]
+    assert pairs[0].u_left - pairs[0].u_right == pytest.approx(20.0, abs=0.2)
     # two edges a few pixels apart that share their rows keep the column order
     two = match_segments(
         [_seg(100, 0, 200), _seg(104, 0, 200)],
@@ -153,20 +156,39 @@ def test_dp_matches_every_piece_of_an_edge_whatever_their_sub_pixel_columns() ->
 
 def test_pieces_split_at_other_rows_in_each_image_match_as_one_edge() -> None:
     """An edge of rows 0..300 whose polarity flips at row 100 in the left image and at row 150
-    in the right one (the cameras see the background change at different rows): each piece is
-    matched with its counterpart, scored on the edge's rows; pieces that share no row are not
-    matched, even in one column."""
+    in the right one (the cameras see the background change at different rows) is one pair,
+    scored on the edge's rows, although the pieces alone differ too much to match. A piece of
+    the column that matches no piece of the other image stays out of the edge."""
     p = MatchParams()
     left = [_seg(100.0, 0, 98, -1), _seg(100.2, 102, 300, 1)]
     right = [_seg(80.0, 0, 148, -1), _seg(80.1, 152, 300, 1)]
     assert similarity(left[0], right[0], p) < p.min_similarity  # the pieces alone differ
     pairs = match_segments(left, right, (10.0, 30.0), p)
-    assert sorted((pr.left.polarity, pr.right.top) for pr in pairs) == [(-1, 0), (1, 152)]
-    assert all(pr.similarity >= p.min_similarity for pr in pairs)
+    assert [(pr.left.top, pr.left.bottom, pr.right.top, pr.right.bottom) for pr in pairs] == [
+        (0, 300, 0, 300)
+    ]
+    assert pairs[0].similarity >= p.min_similarity
     apart = match_segments(
         [_seg(100.0, 0, 98, -1)], [_seg(80.0, 102, 300, -1), _seg(80.2, 0, 0, 1)], (10.0, 30.0), p
     )
     assert apart == []
+    stray = [_seg(80.2, 400, 440, -1), _seg(80.0, 0, 300, 1)]  # another edge above, one column
+    (pr,) = match_segments([_seg(100.0, 0, 300, 1)], stray, (10.0, 30.0), p)
+    assert pr.right is stray[1]
+
+
+def test_an_edge_is_the_same_pair_in_every_window() -> None:
+    """The detector matches inside many windows and tells pairs apart by their segments'
+    identity: an edge matched in two windows gives the same segment objects, so that its two
+    pieces cannot be associated with two landmarks."""
+    p = MatchParams()
+    left = [_seg(100.0, 0, 98, -1), _seg(100.2, 102, 300, 1), _seg(200.0, 0, 300, 1)]
+    right = [_seg(80.0, 0, 148, -1), _seg(80.1, 152, 300, 1), _seg(180.0, 0, 300, 1)]
+    tables = MatchTables(left, right, p)
+    one = tables.match(np.arange(3), np.arange(3), (10.0, 30.0))
+    two = tables.match(np.array([0, 1]), np.array([0, 1]), (10.0, 30.0))
+    assert len(one) == 2 and len(two) == 1
+    assert one[0].left is two[0].left and one[0].right is two[0].right
 
 
 @settings(max_examples=50, deadline=None)

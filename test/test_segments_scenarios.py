@@ -176,3 +176,69 @@ def test_occluding_corner_is_associated(
         assert len(columns) >= 1, (seed, result.mode, result.reported)
         for u_l, u_r in columns:
             assert abs(u_l - view.u_left) <= 3.0 and abs(u_r - view.u_right) <= 3.0, seed
+
+
+# Stops of rendered Monte Carlo runs on gap_field (viewplan-evaluate, seed 0, runs 1-3) where,
+# once both pieces of a corner were matched, the association gave the upper piece to one
+# landmark and the lower piece to the next (landmarks 16 and 14): a wrong association fused.
+# (true state, predicted state, predicted x-y-theta covariance)
+GAP_FIELD_PIECES = [
+    (
+        [3.5484, 2.3968, 0.3493, 0.1559],
+        [3.5814, 2.3062, 0.2443, 0.1559],
+        [
+            [0.0091692, 0.0001944, -0.0022017],
+            [0.0001944, 0.0065558, 0.006783],
+            [-0.0022017, 0.006783, 0.0077061],
+        ],
+    ),
+    (
+        [3.7415, 2.4257, 0.4809, -0.0119],
+        [3.6886, 2.4266, 0.5098, -0.0119],
+        [
+            [0.00796, 0.0027842, 0.0004134],
+            [0.0027842, 0.0017345, 0.0010927],
+            [0.0004134, 0.0010927, 0.0013083],
+        ],
+    ),
+    (
+        [3.6656, 2.3464, 0.3837, 0.0463],
+        [3.654, 2.2951, 0.336, 0.0463],
+        [
+            [0.007727, 0.002003, -0.0006721],
+            [0.002003, 0.0046979, 0.0044584],
+            [-0.0006721, 0.0044584, 0.0052434],
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ('x_true', 'x_hat', 'cov3'), GAP_FIELD_PIECES, ids=['run1', 'run2', 'run3']
+)
+def test_two_pieces_of_one_corner_are_not_two_landmarks(
+    x_true: list[float], x_hat: list[float], cov3: list[list[float]]
+) -> None:
+    """Every association is of the landmark the segments came from, under four noise draws,
+    and the corner (landmark 16) is among them."""
+    from sim_nodes import render
+    from viewplan_ros import truth
+
+    scenario = load_scenario(next(p for p in SCENARIOS if p.stem == 'gap_field'))
+    detector = SegmentDetector.from_scenario(
+        scenario, DetectorConfig(sigma_pixel=scenario.noise.sigma_pixel)
+    )
+    where = {lm.id: np.array([lm.x, lm.y]) for lm in scenario.landmarks}
+    cov = np.zeros((4, 4))
+    cov[:3, :3] = cov3
+    state = np.array(x_true)
+    for seed in range(4):
+        left, right = render.render_pair(scenario, state, np.random.default_rng(seed))
+        result = detector.detect(left, right, np.array(x_hat), cov)
+        ids = [d.landmark_id for d in result.associated]
+        assert 16 in ids, (seed, ids)
+        for d in result.associated:
+            assert not truth.wrong_association(state, d.o, d.cov, where[d.landmark_id]), (
+                seed,
+                ids,
+            )

@@ -35,13 +35,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from viewplan_ros.segments import Segment
+from viewplan_ros.segments import Segment, join_pieces
 
 
 @dataclass(frozen=True)
 class MatchParams:
     """Weights and limits of the similarity (see the module docstring); ``collinear_px``: the
-    largest column difference [px] of two segments of one column (:func:`columns`)."""
+    largest column difference [px] of two segments of one column (:func:`columns`); negative:
+    every segment is a column of its own, the matching as section 4 has it."""
 
     w_overlap: float = 0.5
     w_orientation: float = 0.25
@@ -115,6 +116,8 @@ class MatchTables:
         self._ordered = bool(
             np.all(np.diff(self._rank_left) > 0) and np.all(np.diff(self._rank_right) > 0)
         )
+        self._column_left, self._column_right = column_l, column_r
+        self._edges: dict[tuple[int, int], tuple[Segment, Segment, float]] = {}
         if not left or not right:
             self.sim = np.zeros((len(left), len(right)))
             self.disparity = np.zeros_like(self.sim)
@@ -165,22 +168,53 @@ class MatchTables:
                 if s > 0.0 and prev[j - 1] + s > best:
                     best = prev[j - 1] + s
                 row[j] = best
-        pairs: list[SegmentPair] = []
+        matched: list[tuple[int, int, float]] = []
         i, j = n, m
         while i > 0 and j > 0:
             s = sl[i - 1][j - 1]
             if s > 0.0 and score[i][j] == score[i - 1][j - 1] + s:
-                a, b = int(li[i - 1]), int(ri[j - 1])
-                pairs.append(
-                    SegmentPair(self.left[a], self.right[b], float(s), float(self.v_mid[a, b]))
-                )
+                matched.append((int(li[i - 1]), int(ri[j - 1]), s))
                 i, j = i - 1, j - 1
             elif score[i][j] == score[i - 1][j]:
                 i -= 1
             else:
                 j -= 1
-        pairs.reverse()
+        matched.reverse()
+        # One pair per edge: the matched pieces of one column with pieces of one column in the
+        # other image are one edge, and the association must not give two landmarks two
+        # pieces of it.
+        pairs: list[SegmentPair] = []
+        edges: set[tuple[int, int]] = set()
+        for a, b, s in matched:
+            key = (int(self._column_left[a]), int(self._column_right[b]))
+            if key in edges:
+                continue
+            edges.add(key)
+            left, right, s_edge = self._edge(key)
+            if left is self.left[a] and right is self.right[b]:
+                pairs.append(SegmentPair(left, right, float(s), float(self.v_mid[a, b])))
+            else:
+                v = 0.5 * (max(left.top, right.top) + min(left.bottom, right.bottom))
+                pairs.append(SegmentPair(left, right, s_edge, v))
         return pairs
+
+    def _edge(self, key: tuple[int, int]) -> tuple[Segment, Segment, float]:
+        """The edge of a left and a right column: the pieces of each that match a piece of the
+        other (similarity above the threshold, any disparity), joined (:func:`join_pieces`);
+        the same objects for every call (the detector tells pairs apart by identity)."""
+        edge = self._edges.get(key)
+        if edge is None:
+            li = np.flatnonzero(self._column_left == key[0])
+            ri = np.flatnonzero(self._column_right == key[1])
+            sim = self.sim[np.ix_(li, ri)]
+            li, ri = li[(sim > 0.0).any(axis=1)], ri[(sim > 0.0).any(axis=0)]
+            edge = (
+                join_pieces([self.left[k] for k in li]),
+                join_pieces([self.right[k] for k in ri]),
+                float(sim.max()),
+            )
+            self._edges[key] = edge
+        return edge
 
 
 def match_segments(
@@ -212,9 +246,7 @@ def dp_order(segments: list[Segment], collinear_px: float) -> list[int]:
     return columns(u, top, collinear_px)[0].tolist()
 
 
-def columns(
-    u: np.ndarray, top: np.ndarray, collinear_px: float
-) -> tuple[np.ndarray, np.ndarray]:
+def columns(u: np.ndarray, top: np.ndarray, collinear_px: float) -> tuple[np.ndarray, np.ndarray]:
     """The DP's order (:func:`dp_order`) of segments at columns ``u`` with first rows ``top``,
     and per segment the index of its *column*: from the leftmost segment not yet in a column,
     the segments whose ``u`` is within ``collinear_px`` of it."""

@@ -511,3 +511,32 @@ def _join(a: Segment, b: Segment) -> Segment:
         grey_left=(a.grey_left * la + b.grey_left * lb) / (la + lb),
         grey_right=(a.grey_right * la + b.grey_right * lb) / (la + lb),
     )
+
+
+def join_pieces(pieces: list[Segment]) -> Segment:
+    """One segment through collinear pieces of one edge, of either polarity (an occluding edge
+    flips its polarity where the background behind it changes): from the first piece's top to
+    the last one's bottom, column, slope, strength and grey levels weighted by the pieces'
+    lengths, the polarity of the longest piece."""
+    if len(pieces) == 1:
+        return pieces[0]
+    top = min(p.top for p in pieces)
+    bottom = max(p.bottom for p in pieces)
+    v_mid = 0.5 * (top + bottom)
+    weight = np.array([p.length for p in pieces])
+    weight = weight / weight.sum()
+
+    def mean(values: list[float]) -> float:
+        return float(np.dot(weight, values))
+
+    return Segment(
+        u=mean([p.column_at(v_mid) for p in pieces]),
+        v_mid=v_mid,
+        slope=mean([p.slope for p in pieces]),
+        top=top,
+        bottom=bottom,
+        polarity=max(pieces, key=lambda p: p.length).polarity,
+        strength=mean([p.strength for p in pieces]),
+        grey_left=mean([p.grey_left for p in pieces]),
+        grey_right=mean([p.grey_right for p in pieces]),
+    )
