@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -356,7 +357,8 @@ class StereoRenderer:
         lengths = np.concatenate([before, (p1 - p0)[:, None], after], axis=1)
         runs = np.concatenate([values, np.full((w, 1), POLE_GREY, np.int16), values], axis=1)
         column_major = np.repeat(runs.astype(np.uint8).ravel(), lengths.ravel())
-        return np.ascontiguousarray(column_major.reshape(w, h).T)
+        # cv2.transpose: the same array as np.ascontiguousarray(.T), several times faster
+        return cv2.transpose(column_major.reshape(w, h))
 
     def _noisy(self, clean: Image, rng: np.random.Generator, half: int) -> Image:
         """Add the pixel noise (a random window of one half of the pool)."""
