@@ -153,33 +153,21 @@ class MatchTables:
         disparity = self.disparity[li][:, ri]
         d_lo, d_hi = disparity_range
         sim[(disparity < d_lo) | (disparity > d_hi)] = 0.0
-        if not sim.any():
+        rows, cols = np.nonzero(sim)
+        if not len(rows):
             return []
-        n, m = len(li), len(ri)
-        # score[i][j]: best total over the first i left and j right segments; a pair adds its
-        # similarity. Plain lists: the tables are small and numpy element access is slower.
-        sl = sim.tolist()
-        score = [[0.0] * (m + 1) for _ in range(n + 1)]
-        for i in range(1, n + 1):
-            row, prev, sim_row = score[i], score[i - 1], sl[i - 1]
-            for j in range(1, m + 1):
-                best = prev[j] if prev[j] > row[j - 1] else row[j - 1]
-                s = sim_row[j - 1]
-                if s > 0.0 and prev[j - 1] + s > best:
-                    best = prev[j - 1] + s
-                row[j] = best
-        matched: list[tuple[int, int, float]] = []
-        i, j = n, m
-        while i > 0 and j > 0:
-            s = sl[i - 1][j - 1]
-            if s > 0.0 and score[i][j] == score[i - 1][j - 1] + s:
-                matched.append((int(li[i - 1]), int(ri[j - 1]), s))
-                i, j = i - 1, j - 1
-            elif score[i][j] == score[i - 1][j]:
-                i -= 1
-            else:
-                j -= 1
-        matched.reverse()
+        if len(rows) == 1 or (np.all(np.diff(rows) > 0) and np.all(np.diff(cols) > 0)):
+            # no two candidates conflict (one per row and column, in order): the DP's optimum
+            # is all of them, and the only one (every similarity is positive)
+            matched = [
+                (int(li[r]), int(ri[c]), float(sim[r, c]))
+                for r, c in zip(rows.tolist(), cols.tolist(), strict=True)
+            ]
+        else:
+            # rows without a candidate only copy the row above in the DP and its backtracking
+            keep = np.unique(rows)
+            matched = _dp(sim[keep].tolist(), li[keep])
+            matched = [(a, int(ri[c]), s) for a, c, s in matched]
         # One pair per edge: the matched pieces of one column with pieces of one column in the
         # other image are one edge, and the association must not give two landmarks two
         # pieces of it.
@@ -215,6 +203,37 @@ class MatchTables:
             )
             self._edges[key] = edge
         return edge
+
+
+def _dp(sl: list[list[float]], li: np.ndarray) -> list[tuple[int, int, float]]:
+    """The order-preserving set of pairs with the largest total similarity over the table
+    ``sl`` (rows: left segments ``li``; columns: right segments, their positions returned):
+    ``(left index, column, similarity)`` in order."""
+    n, m = len(sl), len(sl[0])
+    # score[i][j]: best total over the first i left and j right segments; a pair adds its
+    # similarity. Plain lists: the tables are small and numpy element access is slower.
+    score = [[0.0] * (m + 1) for _ in range(n + 1)]
+    for i in range(1, n + 1):
+        row, prev, sim_row = score[i], score[i - 1], sl[i - 1]
+        for j in range(1, m + 1):
+            best = prev[j] if prev[j] > row[j - 1] else row[j - 1]
+            s = sim_row[j - 1]
+            if s > 0.0 and prev[j - 1] + s > best:
+                best = prev[j - 1] + s
+            row[j] = best
+    matched: list[tuple[int, int, float]] = []
+    i, j = n, m
+    while i > 0 and j > 0:
+        s = sl[i - 1][j - 1]
+        if s > 0.0 and score[i][j] == score[i - 1][j - 1] + s:
+            matched.append((int(li[i - 1]), j - 1, s))
+            i, j = i - 1, j - 1
+        elif score[i][j] == score[i - 1][j]:
+            i -= 1
+        else:
+            j -= 1
+    matched.reverse()
+    return matched
 
 
 def match_segments(
