@@ -27,8 +27,6 @@ from viewplan_ros.stereo import FloatArray, StereoRig
 _SOBEL_GAIN = 4.0
 # edge points farther than this from a chain's first line fit are left out of the second [px]
 _REFIT_PX = 0.75
-# the structuring element of the maxima test: a pixel and its two neighbours in the row
-_ROW_NEIGHBOURS = np.ones((1, 3), np.uint8)
 
 
 @dataclass(frozen=True)
@@ -339,19 +337,19 @@ def extract_segments(
         return []
     mag = np.abs(gx)
     threshold = float(params.edge_threshold * _SOBEL_GAIN)
-    # local maxima along the row (not smaller than either neighbour: not smaller than the
-    # largest of the three), over the threshold
-    inner = mag[:, c_lo:c_hi]
-    row_max = cv2.dilate(mag, _ROW_NEIGHBOURS)[:, c_lo:c_hi]
-    cand = cv2.bitwise_and(
-        cv2.compare(inner, threshold, cv2.CMP_GE), cv2.compare(inner, row_max, cv2.CMP_GE)
-    )
+    cand = cv2.compare(mag[:, c_lo:c_hi], threshold, cv2.CMP_GE)
     points = cv2.findNonZero(cand)
     if points is None:
         return []
     points = points.reshape(-1, 2)  # (column, row), row-major order
     flat = points[:, 1].astype(np.intp) * n_cols + (points[:, 0] + c_lo)
     magf = mag.ravel()
+    m = magf[flat]
+    # local maxima along the row
+    keep = (m >= magf[flat - 1]) & (m >= magf[flat + 1])
+    flat = flat[keep]
+    if not len(flat):
+        return []
     # |dI/dv| <= ratio |dI/du|: Sobel y at the remaining points only (rows replicated at the
     # image border, as cv2.Sobel's BORDER_REPLICATE)
     rr, cc = np.divmod(flat, n_cols)
