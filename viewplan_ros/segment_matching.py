@@ -117,6 +117,9 @@ class MatchTables:
             np.all(np.diff(self._rank_left) > 0) and np.all(np.diff(self._rank_right) > 0)
         )
         self._column_left, self._column_right = column_l, column_r
+        # segments alone in their column (most): their edge is the segment itself
+        self._alone_left = (np.bincount(column_l) == 1)[column_l].tolist() if left else []
+        self._alone_right = (np.bincount(column_r) == 1)[column_r].tolist() if right else []
         self._edges: dict[tuple[int, int], tuple[Segment, Segment, float]] = {}
         if not left or not right:
             self.sim = np.zeros((len(left), len(right)))
@@ -174,6 +177,11 @@ class MatchTables:
         pairs: list[SegmentPair] = []
         edges: set[tuple[int, int]] = set()
         for a, b, s in matched:
+            if self._alone_left[a] and self._alone_right[b]:
+                pairs.append(
+                    SegmentPair(self.left[a], self.right[b], float(s), float(self.v_mid[a, b]))
+                )
+                continue
             key = (int(self._column_left[a]), int(self._column_right[b]))
             if key in edges:
                 continue
