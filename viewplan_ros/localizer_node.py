@@ -124,7 +124,7 @@ PARAMS = (
         'second_order',
         True,
         'Add the second-order input-noise term to Eq. (3) (keeps the '
-        'filter consistent; see README).',
+        'filter consistent; see docs/estimation.md).',
         read_only=True,
     ),
     Param(

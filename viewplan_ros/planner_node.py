@@ -131,7 +131,7 @@ PARAMS = (
         'k_sigma',
         _DEFAULT.k_sigma,
         "k of the estimate's k-sigma ellipse in the worst positions; the step's own input "
-        'error adds the exact image of its truncated box (see docs/evaluation.md).',
+        'error adds the exact image of its truncated box (see docs/planning.md).',
         1.0,
         10.0,
         read_only=True,
