@@ -42,6 +42,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 
 from viewplan_ros import ros_convert, ros_detections
+from viewplan_ros.chi2 import CHI2_999_2DOF
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.localizer import Estimate, LocalizerConfig, LocalizerCore, RosDetection
 from viewplan_ros.node_common import (
@@ -107,7 +108,7 @@ PARAMS = (
     ),
     Param(
         'gate_chi2',
-        13.815510557964274,
+        CHI2_999_2DOF,
         'Chi-square gate on each landmark innovation (2 dof); 0 disables it.',
         0.0,
         1e6,
