@@ -7,10 +7,23 @@ and the telemetry (``ground_truth``, ``odom``, ``joint_states``). If the process
 ticks are skipped and simulated time runs slower, never jumps: every node sees one consistent
 clock. This node runs with ``use_sim_time: false`` (it *is* the clock) and refuses ``true``.
 
+``lockstep`` (the default): simulated time waits for perception, as a simulator should whose
+pipeline runs on a machine of any speed. From ``lockstep_after`` simulated seconds after each
+viewpoint's trigger (but the start-up one's) until ``detections`` stamped with its capture have
+come, simulated time stands still (at most ``hold_timeout`` real seconds, counted
+``hold_timeouts``; ``lockstep_holds`` counts the viewpoints held). ``lockstep_after`` lies inside
+the localizer's ``detection_timeout``, so that timeout fires only when detections are really
+missing, never because the machine is slow, and the detections of a viewpoint are fused before the
+command leaving the next one is planned, as :mod:`viewplan_ros.evaluate` has it. Nothing is held
+while no node publishes ``detections``. (Without it the outcome depended on the machine's load:
+measured on a corridor_8m run beside two busy loops on 2 cores, the detector stalled 2 s at its
+first pair, simulated time ran 9 viewpoints on, the prediction went out on every timeout and the
+run ended ``no_safe_step`` after 1 fusion.) ``lockstep: false`` is a real robot's timing: the
+pipeline keeps up or its answers come late.
+
 ``skip_ahead`` (``viewplan-bringup --rate max``): simulated time as fast as the pipeline allows.
-From each viewpoint's trigger (but the start-up one's) until ``detections`` stamped with its
-capture have come, simulated time stands still (at most ``hold_timeout`` real seconds, then it runs
-at ``rate_factor``, counted ``hold_timeouts``): the localizer's ``detection_timeout``, counted in
+The hold starts at each viewpoint's trigger (``lockstep_after`` 0): the localizer's
+``detection_timeout``, counted in
 simulated time, then never fires because the pipeline is slow, so the estimate for the next
 viewpoint always has these detections fused, the planner plans from it and the detector's prior for
 the next pair is that one estimate, in the order a fast enough pipeline has them in the timed mode.
@@ -31,7 +44,9 @@ every timeout counted in simulated time means what it means there. (Skipping on 
 ran the base ahead of perception: a command planned from a prediction the localizer published on
 its ``detection_timeout`` came before the detections, the jump timed out the next viewpoint at
 once, and so on; measured, a corridor_8m run under load fused 12 of 22 viewpoints and ended
-``no_safe_step``.) Only the stamps of ``detections`` are read.
+``no_safe_step``.) Only the stamps of ``detections`` are read; ``viewplan-bringup --faults``
+remaps them to the detector's own output, ``detections_raw``, so a batch the fault relay drops on
+purpose does not hold time.
 
 Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global):
 
@@ -42,7 +57,8 @@ Topics (relative, so ``-r __ns:=/robot1`` namespaces them; ``/clock`` is global)
   ``await_planner``, plus ``trigger_delay``); the pose is the *true* stereo head pose (pan axis
   at the camera height, yaw = theta + phi). It stands for the hardware trigger line of a real
   robot; only the camera simulator may read the pose;
-* sub ``detections`` (sensor_msgs/PointCloud2), only with ``skip_ahead``: the header stamp;
+* sub ``detections`` (sensor_msgs/PointCloud2), with ``lockstep`` or ``skip_ahead``: the header
+  stamp;
 * ``joint_states`` is also published at each capture instant, with the pan there, before the
   trigger: the detector then reads the pan at the capture itself, not interpolated across the
   corner where one cycle's pan motion ends and the next one's begins;
@@ -118,10 +134,26 @@ PARAMS = (
         read_only=True,
     ),
     Param(
+        'lockstep',
+        True,
+        'simulated time stands still from lockstep_after after a viewpoint until its detections '
+        "have come (at most hold_timeout): the outcome does not depend on the machine's speed",
+        read_only=True,
+    ),
+    Param(
+        'lockstep_after',
+        0.5,
+        'lockstep: simulated seconds after a capture before time waits for its detections; keep '
+        "it below the localizer's detection_timeout [s]",
+        0.0,
+        60.0,
+        read_only=True,
+    ),
+    Param(
         'hold_timeout',
         2.0,
-        'skip_ahead: the longest real time simulated time stands still at a viewpoint for its '
-        'detections [s]',
+        'lockstep and skip_ahead: the longest real time simulated time stands still at a '
+        'viewpoint for its detections [s]',
         0.0,
         60.0,
         read_only=True,
@@ -188,6 +220,8 @@ class BaseSimParams:
     scenario: str
     rate_factor: float
     skip_ahead: bool
+    lockstep: bool
+    lockstep_after: float
     hold_timeout: float
     publish_rate: float
     seed: int
@@ -224,12 +258,13 @@ class BaseSimNode(Node):
         self._skip_ahead = self.params.skip_ahead
         self._skips = 0
         self._hold_timeouts = 0
-        self._left_at = 0.0  # monotonic wall time of the last trigger (skip_ahead's hold)
+        self._lockstep_holds = 0
+        self._hold_since: float | None = None  # monotonic wall time the current hold began
         self._hold_index = 0  # index of the last viewpoint triggered (0: the start-up one)
         self._held_out: float | None = None  # the viewpoint whose hold timed out
         self._telemetry_t: float | None = None  # stamp of the last telemetry published
         self._left_from: float | None = None  # capture time of the viewpoint last arrived at
-        self._detected: float | None = None  # newest detections stamp (skip_ahead)
+        self._detected: float | None = None  # newest detections stamp (lockstep, skip_ahead)
         self._diag_period = self.params.diagnostic_period
         self._ticks = 0
         # tick from which trigger_delay counts (None: still awaiting the planner)
@@ -251,7 +286,8 @@ class BaseSimNode(Node):
         self.command_sub = self.create_subscription(
             JointState, 'command', self._on_command, RELIABLE_QOS
         )
-        if self._skip_ahead:
+        self._waits = self._skip_ahead or self.params.lockstep  # for detections, at viewpoints
+        if self._waits:
             self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
         refuse_changes_outside(self, lambda _n, _v: None, self._reread)
         # A steady clock: the tick must not depend on /clock, which this node itself publishes.
@@ -296,21 +332,31 @@ class BaseSimNode(Node):
             self._publish_diagnostics()
 
     def _holding(self) -> bool:
-        """``skip_ahead``: simulated time stands still until the detections of the viewpoint
-        last triggered have come, for at most ``hold_timeout`` real seconds."""
-        if not self._skip_ahead or self._left_from is None or not self._hold_index:
+        """Simulated time stands still (``lockstep`` from ``lockstep_after`` after the trigger,
+        ``skip_ahead`` from the trigger) until the detections of the viewpoint last triggered
+        have come, for at most ``hold_timeout`` real seconds."""
+        if not self._waits or self._left_from is None or not self._hold_index:
             return False
         if self._detected is not None and self._detected >= self._left_from - 1e-6:
             return False
-        if time.monotonic() - self._left_at < self.params.hold_timeout:
+        if self._held_out == self._left_from:
+            return False  # this viewpoint's hold timed out already
+        if self._hold_since is None:
+            if not self._skip_ahead and (
+                self.core.time < self._left_from + self.params.lockstep_after - 1e-9
+                or self.count_publishers('detections') == 0  # nobody to wait for
+            ):
+                return False
+            self._hold_since = time.monotonic()
+            self._lockstep_holds += not self._skip_ahead
+        if time.monotonic() - self._hold_since < self.params.hold_timeout:
             return True
-        if self._held_out != self._left_from:
-            self._held_out = self._left_from
-            self._hold_timeouts += 1
-            self.get_logger().warning(
-                f'no detections for the viewpoint at t = {self._left_from:.3f} s after '
-                f'{self.params.hold_timeout:g} s: simulated time runs on'
-            )
+        self._held_out = self._left_from
+        self._hold_timeouts += 1
+        self.get_logger().warning(
+            f'no detections for the viewpoint at t = {self._left_from:.3f} s after '
+            f'{self.params.hold_timeout:g} s: simulated time runs on'
+        )
         return False
 
     def _startup_due(self) -> bool:
@@ -407,7 +453,8 @@ class BaseSimNode(Node):
             self._maybe_skip()
 
     def _on_detections(self, msg: PointCloud2) -> None:
-        """``skip_ahead``: the newest stamp the pipeline has answered (nothing else is read)."""
+        """``lockstep``, ``skip_ahead``: the newest stamp the pipeline has answered (nothing else
+        is read)."""
         stamp = rm.from_time(msg.header.stamp)
         if math.isfinite(stamp) and (self._detected is None or stamp > self._detected):
             self._detected = stamp
@@ -452,7 +499,7 @@ class BaseSimNode(Node):
         for ev in events:
             if isinstance(ev, Viewpoint):
                 self._left_from = ev.time
-                self._left_at = time.monotonic()
+                self._hold_since = None
                 self._hold_index = ev.index
                 # the pan at the capture instant itself, before the trigger (see the module text)
                 self.joint_pub.publish(
@@ -519,6 +566,7 @@ class BaseSimNode(Node):
             'skip_ahead': self._skip_ahead,
             'skips': self._skips,
             'hold_timeouts': self._hold_timeouts,
+            'lockstep_holds': self._lockstep_holds,
             'viewpoints': c.viewpoints,
             'cycles': c.cycles,
             'commands': c.commands,

@@ -526,3 +526,100 @@ def test_skip_ahead_holds_time_until_the_viewpoints_detections(
         assert node.core.time > t2 and node._hold_timeouts == 1
     finally:
         node.destroy_node()
+
+
+def test_lockstep_holds_time_from_lockstep_after_until_the_detections(
+    private_context: Any, scenario_file: Path
+) -> None:
+    """lockstep (the timed mode's default): simulated time runs at rate_factor after a
+    viewpoint's trigger, stands still from lockstep_after until detections stamped with its
+    capture come, and runs on after hold_timeout without them (counted); nothing is held while
+    no node publishes detections, nor at the start-up viewpoint."""
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import PointCloud2
+    from std_msgs.msg import Header
+
+    from sim_nodes.base_sim_node import BaseSimNode
+
+    node = BaseSimNode(
+        context=private_context,
+        parameter_overrides=[
+            Parameter('scenario', value=str(scenario_file)),
+            Parameter('await_planner', value=False),
+            Parameter('trigger_delay', value=0.0),
+            Parameter('lockstep_after', value=1.0),
+            Parameter('hold_timeout', value=0.3),
+        ],
+    )
+    step = 20.0 / 100.0  # rate_factor / publish_rate [s simulated per tick]
+
+    def command(stamp: float) -> None:
+        node._on_command(
+            JointState(
+                header=Header(stamp=to_time(stamp)),
+                name=['travel', 'steering', 'pan'],
+                position=[0.2, 0.0, 0.0],
+            )
+        )
+
+    def detections(stamp: float) -> None:
+        msg = PointCloud2()
+        msg.header.stamp = to_time(stamp)
+        node._on_detections(msg)
+
+    def arrive(after: float) -> float:
+        """Tick until the base has triggered a viewpoint after ``after``; its capture time."""
+        for _ in range(200):
+            node._tick()
+            if node._left_from is not None and node._left_from > after:
+                return node._left_from
+        raise AssertionError('no viewpoint')
+
+    peer = rclpy.create_node('fake_detector', context=private_context)
+    try:
+        node._timer.cancel()  # tick by hand
+        node._tick()
+        t0 = node._left_from
+        assert node.core.started and t0 is not None
+        for _ in range(10):
+            node._tick()
+        assert node.core.time == pytest.approx(t0 + 10 * step)  # the start-up one: not held
+        # no detections publisher: a viewpoint without its detections is not waited for
+        command(t0)
+        t1 = arrive(t0)
+        for _ in range(10):
+            node._tick()
+        assert node.core.time > t1 + 1.0 and node._lockstep_holds == 0
+        detections(t1)  # (else viewpoint 1 would be held once a detector is there)
+        # a detector on the graph: time stands still from t2 + lockstep_after
+        peer.create_publisher(PointCloud2, 'detections', RELIABLE_QOS)
+        end = time.monotonic() + TIMEOUT
+        while node.count_publishers('detections') == 0 and time.monotonic() < end:
+            time.sleep(0.01)
+        command(t1)
+        t2 = arrive(t1)
+        for _ in range(5):  # 1.0 s simulated at 0.2 s a tick
+            node._tick()
+        held = node.core.time
+        assert t2 + 1.0 - 1e-6 <= held < t2 + 1.0 + step + 1e-6
+        for _ in range(10):
+            node._tick()
+        assert node.core.time == held and node._lockstep_holds == 1
+        detections(t2)
+        node._tick()
+        assert node.core.time == pytest.approx(held + step)
+        # no detections come: held for hold_timeout real seconds, then time runs on (counted)
+        command(t2)
+        t3 = arrive(t2)
+        for _ in range(6):
+            node._tick()
+        held = node.core.time
+        assert node._lockstep_holds == 2 and node._hold_timeouts == 0
+        time.sleep(0.35)
+        node._tick()
+        node._tick()
+        assert node.core.time > held and node._hold_timeouts == 1
+        assert held >= t3 + 1.0 - 1e-6
+    finally:
+        peer.destroy_node()
+        node.destroy_node()
