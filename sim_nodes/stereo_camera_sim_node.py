@@ -27,11 +27,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
 from sim_nodes import ros_messages as rm
-from sim_nodes.base_sim_node import TRIGGER_QOS
 from sim_nodes.render import POLE_RADIUS, WALL_HEIGHT, StereoRenderer
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.node_common import (
     IMAGE_QOS,
+    LATCHED_READER_QOS,
     TELEMETRY_QOS,
     Param,
     declare_parameters,
@@ -129,7 +129,9 @@ class StereoCameraSimNode(Node):
             CameraInfo, 'stereo/right/camera_info', IMAGE_QOS
         )
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
-        self.create_subscription(PoseStamped, 'camera_trigger', self._on_trigger, TRIGGER_QOS)
+        self.create_subscription(
+            PoseStamped, 'camera_trigger', self._on_trigger, LATCHED_READER_QOS
+        )
         cam = self.scenario.camera
         self.get_logger().info(
             f"scenario '{self.scenario.name}': {cam.image_width}x{cam.image_height} px, "

@@ -46,7 +46,8 @@ from viewplan_ros.chi2 import CHI2_999_2DOF
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.localizer import Estimate, LocalizerConfig, LocalizerCore, RosDetection
 from viewplan_ros.node_common import (
-    LATCHED_QOS,
+    LATCHED_READER_QOS,
+    POSE_QOS,
     RELIABLE_QOS,
     TELEMETRY_QOS,
     Param,
@@ -193,10 +194,11 @@ class LocalizerNode(Node):
         # non_finite batches), or anything else wrong with the cloud (malformed_detections)
         self.malformed = {'command': 0, 'detections': 0, 'non_finite': 0, 'future_stamps': 0}
         self.published = 0
+        self.batches = 0  # detections messages received, whatever became of them
         self.started = False
         self.add_post_set_parameters_callback(self._on_params)
 
-        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose', LATCHED_QOS)
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose', POSE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
         # resumed: transient local, to get the commands missed while down (see above)
         command_qos = RELIABLE_QOS
@@ -207,7 +209,9 @@ class LocalizerNode(Node):
         self.create_subscription(JointState, 'command', self._on_command, command_qos)
         self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
         # only the trigger's stamp is used (the capture instant); its pose is the simulator's truth
-        self.create_subscription(PoseStamped, 'camera_trigger', self._on_trigger, LATCHED_QOS)
+        self.create_subscription(
+            PoseStamped, 'camera_trigger', self._on_trigger, LATCHED_READER_QOS
+        )
         # Wall-clock timers: simulated time may run 20x faster than a sim-time timer could tick.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._tick, clock=steady)
@@ -257,6 +261,7 @@ class LocalizerNode(Node):
         return False
 
     def _on_detections(self, msg: PointCloud2) -> None:
+        self.batches += 1
         try:
             stamp, rows = ros_detections.from_pointcloud2(msg)
         except ValueError as exc:
@@ -321,6 +326,7 @@ class LocalizerNode(Node):
             **core,
             'non_finite': core.get('non_finite', 0) + self.malformed['non_finite'],
             'published': self.published,
+            'batches': self.batches,
             'resumed': self.resumed,
             'state_write_errors': self.state_write_errors,
             'malformed_command': self.malformed['command'],

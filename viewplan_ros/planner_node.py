@@ -77,6 +77,7 @@ from viewplan_ros.errors import ParameterError
 from viewplan_ros.localizer import LocalizerConfig
 from viewplan_ros.node_common import (
     LATCHED_QOS,
+    LATCHED_READER_QOS,
     TELEMETRY_QOS,
     Param,
     declare_parameters,
@@ -312,7 +313,9 @@ class PlannerNode(Node):
         self.path_pub = self.create_publisher(Path, 'target_trajectory', LATCHED_QOS)
         self.map_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
-        self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
+        self.create_subscription(
+            PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_READER_QOS
+        )
         self.restamp_timeout = (
             self.p.restamp_timeout if self.p.restamp_timeout > 0 else 2.0 * self.cycle_time
         )

@@ -58,7 +58,7 @@ from viewplan_ros import ros_convert, ros_detections
 from viewplan_ros.errors import ParameterError
 from viewplan_ros.node_common import (
     IMAGE_QOS,
-    LATCHED_QOS,
+    LATCHED_READER_QOS,
     RELIABLE_QOS,
     TELEMETRY_QOS,
     Param,
@@ -292,7 +292,9 @@ class SegmentDetectorNode(Node):
             lambda m: self._on_info('right', m),
             CAMERA_INFO_QOS,
         )
-        self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
+        self.create_subscription(
+            PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_READER_QOS
+        )
         if p.pan_joint:
             self.create_subscription(JointState, 'joint_states', self._on_joints, TELEMETRY_QOS)
         # Wall-clock timers: housekeeping must go on when simulated time stands still.
@@ -496,6 +498,8 @@ class SegmentDetectorNode(Node):
         c['last_mode'] = result.mode
         c['last_stamp'] = f'{stamp.sec}.{stamp.nanosec:09d}'
         self.det_pub.publish(msg)
+        # after every pair too, so the last diagnostics count every pair (bringup's summary)
+        self._publish_diagnostics()
 
     def _housekeeping(self) -> None:
         """Expire images without partner and pairs without prediction (wall clock)."""
