@@ -257,9 +257,10 @@ def test_recorder_interrupted(
 def assert_stopped_at_startup(status: int, err: str) -> None:
     """A process stopped before it had anything to close: 0 (its ``main`` had caught the signal),
     or killed by the signal's default action (before ``main``), or Python's own start-up failing
-    with the ``KeyboardInterrupt`` (``init_import_site``, before any code of ours ran)."""
+    with the ``KeyboardInterrupt`` in one of its phases (``init_import_site``,
+    ``init_sys_streams``: before any code of ours ran; seen 1 in 3 full suites under load)."""
     assert status in (0, -signal.SIGINT, -signal.SIGTERM) or (
-        status == 1 and 'init_import_site' in err
+        status == 1 and 'Fatal Python error: init_' in err and 'KeyboardInterrupt' in err
     ), f'exit status {status}: {err[-2000:]}'
 
 

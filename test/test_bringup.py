@@ -366,11 +366,13 @@ def test_bad_fault_spec_exits_2_before_anything_starts(
 
 
 def test_fault_arguments_remap_the_detector_and_configure_the_relay() -> None:
-    """--faults: the detector publishes detections_raw; the relay gets the spec and the seed."""
+    """--faults: the detector publishes detections_raw, base_sim's lockstep waits for it (not for
+    the relay's output, which drops batches on purpose); the relay gets the spec and the seed."""
     from viewplan_ros.faults import parse_spec
 
     extra = bringup.fault_arguments(parse_spec('drop=0.3,delay=2,nan=0.05'), 7)
     assert extra['segment_detector'] == ['-r', 'detections:=detections_raw']
+    assert extra['base_sim'] == ['-r', 'detections:=detections_raw']
     relay = extra['fault_relay']
     assert relay[1::2] == [
         'drop:=0.3',
@@ -384,3 +386,31 @@ def test_fault_arguments_remap_the_detector_and_configure_the_relay() -> None:
     # the relay's section of the shipped parameter file is valid (names, types, ranges)
     shipped = Path(bringup.__file__).parents[1] / 'config' / 'viewplan.yaml'
     assert '/**/fault_relay' in validate_params_file(shipped)
+
+
+def test_a_run_ends_once_the_last_capture_is_answered() -> None:
+    """At the goal bringup stops the nodes only when the monitor has every trigger base_sim
+    counted and the last one's detections: stopping earlier lost the goal pair's camera_info
+    and detections from the bag."""
+    end = bringup.EndState()
+    assert end.last_capture_answered()  # nothing triggered yet
+    end.sim_viewpoints = 2
+    end.captures = [(10.0, 0.0, 0.0, 0.0)]
+    end.detections = {10_000_000_000: []}
+    assert not end.last_capture_answered()  # base_sim counts a trigger the monitor lacks
+    end.captures.append((13.2, 1.0, 0.0, 0.0))
+    assert not end.last_capture_answered()  # its detections are still on their way
+    end.detections[13_200_000_001] = []  # the detector's stamp: the capture's, to the ns
+    assert end.last_capture_answered()
+
+
+def test_a_run_ends_once_the_localizer_counted_every_batch() -> None:
+    """...and when the localizer's last diagnostics count every detections message the monitor
+    saw (measured before: the relay's last batch was missing from the localizer's counters)."""
+    end = bringup.EndState()
+    assert end.localizer_caught_up()  # no localizer reports (a split run, --nodes)
+    end.batches_seen = 3
+    end.diagnostics['localizer'] = {'batches': 2}
+    assert not end.localizer_caught_up()
+    end.diagnostics['localizer'] = {'batches': 3}
+    assert end.localizer_caught_up()

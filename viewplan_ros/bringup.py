@@ -81,7 +81,8 @@ What a dead node means for the robot, and ``--respawn``:
 Message faults, ``--faults SPEC`` (e.g. ``drop=0.3,delay=2,delay_prob=0.3,dup=0.1,reorder=0.1,
 nan=0.05``, see :mod:`viewplan_ros.faults`) and ``--fault-seed N``: the detector's output is
 remapped to ``detections_raw`` and one more child, ``fault_relay``
-(:mod:`viewplan_ros.fault_relay_node`), republishes it on ``detections`` with seeded faults.
+(:mod:`viewplan_ros.fault_relay_node`), republishes it on ``detections`` with seeded faults
+(base_sim's lockstep waits for ``detections_raw``: a batch dropped on purpose holds no time).
 The relay counts what it injected and the localizer what it refused, both in ``diagnostics``
 (and so in the summary's ``node_diagnostics``). With ``--nodes`` the relay runs where the
 detector runs.
@@ -481,13 +482,15 @@ def node_command(
 
 def fault_arguments(spec: FaultSpec, seed: int) -> dict[str, list[str]]:
     """``--faults``: the extra ROS arguments of the detector (its output renamed
-    ``detections_raw``) and of the fault relay (the spec as parameters)."""
+    ``detections_raw``), of base_sim (its lockstep waits for that output, not for the relay's,
+    which drops and delays batches on purpose) and of the fault relay (the spec as parameters)."""
     relay = []
     for name in ('drop', 'delay', 'delay_prob', 'dup', 'reorder', 'nan'):
         v = getattr(spec, name)
         relay += ['-p', f'{name}:={int(v) if name == "delay" else _float(v)}']
     relay += ['-p', f'seed:={int(seed)}']
-    return {'segment_detector': ['-r', 'detections:=detections_raw'], RELAY.name: relay}
+    raw = ['-r', 'detections:=detections_raw']
+    return {'segment_detector': raw, 'base_sim': raw, RELAY.name: relay}
 
 
 # --- process supervision -----------------------------------------------------------------------
@@ -622,6 +625,25 @@ class EndState:
         start and the goal, so its last mode is current)."""
         return self.planner_goal and self.sim_goal and self.sim_mode == 'waiting'
 
+    def last_capture_answered(self) -> bool:
+        """The detections of the last capture have come (or there was none): the pipeline has
+        finished the last viewpoint, so stopping the nodes loses none of its messages (measured
+        before: a run ended at the goal as soon as the base waited there, and 2 of 4 bags on a
+        loaded machine missed the goal pair's left image or camera_info)."""
+        if len(self.captures) < self.sim_viewpoints:
+            return False  # base_sim's diagnostics count a trigger not received here yet
+        if not self.captures:
+            return True
+        last = round(self.captures[-1][0] * 1e9)
+        return any(abs(k - last) <= 1_000_000 for k in self.detections)
+
+    def localizer_caught_up(self) -> bool:
+        """The localizer's last diagnostics count every detections message the monitor received
+        (both read the same topic; it publishes diagnostics after every batch), or no localizer
+        reports: its counters in the summary are final."""
+        counted = self.diagnostics.get('localizer', {}).get('batches')
+        return not isinstance(counted, int) or counted >= self.batches_seen
+
     def waited(self, seconds: float) -> bool:
         """The base has been waiting at one viewpoint for ``seconds`` of simulated time."""
         return (
@@ -641,6 +663,7 @@ class EndState:
             f'base_sim, t={t:.1f} s{mode}) after {self.sim_viewpoints} viewpoints'
         )
 
+    batches_seen: int = 0  # detections messages the monitor received
     captures: list[tuple[float, float, float, float]] = field(default_factory=list)  # t x y yaw
     detections: dict[int, list[Any]] = field(default_factory=dict)  # stamp ns -> RosDetection
 
@@ -658,10 +681,14 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState, PointCloud2
 
-    from sim_nodes.base_sim_node import TRIGGER_QOS
     from viewplan_ros import ros_convert, ros_detections
     from viewplan_ros.localizer import RosDetection
-    from viewplan_ros.node_common import LATCHED_QOS, RELIABLE_QOS, TELEMETRY_QOS
+    from viewplan_ros.node_common import (
+        LATCHED_QOS,
+        LATCHED_READER_QOS,
+        RELIABLE_QOS,
+        TELEMETRY_QOS,
+    )
 
     cycle_time = scenario.robot.cycle_time
 
@@ -683,9 +710,13 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
                 return
             self.subscribed = True
             self.create_subscription(JointState, 'command', self._on_command, RELIABLE_QOS)
-            self.create_subscription(PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_QOS)
+            self.create_subscription(
+                PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_READER_QOS
+            )
             self.create_subscription(PoseStamped, 'ground_truth', self._on_truth, TELEMETRY_QOS)
-            self.create_subscription(PoseStamped, 'camera_trigger', self._on_trigger, TRIGGER_QOS)
+            self.create_subscription(
+                PoseStamped, 'camera_trigger', self._on_trigger, LATCHED_READER_QOS
+            )
             self.create_subscription(PathMsg, 'target_trajectory', self._on_path, LATCHED_QOS)
             self.create_subscription(
                 DiagnosticArray, 'diagnostics', self._on_diagnostics, TELEMETRY_QOS
@@ -700,6 +731,7 @@ def _make_monitor(scenario: Scenario, log: RunLog, end: EndState, context: Any) 
                 log.pans.append((t, float(msg.position[list(msg.name).index('pan')])))
 
         def _on_detections(self, msg: PointCloud2) -> None:
+            end.batches_seen += 1
             try:
                 _stamp, rows = ros_detections.from_pointcloud2(msg)
             except ValueError as exc:
@@ -1273,7 +1305,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 else:
                     continue
                 settle_until = now + SETTLE_S  # let base_sim's last diagnostics and truth arrive
-            elif now >= settle_until or (reason == 'goal' and end.stopped_at_goal()):
+            elif now >= settle_until or (
+                reason == 'goal'
+                and end.stopped_at_goal()
+                and end.last_capture_answered()
+                and end.localizer_caught_up()
+            ):
                 break
         if died is not None:
             # the run ends child_died whatever followed; the detail says what did
