@@ -141,3 +141,35 @@ def test_the_wide_search_looks_beyond_the_image_edge() -> None:
     assert not any(_wrong(sc, x_true, wide))
     assert wide.pair_landmarks is not None
     assert set(wide.pair_landmarks) - {r.landmark_id for r in inside.regions}
+
+
+def test_the_disparity_interval_reaches_a_landmark_nearer_than_predicted(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """doorway_turn run 373, t = 3 s: 0.28 m and 11.9 deg off after the first step. The prior
+    puts landmark 2 at 69.3 px of disparity, sd 3.2 px; it is at 80.0 px. The linearised
+    interval 69.3 -+ 3 sd stops at 78.9 px and nothing was associated (the run then stopped
+    empty until declared stuck); taken in depth it reaches 80.5 px, and the landmarks found are
+    the right ones."""
+    from viewplan_ros import segment_association, segments
+
+    sc = load_scenario(SCENARIOS / 'doorway_turn.yaml')
+    x_true = np.array([2.108863, 1.199041, 0.194351, -1.110259])
+    prior = np.array([1.904421, 1.383412, 0.401530, -1.110259])
+    cov = _cov(
+        [
+            [0.008809850, 0.000511612, -0.001184888],
+            [0.000511612, 0.012177266, 0.012021882],
+            [-0.001184888, 0.012021882, 0.012287954],
+        ]
+    )
+    found = _detect(sc, x_true, prior, cov)
+    assert 2 in {d.landmark_id for d in found.associated}
+    assert not any(_wrong(sc, x_true, found))
+
+    def linearised(d: float, sd: float, k: float) -> tuple[float, float]:
+        return d - k * sd, d + k * sd
+
+    monkeypatch.setattr(segment_association, 'disparity_interval', linearised)
+    assert segments.disparity_interval is not linearised  # only the detector's search changes
+    assert 2 not in {d.landmark_id for d in _detect(sc, x_true, prior, cov).associated}

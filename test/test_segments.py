@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -413,3 +414,29 @@ def test_corner_seen_differently_by_the_two_cameras_is_flagged() -> None:
     assert det.corner_unreliable(edge_on, corner)
     assert det.occluded(np.array([1.0, 0.0, 0.0, 0.0]), far)
     assert not det.occluded(diagonal, corner)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    depth=st.floats(0.3, 12.0),
+    depth_sd=st.floats(0.001, 2.0),
+    k=st.floats(1.0, 5.0),
+)
+def test_disparity_interval_is_the_depth_interval(depth: float, depth_sd: float, k: float) -> None:
+    """The disparity interval is the image of the depth interval c_y -+ k sigma_c (Eq. 5): it
+    contains the predicted disparity, its near end is unbounded once the depth interval reaches
+    the camera, and for a small sigma it is the linearised D -+ k sd."""
+    two_af = 2.0 * 0.15 * 400.0  # a = 0.15 m, f = 400 px
+    d = two_af / depth
+    sd = d * depth_sd / depth  # first order: sigma_D = D sigma_c / c_y
+    lo, hi = segments.disparity_interval(d, sd, k)
+    assert lo <= d <= hi
+    assert lo == pytest.approx(two_af / (depth + k * depth_sd), rel=1e-9)
+    if depth - k * depth_sd > 0:
+        assert hi == pytest.approx(two_af / (depth - k * depth_sd), rel=1e-9)
+    else:
+        assert hi == math.inf
+    small = 1e-4 * d
+    lo_s, hi_s = segments.disparity_interval(d, small, k)
+    assert lo_s == pytest.approx(d - k * small, rel=1e-6)
+    assert hi_s == pytest.approx(d + k * small, rel=1e-6)

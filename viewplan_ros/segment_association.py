@@ -8,7 +8,8 @@ covariance and the map, :meth:`SegmentDetector.detect`
 2. applies the horizontal differential operator to both images and extracts vertical segments
    inside each region (:func:`segments.extract_segments`);
 3. matches left and right segments by dynamic programming over the similarity of section 4
-   (:func:`segment_matching.match_segments`), inside the region's 3-sigma disparity interval;
+   (:func:`segment_matching.match_segments`), inside the region's 3-sigma disparity interval,
+   taken in depth (:func:`segments.disparity_interval`);
 4. triangulates each pair, Eq. (5), with covariance Eq. (8);
 5. keeps as *candidates* of a landmark the pairs whose position is within the landmark's
    predicted position (chi-square gate on ``O - O_hat`` with covariance
@@ -69,6 +70,7 @@ from viewplan_ros.segments import (
     ImageGeometry,
     SearchRegion,
     Segment,
+    disparity_interval,
     extract_segments,
     row_of,
     search_regions,
@@ -793,10 +795,8 @@ class SegmentDetector:
             disparity = region.image[0] - region.image[1]
             # In columns: u_l - u_r = x_l - x_r + (cx_l - cx_r).
             shift = geometry.cx_left - geometry.cx_right
-            d_range = (
-                max(disparity - cfg.region_sigma * sd, 0.5) + shift,
-                disparity + cfg.region_sigma * sd + shift,
-            )
+            d_lo, d_hi = disparity_interval(disparity, sd, cfg.region_sigma)
+            d_range = (max(float(d_lo), 0.5) + shift, float(d_hi) + shift)
             matched = tables.match(segs_l, segs_r, d_range, ascending=True)
             ids: list[int] = []
             for sp in matched:

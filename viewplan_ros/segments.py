@@ -112,6 +112,28 @@ class Segment:
 # --- depth and rows -------------------------------------------------------------------------
 
 
+# The nearest a landmark's depth interval reaches [m] (its rows are then the whole image).
+MIN_DEPTH = 0.05
+
+
+def disparity_interval(
+    disparity: FloatArray | float, sd: FloatArray | float, k: float
+) -> tuple[FloatArray, FloatArray]:
+    """The k-sigma interval of a predicted disparity ``D`` with standard deviation ``sd``, taken
+    in depth: the pose's Gaussian maps to a depth ``c_y = 2 a f / D`` (Eq. 5) that is close to
+    Gaussian, with sigma ``c_y sd / D``, and its interval ``c_y (1 -+ r)``, ``r = k sd / D``, to
+    the disparities ``D / (1 + r)`` .. ``D / (1 - r)`` (unbounded once ``r >= 1``: the near end
+    reaches the camera). The interval ``D -+ k sd`` of the linearised disparity is too short on
+    the near side: measured, doorway_turn rendered run 373 (seed 0) after a turn predicted
+    landmark 2 at 69.3 px, sd 3.2 px, searched 59.6-78.9 px and missed its edge at 80.0 px, and
+    every later stop found nothing (stuck); 60.8-80.5 px finds it and the run reaches the goal."""
+    d = np.asarray(disparity, dtype=float)
+    r = k * np.asarray(sd, dtype=float) / np.maximum(d, 1e-9)
+    with np.errstate(divide='ignore'):
+        hi = np.where(r < 1.0, d / np.maximum(1.0 - r, 1e-12), np.inf)
+    return d / (1.0 + r), hi
+
+
 def row_of(z: float, depth: float, geometry: ImageGeometry, focal_length: float) -> float:
     """Image row of height ``z`` [m] at depth ``c_y`` [m]: ``v = cy - f (z - h) / c_y``."""
     return geometry.cy - focal_length * (z - geometry.camera_height) / depth
@@ -222,8 +244,9 @@ def search_regions(
     # Depth interval from the disparity D = x_l - x_r (Eq. 5: c_y = 2 a f / D).
     disparity = xl - xr
     sd = np.sqrt(np.maximum(cov_i[:, 0, 0] + cov_i[:, 1, 1] - 2.0 * cov_i[:, 0, 1], 0.0))
-    d_hi = disparity + k * sd
-    d_lo = np.maximum(disparity - k * sd, two_af / 1e3)  # at most 1 km away
+    d_lo, d_hi = disparity_interval(disparity, sd, k)
+    d_lo = np.maximum(d_lo, two_af / 1e3)  # at most 1 km away
+    d_hi = np.minimum(d_hi, two_af / MIN_DEPTH)
     with np.errstate(divide='ignore', invalid='ignore'):
         near, far = two_af / d_hi, two_af / d_lo
         # rows of z_min, z_max at both ends of the depth interval (row_of, vectorised)
