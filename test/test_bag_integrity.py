@@ -52,6 +52,7 @@ import yaml
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, JointState, PointCloud2
@@ -105,6 +106,9 @@ class Published:
     sent: dict[str, set[int]] = field(default_factory=lambda: defaultdict(set))
 
 
+PROBE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL)
+
+
 class Publisher:
     """Reliable publishers with a sequence number in every message; knows what it sent."""
 
@@ -112,7 +116,10 @@ class Publisher:
         self.node = node
         self.pubs = {
             '/command': node.create_publisher(JointState, 'command', RELIABLE_QOS),
-            '/integrity_probe': node.create_publisher(String, 'integrity_probe', RELIABLE_QOS),
+            # keep all: a reliable keep-last writer drops what a lagging reader has not
+            # acknowledged once its history is full, which is DDS, not the recorder (seen once
+            # in four full suites on a loaded machine: 1 of 332 probes missing mid-run)
+            '/integrity_probe': node.create_publisher(String, 'integrity_probe', PROBE_QOS),
             '/stereo/left/image_raw': node.create_publisher(
                 Image, 'stereo/left/image_raw', IMAGE_QOS
             ),
