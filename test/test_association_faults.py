@@ -151,7 +151,7 @@ def test_the_disparity_interval_reaches_a_landmark_nearer_than_predicted(
     interval 69.3 -+ 3 sd stops at 78.9 px and nothing was associated (the run then stopped
     empty until declared stuck); taken in depth it reaches 80.5 px, and the landmarks found are
     the right ones."""
-    from viewplan_ros import segment_association, segments
+    from viewplan_ros import segments
 
     sc = load_scenario(SCENARIOS / 'doorway_turn.yaml')
     x_true = np.array([2.108863, 1.199041, 0.194351, -1.110259])
@@ -167,9 +167,10 @@ def test_the_disparity_interval_reaches_a_landmark_nearer_than_predicted(
     assert 2 in {d.landmark_id for d in found.associated}
     assert not any(_wrong(sc, x_true, found))
 
-    def linearised(d: float, sd: float, k: float) -> tuple[float, float]:
+    def linearised(d: np.ndarray, sd: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
         return d - k * sd, d + k * sd
 
-    monkeypatch.setattr(segment_association, 'disparity_interval', linearised)
-    assert segments.disparity_interval is not linearised  # only the detector's search changes
+    # the regions' depth interval, which is also the detector's disparity search range
+    monkeypatch.setattr(segments, 'disparity_interval', linearised)
+    assert segments.disparity_interval is linearised
     assert 2 not in {d.landmark_id for d in _detect(sc, x_true, prior, cov).associated}

@@ -70,7 +70,6 @@ from viewplan_ros.segments import (
     ImageGeometry,
     SearchRegion,
     Segment,
-    disparity_interval,
     extract_segments,
     row_of,
     search_regions,
@@ -785,18 +784,18 @@ class SegmentDetector:
         in_r = _inside_many(
             _rows_and_columns(all_r), np.array([r.u_right for _, r in regions], float), rows_arr
         )
+        two_af = 2.0 * self.rig.half_baseline * self.rig.focal_length
         for k, (lm, region) in enumerate(regions):
             segs_l = np.flatnonzero(in_l[k])
             segs_r = np.flatnonzero(in_r[k])
             if not len(segs_l) or not len(segs_r):
                 cands[lm.id] = []
                 continue
-            sd = math.sqrt(max(region.cov[0, 0] + region.cov[1, 1] - 2.0 * region.cov[0, 1], 0.0))
-            disparity = region.image[0] - region.image[1]
-            # In columns: u_l - u_r = x_l - x_r + (cx_l - cx_r).
+            # The region's depth interval (segments.disparity_interval) as disparities; in
+            # columns: u_l - u_r = x_l - x_r + (cx_l - cx_r).
             shift = geometry.cx_left - geometry.cx_right
-            d_lo, d_hi = disparity_interval(disparity, sd, cfg.region_sigma)
-            d_range = (max(float(d_lo), 0.5) + shift, float(d_hi) + shift)
+            near, far = region.depth_range
+            d_range = (max(two_af / far, 0.5) + shift, two_af / near + shift)
             matched = tables.match(segs_l, segs_r, d_range, ascending=True)
             ids: list[int] = []
             for sp in matched:

@@ -53,8 +53,9 @@ class SearchRegion:
     ``image`` is the predicted ``I = [x_l, x_r]`` [px], ``cov`` its covariance ``Sigma_I`` [px^2]
     (pose uncertainty through Eq. 14 plus the pixel noise of Eq. 6), columns ``u_*`` and rows
     ``v_*`` are integer pixel bounds (inclusive, clipped to the image), ``depth`` the predicted
-    ``c_y`` [m] and ``depth_range`` its 3-sigma interval from the disparity's; ``inside`` says
-    whether the whole interval lies in both images (the paper's visibility, section 3.3).
+    ``c_y`` [m] and ``depth_range`` its k-sigma interval (:func:`disparity_interval`; the
+    detector's disparity search range too); ``inside`` says whether the whole interval lies in
+    both images (the paper's visibility, section 3.3).
     """
 
     landmark_id: int
@@ -158,7 +159,8 @@ def search_region(
     Eq. (13) gives the predicted columns, Eq. (14) their covariance from the pose covariance
     ``cov`` (4x4, ``[x, y, theta, phi]``); the pixel noise of Eq. (6) is added because the
     measured column scatters around the true one by that much. The rows span ``z_min..z_max``
-    projected over the 3-sigma depth interval (from the disparity's), widened by ``row_margin``.
+    projected over the ``k``-sigma depth interval (:func:`disparity_interval`), widened by
+    ``row_margin``.
     With ``inside_only`` a landmark whose ``k``-sigma column interval leaves either image gets no
     region: the paper's visibility rule (section 3.3).
     """
