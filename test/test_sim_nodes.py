@@ -452,6 +452,15 @@ def test_start_up_viewpoint_awaits_the_planner(private_context: Any, scenario_fi
         node.destroy_node()
 
 
+def _detections(node: Any, stamp: float) -> None:
+    """An empty detections message stamped ``stamp``, handed to base_sim's callback."""
+    from sensor_msgs.msg import PointCloud2
+
+    msg = PointCloud2()
+    msg.header.stamp = to_time(stamp)
+    node._on_detections(msg)
+
+
 def test_skip_ahead_holds_time_until_the_viewpoints_detections(
     private_context: Any, scenario_file: Path
 ) -> None:
@@ -460,8 +469,6 @@ def test_skip_ahead_holds_time_until_the_viewpoints_detections(
     command is pending; without detections time runs on after hold_timeout (counted). The
     joint_states at the capture instant comes before the trigger."""
     from rclpy.parameter import Parameter
-    from sensor_msgs.msg import PointCloud2
-    from std_msgs.msg import Header
 
     from sim_nodes.base_sim_node import BaseSimNode
 
@@ -479,20 +486,6 @@ def test_skip_ahead_holds_time_until_the_viewpoints_detections(
     node.trigger_pub.publish = lambda m: sent.append(('trigger', from_time(m.header.stamp)))
     node.joint_pub.publish = lambda m: sent.append(('joints', from_time(m.header.stamp)))
 
-    def command(stamp: float) -> None:
-        node._on_command(
-            JointState(
-                header=Header(stamp=to_time(stamp)),
-                name=['travel', 'steering', 'pan'],
-                position=[0.2, 0.0, 0.0],
-            )
-        )
-
-    def detections(stamp: float) -> None:
-        msg = PointCloud2()
-        msg.header.stamp = to_time(stamp)
-        node._on_detections(msg)
-
     try:
         node._timer.cancel()  # tick by hand
         node._tick()
@@ -501,19 +494,22 @@ def test_skip_ahead_holds_time_until_the_viewpoints_detections(
         for _ in range(5):
             node._tick()
         assert node.core.time > t0  # the start-up viewpoint is not held
-        command(t0)  # leaves viewpoint 0 at once (the base waited there)
-        detections(t0)
-        command(t0 + node.core.cycle_time)  # pending for viewpoint 1: skip to it
+        # leaves viewpoint 0 at once (the base waited there)
+        node._on_command(command(0.2, 0.0, 0.0, t0))
+        _detections(node, t0)
+        # pending for viewpoint 1: skip to it
+        node._on_command(command(0.2, 0.0, 0.0, t0 + node.core.cycle_time))
         t1 = node._left_from
         assert node._skips == 1 and t1 > t0 and node.core.time == pytest.approx(t1)
         assert sent.index(('joints', t1)) < sent.index(('trigger', t1))
         for _ in range(10):
             node._tick()
         assert node.core.time == t1  # held: viewpoint 1's detections have not come
-        detections(t1)
+        _detections(node, t1)
         node._tick()
         assert node.core.time > t1
-        command(t1 + node.core.cycle_time)  # skip to viewpoint 2, held again
+        # skip to viewpoint 2, held again
+        node._on_command(command(0.2, 0.0, 0.0, t1 + node.core.cycle_time))
         t2 = node._left_from
         assert node._skips == 2 and t2 > t1
         end = time.monotonic() + 0.2  # within hold_timeout 0.3 s of the trigger
@@ -537,7 +533,6 @@ def test_lockstep_holds_time_from_lockstep_after_until_the_detections(
     no node publishes detections, nor at the start-up viewpoint."""
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import PointCloud2
-    from std_msgs.msg import Header
 
     from sim_nodes.base_sim_node import BaseSimNode
 
@@ -552,20 +547,6 @@ def test_lockstep_holds_time_from_lockstep_after_until_the_detections(
         ],
     )
     step = 20.0 / 100.0  # rate_factor / publish_rate [s simulated per tick]
-
-    def command(stamp: float) -> None:
-        node._on_command(
-            JointState(
-                header=Header(stamp=to_time(stamp)),
-                name=['travel', 'steering', 'pan'],
-                position=[0.2, 0.0, 0.0],
-            )
-        )
-
-    def detections(stamp: float) -> None:
-        msg = PointCloud2()
-        msg.header.stamp = to_time(stamp)
-        node._on_detections(msg)
 
     def arrive(after: float) -> float:
         """Tick until the base has triggered a viewpoint after ``after``; its capture time."""
@@ -585,18 +566,18 @@ def test_lockstep_holds_time_from_lockstep_after_until_the_detections(
             node._tick()
         assert node.core.time == pytest.approx(t0 + 10 * step)  # the start-up one: not held
         # no detections publisher: a viewpoint without its detections is not waited for
-        command(t0)
+        node._on_command(command(0.2, 0.0, 0.0, t0))
         t1 = arrive(t0)
         for _ in range(10):
             node._tick()
         assert node.core.time > t1 + 1.0 and node._lockstep_holds == 0
-        detections(t1)  # (else viewpoint 1 would be held once a detector is there)
+        _detections(node, t1)  # (else viewpoint 1 would be held once a detector is there)
         # a detector on the graph: time stands still from t2 + lockstep_after
         peer.create_publisher(PointCloud2, 'detections', RELIABLE_QOS)
         end = time.monotonic() + TIMEOUT
         while node.count_publishers('detections') == 0 and time.monotonic() < end:
             time.sleep(0.01)
-        command(t1)
+        node._on_command(command(0.2, 0.0, 0.0, t1))
         t2 = arrive(t1)
         for _ in range(5):  # 1.0 s simulated at 0.2 s a tick
             node._tick()
@@ -605,11 +586,11 @@ def test_lockstep_holds_time_from_lockstep_after_until_the_detections(
         for _ in range(10):
             node._tick()
         assert node.core.time == held and node._lockstep_holds == 1
-        detections(t2)
+        _detections(node, t2)
         node._tick()
         assert node.core.time == pytest.approx(held + step)
         # no detections come: held for hold_timeout real seconds, then time runs on (counted)
-        command(t2)
+        node._on_command(command(0.2, 0.0, 0.0, t2))
         t3 = arrive(t2)
         for _ in range(6):
             node._tick()
