@@ -81,7 +81,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
@@ -105,6 +105,7 @@ from viewplan_ros.node_common import (
     Param,
     declare_parameters,
     diagnostic_array,
+    latched_qos,
     refuse_changes_outside,
     run_node,
 )
@@ -115,12 +116,7 @@ from viewplan_ros.scenario import load_scenario
 # (rclpy's own time source subscribes best effort, which a reliable publisher serves).
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # Viewpoint triggers: every one matters, and a camera that starts late still gets the last one.
-TRIGGER_QOS = QoSProfile(
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-)
+TRIGGER_QOS = latched_qos(1)
 
 PARAMS = (
     Param('scenario', '', 'path of the scenario YAML (map and mission); required', read_only=True),

@@ -64,49 +64,39 @@ def stamp_far_ahead(stamp: float, now: float, cycle_time: float) -> bool:
     return now > 0.0 and stamp > now + FUTURE_CYCLES * cycle_time
 
 
+def latched_qos(depth: int) -> QoSProfile:
+    """Reliable, transient local, keep the last ``depth``: the package's latched profiles."""
+    return QoSProfile(
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        history=HistoryPolicy.KEEP_LAST,
+    )
+
+
 RELIABLE_QOS = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )
 # Latched state (pose, target trajectory, markers): a late joiner (RViz, planner) gets the last.
-LATCHED_QOS = QoSProfile(
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-)
+LATCHED_QOS = latched_qos(1)
 # Readers of latched topics where every message counts (poses, camera triggers): the writers'
 # durability, so a late joiner still gets the last one, and ten deep, because a depth-1 reader
 # keeps only the newest sample: a node busy for a moment then loses every pose published
 # meanwhile (measured: a detector busy 2 s at its first pair on a loaded machine found no
 # predicted pose for any pair of 9 viewpoints; with faults, re-published estimates crowded out
 # the one a pair needed). The writers stay depth 1 (LATCHED_QOS): depth does not affect matching.
-LATCHED_READER_QOS = QoSProfile(
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-)
+LATCHED_READER_QOS = latched_qos(10)
 # The localizer's pose writer: latched, and four deep, so that a reader matched late still gets
 # the estimates it missed, not only the newest (measured on a loaded machine: the detector
 # matched the localizer's writer after the start-up estimate and the next one had gone out, and
 # dropped the start-up pair for want of its prior). A reader keeps what it has already planned
 # from or paired (the planner's pose gate, the detector's stamps), so the older ones are harmless.
-POSE_QOS = QoSProfile(
-    depth=4,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-)
+POSE_QOS = latched_qos(4)
 # Images and camera_info: one pair per viewpoint, reliable so no viewpoint loses its
 # observation; transient local so a reader that matches late (DDS discovery under load, a
 # restarted detector, the recorder) still gets the newest pairs; depth 4 keeps a pair or two
 # while the detector is busy. Volatile readers (ros2 topic echo, RViz) stay compatible.
-IMAGE_QOS = QoSProfile(
-    depth=4,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-)
+IMAGE_QOS = latched_qos(4)
 # High-rate telemetry (odom, joint states, ground truth, diagnostics): the latest is what matters.
 TELEMETRY_QOS = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST

@@ -68,7 +68,6 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -82,6 +81,7 @@ from viewplan_ros.node_common import (
     Param,
     declare_parameters,
     diagnostic_array,
+    latched_qos,
     run_node,
     stamp_far_ahead,
 )
@@ -95,12 +95,7 @@ from viewplan_ros.viewpoint import PlannerConfig, StopCounter, ViewpointPlanner
 MARKER_QOS = LATCHED_QOS
 # Commands: reliable like RELIABLE_QOS, and transient local so that a restarted localizer gets
 # the commands it missed (a volatile reader, base_sim, matches it and gets only new ones).
-COMMAND_QOS = QoSProfile(
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-)
+COMMAND_QOS = latched_qos(10)
 
 # The library's defaults are the node's defaults: one source for the evaluated configuration.
 _DEFAULT = PlannerConfig()
