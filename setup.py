@@ -16,18 +16,18 @@ EXECUTABLES = {
     # nodes: `ros2 run viewplan_ros <name>`
     'base_sim': 'sim_nodes.base_sim_node:main',
     'stereo_camera_sim': 'sim_nodes.stereo_camera_sim_node:main',
-    'segment_detector': 'viewplan_ros.segment_detector_node:main',
-    'localizer': 'viewplan_ros.localizer_node:main',
-    'planner': 'viewplan_ros.planner_node:main',
-    'fault_relay': 'viewplan_ros.fault_relay_node:main',
-    'bringup': 'viewplan_ros.bringup_cli:main',
+    'segment_detector': 'viewplan_ros.nodes.segment_detector_node:main',
+    'localizer': 'viewplan_ros.nodes.localizer_node:main',
+    'planner': 'viewplan_ros.nodes.planner_node:main',
+    'fault_relay': 'viewplan_ros.nodes.fault_relay_node:main',
+    'bringup': 'viewplan_ros.cli.bringup_cli:main',
     # command-line tools (also `ros2 run viewplan_ros viewplan-<name>`)
-    'viewplan-bringup': 'viewplan_ros.bringup_cli:main',
-    'viewplan-evaluate': 'viewplan_ros.evaluate:main',
-    'viewplan-plan': 'viewplan_ros.plan_cli:main',
-    'viewplan-replay': 'viewplan_ros.replay:main',
-    'viewplan-bench': 'viewplan_ros.bench:main',
-    'viewplan-sweep': 'viewplan_ros.sweep:cli_main',
+    'viewplan-bringup': 'viewplan_ros.cli.bringup_cli:main',
+    'viewplan-evaluate': 'viewplan_ros.evaluation.monte_carlo:main',
+    'viewplan-plan': 'viewplan_ros.cli.plan:main',
+    'viewplan-replay': 'viewplan_ros.cli.replay:main',
+    'viewplan-bench': 'viewplan_ros.cli.bench:main',
+    'viewplan-sweep': 'viewplan_ros.cli.sweep:cli_main',
 }
 
 
@@ -49,11 +49,10 @@ def _config_files() -> list[tuple[str, list[str]]]:
 setup(
     name=PACKAGE,
     version='0.1.0',
+    # the package, its layers (viewplan_ros.core, ..., viewplan_ros.cli.benchmarks) and sim_nodes
     packages=[PACKAGE, 'sim_nodes']
     + sorted(
-        f'{PACKAGE}.{p.name}'
-        for p in (HERE / PACKAGE).iterdir()
-        if p.is_dir() and (p / '__init__.py').is_file()
+        '.'.join(p.parent.relative_to(HERE).parts) for p in (HERE / PACKAGE).rglob('*/__init__.py')
     ),
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),

@@ -3,9 +3,9 @@
 The base executes one command ``U = [s, lambda, psi]`` per cycle of the scenario's ``cycle_time``
 T, moving the front wheel at the constant speed ``s / T`` along the arc of Eq. (1) and the pan
 joint at ``psi / T``. The *executed* input is drawn once per command from Eq. (4)'s Gaussians
-(:func:`viewplan_ros.motion.sample_input`, truncated at ``noise.truncate_sigma``); the odometry
-only knows the *commanded* input and dead-reckons with it, propagating the covariance with Eq. (3)
-(:func:`viewplan_ros.motion.predict`).
+(:func:`viewplan_ros.core.motion.sample_input`, truncated at ``noise.truncate_sigma``); the
+odometry only knows the *commanded* input and dead-reckons with it, propagating the covariance with
+Eq. (3) (:func:`viewplan_ros.core.motion.predict`).
 
 Any intermediate pose is exact, not integrated: a fraction ``tau`` of the cycle is the arc of the
 command ``[tau s, lambda, tau psi]`` (the chord form of Eq. (1) is exact for every travel), so
@@ -40,8 +40,8 @@ import shapely
 from numpy.typing import NDArray
 from shapely.ops import unary_union
 
-from viewplan_ros import motion
-from viewplan_ros.scenario import Scenario
+from viewplan_ros.core import motion
+from viewplan_ros.core.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -203,7 +203,7 @@ def validate_command(u: FloatArray, pan_at_start: float, scenario: Scenario) -> 
 def arc_states(x0: FloatArray, u: FloatArray, taus: FloatArray, wheelbase: float) -> FloatArray:
     """States after the fractions ``taus`` of command ``u`` (N x 4), Eq. (1) in chord form.
 
-    Vectorised :func:`viewplan_ros.motion.motion_model` with ``[tau s, lambda, tau psi]``.
+    Vectorised :func:`viewplan_ros.core.motion.motion_model` with ``[tau s, lambda, tau psi]``.
     """
     s, lam, psi = u
     st = s * taus

@@ -14,12 +14,12 @@ come, simulated time stands still (at most ``hold_timeout`` real seconds, counte
 ``hold_timeouts``; ``lockstep_holds`` counts the viewpoints held). ``lockstep_after`` lies inside
 the localizer's ``detection_timeout``, so that timeout fires only when detections are really
 missing, never because the machine is slow, and the detections of a viewpoint are fused before the
-command leaving the next one is planned, as :mod:`viewplan_ros.evaluate` has it. Nothing is held
-while no node publishes ``detections``. (Without it the outcome depended on the machine's load:
-measured on a corridor_8m run beside two busy loops on 2 cores, the detector stalled 2 s at its
-first pair, simulated time ran 9 viewpoints on, the prediction went out on every timeout and the
-run ended ``no_safe_step`` after 1 fusion.) ``lockstep: false`` is a real robot's timing: the
-pipeline keeps up or its answers come late.
+command leaving the next one is planned, as :mod:`viewplan_ros.evaluation.monte_carlo` has it.
+Nothing is held while no node publishes ``detections``. (Without it the outcome depended on the
+machine's load: measured on a corridor_8m run beside two busy loops on 2 cores, the detector
+stalled 2 s at its first pair, simulated time ran 9 viewpoints on, the prediction went out on every
+timeout and the run ended ``no_safe_step`` after 1 fusion.) ``lockstep: false`` is a real robot's
+timing: the pipeline keeps up or its answers come late.
 
 ``skip_ahead`` (``viewplan-bringup --rate max``): simulated time as fast as the pipeline allows.
 The hold starts at each viewpoint's trigger (``lockstep_after`` 0): the localizer's
@@ -97,8 +97,10 @@ from sim_nodes.base_core import (
     Viewpoint,
     validate_command,
 )
-from viewplan_ros.errors import ParameterError
-from viewplan_ros.node_common import (
+from viewplan_ros.core.errors import ParameterError
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.ros.convert import parse_command
+from viewplan_ros.ros.node_common import (
     FUTURE_CYCLES,
     RELIABLE_QOS,
     TELEMETRY_QOS,
@@ -109,8 +111,6 @@ from viewplan_ros.node_common import (
     refuse_changes_outside,
     run_node,
 )
-from viewplan_ros.ros_convert import parse_command
-from viewplan_ros.scenario import load_scenario
 
 # /clock: only the newest time matters; reliable so that a reliable subscriber also matches
 # (rclpy's own time source subscribes best effort, which a reliable publisher serves).
@@ -412,7 +412,7 @@ class BaseSimNode(Node):
         A command the base cannot execute is counted (``malformed``, the reason in
         ``last_malformed``) and ignored, and the base carries on: it finishes the cycle it is in
         and waits at the next viewpoint for a good command, so bad input never moves it and never
-        stops it for good. Malformed: what :func:`viewplan_ros.ros_convert.parse_command` refuses
+        stops it for good. Malformed: what :func:`viewplan_ros.ros.convert.parse_command` refuses
         (missing, repeated or unknown joints, lengths that differ, non-finite values), a command
         beyond the robot's limits (:func:`sim_nodes.base_core.validate_command`: ``|s| <=
         s_max``, forward or reverse, max_steering, the resulting pan), and a stamp more than two

@@ -3,7 +3,7 @@
 The world is the scenario's obstacle polygons extruded into vertical faces from the floor (z = 0)
 to :data:`WALL_HEIGHT`, seen by the paper's stereo head (section 2.2, Fig. 4) at the pan axis.
 
-Geometry (exactly :mod:`viewplan_ros.stereo`, Eq. 11):
+Geometry (exactly :mod:`viewplan_ros.core.stereo`, Eq. 11):
 
 * camera axes on the ground plane: ``c_y`` forward along the viewing direction ``theta + phi``,
   ``c_x`` to the right; the left camera sits at ``c_x = -a``, the right one at ``c_x = +a``, both
@@ -54,8 +54,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from viewplan_ros.scenario import Scenario
-from viewplan_ros.stereo import StereoRig
+from viewplan_ros.core.scenario import Scenario
+from viewplan_ros.core.stereo import StereoRig
 
 FloatArray = NDArray[np.float64]
 Image = NDArray[np.uint8]

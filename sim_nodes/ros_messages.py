@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
-from viewplan_ros.ros_convert import (
+from viewplan_ros.core.scenario import Camera
+from viewplan_ros.ros.convert import (
     BASE_FRAME,
     MAP_FRAME,
     from_time,
@@ -27,12 +28,11 @@ from viewplan_ros.ros_convert import (
     to_time,
     yaw_quaternion,
 )
-from viewplan_ros.scenario import Camera
 
 ODOM_FRAME = 'odom'
 
 # Time, headers and planar rotations are the package's shared conversions
-# (viewplan_ros.ros_convert), re-exported here for the simulator's modules and tests.
+# (viewplan_ros.ros.convert), re-exported here for the simulator's modules and tests.
 REEXPORTED = (from_time, header, quaternion_yaw, to_time, yaw_quaternion, BASE_FRAME, MAP_FRAME)
 
 

@@ -28,8 +28,9 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from sim_nodes import ros_messages as rm
 from sim_nodes.render import POLE_RADIUS, WALL_HEIGHT, StereoRenderer
-from viewplan_ros.errors import ParameterError
-from viewplan_ros.node_common import (
+from viewplan_ros.core.errors import ParameterError
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.ros.node_common import (
     IMAGE_QOS,
     LATCHED_READER_QOS,
     TELEMETRY_QOS,
@@ -39,7 +40,6 @@ from viewplan_ros.node_common import (
     run_node,
     stamp_far_ahead,
 )
-from viewplan_ros.scenario import load_scenario
 
 PARAMS = (
     Param('scenario', '', 'path of the scenario YAML (map and camera); required', read_only=True),

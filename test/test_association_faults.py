@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from sim_nodes.render import StereoRenderer
-from viewplan_ros import truth
-from viewplan_ros.scenario import Scenario, load_scenario
-from viewplan_ros.segment_association import DetectionResult, SegmentDetector
-from viewplan_ros.sim_perception import detector_config
+from viewplan_ros.core.scenario import Scenario, load_scenario
+from viewplan_ros.evaluation import truth
+from viewplan_ros.evaluation.sim_perception import detector_config
+from viewplan_ros.perception.detector import DetectionResult, SegmentDetector
 
 SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
 
@@ -107,7 +107,7 @@ def test_aliased_sees_the_corner_beside_a_landmark() -> None:
     cov = _cov([[0.017772, 0.004181, 0.015914], [0.004181, 0.014388, 0.004443],
                 [0.015914, 0.004443, 0.014987]])  # fmt: skip
     geometry = None
-    from viewplan_ros.segments import ImageGeometry
+    from viewplan_ros.perception.segments import ImageGeometry
 
     cam = sc.camera
     geometry = ImageGeometry.centred(cam.image_width, cam.image_height, cam.height)
@@ -151,7 +151,7 @@ def test_the_disparity_interval_reaches_a_landmark_nearer_than_predicted(
     interval 69.3 -+ 3 sd stops at 78.9 px and nothing was associated (the run then stopped
     empty until declared stuck); taken in depth it reaches 80.5 px, and the landmarks found are
     the right ones."""
-    from viewplan_ros import segments
+    from viewplan_ros.perception import segments
 
     sc = load_scenario(SCENARIOS / 'doorway_turn.yaml')
     x_true = np.array([2.108863, 1.199041, 0.194351, -1.110259])

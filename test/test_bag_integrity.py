@@ -58,7 +58,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import String
 
-from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
+from viewplan_ros.ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
 
 from ros_harness import private_context
 
@@ -73,7 +73,7 @@ STARTUP_DELAYS = [(int(signal.SIGINT), round(0.02 * i, 3)) for i in range(26)] +
     (int(signal.SIGTERM), round(0.05 * i, 3)) for i in range(11)
 ]
 IMPORT_POINTS = 16  # first imports (spread over all the recorder imports) signalled at
-RECORDER = 'viewplan_ros.recorder_node'
+RECORDER = 'viewplan_ros.nodes.recorder_node'
 SCENARIO = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 TICK = 0.002  # publishing period of the fast topics [s]
 AFTER_S = 1.0  # publishing goes on this long after the signal [s]
@@ -218,7 +218,7 @@ def test_recorder_interrupted(
         executor.add_node(node)
         pub = Publisher(node)
         proc = subprocess.Popen(
-            [sys.executable, '-m', 'viewplan_ros.recorder_node', '--output', str(bag)],
+            [sys.executable, '-m', 'viewplan_ros.nodes.recorder_node', '--output', str(bag)],
             env=ros_env,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -536,7 +536,7 @@ def test_bringup_record_interrupted(
     anchor = 'started localizer' if run == 2 else 'started recorder'
     bag = tmp_path / 'bag'
     scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
-    cmd = [sys.executable, '-m', 'viewplan_ros.bringup', '--scenario', str(scenario)]
+    cmd = [sys.executable, '-m', 'viewplan_ros.cli.bringup', '--scenario', str(scenario)]
     cmd += ['--record', str(bag), '--seed', '0', '--timeout', '60']
     cmd += ['--log-dir', str(tmp_path / 'logs')]
     witnessed: dict[str, list[bytes]] = defaultdict(list)

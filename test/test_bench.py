@@ -7,15 +7,15 @@ import math
 import subprocess
 import sys
 
-from viewplan_ros import bench
+from viewplan_ros.cli import bench
 
 
 def test_every_section_runs_and_writes_json(tmp_path, repo, ros_env) -> None:
     """`viewplan-bench --quick --json` prints the table and writes one row per figure; every
-    section of viewplan_ros/benchmarks is present. Speed targets are not asserted here."""
+    section of viewplan_ros/cli/benchmarks is present. Speed targets are not asserted here."""
     out = tmp_path / 'bench.json'
     result = subprocess.run(
-        [sys.executable, '-m', 'viewplan_ros.bench', '--quick', '--json', str(out)],
+        [sys.executable, '-m', 'viewplan_ros.cli.bench', '--quick', '--json', str(out)],
         capture_output=True,
         text=True,
         timeout=600,

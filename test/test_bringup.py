@@ -16,8 +16,8 @@ import pytest
 import yaml
 from sensor_msgs.msg import Image
 
-from viewplan_ros import bringup
-from viewplan_ros.bringup import (
+from viewplan_ros.cli import bringup
+from viewplan_ros.cli.bringup import (
     NODES,
     NodeSpec,
     build_parser,
@@ -27,7 +27,7 @@ from viewplan_ros.bringup import (
     ros_environment,
     validate_params_file,
 )
-from viewplan_ros.node_common import IMAGE_QOS
+from viewplan_ros.ros.node_common import IMAGE_QOS
 
 from ros_harness import probe_node
 
@@ -182,7 +182,7 @@ def test_rate_max() -> None:
 
 def _bringup(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, '-m', 'viewplan_ros.bringup', *args],
+        [sys.executable, '-m', 'viewplan_ros.cli.bringup', *args],
         env=env,
         cwd=cwd,
         stdout=subprocess.PIPE,
@@ -368,7 +368,7 @@ def test_bad_fault_spec_exits_2_before_anything_starts(
 def test_fault_arguments_remap_the_detector_and_configure_the_relay() -> None:
     """--faults: the detector publishes detections_raw, base_sim's lockstep waits for it (not for
     the relay's output, which drops batches on purpose); the relay gets the spec and the seed."""
-    from viewplan_ros.faults import parse_spec
+    from viewplan_ros.evaluation.faults import parse_spec
 
     extra = bringup.fault_arguments(parse_spec('drop=0.3,delay=2,nan=0.05'), 7)
     assert extra['segment_detector'] == ['-r', 'detections:=detections_raw']
@@ -384,7 +384,7 @@ def test_fault_arguments_remap_the_detector_and_configure_the_relay() -> None:
         'seed:=7',
     ]
     # the relay's section of the shipped parameter file is valid (names, types, ranges)
-    shipped = Path(bringup.__file__).parents[1] / 'config' / 'viewplan.yaml'
+    shipped = Path(bringup.__file__).parents[2] / 'config' / 'viewplan.yaml'
     assert '/**/fault_relay' in validate_params_file(shipped)
 
 

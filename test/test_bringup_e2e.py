@@ -14,7 +14,7 @@ import yaml
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from viewplan_ros.bringup import NODES, missing_modules
+from viewplan_ros.cli.bringup import NODES, missing_modules
 
 _MISSING = missing_modules(NODES)
 pytestmark = pytest.mark.skipif(
@@ -32,7 +32,7 @@ def test_corridor_reaches_goal_and_bag_matches_summary(
     and one command per viewpoint left, with the documented joint names and units."""
     scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
     bag, summary, plot = tmp_path / 'bag', tmp_path / 's.json', tmp_path / 'run.png'
-    cmd = [sys.executable, '-m', 'viewplan_ros.bringup', '--scenario', str(scenario)]
+    cmd = [sys.executable, '-m', 'viewplan_ros.cli.bringup', '--scenario', str(scenario)]
     cmd += ['--record', str(bag), '--summary', str(summary), '--plot', str(plot), '--seed', '0']
     cmd += ['--timeout', str(WALL_TIMEOUT), '--log-dir', str(tmp_path / 'logs')]
     proc = subprocess.run(
@@ -66,8 +66,8 @@ def test_corridor_reaches_goal_and_bag_matches_summary(
     assert n >= 3
     # the DDS system takes as many viewpoints as the same library code in viewplan-evaluate,
     # within that Monte Carlo's spread (seeds differ: the two draw their noise differently)
-    from viewplan_ros.evaluate import Simulator, evaluate
-    from viewplan_ros.scenario import load_scenario
+    from viewplan_ros.core.scenario import load_scenario
+    from viewplan_ros.evaluation.monte_carlo import Simulator, evaluate
 
     _summary, results = evaluate(Simulator(load_scenario(scenario)), 'online', 30, seed=0)
     counts_mc = [r.viewpoints for r in results if r.reached_goal]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from viewplan_ros.bringup import NODES, missing_modules
+from viewplan_ros.cli.bringup import NODES, missing_modules
 
 pytestmark = pytest.mark.skipif(bool(missing_modules(NODES)), reason='node modules missing')
 
@@ -26,7 +26,7 @@ def test_lab_reaches_goal_with_evaluate_viewpoints(
 ) -> None:
     scenario = repo / 'config' / 'scenarios' / 'lab_13m.yaml'
     summary = tmp_path / 's.json'
-    cmd = [sys.executable, '-m', 'viewplan_ros.bringup', '--scenario', str(scenario)]
+    cmd = [sys.executable, '-m', 'viewplan_ros.cli.bringup', '--scenario', str(scenario)]
     cmd += ['--summary', str(summary), '--seed', '0', '--timeout', str(WALL_TIMEOUT)]
     cmd += ['--log-dir', str(tmp_path / 'logs')]
     proc = subprocess.run(
@@ -42,8 +42,8 @@ def test_lab_reaches_goal_with_evaluate_viewpoints(
     assert diag['localizer']['fused'] + diag['localizer']['fused_late'] >= 3
     assert diag['base_sim']['stale'] == diag['base_sim']['refused'] == 0
 
-    from viewplan_ros.evaluate import Simulator, evaluate
-    from viewplan_ros.scenario import load_scenario
+    from viewplan_ros.core.scenario import load_scenario
+    from viewplan_ros.evaluation.monte_carlo import Simulator, evaluate
 
     _summary, results = evaluate(Simulator(load_scenario(scenario)), 'online', 30, seed=0)
     counts = [r.viewpoints for r in results if r.reached_goal]

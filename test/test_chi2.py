@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 from scipy.stats import chi2 as scipy_chi2
 
-from viewplan_ros import chi2, ekf, truth
+from viewplan_ros.core import chi2, ekf
+from viewplan_ros.evaluation import truth
 
 
 @pytest.mark.parametrize('dof', [1, 2, 3, 4, 6, 8, 10, 12, 14, 16, 18, 20])

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from viewplan_ros.cli import run_cli, strip_ros_args
-from viewplan_ros.errors import ScenarioError
+from viewplan_ros.cli.common import run_cli, strip_ros_args
+from viewplan_ros.core.errors import ScenarioError
 
 
 @pytest.mark.parametrize(
@@ -46,7 +46,7 @@ def test_closed_pipe_is_quiet(repo) -> None:
     import sys
 
     scenario = repo / 'config' / 'scenarios' / 'lab_13m.yaml'
-    cmd = f'{sys.executable} -m viewplan_ros.plan_cli --scenario {scenario} | head -1'
+    cmd = f'{sys.executable} -m viewplan_ros.cli.plan --scenario {scenario} | head -1'
     result = subprocess.run(
         ['bash', '-c', cmd], capture_output=True, text=True, timeout=120, cwd=repo
     )

@@ -16,9 +16,10 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from sim_nodes import render
 from sim_nodes.ros_messages import camera_info, joint_state, mono8
-from viewplan_ros import ros_convert, ros_detections
-from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, TELEMETRY_QOS
-from viewplan_ros.scenario import load_scenario
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.ros import convert as ros_convert
+from viewplan_ros.ros import detections as ros_detections
+from viewplan_ros.ros.node_common import IMAGE_QOS, LATCHED_QOS, TELEMETRY_QOS
 
 from ros_harness import probe_node, spin_for, spin_until
 
@@ -39,7 +40,7 @@ def detector(ros_env: dict[str, str], tmp_path: Path) -> Iterator[tuple[subproce
     log = tmp_path / 'detector.log'
     with log.open('wb') as out:
         proc = subprocess.Popen(
-            [sys.executable, '-m', 'viewplan_ros.segment_detector_node', '--ros-args']
+            [sys.executable, '-m', 'viewplan_ros.nodes.segment_detector_node', '--ros-args']
             + ['-p', f'scenario:={SCENARIO}', '-p', 'pair_timeout:=0.5', '-p', 'pose_wait:=1.5']
             + ['-p', 'diagnostics_period:=0.2'],
             env=ros_env,
@@ -179,7 +180,7 @@ def test_detections_over_dds(test_node: Node, detector: tuple[subprocess.Popen, 
 def test_missing_scenario_exits_cleanly(ros_env: dict[str, str]) -> None:
     """Without a scenario the node says so and exits with status 2, no traceback."""
     out = subprocess.run(
-        [sys.executable, '-m', 'viewplan_ros.segment_detector_node'],
+        [sys.executable, '-m', 'viewplan_ros.nodes.segment_detector_node'],
         env=ros_env,
         capture_output=True,
         text=True,

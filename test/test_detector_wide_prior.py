@@ -30,9 +30,9 @@ import numpy as np
 import pytest
 
 from sim_nodes.render import landmark_views, render_pair
-from viewplan_ros.scenario import load_scenario
-from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
-from viewplan_ros.segment_matching import MatchParams
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.perception.detector import DetectorConfig, SegmentDetector
+from viewplan_ros.perception.matching import MatchParams
 
 VIEWS = {
     3: (
@@ -107,7 +107,7 @@ AMBIGUOUS = (
 )
 
 
-# The stereo matching now takes the pieces of an edge together (segment_matching.columns): the
+# The stereo matching now takes the pieces of an edge together (matching.columns): the
 # truth's pair then has the support of landmark 3 and wins in every render. The rule is checked
 # with the matching as the paper has it (collinear_px < 0), which reproduces the case recorded.
 def test_ambiguous_pair_hypotheses_associate_nothing_wrong(repo) -> None:

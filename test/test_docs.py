@@ -1,6 +1,6 @@
 """The documentation stays true: generated pages current, links resolving, commands existing.
 
-* docs/parameters.md is what ``python -m viewplan_ros.params_doc`` makes of the nodes' PARAMS;
+* docs/parameters.md is what ``python -m viewplan_ros.ros.params_doc`` makes of the nodes' PARAMS;
 * every relative link of README.md and docs/*.md names a file that exists and, with a
   ``#fragment``, a heading of it (GitHub's anchors);
 * every ``viewplan-*`` command and ``python -m`` module the README names exists, and each option
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from viewplan_ros import params_doc
+from viewplan_ros.ros import params_doc
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / 'README.md'

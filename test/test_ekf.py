@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from viewplan_ros import ekf, motion, stereo
+from viewplan_ros.core import ekf, motion, stereo
 
 D = 0.5
 RIG = stereo.StereoRig(focal_length=400.0, half_baseline=0.15)

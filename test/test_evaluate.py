@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from viewplan_ros.evaluate import (
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.evaluation.monte_carlo import (
     PLANNERS,
     RUN_FIELDS,
     SUMMARY_FIELDS,
@@ -18,8 +19,7 @@ from viewplan_ros.evaluate import (
     plot_run,
     run_seed,
 )
-from viewplan_ros.scenario import load_scenario
-from viewplan_ros.trajectory import TargetTrajectory
+from viewplan_ros.planning.trajectory import TargetTrajectory
 
 CORRIDOR = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 # the planner's own regressions isolate it from perception

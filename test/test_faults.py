@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from viewplan_ros.faults import FATES, FaultInjector, FaultSpec, parse_spec, with_nan
+from viewplan_ros.evaluation.faults import FATES, FaultInjector, FaultSpec, parse_spec, with_nan
 
 T = 3.0  # cycle time [s]
 
@@ -127,9 +127,9 @@ def test_with_nan_sets_one_field_of_one_point() -> None:
 
 def test_relay_nan_copy_is_refused_as_non_finite_by_the_reader() -> None:
     """The relay's NaN copy of a real detections message fails ros_detections' check."""
-    from viewplan_ros import ros_detections
-    from viewplan_ros.fault_relay_node import nan_copy
-    from viewplan_ros.segment_association import Detection
+    from viewplan_ros.nodes.fault_relay_node import nan_copy
+    from viewplan_ros.perception.detector import Detection
+    from viewplan_ros.ros import detections as ros_detections
 
     dets = [
         Detection(i, np.array([0.2, 3.0 + i]), np.eye(2) * 1e-4, 10.0, -5.0, 100.0, 300.0, 1, 0.9)
@@ -169,7 +169,7 @@ def test_corridor_reaches_goal_through_message_faults(
     counted once by the localizer, each NaN batch as non_finite."""
     scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
     summary = tmp_path / 's.json'
-    cmd = [sys.executable, '-m', 'viewplan_ros.bringup', '--scenario', str(scenario)]
+    cmd = [sys.executable, '-m', 'viewplan_ros.cli.bringup', '--scenario', str(scenario)]
     cmd += ['--faults', SPEC, '--fault-seed', '1', '--seed', '0', '--summary', str(summary)]
     cmd += ['--timeout', str(WALL_TIMEOUT), '--log-dir', str(tmp_path / 'logs')]
     proc = subprocess.run(

@@ -10,9 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from viewplan_ros import landmarks, stereo
-from viewplan_ros.landmarks import LandmarkPlanner, centre_pan, image_columns_and_sigma
-from viewplan_ros.scenario import load_scenario, paper_settings, parse_scenario
+from viewplan_ros.core import stereo
+from viewplan_ros.core.scenario import load_scenario, paper_settings, parse_scenario
+from viewplan_ros.planning import landmarks
+from viewplan_ros.planning.landmarks import LandmarkPlanner, centre_pan, image_columns_and_sigma
 
 CORRIDOR = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 
@@ -122,10 +123,10 @@ def test_centre_pan_clips_to_the_limit() -> None:
 def test_planner_never_aims_at_a_corner_the_detector_would_not_report(name, repo) -> None:
     """Every landmark chosen (section 3.3) passes the detector's own corner rule, with the head
     turned to centre it, on poses sampled along the target trajectory."""
-    from viewplan_ros.landmarks import LandmarkPlanner
-    from viewplan_ros.scenario import load_scenario
-    from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
-    from viewplan_ros.trajectory import plan_target_trajectory
+    from viewplan_ros.core.scenario import load_scenario
+    from viewplan_ros.perception.detector import DetectorConfig, SegmentDetector
+    from viewplan_ros.planning.landmarks import LandmarkPlanner
+    from viewplan_ros.planning.trajectory import plan_target_trajectory
 
     scenario = load_scenario(repo / 'config' / 'scenarios' / f'{name}.yaml')
     planner = LandmarkPlanner(scenario)

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from viewplan_ros import stereo
-from viewplan_ros.localizer import LocalizerConfig, LocalizerCore, RosDetection
-from viewplan_ros.scenario import load_scenario
+from viewplan_ros.core import stereo
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.estimation.localizer import LocalizerConfig, LocalizerCore, RosDetection
 
 SCENARIO = load_scenario(Path(__file__).resolve().parents[1] / 'config/scenarios/corridor_8m.yaml')
 T = SCENARIO.robot.cycle_time

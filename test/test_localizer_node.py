@@ -8,9 +8,11 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from sensor_msgs.msg import JointState, PointCloud2
 
-from viewplan_ros import ros_convert, ros_detections, stereo
-from viewplan_ros.node_common import LATCHED_QOS, RELIABLE_QOS
-from viewplan_ros.scenario import load_scenario
+from viewplan_ros.core import stereo
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.ros import convert as ros_convert
+from viewplan_ros.ros import detections as ros_detections
+from viewplan_ros.ros.node_common import LATCHED_QOS, RELIABLE_QOS
 
 from ros_harness import REPO, describe, node_process, probe_node
 
@@ -38,7 +40,7 @@ def test_localizer_cycle_over_dds(ros_env) -> None:
     it, with the same stamp and a smaller covariance. A malformed detections message is counted and
     the node keeps running."""
     args = ('-p', f'scenario:={SCENARIO_PATH}', '-p', 'detection_timeout:=0.5')
-    with node_process('viewplan_ros.localizer_node', ros_env, *args) as proc:
+    with node_process('viewplan_ros.nodes.localizer_node', ros_env, *args) as proc:
         with probe_node(ros_env) as (node, spin_until):
             poses: list[PoseWithCovarianceStamped] = []
             node.create_subscription(PoseWithCovarianceStamped, 'pose', poses.append, LATCHED_QOS)

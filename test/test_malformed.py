@@ -26,9 +26,10 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2, PointFie
 
 from sim_nodes import ros_messages as rm
 from sim_nodes.render import StereoRenderer
-from viewplan_ros import ros_convert, ros_detections
-from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS, TELEMETRY_QOS
-from viewplan_ros.scenario import load_scenario
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.ros import convert as ros_convert
+from viewplan_ros.ros import detections as ros_detections
+from viewplan_ros.ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS, TELEMETRY_QOS
 
 from ros_harness import REPO, node_process, probe_node, spin_for, spin_until
 
@@ -314,7 +315,7 @@ def test_detector_ignores_malformed_inputs(ros_env: dict[str, str]) -> None:
     args = ['-p', f'scenario:={SCENARIO_PATH}', '-p', 'diagnostics_period:=0.1']
     args += ['-p', 'pose_wait:=5.0', '-p', 'pair_timeout:=5.0']  # slack for a loaded machine
     with (
-        node_process('viewplan_ros.segment_detector_node', ros_env, *args) as proc,
+        node_process('viewplan_ros.nodes.segment_detector_node', ros_env, *args) as proc,
         probe_node(ros_env, 'malformed_probe') as (probe, _spin),
     ):
         logs = describe_all({'segment_detector': proc})
@@ -462,7 +463,7 @@ def test_localizer_ignores_malformed_inputs(ros_env: dict[str, str]) -> None:
     args = ['-p', f'scenario:={SCENARIO_PATH}', '-p', 'diagnostics_period:=0.1']
     args += ['-p', 'detection_timeout:=30.0']
     with (
-        node_process('viewplan_ros.localizer_node', ros_env, *args) as proc,
+        node_process('viewplan_ros.nodes.localizer_node', ros_env, *args) as proc,
         probe_node(ros_env, 'malformed_probe') as (probe, _spin),
     ):
         logs = describe_all({'localizer': proc})
@@ -543,8 +544,9 @@ def test_planner_ignores_malformed_poses(ros_env: dict[str, str]) -> None:
     """6 malformed poses and 2 with a repeated or older stamp: counted, no command from them;
     the good pose plans one command."""
     with (
-        node_process('viewplan_ros.planner_node', ros_env, '-p', f'scenario:={SCENARIO_PATH}')
-        as proc,
+        node_process(
+            'viewplan_ros.nodes.planner_node', ros_env, '-p', f'scenario:={SCENARIO_PATH}'
+        ) as proc,
         probe_node(ros_env, 'malformed_probe') as (probe, _spin),
     ):  # fmt: skip
         logs = describe_all({'planner': proc})
@@ -579,7 +581,7 @@ def test_planner_ignores_a_pose_stamped_far_ahead(ros_env: dict[str, str]) -> No
     """A pose stamped 1e6 s ahead is not planned from, nor does it lock out the real poses."""
     from rclpy.parameter import Parameter
 
-    from viewplan_ros.planner_node import PlannerNode
+    from viewplan_ros.nodes.planner_node import PlannerNode
 
     from ros_harness import private_context
 
@@ -606,8 +608,8 @@ def test_localizer_ignores_a_stamp_far_ahead(which: str, ros_env: dict[str, str]
     from geometry_msgs.msg import PoseStamped
     from rclpy.parameter import Parameter
 
-    from viewplan_ros import ros_convert
-    from viewplan_ros.localizer_node import LocalizerNode
+    from viewplan_ros.nodes.localizer_node import LocalizerNode
+    from viewplan_ros.ros import convert as ros_convert
 
     from ros_harness import private_context
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from viewplan_ros import motion
+from viewplan_ros.core import motion
 
 from numerics import assert_cov_close, central_jacobian
 

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import pytest
 
-from viewplan_ros.bringup import NODES, missing_modules
-from viewplan_ros.scenario import load_scenario
+from viewplan_ros.cli.bringup import NODES, missing_modules
+from viewplan_ros.core.scenario import load_scenario
 
 IP = shutil.which('ip')
 pytestmark = [
@@ -122,7 +122,7 @@ def _bringup(
     ns: str, nodes: str, scenario: Path, out: Path, env: dict[str, str]
 ) -> subprocess.Popen[str]:
     out.mkdir()
-    cmd = [IP, 'netns', 'exec', ns, sys.executable, '-m', 'viewplan_ros.bringup']
+    cmd = [IP, 'netns', 'exec', ns, sys.executable, '-m', 'viewplan_ros.cli.bringup']
     cmd += ['--scenario', str(scenario), '--nodes', nodes, '--discovery', 'subnet', '--seed', '0']
     cmd += ['--timeout', str(WALL_TIMEOUT), '--summary', str(out / 'summary.json')]
     cmd += ['--log-dir', str(out / 'logs')]

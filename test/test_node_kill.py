@@ -47,7 +47,7 @@ def _run_and_kill(
     """corridor_8m; SIGKILL ``node`` when the progress line reaches viewpoint KILL_AT."""
     scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
     summary = tmp_path / 's.json'
-    cmd = [sys.executable, '-m', 'viewplan_ros.bringup', '--scenario', str(scenario)]
+    cmd = [sys.executable, '-m', 'viewplan_ros.cli.bringup', '--scenario', str(scenario)]
     cmd += ['--params', str(params)] if params else []
     cmd += ['--seed', '0', '--summary', str(summary), '--timeout', str(WALL_TIMEOUT)]
     cmd += ['--log-dir', str(tmp_path / 'logs'), *(['--respawn', '1'] if respawn else [])]

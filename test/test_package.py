@@ -1,7 +1,10 @@
-"""Package hygiene: the library imports no rclpy; installed executables start and stop cleanly."""
+"""Package hygiene: the library imports no rclpy (a folder rule); installed executables start and
+stop cleanly."""
 
 from __future__ import annotations
 
+import ast
+import fnmatch
 import pkgutil
 import shutil
 import signal
@@ -16,20 +19,56 @@ import sim_nodes
 import viewplan_ros
 
 REPO = Path(__file__).resolve().parents[1]
-# Modules allowed to import rclpy: the nodes, the node plumbing, the bringup script, and the
-# message conversions at the node boundary (ros_*.py).
-ROS_MODULES = ('_node', 'node_common', 'bringup', 'ros_')
+# The folder rule: only these may import rclpy or a ROS message package when imported: the ROS
+# boundary (message conversions, node plumbing), the nodes, the supervisor of viewplan-bringup,
+# and the simulator's nodes and message conversions. Paths relative to the repository; a
+# trailing slash is a whole folder.
+ROS_ALLOWED = (
+    'viewplan_ros/ros/',
+    'viewplan_ros/nodes/',
+    'viewplan_ros/cli/bringup.py',
+    'sim_nodes/*_node.py',
+    'sim_nodes/ros_messages.py',
+)
+
+
+def ros_allowed(path: str) -> bool:
+    """Whether the module file at ``path`` (relative to the repository) may import rclpy."""
+    return any(
+        path.startswith(rule) if rule.endswith('/') else fnmatch.fnmatchcase(path, rule)
+        for rule in ROS_ALLOWED
+    )
 
 
 def library_modules() -> list[str]:
-    """Every module of the two packages that is not a node or a ROS boundary module."""
+    """Every module of the two packages outside the folders of :data:`ROS_ALLOWED`."""
     out = []
     for pkg in (viewplan_ros, sim_nodes):
         for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.'):
-            leaf = info.name.rsplit('.', 1)[-1]
-            if not any(leaf.endswith(m) or leaf.startswith(m) for m in ROS_MODULES):
+            spec = info.module_finder.find_spec(info.name.rsplit('.', 1)[-1])
+            path = Path(spec.origin).resolve().relative_to(REPO).as_posix()
+            if not ros_allowed(path):
                 out.append(info.name)
     return sorted(out)
+
+
+def ros_modules_imported(modules: list[str]) -> list[str]:
+    """rclpy and ROS message packages in ``sys.modules`` of a fresh interpreter that imported
+    ``modules`` (each module's import-time imports; a lazy import inside a function is allowed).
+    """
+    code = (
+        'import importlib, sys\n'
+        f'for m in {modules!r}:\n'
+        '    importlib.import_module(m)\n'
+        "top = {k.split('.')[0] for k in sys.modules}\n"
+        "ros = {'rclpy', 'rosidl_runtime_py', 'builtin_interfaces', 'rcl_interfaces'}\n"
+        "print(sorted(k for k in top if k in ros or k.endswith('_msgs')))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, '-c', code], capture_output=True, text=True, cwd=REPO, timeout=120
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    return ast.literal_eval(result.stdout.strip().splitlines()[-1])
 
 
 # The project's first design draft lived outside the repository (next to the work tree). A
@@ -71,21 +110,37 @@ def test_no_tracked_file_points_outside_the_repository() -> None:
 
 
 def test_library_imports_without_rclpy() -> None:
-    """Importing every library module leaves rclpy out of sys.modules."""
+    """Importing every module outside the ROS folders leaves rclpy and the message packages out
+    of sys.modules."""
     modules = library_modules()
-    assert 'viewplan_ros.motion' in modules and 'viewplan_ros.retroactive' in modules
-    code = (
-        'import importlib, sys\n'
-        f'for m in {modules!r}:\n'
-        '    importlib.import_module(m)\n'
-        "bad = sorted(k for k in sys.modules if k == 'rclpy' or k.startswith('rclpy.'))\n"
-        'print(bad)\n'
-        'sys.exit(1 if bad else 0)\n'
-    )
-    result = subprocess.run(
-        [sys.executable, '-c', code], capture_output=True, text=True, cwd=REPO, timeout=120
-    )
-    assert result.returncode == 0, result.stdout + result.stderr
+    for expected in (
+        'viewplan_ros.core.motion',
+        'viewplan_ros.estimation.retroactive',
+        'viewplan_ros.planning.viewpoint',
+        'viewplan_ros.perception.detector',
+        'viewplan_ros.evaluation.monte_carlo',
+        'viewplan_ros.cli.replay',
+        'viewplan_ros.cli.benchmarks.system',
+        'sim_nodes.base_core',
+        'sim_nodes.render',
+    ):
+        assert expected in modules, expected
+    for allowed in (
+        'viewplan_ros.ros.convert',
+        'viewplan_ros.nodes.planner_node',
+        'viewplan_ros.cli.bringup',
+        'sim_nodes.base_sim_node',
+        'sim_nodes.ros_messages',
+    ):
+        assert allowed not in modules, allowed
+    bad = ros_modules_imported(modules)
+    assert not bad, f'imported at module import by a library module: {bad}'
+
+
+def test_the_ros_folders_do_import_ros() -> None:
+    """The check sees a ROS import: the allowed modules do bring rclpy and messages in."""
+    bad = ros_modules_imported(['viewplan_ros.ros.convert', 'viewplan_ros.nodes.planner_node'])
+    assert 'rclpy' in bad and 'sensor_msgs' in bad, bad
 
 
 def installed_entry_points() -> dict[str, str]:
@@ -105,7 +160,7 @@ def test_every_existing_executable_is_installed() -> None:
     for name, target in eps.items():
         module = target.split(':')[0]
         assert (REPO / (module.replace('.', '/') + '.py')).is_file(), (name, target)
-    assert eps.get('viewplan-bench') == 'viewplan_ros.bench:main'
+    assert eps.get('viewplan-bench') == 'viewplan_ros.cli.bench:main'
 
 
 @pytest.mark.parametrize('target', node_modules() or ['(none yet)'])

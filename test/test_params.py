@@ -28,9 +28,9 @@ TIMEOUT = 30.0  # s real: process start-up and discovery on a loaded machine
 MODULES = {
     'base_sim': 'sim_nodes.base_sim_node',
     'stereo_camera_sim': 'sim_nodes.stereo_camera_sim_node',
-    'segment_detector': 'viewplan_ros.segment_detector_node',
-    'localizer': 'viewplan_ros.localizer_node',
-    'planner': 'viewplan_ros.planner_node',
+    'segment_detector': 'viewplan_ros.nodes.segment_detector_node',
+    'localizer': 'viewplan_ros.nodes.localizer_node',
+    'planner': 'viewplan_ros.nodes.planner_node',
 }
 
 # node -> (override, parameter, words the reason must contain)
@@ -216,7 +216,7 @@ def test_bad_parameter_at_run_time_is_refused_and_the_old_value_kept(
 @pytest.mark.parametrize('value', [math.nan, math.inf, [1.0, math.nan]])
 def test_non_finite_values_are_refused_by_the_common_check(value: Any) -> None:
     """node_common's check refuses non-finite numbers even without a declared range."""
-    from viewplan_ros.node_common import _non_finite
+    from viewplan_ros.ros.node_common import _non_finite
 
     assert _non_finite(value)
     assert not _non_finite(1.0) and not _non_finite([1.0, 2.0]) and not _non_finite('nan')

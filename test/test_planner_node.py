@@ -10,8 +10,8 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from viewplan_ros import ros_convert
-from viewplan_ros.node_common import LATCHED_QOS, RELIABLE_QOS
+from viewplan_ros.ros import convert as ros_convert
+from viewplan_ros.ros.node_common import LATCHED_QOS, RELIABLE_QOS
 
 from ros_harness import REPO, describe, node_process, probe_node
 
@@ -22,7 +22,9 @@ def test_planner_publishes_trajectory_and_one_command_per_viewpoint(ros_env) -> 
     """A separate process subscribing by name and type gets the latched trajectory, then one
     `command` [travel, steering, pan] per new pose, stamped with the pose's viewpoint time;
     a repeated pose is refused as stale, a re-stamped one is not planned from again."""
-    with node_process('viewplan_ros.planner_node', ros_env, '-p', f'scenario:={SCENARIO}') as proc:
+    with node_process(
+        'viewplan_ros.nodes.planner_node', ros_env, '-p', f'scenario:={SCENARIO}'
+    ) as proc:
         with probe_node(ros_env) as (node, spin_until):
             paths: list[Path] = []
             commands: list[JointState] = []
@@ -49,7 +51,7 @@ def test_planner_publishes_trajectory_and_one_command_per_viewpoint(ros_env) -> 
             )
             # the same viewpoint again: refused; again re-anchored to its capture 0.4 s later
             # (the localizer's re-publish), and again 4 s later with the very same state after
-            # a step: not planned from (viewplan_ros.pose_gate); a new viewpoint: planned
+            # a step: not planned from (viewplan_ros.planning.pose_gate); a new viewpoint: planned
             pose_pub.publish(ros_convert.pose_message(now, np.zeros(4), cov))
             pose_pub.publish(ros_convert.pose_message(now + 0.4, np.zeros(4), cov))
             pose_pub.publish(ros_convert.pose_message(now + 4.0, np.zeros(4), cov))
@@ -76,7 +78,7 @@ def test_resumed_planner_sends_its_last_command_again(ros_env, tmp_path) -> None
         encoding='utf-8',
     )
     args = ('-p', f'scenario:={SCENARIO}', '-p', f'state_file:={state}')
-    with node_process('viewplan_ros.planner_node', ros_env, *args) as proc:
+    with node_process('viewplan_ros.nodes.planner_node', ros_env, *args) as proc:
         with probe_node(ros_env) as (node, spin_until):
             commands: list[JointState] = []
             node.create_subscription(JointState, 'command', commands.append, LATCHED_QOS)
@@ -101,7 +103,9 @@ def test_trapped_planner_commands_a_reverse_step(ros_env) -> None:
         [4.122668364093832e-08, 8.649024511533054e-08, -2.4804494464975683e-08],
         [5.050483133899468e-09, -2.4804494464975683e-08, 7.312450368000865e-08],
     ]
-    with node_process('viewplan_ros.planner_node', ros_env, '-p', f'scenario:={lab}') as proc:
+    with node_process(
+        'viewplan_ros.nodes.planner_node', ros_env, '-p', f'scenario:={lab}'
+    ) as proc:
         with probe_node(ros_env) as (node, spin_until):
             paths: list[Path] = []
             commands: list[JointState] = []
@@ -119,11 +123,11 @@ def test_trapped_planner_commands_a_reverse_step(ros_env) -> None:
 
 
 def test_a_re_stamp_no_new_viewpoint_follows_is_planned_from_after_the_timeout(ros_env) -> None:
-    """Liveness (viewplan_ros.pose_gate): a pose taken for a re-stamp of the viewpoint planned
-    from, and followed by no new viewpoint for ``restamp_timeout``, is planned from: one more
-    command, stamped with it, and no further one."""
+    """Liveness (viewplan_ros.planning.pose_gate): a pose taken for a re-stamp of the viewpoint
+    planned from, and followed by no new viewpoint for ``restamp_timeout``, is planned from: one
+    more command, stamped with it, and no further one."""
     args = ('-p', f'scenario:={SCENARIO}', '-p', 'restamp_timeout:=1.5')
-    with node_process('viewplan_ros.planner_node', ros_env, *args) as proc:
+    with node_process('viewplan_ros.nodes.planner_node', ros_env, *args) as proc:
         with probe_node(ros_env) as (node, spin_until):
             commands: list[JointState] = []
             node.create_subscription(JointState, 'command', commands.append, RELIABLE_QOS)

@@ -1,4 +1,5 @@
-"""One plan per viewpoint (viewplan_ros.pose_gate) against the real localizer publishing rule.
+"""One plan per viewpoint (viewplan_ros.planning.pose_gate) against the real localizer publishing
+rule.
 
 The failure it prevents (CI, two robots at once on 2 cores): the localizer re-published the
 pose of a viewpoint with its capture instant, the planner planned from it again, the base
@@ -19,9 +20,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_localizer import SCENARIO, T, detections_from, nearest_ids
 
-from viewplan_ros import motion
-from viewplan_ros.localizer import Estimate, LocalizerConfig, LocalizerCore
-from viewplan_ros.pose_gate import PoseGate, restamp_window
+from viewplan_ros.core import motion
+from viewplan_ros.estimation.localizer import Estimate, LocalizerConfig, LocalizerCore
+from viewplan_ros.planning.pose_gate import PoseGate, restamp_window
 
 STEP = np.array([0.4, 0.0, 0.0])
 STOP = np.zeros(3)

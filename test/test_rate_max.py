@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from viewplan_ros.bringup import NODES, missing_modules
+from viewplan_ros.cli.bringup import NODES, missing_modules
 
 MAPS = ('corridor_8m', 'lab_13m')
 SEEDS = '0-2'
@@ -30,7 +30,7 @@ _MISSING = missing_modules(NODES)
 
 
 def _sweep(repo: Path, out: Path, rate: str, domains: str, env: dict[str, str]) -> dict:
-    cmd = [sys.executable, '-m', 'viewplan_ros.sweep']
+    cmd = [sys.executable, '-m', 'viewplan_ros.cli.sweep']
     cmd += [str(repo / 'config' / 'scenarios' / f'{m}.yaml') for m in MAPS]
     cmd += ['--seeds', SEEDS, '--rate', rate, '--domains', domains, '--timeout', '200']
     cmd += ['--out-dir', str(out), '--json', str(out / 'sweep.json')]
@@ -62,8 +62,8 @@ def test_both_modes_stay_within_the_monte_carlo_spread(
                 base = own['node_diagnostics']['base_sim']
                 assert (base['skips'] > 0) == (rate == 'max'), (rate, base)
                 assert own['outcome'] == 'goal'
-    from viewplan_ros.evaluate import Simulator, evaluate
-    from viewplan_ros.scenario import load_scenario
+    from viewplan_ros.core.scenario import load_scenario
+    from viewplan_ros.evaluation.monte_carlo import Simulator, evaluate
 
     for timed, fast in zip(results['20']['maps'], results['max']['maps'], strict=True):
         assert timed['scenario'] == fast['scenario']

@@ -23,7 +23,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 
-from viewplan_ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
+from viewplan_ros.ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
 
 from ros_harness import private_context
 
@@ -32,7 +32,7 @@ TIMEOUT = 20.0
 
 def _start_recorder(bag: Path, env: dict[str, str], *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, '-m', 'viewplan_ros.recorder_node', '--output', str(bag), *extra],
+        [sys.executable, '-m', 'viewplan_ros.nodes.recorder_node', '--output', str(bag), *extra],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -191,7 +191,7 @@ def test_reliable_subscriptions_keep_all() -> None:
     recorder's queue before it is written); best-effort ones keep-last, deep."""
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from viewplan_ros.recorder_node import SYSTEM_TOPICS, matching_qos, spec_qos
+    from viewplan_ros.nodes.recorder_node import SYSTEM_TOPICS, matching_qos, spec_qos
 
     assert all(spec_qos(s).history == HistoryPolicy.KEEP_ALL for s in SYSTEM_TOPICS)
 

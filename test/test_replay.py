@@ -15,9 +15,12 @@ from sensor_msgs.msg import JointState
 
 from sim_nodes import ros_messages as rm
 from sim_nodes.render import StereoRenderer
-from viewplan_ros import ekf, motion, replay, ros_convert, ros_detections
-from viewplan_ros.scenario import Scenario, load_scenario
-from viewplan_ros.segment_association import Detection
+from viewplan_ros.cli import replay
+from viewplan_ros.core import ekf, motion
+from viewplan_ros.core.scenario import Scenario, load_scenario
+from viewplan_ros.perception.detector import Detection
+from viewplan_ros.ros import convert as ros_convert
+from viewplan_ros.ros import detections as ros_detections
 
 T0 = 10.0
 STEPS = 5

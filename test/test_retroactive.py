@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from viewplan_ros import ekf, motion, stereo
-from viewplan_ros.ekf import LandmarkObservation
-from viewplan_ros.retroactive import RetroactiveEstimator
+from viewplan_ros.core import ekf, motion, stereo
+from viewplan_ros.core.ekf import LandmarkObservation
+from viewplan_ros.estimation.retroactive import RetroactiveEstimator
 
 D = 0.5
 T = 3.0

@@ -9,8 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import PointCloud2, PointField
 
-from viewplan_ros import ros_detections, stereo
-from viewplan_ros.segment_association import Detection
+from viewplan_ros.core import stereo
+from viewplan_ros.perception.detector import Detection
+from viewplan_ros.ros import detections as ros_detections
 
 
 def _detection(lid: int, cx: float, cy: float, seed: int) -> Detection:

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from viewplan_ros.motion import ellipse_axes
-from viewplan_ros.regions import PlanningMap
-from viewplan_ros.ros_markers import ellipse_points, map_markers, path_message, viewpoint_markers
-from viewplan_ros.scenario import load_scenario
-from viewplan_ros.trajectory import TargetTrajectory, plan_target_trajectory
+from viewplan_ros.core.motion import ellipse_axes
+from viewplan_ros.core.regions import PlanningMap
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.planning.trajectory import TargetTrajectory, plan_target_trajectory
+from viewplan_ros.ros.markers import ellipse_points, map_markers, path_message, viewpoint_markers
 
 
 def test_path_follows_the_trajectory(repo) -> None:

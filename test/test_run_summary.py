@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import yaml
 
-from viewplan_ros import motion
-from viewplan_ros.run_summary import (
+from viewplan_ros.core import motion
+from viewplan_ros.core.scenario import Scenario, parse_scenario
+from viewplan_ros.evaluation.run_summary import (
     SUMMARY_FIELDS,
     CommandSample,
     PoseSample,
@@ -28,7 +29,6 @@ from viewplan_ros.run_summary import (
     summarize,
     viewpoint_ellipses,
 )
-from viewplan_ros.scenario import Scenario, parse_scenario
 
 
 @pytest.fixture
@@ -101,7 +101,7 @@ def test_collision_and_unreached_goal(corridor: Scenario) -> None:
 
 def test_summary_matches_design_fields_and_means(corridor: Scenario) -> None:
     """Summary keys are docs/interfaces.md's (viewplan-evaluate's); means and counts over runs."""
-    from viewplan_ros import evaluate
+    from viewplan_ros.evaluation import monte_carlo as evaluate
 
     a = _straight_log(corridor)
     a.reached_goal, a.goal_time = True, 34.0
@@ -170,7 +170,7 @@ def test_plot_writes_png(corridor: Scenario, tmp_path: Path) -> None:
 
 def test_run_summary_imports_no_rclpy() -> None:
     """run_summary is library code: importing it does not load rclpy."""
-    code = 'import sys, viewplan_ros.run_summary; print("rclpy" in sys.modules)'
+    code = 'import sys, viewplan_ros.evaluation.run_summary; print("rclpy" in sys.modules)'
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == 'False'
@@ -218,7 +218,7 @@ def test_wrong_association_uses_the_true_camera_pose_and_pan(two_marks: Scenario
     """A point of landmark 2 associated with landmark 1 is wrong; the right ones are not, seen
     from the true pose with the pan (the capture's head yaw, else ground_truth + joint_states),
     never from the estimate. The bound is chi-square on the covariance plus a 5 cm floor."""
-    from viewplan_ros.run_summary import (
+    from viewplan_ros.evaluation.run_summary import (
         WRONG_ASSOCIATION_CHI2,
         WRONG_ASSOCIATION_FLOOR,
         DetectionSample,
@@ -272,7 +272,7 @@ def test_wrong_association_uses_the_true_camera_pose_and_pan(two_marks: Scenario
 def test_max_nees_of_fused_poses_against_interpolated_truth(two_marks: Scenario) -> None:
     """max_nees: the last pose per viewpoint, only when it carries a non-empty observation,
     against the truth interpolated at the capture instant, the heading error wrapped."""
-    from viewplan_ros.run_summary import DetectionSample, pose_nees
+    from viewplan_ros.evaluation.run_summary import DetectionSample, pose_nees
 
     log = RunLog(two_marks)
     seen = [DetectionSample(1, np.array([1.5, 0.5]), np.eye(2) * 1e-4)]
@@ -350,7 +350,7 @@ def test_false_goal_and_localizer_counters(corridor: Scenario) -> None:
 def test_goal_tolerance_from_the_parameter_file(repo: Path) -> None:
     """bringup takes base_sim's goal_tolerance from the parameter file (0.5 m in the shipped
     one), else base_sim's declared default."""
-    from viewplan_ros.bringup import base_sim_goal_tolerance, validate_params_file
+    from viewplan_ros.cli.bringup import base_sim_goal_tolerance, validate_params_file
 
     params = validate_params_file(repo / 'config' / 'viewplan.yaml')
     assert base_sim_goal_tolerance(params) == 0.5

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from viewplan_ros.errors import ScenarioError
-from viewplan_ros.scenario import load_scenario
+from viewplan_ros.core.errors import ScenarioError
+from viewplan_ros.core.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
 BASE = yaml.safe_load((SCENARIOS / 'corridor_8m.yaml').read_text())
@@ -138,7 +138,7 @@ def test_unreadable_and_invalid_yaml(tmp_path: Path) -> None:
 
 def test_paper_settings_match_the_shipped_corridor() -> None:
     """paper_settings() is section 3.2.3's setup, the same as corridor_8m's robot/camera/noise."""
-    from viewplan_ros.scenario import paper_settings
+    from viewplan_ros.core.scenario import paper_settings
 
     settings = paper_settings()
     assert {k: BASE[k] for k in ('robot', 'camera', 'noise')} == settings

@@ -30,8 +30,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
-from viewplan_ros.errors import ScenarioError, ViewplanError
-from viewplan_ros.scenario import load_scenario, parse_scenario
+from viewplan_ros.core.errors import ScenarioError, ViewplanError
+from viewplan_ros.core.scenario import load_scenario, parse_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / 'config' / 'scenarios'
@@ -466,9 +466,9 @@ def test_command_line_tools_exit_cleanly_on_bad_scenarios(tmp_path: Path) -> Non
     an `error:` line naming the file, no traceback (all runs in parallel, bounded)."""
     files = _bad_files(tmp_path)
     tools = {
-        'plan': ['viewplan_ros.plan_cli'],
-        'evaluate': ['viewplan_ros.evaluate', '--planner', 'online', '--runs', '2'],
-        'bringup': ['viewplan_ros.bringup', '--timeout', '30'],
+        'plan': ['viewplan_ros.cli.plan'],
+        'evaluate': ['viewplan_ros.evaluation.monte_carlo', '--planner', 'online', '--runs', '2'],
+        'bringup': ['viewplan_ros.cli.bringup', '--timeout', '30'],
     }
     runs = []
     for kind, path in files.items():

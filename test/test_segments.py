@@ -12,8 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from viewplan_ros import segments, stereo
-from viewplan_ros.segment_association import (
+from viewplan_ros.core import stereo
+from viewplan_ros.perception import segments
+from viewplan_ros.perception.detector import (
     DetectorConfig,
     MapLandmark,
     SegmentDetector,
@@ -22,8 +23,8 @@ from viewplan_ros.segment_association import (
     implied_pose,
     implied_poses,
 )
-from viewplan_ros.segment_matching import MatchParams, MatchTables, match_segments, similarity
-from viewplan_ros.segments import (
+from viewplan_ros.perception.matching import MatchParams, MatchTables, match_segments, similarity
+from viewplan_ros.perception.segments import (
     ExtractionParams,
     ImageGeometry,
     Segment,
@@ -54,8 +55,8 @@ def test_library_imports_no_rclpy() -> None:
     """The detector modules are plain library code (STYLE.md rule 1)."""
     code = (
         'import sys\n'
-        'import viewplan_ros.segments, viewplan_ros.segment_matching\n'
-        'import viewplan_ros.segment_association, viewplan_ros.segment_evaluation\n'
+        'import viewplan_ros.perception.segments, viewplan_ros.perception.matching\n'
+        'import viewplan_ros.perception.detector, viewplan_ros.evaluation.segment_evaluation\n'
         'assert "rclpy" not in sys.modules, "rclpy imported"\n'
     )
     subprocess.run([sys.executable, '-c', code], check=True, timeout=60)

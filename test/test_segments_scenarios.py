@@ -3,8 +3,8 @@
 Issue 6's bar: at least 99 % of associated observations inside their predicted 3-sigma region,
 false associations (wrong landmark or a distractor edge) under 0.5 %, recall reported. The true
 pose is drawn from the predicted covariance (untruncated), see
-:mod:`viewplan_ros.segment_evaluation` for the exact definitions. Run with ``-s`` to see the
-figures; they are also recorded as junit properties.
+:mod:`viewplan_ros.evaluation.segment_evaluation` for the exact definitions. Run with ``-s`` to see
+the figures; they are also recorded as junit properties.
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from viewplan_ros.scenario import load_scenario
-from viewplan_ros.segment_association import DetectorConfig, SegmentDetector
-from viewplan_ros.segment_evaluation import EvaluationReport, evaluate
-from viewplan_ros.segments import ImageGeometry
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.evaluation.segment_evaluation import EvaluationReport, evaluate
+from viewplan_ros.perception.detector import DetectorConfig, SegmentDetector
+from viewplan_ros.perception.segments import ImageGeometry
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[1] / 'config' / 'scenarios').glob('*.yaml'))
 PAIRS = 250  # per scenario; one to five associations per pair
@@ -222,7 +222,7 @@ def test_two_pieces_of_one_corner_are_not_two_landmarks(
     """Every association is of the landmark the segments came from, under four noise draws,
     and the corner (landmark 16) is among them."""
     from sim_nodes import render
-    from viewplan_ros import truth
+    from viewplan_ros.evaluation import truth
 
     scenario = load_scenario(next(p for p in SCENARIOS if p.stem == 'gap_field'))
     detector = SegmentDetector.from_scenario(

@@ -24,8 +24,8 @@ from sim_nodes.base_core import (
     Viewpoint,
     arc_states,
 )
-from viewplan_ros import motion
-from viewplan_ros.scenario import Scenario, paper_settings, parse_scenario
+from viewplan_ros.core import motion
+from viewplan_ros.core.scenario import Scenario, paper_settings, parse_scenario
 
 NAMES = ['travel', 'steering', 'pan']
 

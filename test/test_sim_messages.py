@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sim_nodes import ros_messages as rm
-from viewplan_ros.scenario import Camera
+from viewplan_ros.core.scenario import Camera
 
 
 @given(st.floats(min_value=0.0, max_value=1.0e6, allow_nan=False))

@@ -25,8 +25,8 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from sim_nodes.base_sim_node import TRIGGER_QOS
 from sim_nodes.render import StereoRenderer
 from sim_nodes.ros_messages import from_time, quaternion_yaw, to_time
-from viewplan_ros.node_common import IMAGE_QOS, RELIABLE_QOS, TELEMETRY_QOS
-from viewplan_ros.scenario import load_scenario, paper_settings
+from viewplan_ros.core.scenario import load_scenario, paper_settings
+from viewplan_ros.ros.node_common import IMAGE_QOS, RELIABLE_QOS, TELEMETRY_QOS
 
 from ros_harness import private_context as harness_context
 from ros_harness import probe_node, spin_for, spin_until
@@ -390,7 +390,7 @@ def test_base_sim_refuses_sim_time(private_context: Any, scenario_file: Path) ->
     from rclpy.parameter import Parameter
 
     from sim_nodes.base_sim_node import BaseSimNode
-    from viewplan_ros.errors import ParameterError
+    from viewplan_ros.core.errors import ParameterError
 
     with pytest.raises(ParameterError, match='use_sim_time'):
         BaseSimNode(

@@ -11,19 +11,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from viewplan_ros import ekf, stereo, truth
-from viewplan_ros.evaluate import EvalConfig, Simulator, evaluate, run_seed
-from viewplan_ros.scenario import load_scenario
-from viewplan_ros.sim_perception import detector_config
-from viewplan_ros.trajectory import TargetTrajectory
+from viewplan_ros.core import ekf, stereo
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.evaluation import truth
+from viewplan_ros.evaluation.monte_carlo import EvalConfig, Simulator, evaluate, run_seed
+from viewplan_ros.evaluation.sim_perception import detector_config
+from viewplan_ros.planning.trajectory import TargetTrajectory
 
 SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
 
 
 def test_detector_config_is_the_nodes_default() -> None:
     """The Monte Carlo's detector is configured exactly as the node with default parameters."""
-    from viewplan_ros.segment_detector_node import PARAMS, DetectorParams
-    from viewplan_ros.segment_detector_node import detector_config as node_config
+    from viewplan_ros.nodes.segment_detector_node import PARAMS, DetectorParams
+    from viewplan_ros.nodes.segment_detector_node import detector_config as node_config
 
     sc = load_scenario(SCENARIOS / 'lab_13m.yaml')
     defaults = DetectorParams(**{p.name: p.default for p in PARAMS})

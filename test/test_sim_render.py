@@ -21,8 +21,8 @@ from sim_nodes.render import (
     landmark_views,
     render_pair,
 )
-from viewplan_ros import stereo
-from viewplan_ros.scenario import Scenario, paper_settings, parse_scenario
+from viewplan_ros.core import stereo
+from viewplan_ros.core.scenario import Scenario, paper_settings, parse_scenario
 
 BASE: dict[str, Any] = {
     'name': 'render_test',
@@ -55,7 +55,7 @@ def make(data: dict[str, Any] | None = None, **noise: Any) -> Scenario:
 
 
 def expected_columns(sc: Scenario, state: np.ndarray, lm: Any) -> tuple[float, float, float]:
-    """(u_left, u_right, c_y) from the paper's model in viewplan_ros.stereo (Eq. 11, 12)."""
+    """(u_left, u_right, c_y) from the paper's model in viewplan_ros.core.stereo (Eq. 11, 12)."""
     rig = sc.camera.rig
     xl, xr = stereo.project(state, np.array([lm.x, lm.y]), rig)  # Eq. (13)
     c_y = stereo.landmark_in_camera(state, np.array([lm.x, lm.y]))[1]

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from viewplan_ros import stereo
+from viewplan_ros.core import stereo
 
 from numerics import assert_cov_close, central_jacobian
 

@@ -17,9 +17,9 @@ from typing import Any
 
 import pytest
 
-from viewplan_ros import sweep
-from viewplan_ros.bringup import NODES, missing_modules
-from viewplan_ros.sweep import (
+from viewplan_ros.cli import sweep
+from viewplan_ros.cli.bringup import NODES, missing_modules
+from viewplan_ros.cli.sweep import (
     TABLE_COLUMNS,
     MapResult,
     Run,
@@ -218,7 +218,7 @@ def test_sweep_over_dds_corridor_two_seeds(
     domains = f'{domain}-{domain + 1}' if domain < hi else f'{domain - 1}-{domain}'
     scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
     out, js = tmp_path / 'runs', tmp_path / 'sweep.json'
-    cmd = [sys.executable, '-m', 'viewplan_ros.sweep', str(scenario), '--seeds', '0-1']
+    cmd = [sys.executable, '-m', 'viewplan_ros.cli.sweep', str(scenario), '--seeds', '0-1']
     cmd += ['--domains', domains, '--out-dir', str(out), '--json', str(js), '--timeout', '150']
     proc = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=2 * 150 + 300)
     logs = '\n'.join(p.read_text()[-2000:] for p in sorted(out.glob('*.log')))

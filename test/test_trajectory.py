@@ -17,12 +17,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, Point
 
-from viewplan_ros import plan_cli
-from viewplan_ros import trajectory as tr
-from viewplan_ros.errors import PlanningError, ScenarioError
-from viewplan_ros.regions import PlanningMap, safety_margin
-from viewplan_ros.scenario import Pose2D, load_scenario, parse_scenario
-from viewplan_ros.trajectory import Arc, Line, TargetTrajectory, plan_target_trajectory
+from viewplan_ros.cli import plan as plan_cli
+from viewplan_ros.core.errors import PlanningError, ScenarioError
+from viewplan_ros.core.regions import PlanningMap, safety_margin
+from viewplan_ros.core.scenario import Pose2D, load_scenario, parse_scenario
+from viewplan_ros.planning import trajectory as tr
+from viewplan_ros.planning.trajectory import Arc, Line, TargetTrajectory, plan_target_trajectory
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[1] / 'config' / 'scenarios').glob('*.yaml'))
 NAMES = [p.stem for p in SCENARIOS]
@@ -319,7 +319,8 @@ def test_cli_bad_scenario(tmp_path: Path, capsys) -> None:
 def test_library_imports_no_rclpy() -> None:
     """trajectory, regions and plan_cli import no rclpy."""
     code = (
-        'import sys, viewplan_ros.trajectory, viewplan_ros.regions, viewplan_ros.plan_cli; '
+        'import sys, viewplan_ros.planning.trajectory, viewplan_ros.core.regions, '
+        'viewplan_ros.cli.plan; '
         'sys.exit(1 if "rclpy" in sys.modules else 0)'
     )
     assert subprocess.run([sys.executable, '-c', code], check=False).returncode == 0

@@ -14,10 +14,10 @@ from hypothesis import strategies as st
 from shapely.geometry import LineString, Point
 from shapely.ops import unary_union
 
-from viewplan_ros import motion
-from viewplan_ros.scenario import load_scenario
-from viewplan_ros.trajectory import TargetTrajectory
-from viewplan_ros.viewpoint import (
+from viewplan_ros.core import motion
+from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.planning.trajectory import TargetTrajectory
+from viewplan_ros.planning.viewpoint import (
     OK,
     PlannerConfig,
     StopCounter,
@@ -49,8 +49,8 @@ def _regions(planner: ViewpointPlanner):  # noqa: ANN202
 def test_library_imports_no_rclpy() -> None:
     """viewpoint, landmarks and evaluate import without pulling in rclpy."""
     code = (
-        'import sys; import viewplan_ros.viewpoint, viewplan_ros.landmarks, '
-        'viewplan_ros.evaluate; assert "rclpy" not in sys.modules'
+        'import sys; import viewplan_ros.planning.viewpoint, viewplan_ros.planning.landmarks, '
+        'viewplan_ros.evaluation.monte_carlo; assert "rclpy" not in sys.modules'
     )
     subprocess.run([sys.executable, '-c', code], check=True)
 
@@ -362,7 +362,7 @@ def test_config_grid_reaches_s_min() -> None:
 @pytest.fixture(scope='module')
 def doorway() -> ViewpointPlanner:
     """The planner on doorway_turn: a target trajectory with a turn."""
-    from viewplan_ros.evaluate import Simulator
+    from viewplan_ros.evaluation.monte_carlo import Simulator
 
     return Simulator(load_scenario(SCENARIOS / 'doorway_turn.yaml')).planner
 
@@ -372,8 +372,8 @@ def doorway() -> ViewpointPlanner:
 def test_recovery_arcs_are_the_shortest_single_arcs(doorway: ViewpointPlanner, seed: int) -> None:
     """3.2.2 step 3: each recovery arc (``_reach`` with ``shortest``) is the shortest single arc
     within the steering limit from its start to a scanned table point, computed point by point
-    with :func:`viewplan_ros.motion.steering_for_chord`, and it ends on that point."""
-    from viewplan_ros.viewpoint import RS
+    with :func:`viewplan_ros.core.motion.steering_for_chord`, and it ends on that point."""
+    from viewplan_ros.planning.viewpoint import RS
 
     vp = doorway
     tb = vp.table
@@ -421,7 +421,7 @@ def test_table_nearest_equals_the_tree_query(doorway: ViewpointPlanner, seed: in
     half way between two: exactly equidistant)."""
     from scipy.spatial import cKDTree
 
-    from viewplan_ros.viewpoint import _Table
+    from viewplan_ros.planning.viewpoint import _Table
 
     rng = np.random.default_rng(seed)
     tb = doorway.table
@@ -442,7 +442,7 @@ def test_table_nearest_equals_the_tree_query(doorway: ViewpointPlanner, seed: in
 def test_dubins_paths_end_on_the_target_and_are_no_longer_than_a_detour() -> None:
     """Every shortest Dubins path integrates onto its target pose, and is never shorter than the
     straight distance."""
-    from viewplan_ros import dubins
+    from viewplan_ros.core import dubins
 
     rng = np.random.default_rng(4)
     for _ in range(300):
@@ -463,8 +463,8 @@ def test_the_end_ellipse_of_every_step_clears_the_obstacle_regions() -> None:
     """Beyond the paper, the whole k-sigma ellipse at the viewpoint is checked, not only its two
     worst positions across the trajectory (a step that overshoots along its travel into a gap's
     post collided in gap_field, seed 0, run 39)."""
-    from viewplan_ros.trajectory import plan_target_trajectory
-    from viewplan_ros.viewpoint import ellipse_rings
+    from viewplan_ros.planning.trajectory import plan_target_trajectory
+    from viewplan_ros.planning.viewpoint import ellipse_rings
 
     sc = load_scenario(SCENARIOS / 'gap_field.yaml')
     vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
@@ -502,7 +502,7 @@ def test_a_step_landing_near_the_goal_needs_a_small_lateral_error(
 def test_beside_the_goal_the_planner_comes_nearer_instead_of_stopping() -> None:
     """Passed beside the goal a little outside the tolerance, with a perfect estimate (open_hall,
     seed 0, run 32 stood there for ever): the plan is a safe step that ends nearer the goal."""
-    from viewplan_ros.trajectory import plan_target_trajectory
+    from viewplan_ros.planning.trajectory import plan_target_trajectory
 
     sc = load_scenario(SCENARIOS / 'open_hall.yaml')
     vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
@@ -517,7 +517,7 @@ def test_rejoin_manoeuvre_when_no_single_arc_rejoins() -> None:
     """Heading 67 degrees off the trajectory at a corridor's mouth (lab_13m, seed 0, run 33),
     no single arc within the steering limit rejoins the trajectory and a perfect estimate
     would not change that: the plan is the first piece of a Dubins path, not a stop."""
-    from viewplan_ros.trajectory import plan_target_trajectory
+    from viewplan_ros.planning.trajectory import plan_target_trajectory
 
     sc = load_scenario(SCENARIOS / 'lab_13m.yaml')
     vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
@@ -554,7 +554,7 @@ def test_a_stop_after_a_stop_looks_at_other_landmarks(corridor: ViewpointPlanner
 
 
 def test_landmark_choice_avoids_the_given_ids() -> None:
-    from viewplan_ros.landmarks import LandmarkPlanner
+    from viewplan_ros.planning.landmarks import LandmarkPlanner
 
     sc = load_scenario(CORRIDOR)
     lp = LandmarkPlanner(sc)
@@ -633,7 +633,7 @@ TRAPS = {
 @pytest.fixture(scope='module', params=sorted(TRAPS))
 def trap(request: pytest.FixtureRequest) -> tuple[ViewpointPlanner, np.ndarray, np.ndarray]:
     """A planner on a shipped scenario and a trapped estimate on it."""
-    from viewplan_ros.trajectory import plan_target_trajectory
+    from viewplan_ros.planning.trajectory import plan_target_trajectory
 
     name, x, c3 = TRAPS[request.param]
     sc = load_scenario(SCENARIOS / f'{name}.yaml')
@@ -706,8 +706,8 @@ def test_stops_that_barely_tighten_back_up_and_stops_that_see_nothing_stand() ->
     """gap_field, seed 0, run 39 stood in the gap, each stop's observation tightening the
     estimate by under 10 %: after BACKUP_AFTER_STOPS such stops the plan backs up. The same
     stops with an estimate that does not tighten at all (nothing observed) stay stops."""
-    from viewplan_ros.trajectory import plan_target_trajectory
-    from viewplan_ros.viewpoint import BACKUP_AFTER_STOPS
+    from viewplan_ros.planning.trajectory import plan_target_trajectory
+    from viewplan_ros.planning.viewpoint import BACKUP_AFTER_STOPS
 
     sc = load_scenario(SCENARIOS / 'gap_field.yaml')
     vp = ViewpointPlanner(sc, plan_target_trajectory(sc))

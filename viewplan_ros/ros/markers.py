@@ -1,0 +1,137 @@
+"""RViz and nav_msgs views of the plan: ``target_trajectory`` (Path) and ``markers``.
+
+Node-boundary code (imports message types). Everything is in the ``map`` frame; marker
+namespaces (``obstacle_regions``, ``enlarged_regions``, ``narrow_space``, ``viewpoints``,
+``predicted_3sigma``, ``estimated_3sigma``) let a user toggle each layer in RViz.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+from geometry_msgs.msg import Point, PoseStamped
+from nav_msgs.msg import Path
+from numpy.typing import NDArray
+from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry.base import BaseGeometry
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from viewplan_ros.core.motion import ellipse_axes
+from viewplan_ros.planning.trajectory import TargetTrajectory
+from viewplan_ros.ros.convert import MAP_FRAME, header, yaw_quaternion
+
+FloatArray = NDArray[np.float64]
+
+
+def path_message(trajectory: TargetTrajectory, stamp: float, step: float = 0.05) -> Path:
+    """The target trajectory sampled every ``step`` metres, with its tangent as orientation."""
+    n = max(2, int(np.ceil(trajectory.length / step)) + 1)
+    msg = Path(header=header(stamp, MAP_FRAME))
+    for s in np.linspace(0.0, trajectory.length, n):
+        pose = PoseStamped(header=msg.header)
+        p = trajectory.point(float(s))
+        pose.pose.position.x, pose.pose.position.y = float(p[0]), float(p[1])
+        pose.pose.orientation = yaw_quaternion(trajectory.tangent(float(s)))
+        msg.poses.append(pose)
+    return msg
+
+
+def _color(r: float, g: float, b: float, a: float = 1.0) -> ColorRGBA:
+    return ColorRGBA(r=r, g=g, b=b, a=a)
+
+
+def _polygons(geom: BaseGeometry) -> list[Polygon]:
+    if isinstance(geom, Polygon):
+        return [] if geom.is_empty else [geom]
+    if isinstance(geom, MultiPolygon):
+        return list(geom.geoms)
+    return [g for g in getattr(geom, 'geoms', []) if isinstance(g, Polygon)]
+
+
+def _outline(
+    ns: str,
+    ident: int,
+    ring: Iterable[Sequence[float]],
+    color: ColorRGBA,
+    stamp: float,
+    z: float = 0.0,
+) -> Marker:
+    m = Marker(
+        header=header(stamp, MAP_FRAME), ns=ns, id=ident, type=Marker.LINE_STRIP, action=Marker.ADD
+    )
+    m.scale.x = 0.02
+    m.color = color
+    m.pose.orientation.w = 1.0
+    m.points = [Point(x=float(x), y=float(y), z=z) for x, y in ring]
+    return m
+
+
+def region_markers(ns: str, geom: BaseGeometry, color: ColorRGBA, stamp: float) -> list[Marker]:
+    """One LINE_STRIP per exterior and hole of every polygon of ``geom``."""
+    out: list[Marker] = []
+    for poly in _polygons(geom):
+        for ring in (poly.exterior, *poly.interiors):
+            out.append(_outline(ns, len(out), ring.coords, color, stamp))
+    return out
+
+
+def ellipse_points(
+    mean: FloatArray, cov_xy: FloatArray, k: float = 3.0, n: int = 48
+) -> FloatArray:
+    """Points on the k-sigma ellipse of a 2x2 covariance around ``mean`` (closed polyline)."""
+    major, minor, angle = ellipse_axes(cov_xy, k)
+    t = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    c, s = np.cos(angle), np.sin(angle)
+    ex, ey = major * np.cos(t), minor * np.sin(t)
+    return np.column_stack([mean[0] + c * ex - s * ey, mean[1] + s * ex + c * ey])
+
+
+def map_markers(planning_map, stamp: float) -> MarkerArray:
+    """Obstacle regions (red), enlarged regions (orange) and narrow space (purple)."""
+    markers = (
+        region_markers(
+            'obstacle_regions', planning_map.obstacle_regions, _color(0.8, 0.1, 0.1), stamp
+        )
+        + region_markers(
+            'enlarged_regions', planning_map.enlarged_regions, _color(1.0, 0.6, 0.0, 0.8), stamp
+        )
+        + region_markers(
+            'narrow_space', planning_map.narrow_space, _color(0.6, 0.2, 0.8, 0.8), stamp
+        )
+    )
+    return MarkerArray(markers=markers)
+
+
+def viewpoint_markers(
+    stamp: float,
+    viewpoints: Sequence[FloatArray],
+    predicted: Sequence[tuple[FloatArray, FloatArray]],
+    estimated: Sequence[tuple[FloatArray, FloatArray]],
+) -> MarkerArray:
+    """Viewpoints (spheres), predicted (outer) and estimated (inner) 3-sigma ellipses.
+
+    ``predicted`` and ``estimated`` hold ``(mean_xy, cov_xy)`` pairs, one per viewpoint.
+    """
+    out: list[Marker] = []
+    if viewpoints:
+        m = Marker(
+            header=header(stamp, MAP_FRAME),
+            ns='viewpoints',
+            id=0,
+            type=Marker.SPHERE_LIST,
+            action=Marker.ADD,
+        )
+        m.scale.x = m.scale.y = m.scale.z = 0.06
+        m.color = _color(0.1, 0.4, 1.0)
+        m.pose.orientation.w = 1.0
+        m.points = [Point(x=float(v[0]), y=float(v[1]), z=0.0) for v in viewpoints]
+        out.append(m)
+    for ns, pairs, color in (
+        ('predicted_3sigma', predicted, _color(0.9, 0.5, 0.1)),
+        ('estimated_3sigma', estimated, _color(0.1, 0.7, 0.2)),
+    ):
+        for i, (mean, cov) in enumerate(pairs):
+            out.append(_outline(ns, i, ellipse_points(mean, cov), color, stamp, z=0.01))
+    return MarkerArray(markers=out)
