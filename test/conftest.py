@@ -1,4 +1,10 @@
-"""Shared fixtures: an isolated DDS domain per test, and paths into the repository."""
+"""Shared fixtures: an isolated DDS domain per test, and paths into the repository.
+
+Tests mirror the package: test/unit/<layer>/ (core, estimation, planning, perception, ros,
+evaluation, cli, sim) holds the fast tests of one layer, test/integration/ those that start
+processes or talk DDS. The helpers numerics.py and ros_harness.py stay here in test/, on
+sys.path through ``pythonpath = test`` (setup.cfg).
+"""
 
 from __future__ import annotations
 
@@ -20,6 +26,7 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / 'config' / 'scenarios'
+INTEGRATION = Path(__file__).resolve().parent / 'integration'
 
 # Domain ids 0..232 are valid; spread test processes over 100..199 by pid so that concurrent test
 # runs on one machine (two CI jobs, a developer's run) rarely meet, and localhost-only discovery
@@ -34,11 +41,12 @@ _domains = itertools.count((os.getpid() % 50) * 2 if not _range else 0)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Every test that takes ``ros_env`` starts ROS processes or talks DDS: the ``integration``
-    marker (``pytest -m "not integration"`` runs the others). Tests that start processes
-    without ``ros_env`` carry the marker themselves."""
+    """Every test under test/integration/, and every test that takes ``ros_env`` (it starts ROS
+    processes or talks DDS), gets the ``integration`` marker (``pytest -m "not integration"``
+    runs the others). Tests elsewhere that start processes without ``ros_env`` carry the marker
+    themselves."""
     for item in items:
-        if 'ros_env' in getattr(item, 'fixturenames', ()):
+        if 'ros_env' in getattr(item, 'fixturenames', ()) or item.path.is_relative_to(INTEGRATION):
             item.add_marker(pytest.mark.integration)
 
 

@@ -146,7 +146,7 @@ def render(declarations: Sequence[NodeDeclaration], config: dict[str, dict[str, 
         '`viewplan-bringup` sets on the command line, is in',
         '[interfaces.md](interfaces.md#parameter-file-configviewplanyaml).',
         '',
-        f'Regenerate this page with `{COMMAND}`; `test/test_docs.py` fails when it is',
+        f'Regenerate this page with `{COMMAND}`; `test/unit/ros/test_docs.py` fails when it is',
         'stale.',
         '',
     ]

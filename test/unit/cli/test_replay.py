@@ -91,7 +91,7 @@ def _write_bag(repo: Path, path: Path, seed: int = 4) -> tuple[Scenario, list[in
 @pytest.fixture(scope='module')
 def synthetic_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Scenario, list[int]]:
     """The synthetic bag, written once for this module."""
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[3]
     path = tmp_path_factory.mktemp('replay') / 'bag'
     sc, seen = _write_bag(repo, path)
     return path, sc, seen

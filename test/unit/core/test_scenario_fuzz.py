@@ -33,7 +33,7 @@ from shapely.geometry import Polygon
 from viewplan_ros.core.errors import ScenarioError, ViewplanError
 from viewplan_ros.core.scenario import load_scenario, parse_scenario
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 SCENARIOS = REPO / 'config' / 'scenarios'
 SHIPPED = {p.stem: yaml.safe_load(p.read_text()) for p in sorted(SCENARIOS.glob('*.yaml'))}
 EXAMPLES = int(

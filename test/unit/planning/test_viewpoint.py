@@ -29,7 +29,7 @@ from viewplan_ros.planning.viewpoint import (
     worst_positions_many,
 )
 
-SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
+SCENARIOS = Path(__file__).resolve().parents[3] / 'config' / 'scenarios'
 CORRIDOR = SCENARIOS / 'corridor_8m.yaml'
 
 

@@ -12,7 +12,7 @@ import yaml
 from viewplan_ros.core.errors import ScenarioError
 from viewplan_ros.core.scenario import load_scenario
 
-SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
+SCENARIOS = Path(__file__).resolve().parents[3] / 'config' / 'scenarios'
 BASE = yaml.safe_load((SCENARIOS / 'corridor_8m.yaml').read_text())
 
 

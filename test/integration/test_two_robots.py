@@ -21,7 +21,7 @@ WALL_TIMEOUT = 85  # each bringup's own --timeout; the test's bound is above it
 
 
 def _bringup(env: dict[str, str], ns: str, seed: int, tmp: Path) -> subprocess.Popen[str]:
-    scenario = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    scenario = Path(__file__).resolve().parents[2] / 'config' / 'scenarios' / 'corridor_8m.yaml'
     cmd = [sys.executable, '-m', 'viewplan_ros.cli.bringup', '--scenario', str(scenario)]
     cmd += ['--namespace', ns, '--seed', str(seed), '--summary', str(tmp / f'{ns}.json')]
     cmd += ['--timeout', str(WALL_TIMEOUT), '--log-dir', str(tmp / ns)]

@@ -21,7 +21,7 @@ from viewplan_ros.evaluation.monte_carlo import (
 )
 from viewplan_ros.planning.trajectory import TargetTrajectory
 
-CORRIDOR = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
+CORRIDOR = Path(__file__).resolve().parents[3] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 # the planner's own regressions isolate it from perception
 IDEAL = EvalConfig(perception='ideal')
 

@@ -11,7 +11,7 @@ from viewplan_ros.core import stereo
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.estimation.localizer import LocalizerConfig, LocalizerCore, RosDetection
 
-SCENARIO = load_scenario(Path(__file__).resolve().parents[1] / 'config/scenarios/corridor_8m.yaml')
+SCENARIO = load_scenario(Path(__file__).resolve().parents[3] / 'config/scenarios/corridor_8m.yaml')
 T = SCENARIO.robot.cycle_time
 
 

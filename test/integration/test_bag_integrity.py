@@ -74,7 +74,7 @@ STARTUP_DELAYS = [(int(signal.SIGINT), round(0.02 * i, 3)) for i in range(26)] +
 ]
 IMPORT_POINTS = 16  # first imports (spread over all the recorder imports) signalled at
 RECORDER = 'viewplan_ros.nodes.recorder_node'
-SCENARIO = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
+SCENARIO = Path(__file__).resolve().parents[2] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 TICK = 0.002  # publishing period of the fast topics [s]
 AFTER_S = 1.0  # publishing goes on this long after the signal [s]
 

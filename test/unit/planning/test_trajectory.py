@@ -24,7 +24,7 @@ from viewplan_ros.core.scenario import Pose2D, load_scenario, parse_scenario
 from viewplan_ros.planning import trajectory as tr
 from viewplan_ros.planning.trajectory import Arc, Line, TargetTrajectory, plan_target_trajectory
 
-SCENARIOS = sorted((Path(__file__).resolve().parents[1] / 'config' / 'scenarios').glob('*.yaml'))
+SCENARIOS = sorted((Path(__file__).resolve().parents[3] / 'config' / 'scenarios').glob('*.yaml'))
 NAMES = [p.stem for p in SCENARIOS]
 
 # How close to equidistant the trajectory must stay inside narrow space [m] ("a few cm").

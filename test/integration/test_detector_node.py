@@ -23,7 +23,7 @@ from viewplan_ros.ros.node_common import IMAGE_QOS, LATCHED_QOS, TELEMETRY_QOS
 
 from ros_harness import probe_node, spin_for, spin_until
 
-SCENARIO = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
+SCENARIO = Path(__file__).resolve().parents[2] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 TIMEOUT = 20.0  # s real: process start-up plus discovery
 
 

@@ -16,7 +16,7 @@ from viewplan_ros.evaluation import truth
 from viewplan_ros.evaluation.sim_perception import detector_config
 from viewplan_ros.perception.detector import DetectionResult, SegmentDetector
 
-SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
+SCENARIOS = Path(__file__).resolve().parents[3] / 'config' / 'scenarios'
 
 
 def _cov(rows: list[list[float]]) -> np.ndarray:

@@ -24,7 +24,7 @@ import pytest
 
 from viewplan_ros.ros import params_doc
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 README = REPO / 'README.md'
 DOCS = sorted((REPO / 'docs').glob('*.md'))
 PAGES = [README, *DOCS]

@@ -20,7 +20,7 @@ from viewplan_ros.evaluation.segment_evaluation import EvaluationReport, evaluat
 from viewplan_ros.perception.detector import DetectorConfig, SegmentDetector
 from viewplan_ros.perception.segments import ImageGeometry
 
-SCENARIOS = sorted((Path(__file__).resolve().parents[1] / 'config' / 'scenarios').glob('*.yaml'))
+SCENARIOS = sorted((Path(__file__).resolve().parents[3] / 'config' / 'scenarios').glob('*.yaml'))
 PAIRS = 250  # per scenario; one to five associations per pair
 
 

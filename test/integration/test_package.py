@@ -18,7 +18,7 @@ import pytest
 import sim_nodes
 import viewplan_ros
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 # The folder rule: only these may import rclpy or a ROS message package when imported: the ROS
 # boundary (message conversions, node plumbing), the nodes, the supervisor of viewplan-bringup,
 # and the simulator's nodes and message conversions. Paths relative to the repository; a

@@ -18,7 +18,7 @@ from viewplan_ros.evaluation.monte_carlo import EvalConfig, Simulator, evaluate,
 from viewplan_ros.evaluation.sim_perception import detector_config
 from viewplan_ros.planning.trajectory import TargetTrajectory
 
-SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
+SCENARIOS = Path(__file__).resolve().parents[3] / 'config' / 'scenarios'
 
 
 def test_detector_config_is_the_nodes_default() -> None:

@@ -15,7 +15,7 @@ from viewplan_ros.core.scenario import load_scenario, paper_settings, parse_scen
 from viewplan_ros.planning import landmarks
 from viewplan_ros.planning.landmarks import LandmarkPlanner, centre_pan, image_columns_and_sigma
 
-CORRIDOR = Path(__file__).resolve().parents[1] / 'config' / 'scenarios' / 'corridor_8m.yaml'
+CORRIDOR = Path(__file__).resolve().parents[3] / 'config' / 'scenarios' / 'corridor_8m.yaml'
 
 
 def _scenario(obstacles: list, landmarks: list, pan_limit_deg: float = 90.0):  # noqa: ANN202
