@@ -53,79 +53,23 @@ def describe(traj: TargetTrajectory, pm: PlanningMap, elapsed: float) -> str:
 
 
 def plot(traj: TargetTrajectory, pm: PlanningMap, path: str) -> None:
-    """Draw map, obstacle regions, enlarged regions, narrow spaces and trajectory into ``path``."""
-    import matplotlib
+    """Draw map, obstacle regions, enlarged regions, narrow spaces and trajectory (its narrow
+    spans highlighted, its joints marked) into ``path`` (:mod:`viewplan_ros.evaluation.plot`)."""
+    from viewplan_ros.evaluation import plot as mapplot
 
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch, PathPatch
-    from matplotlib.path import Path as MplPath
-
-    from viewplan_ros.core.regions import _polygons
-
-    fig, ax = plt.subplots(figsize=(10, 7))
-
-    def fill(geom, **kw) -> None:
-        # one compound path per polygon, so holes (the inside of a closed room) stay open
-        for poly in _polygons(geom):
-            rings = [np.asarray(poly.exterior.coords)] + [
-                np.asarray(r.coords) for r in poly.interiors
-            ]
-            verts = np.concatenate(rings)
-            codes = np.concatenate(
-                [
-                    [MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2) + [MplPath.CLOSEPOLY]
-                    for r in rings
-                ]
-            )
-            ax.add_patch(PathPatch(MplPath(verts, codes), **kw))
-
-    fill(pm.enlarged_regions, color='#ffe0b0', lw=0)
-    fill(pm.obstacle_regions, color='#f0a070', lw=0)
-    fill(pm.narrow_space, color='#a0d0ff', lw=0)
-    for poly in pm.scenario.obstacle_polygons():
-        ax.fill(*poly.exterior.xy, color='#404040')
-    _, xy = traj.sample(0.02)
-    ax.plot(xy[:, 0], xy[:, 1], color='tab:red', lw=1.5)
-    sv, _ = traj.sample(0.02)
-    for a, b in traj.narrow_spans:
-        m = (sv >= a) & (sv <= b)
-        ax.plot(xy[m, 0], xy[m, 1], color='tab:blue', lw=2.5)
-    joints = [traj.point(s) for s in (0.0, *traj.joints, traj.length)]
-    ax.plot([p[0] for p in joints], [p[1] for p in joints], 'k.', ms=4)
-    for lm in pm.scenario.landmarks:
-        ax.plot(lm.x, lm.y, 'g^', ms=6)
-        ax.annotate(
-            str(lm.id), (lm.x, lm.y), fontsize=7, xytext=(2, 2), textcoords='offset points'
-        )
-    st, gl = pm.scenario.start, pm.scenario.goal
-    ax.plot(st.x, st.y, 'ko', ms=7)
-    ax.plot(gl[0], gl[1], 'k*', ms=11)
-    ax.set_aspect('equal')
-    ax.grid(True, lw=0.3)
-    ax.set_xlabel('x [m]')
-    ax.set_ylabel('y [m]')
-    ax.set_title(
+    fig, (ax,) = mapplot.new_figure((10, 7))
+    mapplot.draw_map(ax, pm.scenario, pm, landmark_ids=True)
+    sv, xy = traj.sample(0.02)
+    spans = [xy[(sv >= a) & (sv <= b)] for a, b in traj.narrow_spans]
+    joints = np.array([traj.point(s) for s in (0.0, *traj.joints, traj.length)])
+    mapplot.draw_target_trajectory(ax, xy, narrow=spans, joints=joints)
+    mapplot.finish_map(
+        ax,
         f'{pm.scenario.name}: {traj.length:.2f} m, {len(traj.segments)} segments, '
-        f'{traj.narrow_length:.2f} m narrow (margin {pm.safety_margin:.3f} m)'
+        f'{traj.narrow_length:.2f} m narrow (margin {pm.safety_margin:.3f} m)',
     )
-    ax.legend(
-        handles=[
-            Patch(color='#404040', label='obstacle'),
-            Patch(color='#f0a070', label='obstacle region'),
-            Patch(color='#ffe0b0', label='enlarged region'),
-            Patch(color='#a0d0ff', label='narrow space'),
-            Line2D([], [], color='tab:red', label='target trajectory'),
-            Line2D([], [], color='tab:blue', lw=2.5, label='narrow span'),
-            Line2D([], [], color='g', marker='^', ls='', label='landmark'),
-        ],
-        loc='best',
-        fontsize=7,
-    )
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    ax.legend(loc='best', fontsize=7)
+    mapplot.save_figure(fig, path, dpi=120)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

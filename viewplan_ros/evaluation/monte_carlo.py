@@ -615,87 +615,32 @@ def summarize(scenario: str, kind: str, results: Sequence[RunResult]) -> dict[st
 
 
 def plot_run(sim: Simulator, result: RunResult, path: str | Path, title: str = '') -> None:
-    """Draw one recorded run like Fig. 8 / 11: map, obstacle and enlarged regions, target
-    trajectory, viewpoints, predicted (outer) and estimated (inner) 3-sigma ellipses, true path."""
-    import matplotlib
+    """Draw one recorded run like Fig. 8 / 11 (:mod:`viewplan_ros.evaluation.plot`): map,
+    obstacle, enlarged and narrow regions, target trajectory, viewpoints with their predicted
+    (outer) and estimated (inner) 3-sigma ellipses and lines of sight to the landmarks observed
+    there, true path."""
+    from viewplan_ros.evaluation import plot
 
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Ellipse
-
-    fig, ax = plt.subplots(figsize=(11, 6))
-
-    def fill(geom: object, label: str | None = None, **kw: object) -> None:
-        from matplotlib.patches import PathPatch
-        from matplotlib.path import Path as MplPath
-
-        for g in getattr(geom, 'geoms', [geom]):
-            if g.is_empty or g.geom_type != 'Polygon':
-                continue
-            rings = [np.asarray(g.exterior.coords)] + [np.asarray(r.coords) for r in g.interiors]
-            verts = np.concatenate(rings)
-            codes = np.concatenate(
-                [
-                    [MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2) + [MplPath.CLOSEPOLY]
-                    for r in rings
-                ]
-            )
-            ax.add_patch(PathPatch(MplPath(verts, codes), label=label, **kw))
-            label = None
-
-    pm = sim.map
-    fill(pm.enlarged_regions, 'enlarged region', facecolor='#fff2b3', edgecolor='none')
-    fill(pm.narrow_space, 'narrow space', facecolor='#f7c77e', edgecolor='none')
-    fill(pm.obstacle_regions, 'obstacle region', facecolor='#f4b6b6', edgecolor='none')
-    for poly in sim.scenario.obstacle_polygons():
-        fill(poly, facecolor='#555555', edgecolor='k')
+    fig, (ax,) = plot.new_figure((11, 6))
+    plot.draw_map(ax, sim.scenario, sim.map)
     tb = sim.planner.table
-    goal_pts = tb.pts[: tb.n_goal]
-    ax.plot(goal_pts[:, 0], goal_pts[:, 1], 'b--', lw=1, label='target trajectory')
-    lm = sim.planner.landmarks.xy
-    if len(lm):
-        ax.plot(lm[:, 0], lm[:, 1], 'k^', ms=5, label='landmarks')
-    tp = np.array(result.true_path)
-    ax.plot(tp[:, 0], tp[:, 1], 'g-', lw=1.2, label='true path')
-    for i, c in enumerate(result.cycles):
-        for mean, cov, col, lw in (
-            (c.predicted, c.predicted_cov, 'tab:red', 0.8),
-            (c.estimate, c.estimate_cov, 'tab:blue', 1.0),
-        ):
-            major, minor, ang = motion.ellipse_axes(cov[:2, :2])
-            ax.add_patch(
-                Ellipse(
-                    mean[:2],
-                    2 * major,
-                    2 * minor,
-                    angle=math.degrees(ang),
-                    fill=False,
-                    color=col,
-                    lw=lw,
-                )
-            )
-        ax.annotate(
-            '',
-            xy=c.estimate[:2]
-            + 0.25 * np.array([math.cos(c.estimate[2]), math.sin(c.estimate[2])]),
-            xytext=c.estimate[:2],
-            arrowprops={'arrowstyle': '->', 'color': 'k', 'lw': 0.8},
-        )
-        ax.plot(*c.estimate[:2], 'ko', ms=2.5, label='viewpoint (estimate)' if i == 0 else None)
-        for lid in c.landmarks:
-            p = sim.planner.landmarks.positions_of([lid])[0]
-            ax.plot([c.truth[0], p[0]], [c.truth[1], p[1]], ':', color='0.6', lw=0.5)
-    ax.plot([], [], color='tab:red', label='predicted 3σ (outer)')
-    ax.plot([], [], color='tab:blue', label='estimated 3σ (inner)')
-    ax.set_aspect('equal')
-    ax.autoscale_view()
-    ax.set_xlabel('x [m]')
-    ax.set_ylabel('y [m]')
-    ax.set_title(title or f'{sim.scenario.name}: {result.viewpoints} viewpoints, {result.outcome}')
-    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.12), ncol=5, fontsize=8)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=120)
-    plt.close(fig)
+    plot.draw_target_trajectory(ax, tb.pts[: tb.n_goal])
+    plot.draw_true_path(ax, np.asarray(result.true_path))
+    plot.draw_estimates(ax, result.cycles)
+    landmarks = sim.planner.landmarks
+    plot.draw_sight_lines(
+        ax,
+        (
+            (c.truth, landmarks.positions_of([lid])[0])
+            for c in result.cycles
+            for lid in c.landmarks
+        ),
+    )
+    plot.finish_map(
+        ax, title or f'{sim.scenario.name}: {result.viewpoints} viewpoints, {result.outcome}'
+    )
+    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.12), ncol=7, fontsize=8)
+    plot.save_figure(fig, path, dpi=120)
 
 
 # --- command line ----------------------------------------------------------------------------

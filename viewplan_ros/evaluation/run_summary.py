@@ -560,96 +560,32 @@ def viewpoint_ellipses(
 
 
 def plot_run(log: RunLog, path: str | Path, title: str = '') -> None:
-    """Write a PNG: the run like Fig. 11 (map, obstacle regions, target trajectory, viewpoints,
-    predicted and estimated 3-sigma ellipses, true path) above a time chart like Fig. 12 (speed
-    s/T and step length s per cycle, over simulated time)."""
-    import matplotlib
-
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Ellipse
-    from matplotlib.patches import Polygon as MplPolygon
+    """Write a PNG (:mod:`viewplan_ros.evaluation.plot`): the run like Fig. 11 (map, obstacle
+    regions, target trajectory, viewpoints, predicted and estimated 3-sigma ellipses, true path)
+    above a time chart like Fig. 12 (speed s/T and step length s per cycle, over simulated
+    time)."""
+    from viewplan_ros.evaluation import plot
 
     sc = log.scenario
-    fig, (ax, tx) = plt.subplots(2, 1, figsize=(11, 9), gridspec_kw={'height_ratios': [2.2, 1.0]})
-
-    for region in sc.obstacle_regions():
-        for g in getattr(region, 'geoms', [region]):
-            ax.add_patch(
-                MplPolygon(np.asarray(g.exterior.coords), facecolor='#f4b6b6', edgecolor='none')
-            )
-    for poly in sc.obstacle_polygons():
-        ax.add_patch(
-            MplPolygon(np.asarray(poly.exterior.coords), facecolor='#555555', edgecolor='k')
-        )
-    ax.plot([], [], color='#f4b6b6', lw=6, label='obstacle region')
-    if sc.landmarks:
-        ax.plot(
-            [lm.x for lm in sc.landmarks], [lm.y for lm in sc.landmarks], 'k^', ms=5,
-            label='landmarks',
-        )  # fmt: skip
-    if log.trajectory is not None and len(log.trajectory):
-        tr = np.asarray(log.trajectory)
-        ax.plot(tr[:, 0], tr[:, 1], 'b--', lw=1, label='target trajectory')
-    if log.truth:
-        tp = np.array([(x, y) for _t, x, y, _yaw in log.truth])
-        ax.plot(tp[:, 0], tp[:, 1], 'g-', lw=1.2, label='true path')
-    if log.triggers:
-        vp = np.array([(x, y) for _t, x, y in log.triggers])
-        ax.plot(vp[:, 0], vp[:, 1], 'go', ms=3, mfc='none', label='viewpoints (true)')
+    fig, (ax, tx) = plot.new_figure((11, 9), height_ratios=(2.2, 1.0))
+    plot.draw_map(ax, sc)
+    if log.trajectory is not None:
+        plot.draw_target_trajectory(ax, log.trajectory)
+    plot.draw_true_path(ax, np.array([(x, y) for _t, x, y, _yaw in log.truth]))
+    plot.draw_true_viewpoints(ax, np.array([(x, y) for _t, x, y in log.triggers]))
     ells = (
         log.ellipses
         if log.ellipses is not None
         else viewpoint_ellipses(sc, log.poses, log.commands)
     )
-    for i, e in enumerate(ells):
-        pairs = [(e.estimate, e.estimate_cov, 'tab:blue', 1.0)]
-        if e.predicted is not None and e.predicted_cov is not None:
-            pairs.insert(0, (e.predicted, e.predicted_cov, 'tab:red', 0.8))
-        for mean, cov, col, lw in pairs:
-            major, minor, ang = motion.ellipse_axes(np.asarray(cov)[:2, :2])
-            ax.add_patch(
-                Ellipse(
-                    (float(mean[0]), float(mean[1])),
-                    2 * major,
-                    2 * minor,
-                    angle=math.degrees(ang),
-                    fill=False,
-                    color=col,
-                    lw=lw,
-                )
-            )
-        ax.plot(*e.estimate[:2], 'ko', ms=2.5, label='viewpoint (estimate)' if i == 0 else None)
-    ax.plot([], [], color='tab:red', label='predicted 3σ')
-    ax.plot([], [], color='tab:blue', label='estimated 3σ')
-    gx, gy = sc.goal
-    ax.plot([sc.start.x], [sc.start.y], 'ks', ms=6, label='start')
-    ax.plot([gx], [gy], 'k*', ms=10, label='goal')
-    ax.set_aspect('equal')
-    ax.autoscale_view()
-    ax.set_xlabel('x [m]')
-    ax.set_ylabel('y [m]')
-    ax.set_title(title or f'{sc.name}: {log.viewpoints} viewpoints, {log.outcome}')
+    plot.draw_estimates(ax, ells)
+    plot.finish_map(ax, title or f'{sc.name}: {log.viewpoints} viewpoints, {log.outcome}')
     ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.16), ncol=6, fontsize=8)
-
-    # Fig. 12: speed and steps over (simulated) time, one step per cycle
     t0 = log.start_time or 0.0
-    if log.commands:
-        t = np.array([c.stamp - t0 for c in log.commands])
-        speed = np.array([c.speed for c in log.commands])
-        step = np.array([float(c.u[0]) for c in log.commands])
-        tx.step(t, speed, where='post', color='tab:blue', label='speed s/T [m/s]')
-        tx.set_ylabel('speed [m/s]')
-        sx = tx.twinx()
-        sx.plot(t, step, 'o', color='tab:orange', ms=4, label='step s [m]')
-        sx.set_ylabel('step [m]')
-        sx.set_ylim(bottom=0.0)
-        lines = tx.get_legend_handles_labels()
-        more = sx.get_legend_handles_labels()
-        tx.legend(lines[0] + more[0], lines[1] + more[1], loc='upper right', fontsize=8)
-    tx.set_ylim(bottom=0.0)
-    tx.set_xlabel('time [s] (simulated, from the first viewpoint)')
-    tx.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=110)
-    plt.close(fig)
+    plot.draw_speed_chart(
+        tx,
+        np.array([c.stamp - t0 for c in log.commands]),
+        np.array([c.speed for c in log.commands]),
+        np.array([float(c.u[0]) for c in log.commands]),
+    )
+    plot.save_figure(fig, path, dpi=110)
