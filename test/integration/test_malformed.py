@@ -591,12 +591,12 @@ def test_planner_ignores_a_pose_stamped_far_ahead(ros_env: dict[str, str]) -> No
         )
         try:
             sent: list[float] = []
-            node._command = lambda stamp, _u: sent.append(stamp)  # type: ignore[method-assign]
+            node._publish = lambda command: sent.append(command.stamp)  # type: ignore[method-assign]
             now = time.time()
             node._on_pose(pose(now + 1e6))
             node._on_pose(pose(now))
             assert sent == [pytest.approx(now, abs=1e-6)]
-            assert node.counts['future_poses'] == 1
+            assert node.core.counts.future_poses == 1
         finally:
             node.destroy_node()
 

@@ -50,6 +50,10 @@ a ``command`` reader and every reader is matched (counted ``held_commands``). (M
 this: after a planner restart the localizer had counted 113 viewpoints and the base 109, and
 the run ended ``no_safe_step``.)
 
+The rules above and the hand-over are :class:`viewplan_ros.planning.command_policy.PlannerCore`
+(plain Python, unit-tested without DDS); this node is the ROS plumbing around it: parameters,
+QoS, the subscription, publishing, timers, the reader matching and diagnostics.
+
 The pan angle ``phi`` is not part of a base pose: the planner keeps it as the sum of the pan
 increments it commanded, which is exact when the pan servo is (``sigma_pan = 0``, the paper's
 setting); with a noisy pan the localizer's estimate would have to be carried too.
@@ -57,8 +61,6 @@ setting); with a noisy pan the localizer's estimate would have to be carried too
 
 from __future__ import annotations
 
-import json
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path as FilePath
@@ -76,9 +78,15 @@ from viewplan_ros.core.errors import ParameterError
 from viewplan_ros.core.regions import PlanningMap
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.estimation.localizer import LocalizerConfig
-from viewplan_ros.planning.pose_gate import PoseGate
+from viewplan_ros.planning.command_policy import (
+    Command,
+    Decision,
+    LogLine,
+    PlannerCore,
+    PolicyConfig,
+)
 from viewplan_ros.planning.trajectory import plan_target_trajectory
-from viewplan_ros.planning.viewpoint import PlannerConfig, StopCounter, ViewpointPlanner
+from viewplan_ros.planning.viewpoint import PlannerConfig, ViewpointPlanner
 from viewplan_ros.ros import convert as ros_convert
 from viewplan_ros.ros import markers as ros_markers
 from viewplan_ros.ros.node_common import (
@@ -249,7 +257,9 @@ class PlannerParams:
 
 
 class PlannerNode(Node):
-    """Thin ROS layer around :class:`~viewplan_ros.planning.viewpoint.ViewpointPlanner`."""
+    """Thin ROS layer around :class:`~viewplan_ros.planning.command_policy.PlannerCore` (the
+    rules of the module text) and its
+    :class:`~viewplan_ros.planning.viewpoint.ViewpointPlanner`."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('planner', **kwargs)
@@ -270,38 +280,19 @@ class PlannerNode(Node):
         )
         self.planner = ViewpointPlanner(self.scenario, self.trajectory, config, self.map)
         self.cycle_time = self.scenario.robot.cycle_time
-        self.stale_age = self.p.stale_age
+        policy = PolicyConfig(
+            cycle_time=self.cycle_time,
+            stale_age=self.p.stale_age,
+            stamp_tolerance=self.p.stamp_tolerance,
+            restamp_timeout=self.p.restamp_timeout,
+            max_consecutive_stops=self.p.max_consecutive_stops,
+        )
+        state_file = FilePath(self.p.state_file) if self.p.state_file else None
+        self.core = PlannerCore(self.planner, policy, state_file)
         self.add_post_set_parameters_callback(self._on_params)
+        self._log(self.core.resume())
 
-        self.phi = 0.0  # pan relative to the body: the sum of commanded increments
-        self.gate = PoseGate(self.cycle_time, self.p.stamp_tolerance)  # one plan per viewpoint
-        self.state = 'running'
-        self.reason = ''
-        self.counts = {
-            'plans': 0,
-            'steps': 0,
-            'stops': 0,
-            'observe_stops': 0,
-            'stale_poses': 0,
-            'restamped_poses': 0,
-            'restamp_timeouts': 0,
-            'malformed_poses': 0,
-            'future_poses': 0,
-            'resumed': 0,
-            'held_commands': 0,
-            'resent_commands': 0,
-            'state_write_errors': 0,
-        }
         self.awaited = [n for n in self.p.await_subscribers if n]
-        self._held: JointState | None = None  # a command waiting for its readers
-        # the last command (stamp, U), kept in the hand-over file and sent again on resume
-        self.last_command: tuple[float, list[float]] | None = None
-        self._resend = False
-        self.stops = StopCounter()  # stops in a row without progress
-        self.commanded = False  # a command has left (here or, resumed, before the restart)
-        self.state_file = FilePath(self.p.state_file) if self.p.state_file else None
-        if self.state_file is not None and self.state_file.exists():
-            self._resume(self.state_file)
         self.viewpoints: list[np.ndarray] = []
         self.predicted: list[tuple[np.ndarray, np.ndarray]] = []
         self.estimated: list[tuple[np.ndarray, np.ndarray]] = []
@@ -313,18 +304,14 @@ class PlannerNode(Node):
         self.create_subscription(
             PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_READER_QOS
         )
-        self.restamp_timeout = (
-            self.p.restamp_timeout if self.p.restamp_timeout > 0 else 2.0 * self.cycle_time
-        )
         self.create_timer(0.1 * self.cycle_time, self._check_held)  # on the node's (sim) clock
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnose, clock=steady)
         if self.awaited:
             self.create_timer(0.01, self._release, clock=steady)
-        if self._resend and self.last_command is not None:
-            self.counts['resent_commands'] += 1
-            stamp, u = self.last_command
-            self._publish(ros_convert.command_message(stamp, np.array(u), self.cycle_time))
+        resend = self.core.take_resend()
+        if resend is not None:
+            self._publish(resend)
         now = self._now()
         self.path_pub.publish(ros_markers.path_message(self.trajectory, now))
         self.map_pub.publish(ros_markers.map_markers(self.map, now))
@@ -337,133 +324,76 @@ class PlannerNode(Node):
     def _on_params(self, changes) -> None:
         for change in changes:
             if change.name == 'stale_age':
-                self.stale_age = float(change.value)
+                self.core.stale_age = float(change.value)
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
+    def _log(self, lines: tuple[LogLine, ...]) -> None:
+        log = self.get_logger()
+        for line in lines:
+            {'info': log.info, 'warning': log.warning, 'error': log.error}[line.level](line.text)
+        error = self.core.take_save_error()
+        if error:
+            log.error(error)
+
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         parsed = ros_convert.parse_pose(msg)
         if isinstance(parsed, str):
-            self.counts['malformed_poses'] += 1
+            self.core.counts.malformed_poses += 1
             self.get_logger().warning(f'pose ignored: {parsed}')
             return
         stamp, xyt, cov3 = parsed
-        if self.state != 'running':
+        if not self.core.running:
             return
         now = self._now()
         if stamp_far_ahead(stamp, now, self.cycle_time):
             # a pose stamped beyond any viewpoint the localizer can predict: planned from, it
             # would make every real pose after it look stale
-            self.counts['future_poses'] += 1
+            self.core.counts.future_poses += 1
             self.get_logger().warning(
                 f'pose stamped {stamp:.3f} s ignored: {stamp - now:.1f} s ahead of the clock'
             )
             return
-        kind = self.gate.classify(stamp, xyt, cov3)
-        if kind == 'stale':
-            self.counts['stale_poses'] += 1  # already planned from this viewpoint (or older)
-            return
-        if kind == 'restamped':
-            # the viewpoint planned from, re-anchored to its capture instant: one command per
-            # viewpoint (viewplan_ros.planning.pose_gate); later poses are compared with this
-            # stamp. Held: planned from after all if no new viewpoint follows (_check_held)
-            self.counts['restamped_poses'] += 1
-            self.gate.restamped(stamp, xyt, cov3, now)
-            self._save()
-            self._diagnose()
-            return
-        self._plan_or_observe(stamp, xyt, cov3, now)
-
-    def _plan_or_observe(
-        self, stamp: float, xyt: np.ndarray, cov3: np.ndarray, now: float
-    ) -> None:
-        if self.commanded and now - stamp > self.stale_age:
-            self.counts['stale_poses'] += 1
-            self.counts['observe_stops'] += 1
-            self.get_logger().warning(
-                f'pose stamped {stamp:.3f} s not planned from: {now - stamp:.2f} s old '
-                f'(stale_age {self.stale_age:g} s); stopping to observe afresh'
-            )
-            self.gate.planned(stamp, xyt, cov3, 0.0)
-            self._command(stamp, np.zeros(3))
-            self._diagnose()
-            return
-        self._plan_from(stamp, xyt, cov3)
+        self._act(self.core.on_pose(stamp, xyt, cov3, now))
 
     def _check_held(self) -> None:
         """Plan from a held re-stamped pose that no new viewpoint followed (see
         :mod:`viewplan_ros.planning.pose_gate`)."""
-        if self.state != 'running':
-            return
-        now = self._now()
-        held = self.gate.overdue(now, self.restamp_timeout)
-        if held is None:
-            return
-        stamp, xyt, cov3 = held
-        self.counts['restamp_timeouts'] += 1
-        self.get_logger().warning(
-            f'pose stamped {stamp:.3f} s, taken for a re-stamp, was followed by no new viewpoint '
-            f'for {self.restamp_timeout:g} s: planning from it'
-        )
-        self._plan_or_observe(stamp, xyt, cov3, now)
+        decision = self.core.check_held(self._now())
+        if decision is not None:
+            self._act(decision)
 
-    def _plan_from(self, stamp: float, xyt: np.ndarray, cov3: np.ndarray) -> None:
-        x = np.array([xyt[0], xyt[1], xyt[2], self.phi])
-        cov = np.zeros((4, 4))
-        cov[:3, :3] = cov3
-        plan = self.planner.plan(x, cov)
-        self.counts['plans'] += 1
-        if plan.status != 'goal':
-            travel = float(plan.command[0]) if plan.status == 'step' else 0.0
-            self.gate.planned(stamp, xyt, cov3, travel)
-        self.estimated.append((x[:2].copy(), cov3[:2, :2].copy()))
-        if plan.status == 'goal':
-            self.state = 'goal_reached'
-            self.reason = plan.reason
-            self._save()
-            self.get_logger().info(f'goal reached at ({x[0]:.2f}, {x[1]:.2f}): {plan.reason}')
-        elif plan.status == 'step':
-            self.stops.update('step', cov)
-            self.counts['steps'] += 1
-            self._command(stamp, plan.command)
-            self.viewpoints.append(plan.viewpoint[:2].copy())
-            self.predicted.append((plan.viewpoint[:2].copy(), plan.predicted_cov[:2, :2].copy()))
-        else:
-            self.stops.update('stop', cov)
-            self.counts['stops'] += 1
-            self.reason = plan.reason
-            if self.stops.count > self.p.max_consecutive_stops:
-                self.state = 'no_safe_step'
-                self._save()
-                self.get_logger().error(
-                    f'no safe step from ({x[0]:.2f}, {x[1]:.2f}): {plan.reason}; giving up'
+    def _act(self, decision: Decision) -> None:
+        """Log, publish the command, draw the plan and report what the core decided."""
+        self._log(decision.logs)
+        if decision.command is not None:
+            self._publish(decision.command)
+        if decision.plan is not None and decision.x is not None and decision.cov3 is not None:
+            plan, x = decision.plan, decision.x
+            self.estimated.append((x[:2].copy(), decision.cov3[:2, :2].copy()))
+            if decision.kind == 'step':
+                self.viewpoints.append(plan.viewpoint[:2].copy())
+                self.predicted.append(
+                    (plan.viewpoint[:2].copy(), plan.predicted_cov[:2, :2].copy())
                 )
-            else:
-                self.get_logger().warning(f'no safe step ({plan.reason}): stopping to observe')
-                self._command(stamp, np.array([0.0, 0.0, plan.pan_increment]))
-        if self.p.publish_markers:
-            self.map_pub.publish(
-                ros_markers.viewpoint_markers(
-                    stamp, self.viewpoints, self.predicted, self.estimated
+            if self.p.publish_markers:
+                self.map_pub.publish(
+                    ros_markers.viewpoint_markers(
+                        decision.stamp, self.viewpoints, self.predicted, self.estimated
+                    )
                 )
-            )
-        self._diagnose()
+        if decision.changed:
+            self._diagnose()
 
-    def _command(self, stamp: float, u: np.ndarray) -> None:
-        self.phi += float(u[2])
-        self.commanded = True
-        self.last_command = (float(stamp), [float(v) for v in u])
-        self._save()  # before publishing: see the module text
-        self._publish(ros_convert.command_message(stamp, u, self.cycle_time))
-
-    def _publish(self, msg: JointState) -> None:
+    def _publish(self, command: Command) -> None:
         """Publish a command now, or hold it until its readers are matched."""
-        if self._held is not None or not self._readers_matched():
-            self.counts['held_commands'] += 1
-            self._held = msg  # a newer command replaces one still held (the base never had it)
-            return
-        self.command_pub.publish(msg)
+        ready = self.core.held is None and self._readers_matched()
+        out = self.core.offer(command, ready)
+        if out is not None:
+            self.command_pub.publish(
+                ros_convert.command_message(out.stamp, out.array, self.cycle_time)
+            )
 
     def _readers_matched(self) -> bool:
         """Every node of ``await_subscribers`` has a ``command`` reader, all readers matched."""
@@ -477,78 +407,17 @@ class PlannerNode(Node):
         )
 
     def _release(self) -> None:
-        if self._held is not None and self._readers_matched():
-            msg, self._held = self._held, None
-            self.command_pub.publish(msg)
-
-    def _save(self) -> None:
-        """Write the hand-over file (``state_file``), whole."""
-        if self.state_file is None:
+        if self.core.held is None:
             return
-        state = {
-            'last_stamp': self.gate.last_stamp,
-            'phi': self.phi,
-            'state': self.state,
-            'reason': self.reason,
-            'consecutive_stops': self.stops.count,
-            'stop_variance': self.stops.last,
-            'commanded': self.commanded,
-            'command': self.last_command,
-        }
-        tmp = self.state_file.with_name(self.state_file.name + '.tmp')
-        try:
-            tmp.write_text(json.dumps(state), encoding='utf-8')
-            os.replace(tmp, self.state_file)
-        except OSError as exc:  # logged and counted; planning goes on
-            self.counts['state_write_errors'] += 1
-            if self.counts['state_write_errors'] == 1:
-                self.get_logger().error(f'state_file {self.state_file}: {exc}')
-
-    def _resume(self, path: FilePath) -> None:
-        """Take over a previous instance's state from its hand-over file."""
-        try:
-            state = json.loads(path.read_text(encoding='utf-8'))
-            last = state['last_stamp']
-            last_stamp = None if last is None else float(last)
-            phi = float(state['phi'])
-            mode = str(state['state'])
-            if mode not in ('running', 'goal_reached', 'no_safe_step'):
-                raise ValueError(f'unknown state {mode!r}')
-            if not np.isfinite(phi) or (last_stamp is not None and not np.isfinite(last_stamp)):
-                raise ValueError('non-finite stamp or pan')
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            self.get_logger().error(f'state_file {path}: cannot resume ({exc}); starting afresh')
-            return
-        self.gate.last_stamp, self.phi, self.state = last_stamp, phi, mode
-        self.reason = str(state.get('reason', ''))
-        self.stops.count = int(state.get('consecutive_stops', 0))
-        last_var = state.get('stop_variance')
-        self.stops.last = None if last_var is None else float(last_var)
-        self.commanded = bool(state.get('commanded', last_stamp is not None))
-        cmd = state.get('command')
-        try:
-            if cmd is not None:
-                c_stamp, c_u = float(cmd[0]), [float(v) for v in cmd[1]]
-                if len(c_u) == 3 and np.all(np.isfinite([c_stamp, *c_u])):
-                    self.last_command = (c_stamp, c_u)
-                    self._resend = mode == 'running'
-        except (TypeError, ValueError, IndexError):
-            self.get_logger().error(f'state_file {path}: bad command {cmd!r}; not sent again')
-        self.counts['resumed'] = 1
-        self.get_logger().warning(
-            f'resumed from {path}: last planned from {last_stamp}, pan {phi:.4f} rad, {mode}'
-        )
+        out = self.core.release(self._readers_matched())
+        if out is not None:
+            self.command_pub.publish(
+                ros_convert.command_message(out.stamp, out.array, self.cycle_time)
+            )
 
     def _diagnose(self) -> None:
-        level = 0 if self.state in ('running', 'goal_reached') else 2
-        values = {
-            **self.counts,
-            'state': self.state,
-            'reason': self.reason,
-            'goal_reached': self.state == 'goal_reached',
-            'no_safe_step': self.state == 'no_safe_step',
-        }
-        self.diag_pub.publish(diagnostic_array(self, values, level, self.state))
+        values, level = self.core.diagnostics()
+        self.diag_pub.publish(diagnostic_array(self, values, level, self.core.state))
 
 
 def main(args=None) -> int:
