@@ -42,10 +42,11 @@ from shapely.ops import unary_union
 
 from viewplan_ros.core import motion
 from viewplan_ros.core.scenario import Scenario
+from viewplan_ros.ros.contract import COMMAND_JOINTS, parse_command_fields
 
 FloatArray = NDArray[np.float64]
 
-JOINT_NAMES = ('travel', 'steering', 'pan')
+JOINT_NAMES = COMMAND_JOINTS  # the command contract's (viewplan_ros.ros.contract)
 # Commands exactly at a limit are accepted; this absorbs the planner's floating-point rounding.
 _LIMIT_TOLERANCE = 1e-9
 
@@ -162,18 +163,13 @@ class _Cycle:
 def parse_command(
     names: Sequence[str], positions: Sequence[float]
 ) -> tuple[FloatArray | None, str]:
-    """``U = [s, lambda, psi]`` from a JointState's names and positions, or ``(None, reason)``.
-
-    The names must be exactly ``travel``, ``steering`` and ``pan`` (in any order), each once, with
-    one position each.
-    """
-    names = list(names)
-    if len(names) != len(positions):
-        return None, f'{len(names)} joint names but {len(positions)} positions'
-    if sorted(names) != sorted(JOINT_NAMES):
-        return None, f'joint names must be {list(JOINT_NAMES)} (each once), got {names}'
-    value = dict(zip(names, (float(p) for p in positions), strict=True))
-    return np.array([value[n] for n in JOINT_NAMES]), ''
+    """``U = [s, lambda, psi]`` from a JointState's names and positions, or ``(None, reason)``:
+    the command contract's rule (:func:`viewplan_ros.ros.contract.parse_command_fields`: each of
+    ``travel``, ``steering`` and ``pan`` once, in any order, one finite position each)."""
+    u = parse_command_fields(names, positions)
+    if isinstance(u, str):
+        return None, u
+    return u, ''
 
 
 def validate_command(u: FloatArray, pan_at_start: float, scenario: Scenario) -> str:
@@ -338,12 +334,22 @@ class BaseCore:
     def submit(
         self, names: Sequence[str], positions: Sequence[float], stamp: float
     ) -> CommandOutcome:
-        """Hand the base a command (a JointState's names and positions, header stamp [s])."""
+        """Hand the base a command (a JointState's names and positions, header stamp [s]); one
+        that does not parse (:func:`parse_command`) is refused."""
+        u, problem = parse_command(names, positions)
+        return self._submit(u, problem, stamp)
+
+    def submit_command(self, u: FloatArray, stamp: float) -> CommandOutcome:
+        """Hand the base a parsed command ``U = [s, lambda, psi]`` stamped ``stamp`` [s] (the
+        node's way: it parses the message once,
+        :func:`viewplan_ros.ros.contract.parse_command`)."""
+        return self._submit(np.asarray(u, dtype=float), '', stamp)
+
+    def _submit(self, u: FloatArray | None, problem: str, stamp: float) -> CommandOutcome:
         self.counters.commands += 1
         if self.mode is Mode.STOPPED:
             self.counters.refused += 1
             return CommandOutcome('refused', f'base is stopped ({self.fault})')
-        u, problem = parse_command(names, positions)
         if u is None:
             return self._refuse(problem)
         if self._last_stamp is not None and stamp <= self._last_stamp:

@@ -99,7 +99,7 @@ from sim_nodes.base_core import (
 )
 from viewplan_ros.core.errors import ParameterError
 from viewplan_ros.core.scenario import load_scenario
-from viewplan_ros.ros.convert import parse_command
+from viewplan_ros.ros import contract
 from viewplan_ros.ros.node_common import (
     FUTURE_CYCLES,
     RELIABLE_QOS,
@@ -274,17 +274,19 @@ class BaseSimNode(Node):
         self._last_malformed = ''
 
         self.clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
-        self.trigger_pub = self.create_publisher(PoseStamped, 'camera_trigger', TRIGGER_QOS)
-        self.truth_pub = self.create_publisher(PoseStamped, 'ground_truth', TELEMETRY_QOS)
-        self.odom_pub = self.create_publisher(Odometry, 'odom', TELEMETRY_QOS)
-        self.joint_pub = self.create_publisher(JointState, 'joint_states', TELEMETRY_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+        self.trigger_pub = self.create_publisher(PoseStamped, contract.CAMERA_TRIGGER, TRIGGER_QOS)
+        self.truth_pub = self.create_publisher(PoseStamped, contract.GROUND_TRUTH, TELEMETRY_QOS)
+        self.odom_pub = self.create_publisher(Odometry, contract.ODOM, TELEMETRY_QOS)
+        self.joint_pub = self.create_publisher(JointState, contract.JOINT_STATES, TELEMETRY_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, TELEMETRY_QOS)
         self.command_sub = self.create_subscription(
-            JointState, 'command', self._on_command, RELIABLE_QOS
+            JointState, contract.COMMAND, self._on_command, RELIABLE_QOS
         )
         self._waits = self._skip_ahead or self.params.lockstep  # for detections, at viewpoints
         if self._waits:
-            self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
+            self.create_subscription(
+                PointCloud2, contract.DETECTIONS, self._on_detections, RELIABLE_QOS
+            )
         refuse_changes_outside(self, lambda _n, _v: None, self._reread)
         # A steady clock: the tick must not depend on /clock, which this node itself publishes.
         self._timer = self.create_timer(
@@ -412,14 +414,14 @@ class BaseSimNode(Node):
         A command the base cannot execute is counted (``malformed``, the reason in
         ``last_malformed``) and ignored, and the base carries on: it finishes the cycle it is in
         and waits at the next viewpoint for a good command, so bad input never moves it and never
-        stops it for good. Malformed: what :func:`viewplan_ros.ros.convert.parse_command` refuses
+        stops it for good. Malformed: what :func:`viewplan_ros.ros.contract.parse_command` refuses
         (missing, repeated or unknown joints, lengths that differ, non-finite values), a command
         beyond the robot's limits (:func:`sim_nodes.base_core.validate_command`: ``|s| <=
         s_max``, forward or reverse, max_steering, the resulting pan), and a stamp more than two
         cycles ahead of simulated time (it would make every later command look stale). A stamp
         not after the last command's is the core's ``stale``.
         """
-        parsed = parse_command(msg)
+        parsed = contract.parse_command(msg)
         problem = parsed if isinstance(parsed, str) else ''
         if not problem:
             stamp, u = parsed
@@ -433,8 +435,7 @@ class BaseSimNode(Node):
             self.get_logger().warning(f'command ignored: {problem}')
             self._publish_diagnostics()
             return
-        stamp = rm.from_time(msg.header.stamp)
-        outcome = self.core.submit(list(msg.name), list(msg.position), stamp)
+        outcome = self.core.submit_command(u, stamp)  # parsed once, above
         log = self.get_logger()
         if outcome.status == 'stale':
             log.warning(f'ignored a stale command: {outcome.reason}')

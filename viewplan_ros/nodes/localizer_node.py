@@ -50,9 +50,11 @@ from viewplan_ros.estimation.localizer import (
     LocalizerCore,
     RosDetection,
 )
+from viewplan_ros.ros import contract
 from viewplan_ros.ros import convert as ros_convert
 from viewplan_ros.ros import detections as ros_detections
 from viewplan_ros.ros.node_common import (
+    COMMAND_QOS,
     LATCHED_READER_QOS,
     POSE_QOS,
     RELIABLE_QOS,
@@ -204,19 +206,19 @@ class LocalizerNode(Node):
         self.started = False
         self.add_post_set_parameters_callback(self._on_params)
 
-        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose', POSE_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, contract.POSE, POSE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, TELEMETRY_QOS)
         # resumed: transient local, to get the commands missed while down (see above)
         command_qos = RELIABLE_QOS
         if self.resumed:
-            from viewplan_ros.nodes.planner_node import COMMAND_QOS  # (heavy: only when resumed)
-
             command_qos = COMMAND_QOS
-        self.create_subscription(JointState, 'command', self._on_command, command_qos)
-        self.create_subscription(PointCloud2, 'detections', self._on_detections, RELIABLE_QOS)
+        self.create_subscription(JointState, contract.COMMAND, self._on_command, command_qos)
+        self.create_subscription(
+            PointCloud2, contract.DETECTIONS, self._on_detections, RELIABLE_QOS
+        )
         # only the trigger's stamp is used (the capture instant); its pose is the simulator's truth
         self.create_subscription(
-            PoseStamped, 'camera_trigger', self._on_trigger, LATCHED_READER_QOS
+            PoseStamped, contract.CAMERA_TRIGGER, self._on_trigger, LATCHED_READER_QOS
         )
         # Wall-clock timers: simulated time may run 20x faster than a sim-time timer could tick.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -232,7 +234,7 @@ class LocalizerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_command(self, msg: JointState) -> None:
-        parsed = ros_convert.parse_command(msg)
+        parsed = contract.parse_command(msg)
         if isinstance(parsed, str):
             self.malformed['command'] += 1
             self.get_logger().warning(f'command ignored: {parsed}')

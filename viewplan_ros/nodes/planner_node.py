@@ -87,25 +87,23 @@ from viewplan_ros.planning.command_policy import (
 )
 from viewplan_ros.planning.trajectory import plan_target_trajectory
 from viewplan_ros.planning.viewpoint import PlannerConfig, ViewpointPlanner
+from viewplan_ros.ros import contract
 from viewplan_ros.ros import convert as ros_convert
 from viewplan_ros.ros import markers as ros_markers
 from viewplan_ros.ros.node_common import (
+    COMMAND_QOS,  # re-exported: the name users and docs know it by
     LATCHED_QOS,
     LATCHED_READER_QOS,
     TELEMETRY_QOS,
     Param,
     declare_parameters,
     diagnostic_array,
-    latched_qos,
     run_node,
     stamp_far_ahead,
 )
 
 # The viewpoints and ellipses accumulate over a run: latched so RViz joining late sees them all.
 MARKER_QOS = LATCHED_QOS
-# Commands: reliable like RELIABLE_QOS, and transient local so that a restarted localizer gets
-# the commands it missed (a volatile reader, base_sim, matches it and gets only new ones).
-COMMAND_QOS = latched_qos(10)
 
 # The library's defaults are the node's defaults: one source for the evaluated configuration.
 _DEFAULT = PlannerConfig()
@@ -297,12 +295,12 @@ class PlannerNode(Node):
         self.predicted: list[tuple[np.ndarray, np.ndarray]] = []
         self.estimated: list[tuple[np.ndarray, np.ndarray]] = []
 
-        self.command_pub = self.create_publisher(JointState, 'command', COMMAND_QOS)
-        self.path_pub = self.create_publisher(Path, 'target_trajectory', LATCHED_QOS)
-        self.map_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+        self.command_pub = self.create_publisher(JointState, contract.COMMAND, COMMAND_QOS)
+        self.path_pub = self.create_publisher(Path, contract.TARGET_TRAJECTORY, LATCHED_QOS)
+        self.map_pub = self.create_publisher(MarkerArray, contract.MARKERS, MARKER_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, TELEMETRY_QOS)
         self.create_subscription(
-            PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_READER_QOS
+            PoseWithCovarianceStamped, contract.POSE, self._on_pose, LATCHED_READER_QOS
         )
         self.create_timer(0.1 * self.cycle_time, self._check_held)  # on the node's (sim) clock
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -392,7 +390,7 @@ class PlannerNode(Node):
         out = self.core.offer(command, ready)
         if out is not None:
             self.command_pub.publish(
-                ros_convert.command_message(out.stamp, out.array, self.cycle_time)
+                contract.command_message(out.stamp, out.array, self.cycle_time)
             )
 
     def _readers_matched(self) -> bool:
@@ -412,7 +410,7 @@ class PlannerNode(Node):
         out = self.core.release(self._readers_matched())
         if out is not None:
             self.command_pub.publish(
-                ros_convert.command_message(out.stamp, out.array, self.cycle_time)
+                contract.command_message(out.stamp, out.array, self.cycle_time)
             )
 
     def _diagnose(self) -> None:

@@ -2,10 +2,9 @@
 
 This is the node boundary: it imports message types and is not part of the algorithm library.
 
-The ``command`` contract (docs/interfaces.md, "command"): ``sensor_msgs/JointState`` with
-``name = [travel, steering, pan]``, ``position = [s (m), lambda (rad), psi (rad)]``,
-``velocity = [s/T, 0, psi/T]``, frame ``base_link``, header stamp = the stamp of the ``pose``
-planned from (the viewpoint the command leaves).
+The ``command`` contract (docs/interfaces.md, "command") is :mod:`viewplan_ros.ros.contract`:
+its joint names and its build and parse, re-exported here (``command_message``,
+``parse_command``, ``COMMAND_JOINTS``) with the frames.
 
 ``pose``: ``geometry_msgs/PoseWithCovarianceStamped`` in ``map``; the 6x6 covariance is
 (x, y, z, roll, pitch, yaw) and carries the x, y, theta block of the 4x4 state covariance. The
@@ -21,15 +20,22 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseWithCovarianceStamped, Quaternion
 from numpy.typing import NDArray
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
+
+from viewplan_ros.ros.contract import (
+    BASE_FRAME,
+    CAMERA_FRAME,
+    COMMAND_JOINTS,
+    MAP_FRAME,
+    command_message,
+    parse_command,
+)
 
 FloatArray = NDArray[np.float64]
 
-MAP_FRAME = 'map'
-BASE_FRAME = 'base_link'
-CAMERA_FRAME = 'stereo_camera'
-COMMAND_JOINTS = ('travel', 'steering', 'pan')
+# The command contract and the frames live in viewplan_ros.ros.contract; these modules' users
+# (the nodes, bringup, replay, the tests) reach them here too.
+REEXPORTED = (BASE_FRAME, CAMERA_FRAME, COMMAND_JOINTS, MAP_FRAME, command_message, parse_command)
 
 
 def to_time(t: float) -> Time:
@@ -56,51 +62,6 @@ def yaw_quaternion(yaw: float) -> Quaternion:
 def quaternion_yaw(q: Quaternion) -> float:
     """Yaw [rad] of a rotation (its planar part)."""
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
-# --- command ----------------------------------------------------------------------------------
-
-
-def command_message(stamp: float, u: FloatArray, cycle_time: float) -> JointState:
-    """The ``command`` for input ``u = [s, lambda, psi]`` starting at ``stamp``."""
-    s, lam, psi = (float(v) for v in u)
-    return JointState(
-        header=header(stamp, BASE_FRAME),
-        name=list(COMMAND_JOINTS),
-        position=[s, lam, psi],
-        velocity=[s / cycle_time, 0.0, psi / cycle_time],
-        effort=[],
-    )
-
-
-def parse_command(msg: JointState) -> tuple[float, FloatArray] | str:
-    """``(stamp, u)`` from a ``command``, or the reason it is malformed.
-
-    The joints are looked up by name, so their order does not matter. Malformed: a missing,
-    repeated or unknown joint, a ``position`` (or a non-empty ``velocity``/``effort``) whose
-    length differs from ``name``, a non-finite value. A negative travel is a reverse step (the
-    planner's back-up manoeuvre); its bound, ``|s| <= s_max``, is the base's
-    (:func:`sim_nodes.base_core.validate_command`).
-    """
-    names = list(msg.name)
-    if len(set(names)) != len(names):
-        return f'repeated joint names {names}'
-    if len(msg.position) != len(names):
-        return f'{len(names)} names but {len(msg.position)} positions'
-    for field in ('velocity', 'effort'):
-        n = len(getattr(msg, field))
-        if n not in (0, len(names)):
-            return f'{len(names)} names but {n} {field} values'
-    missing = [j for j in COMMAND_JOINTS if j not in names]
-    if missing:
-        return f'missing joints {missing} (got {names})'
-    unknown = [j for j in names if j not in COMMAND_JOINTS]
-    if unknown:
-        return f'unknown joints {unknown} (a command has {list(COMMAND_JOINTS)})'
-    u = np.array([msg.position[names.index(j)] for j in COMMAND_JOINTS], dtype=float)
-    if not np.all(np.isfinite(u)):
-        return f'non-finite position {u.tolist()}'
-    return from_time(msg.header.stamp), u
 
 
 # --- pose with covariance ---------------------------------------------------------------------

@@ -74,6 +74,11 @@ def latched_qos(depth: int) -> QoSProfile:
     )
 
 
+# Commands (viewplan_ros.ros.contract): reliable like RELIABLE_QOS, and transient local so that
+# a restarted localizer gets the commands it missed (a volatile reader, base_sim, matches it and
+# gets only new ones). The planner writes with it; a resumed localizer reads with it.
+COMMAND_QOS = latched_qos(10)
+
 RELIABLE_QOS = QoSProfile(
     depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
 )

@@ -22,7 +22,6 @@ from viewplan_ros.cli.benchmarks import Row, time_calls
 from viewplan_ros.core.scenario import Scenario, load_scenario
 
 _SCENARIO = Path(__file__).resolve().parents[3] / 'config' / 'scenarios' / 'corridor_8m.yaml'
-_NAMES = ['travel', 'steering', 'pan']
 
 
 def _scenario() -> Scenario:
@@ -64,7 +63,7 @@ def _core_rows(sc: Scenario, quick: bool) -> list[Row]:
     for k in range(cycles):
         stamp += 1.0
         steer = 0.2 if (k // 10) % 2 == 0 else -0.2
-        core.submit(_NAMES, [1.0, steer, 0.0], stamp)
+        core.submit_command(np.array([1.0, steer, 0.0]), stamp)
         for _ in range(int(round(open_sc.robot.cycle_time / dt))):
             core.advance(dt)
             core.true_state  # noqa: B018 - what the node publishes every tick
