@@ -103,6 +103,12 @@ without ``base_sim`` here waits for nothing: its nodes subscribe and wait for th
 (``--only NODE ...`` is the older debugging form: it starts only these nodes and waits only for
 them.)
 
+The code follows these steps: :func:`validate` checks the command line into a frozen
+:class:`RunPlan` (or one :class:`InvalidRun` message), a :class:`Supervisor` owns the processes,
+their start order and readiness, respawn, drain, the end events and the signals (the list it
+records them in is handed to it: ``viewplan-bringup`` passes the signals caught before the heavy
+imports), and :func:`report` writes the outputs: the summary JSON, the plot and the exit status.
+
 Exit status: 0 only when the goal was reached without collision and without a false goal (the
 planner declaring the goal while the true pose is outside base_sim's ``goal_tolerance``:
 ``false_goals`` in the summary); 1 for every other end; 2 for invalid input (scenario, parameter
@@ -981,376 +987,567 @@ class _Progress:
         self.stream.flush()
 
 
-_signals: list[int] = []
+# --- 1. validation: the run's plan (no ROS, nothing started) -----------------------------------
 
 
-def _on_signal(signum: int, _frame: FrameType | None) -> None:
-    _signals.append(signum)
+class InvalidRun(Exception):
+    """Bad input: the message names what is wrong and where (printed as ``error: MESSAGE``)."""
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the system on one scenario; see the module text. Returns the exit status."""
+@dataclass(frozen=True)
+class RunPlan:
+    """Everything a run needs, checked by :func:`validate` before anything starts.
+
+    ``specs`` are the nodes started here (with ``--faults`` the relay too, where the detector
+    runs); ``expected`` names every node of the run, with ``--nodes`` also those started
+    elsewhere; ``extra`` holds each node's additional ROS arguments from ``--faults``."""
+
+    scenario: Scenario
+    scenario_path: str  # absolute
+    params_file: str | None  # absolute; None: no parameter file
+    param_values: dict[str, dict[str, Any]]  # the parameter file's sections, checked
+    specs: tuple[NodeSpec, ...]
+    expected: tuple[str, ...]
+    extra: dict[str, tuple[str, ...]]
+    seed: int | None
+    rate: float | str | None
+    timeout: float
+    respawn: int
+    discovery: str | None
+    namespace: str | None  # fully qualified ('/robot1'), or None
+    record: str | None
+    summary: str | None
+    plot: str | None
+    log_dir: str | None
+    ros_args: tuple[str, ...]  # for bringup's own monitor node
+
+    @property
+    def awaited(self) -> list[str]:
+        """The nodes base_sim holds the start-up viewpoint for, but bringup's monitor: every
+        other node of the run, and the recorder (with ``--record``: so the bag gets base_sim's
+        first messages; measured by test_bag_integrity, without it 2 of 32 interrupted
+        recordings had nothing from base_sim, which started 16 s after it)."""
+        names = [name for name in self.expected if name != 'base_sim']
+        return [*names, RECORDER.name] if self.record else names
+
+    @property
+    def base_here(self) -> bool:
+        """base_sim is started by this bringup."""
+        return any(spec.name == 'base_sim' for spec in self.specs)
+
+    @property
+    def awaited_by_base(self) -> list[str]:
+        """base_sim's ``await_nodes``: :attr:`awaited`, and with base_sim here the monitor,
+        which subscribes once it has discovered every node (see MonitorNode.subscribe):
+        discovery is pairwise, and a run that is over in seconds (--rate max) can end before a
+        late pair has met (measured: no localizer diagnostics, no perception in the summary)."""
+        return [*self.awaited, 'bringup_monitor'] if self.base_here else self.awaited
+
+    def _ns_args(self) -> list[str]:
+        return ['-r', f'__ns:={self.namespace}'] if self.namespace else []
+
+    def recorder_command(self) -> list[str]:
+        """The recorder's command line (``--record``)."""
+        return [
+            sys.executable,
+            '-m',
+            RECORDER.module,
+            '--output',
+            str(self.record),
+            '--custom',
+            f'viewplan.scenario_path={self.scenario_path}',
+            '--custom',
+            f'viewplan.scenario_yaml={Path(self.scenario_path).read_text(encoding="utf-8")}',
+            '--ros-args',
+            *self._ns_args(),
+        ]
+
+    def node_commands(self, state_dir: Path) -> list[tuple[str, list[str]]]:
+        """``(name, command line)`` of every node started here. The localizer and the planner
+        get their restart hand-over file in ``state_dir``; a restarted planner holds its
+        commands until base_sim and the localizer have matched its new writer."""
+        extra = {name: list(args) for name, args in self.extra.items()}
+        for name in HANDOVER_NODES:
+            extra[name] = [*extra.get(name, []), '-p', f'state_file:={state_dir / f"{name}.json"}']
+        extra['planner'] = [
+            *extra.get('planner', []),
+            '-p',
+            'await_subscribers:=[base_sim,localizer]',
+        ]
+        return [
+            (
+                spec.name,
+                node_command(
+                    spec,
+                    self.scenario_path,
+                    self.params_file,
+                    self.seed,
+                    self.rate,
+                    self.namespace,
+                    await_nodes=self.awaited_by_base,
+                    extra=extra.get(spec.name, ()),
+                ),
+            )
+            for spec in self.specs
+        ]
+
+
+def parse_command_line(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str]]:
+    """The options, and the ROS arguments after ``--ros-args`` (``ros2 run ... --ros-args``:
+    for bringup's own monitor node). A bad option exits 2 (argparse)."""
     args = list(sys.argv[1:] if argv is None else argv)
     ros_args: list[str] = []
-    if '--ros-args' in args:  # `ros2 run ... --ros-args ...`: for bringup's own monitor node
+    if '--ros-args' in args:
         i = args.index('--ros-args')
         args, ros_args = args[:i], args[i + 1 :]
-    opts = build_parser().parse_args(args)
-    err = sys.stderr
-    # 1. validate everything before anything starts
+    return build_parser().parse_args(args), ros_args
+
+
+def _namespace(text: str) -> str:
+    """``--namespace`` fully qualified (rcl wants it so: 'robot1' means '/robot1')."""
+    ns_text = '/' + text.strip('/')
+    parts = ns_text[1:].split('/')
+    if not all(part and (part[0].isalpha() or part[0] == '_') for part in parts) or not all(
+        ch.isalnum() or ch in '_/' for ch in ns_text
+    ):
+        raise InvalidRun(
+            f'--namespace: {text!r} is not a ROS namespace (letters, digits '
+            "and '_', each part starting with a letter or '_', parts separated by '/')"
+        )
+    return ns_text
+
+
+def validate(opts: argparse.Namespace, ros_args: Sequence[str] = ()) -> RunPlan:
+    """Check everything a run needs before anything starts (module text, step 1): the
+    scenario, the option combinations, ``--faults``, the node modules, the parameter file,
+    ``--timeout``, ``--namespace`` and that the ``--record`` bag is new. Raises
+    :class:`InvalidRun` with the first problem."""
     try:
         scenario = load_scenario(opts.scenario)
     except ScenarioError as exc:
-        print(f'error: {exc}', file=err)
-        return EXIT_INVALID
+        raise InvalidRun(str(exc)) from None
     if opts.only is not None and opts.nodes is not None:
-        print('error: --only and --nodes: give one of them', file=err)
-        return EXIT_INVALID
+        raise InvalidRun('--only and --nodes: give one of them')
     faults: FaultSpec | None = None
     if opts.faults is not None:
         try:
             faults = parse_spec(opts.faults)
         except ValueError as exc:
-            print(f'error: --faults: {exc}', file=err)
-            return EXIT_INVALID
+            raise InvalidRun(f'--faults: {exc}') from None
         if not 0 <= opts.fault_seed < 2**31:
-            print(f'error: --fault-seed: must lie in 0..2^31-1, got {opts.fault_seed}', file=err)
-            return EXIT_INVALID
+            raise InvalidRun(f'--fault-seed: must lie in 0..2^31-1, got {opts.fault_seed}')
     system = (*NODES, RELAY) if faults is not None else NODES
     chosen = opts.nodes if opts.nodes is not None else opts.only
     if chosen is not None and faults is not None and 'segment_detector' in chosen:
         chosen = [*chosen, RELAY.name]  # the relay runs where the detector runs
-    specs = [n for n in system if chosen is None or n.name in chosen]
+    specs = tuple(n for n in system if chosen is None or n.name in chosen)
     # the nodes base_sim waits for: with --nodes also those running elsewhere
-    expected = [n.name for n in (system if opts.nodes is not None else specs)]
+    expected = tuple(n.name for n in (system if opts.nodes is not None else specs))
     extra = fault_arguments(faults, opts.fault_seed) if faults is not None else {}
     missing = missing_modules([*specs, *([RECORDER] if opts.record else [])])
     if missing:
         names = ', '.join(f'{m.name} ({m.module})' for m in missing)
-        print(f'error: cannot start: node module not found: {names}', file=err)
-        return EXIT_INVALID
+        raise InvalidRun(f'cannot start: node module not found: {names}')
     params_file = opts.params or default_params_file()
     try:
         param_values = validate_params_file(params_file) if params_file is not None else {}
         if opts.timeout <= 0 or not math.isfinite(opts.timeout):
             raise ParameterError(f'--timeout: must be a positive number, got {opts.timeout}')
     except ParameterError as exc:
-        print(f'error: {exc}', file=err)
-        return EXIT_INVALID
-    if opts.namespace is not None:
-        # rcl wants a fully qualified namespace: 'robot1' means '/robot1'
-        ns_text = '/' + opts.namespace.strip('/')
-        parts = ns_text[1:].split('/')
-        if not all(part and (part[0].isalpha() or part[0] == '_') for part in parts) or not all(
-            ch.isalnum() or ch in '_/' for ch in ns_text
-        ):
-            print(
-                f'error: --namespace: {opts.namespace!r} is not a ROS namespace (letters, digits '
-                "and '_', each part starting with a letter or '_', parts separated by '/')",
-                file=err,
-            )
-            return EXIT_INVALID
-        opts.namespace = ns_text
+        raise InvalidRun(str(exc)) from None
+    namespace = _namespace(opts.namespace) if opts.namespace is not None else None
     if opts.record and Path(opts.record).exists():
-        print(f'error: --record: {opts.record} exists already (a bag must be new)', file=err)
-        return EXIT_INVALID
-
-    env = ros_environment(dict(os.environ), opts.discovery)
-    os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
-    log_dir = Path(opts.log_dir or tempfile.mkdtemp(prefix='viewplan_bringup_'))
-    log_dir.mkdir(parents=True, exist_ok=True)
-    env = fastdds_environment(env, log_dir)
-    for key in ('FASTRTPS_DEFAULT_PROFILES_FILE',):
-        if key in env:
-            os.environ[key] = env[key]
-    scenario_path = str(Path(opts.scenario).resolve())
-    pfile = str(Path(params_file).resolve()) if params_file is not None else None
-    ns = ['-r', f'__ns:={opts.namespace}'] if opts.namespace else []
-
-    children: list[Child] = []
-    recorder: Child | None = None
-    if opts.record:
-        recorder = Child(
-            RECORDER.name,
-            [
-                sys.executable,
-                '-m',
-                RECORDER.module,
-                '--output',
-                str(opts.record),
-                '--custom',
-                f'viewplan.scenario_path={scenario_path}',
-                '--custom',
-                f'viewplan.scenario_yaml={Path(scenario_path).read_text(encoding="utf-8")}',
-                '--ros-args',
-                *ns,
-            ],
-            log_dir / 'recorder.log',
-        )
-    awaited = [name for name in expected if name != 'base_sim']
-    base_here = any(spec.name == 'base_sim' for spec in specs)
-    if recorder is not None:
-        # base_sim holds the start-up viewpoint until the recorder is in its graph too, so the
-        # bag gets base_sim's first messages (measured by test_bag_integrity: without this, 2 of
-        # 32 interrupted recordings had nothing from base_sim, which started 16 s after it)
-        awaited.append(RECORDER.name)
-    # restart hand-over files of the localizer and the planner (see their modules), fresh per run
-    state_dir = log_dir / 'state'
-    state_dir.mkdir(exist_ok=True)
-    for name in HANDOVER_NODES:
-        for old in (state_dir / f'{name}.json', state_dir / f'{name}.json.tmp'):
-            old.unlink(missing_ok=True)
-        extra[name] = [*extra.get(name, []), '-p', f'state_file:={state_dir / f"{name}.json"}']
-    if base_here:
-        # the monitor subscribes once it has discovered every node (see MonitorNode.subscribe):
-        # discovery is pairwise, and a run that is over in seconds (--rate max) can end before a
-        # late pair has met (measured: no localizer diagnostics, no perception in the summary)
-        awaited_by_base = [*awaited, 'bringup_monitor']
-    else:
-        awaited_by_base = awaited
-    # a restarted planner holds its commands until these have matched its new writer
-    extra['planner'] = [*extra.get('planner', []), '-p', 'await_subscribers:=[base_sim,localizer]']
-    for spec in specs:
-        cmd = node_command(
-            spec,
-            scenario_path,
-            pfile,
-            opts.seed,
-            opts.rate,
-            opts.namespace,
-            await_nodes=awaited_by_base,
-            extra=extra.get(spec.name, ()),
-        )
-        children.append(Child(spec.name, cmd, log_dir / f'{spec.name}.log'))
-
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    log = RunLog(scenario)
-    end = EndState()
-    progress = _Progress(err)
-    reason = 'interrupted'
-    detail = ''
-    starting: set[str] = set()  # children stopped while perhaps still starting (SIGTERM first)
-    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    context = rclpy.Context()
-    rclpy.init(
-        args=['bringup', '--ros-args', *ns, *ros_args],
-        context=context,
-        signal_handler_options=SignalHandlerOptions.NO,
-    )
-    from rclpy.executors import SingleThreadedExecutor
-
-    monitor = _make_monitor(scenario, log, end, context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(monitor)
-    t0 = time.monotonic()
-    progress.message(
-        f"bringup: scenario '{scenario.name}', ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
-        f'discovery {env["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()}, logs in {log_dir}'
+        raise InvalidRun(f'--record: {opts.record} exists already (a bag must be new)')
+    return RunPlan(
+        scenario=scenario,
+        scenario_path=str(Path(opts.scenario).resolve()),
+        params_file=str(Path(params_file).resolve()) if params_file is not None else None,
+        param_values=param_values,
+        specs=specs,
+        expected=expected,
+        extra={name: tuple(args) for name, args in extra.items()},
+        seed=opts.seed,
+        rate=opts.rate,
+        timeout=opts.timeout,
+        respawn=opts.respawn,
+        discovery=opts.discovery,
+        namespace=namespace,
+        record=opts.record,
+        summary=opts.summary,
+        plot=opts.plot,
+        log_dir=opts.log_dir,
+        ros_args=tuple(ros_args),
     )
 
-    def spin_for(seconds: float, until: Callable[[], bool] = lambda: False) -> bool:
+
+# --- 2. supervision ------------------------------------------------------------------------------
+
+
+@dataclass
+class RunResult:
+    """How a supervised run ended: the end reason and its detail, what the monitor saw, the
+    children's exit codes, which of them were stopped while perhaps still starting (SIGTERM
+    first), the wall clock at the end and the recorder's last log line (``--record``)."""
+
+    reason: str
+    detail: str
+    log: RunLog
+    end: EndState
+    codes: dict[str, int | None]
+    starting: set[str]
+    ended: float
+    bag_note: str | None = None
+
+
+class Supervisor:
+    """Starts the run's processes in order, waits for their readiness, restarts (``--respawn``)
+    and drains after a death, ends on the first end event or signal, and stops every child
+    (module text, steps 2-5).
+
+    Signals: ``signals`` is the list the stop signals are recorded in. ``viewplan-bringup``
+    (:mod:`viewplan_ros.cli.bringup_cli`) passes the list its early handler has filled since
+    before the heavy imports, and keeps that handler installed until :meth:`run` installs this
+    object's own, which appends to the same list: no signal is lost in between. A signal
+    recorded before any process started ends the run there (``interrupted``); once children
+    run, a signal ends the watch loop within one spin (50 ms), no further child is started, and
+    every child and the recorder are stopped (:func:`stop_children`)."""
+
+    def __init__(
+        self,
+        plan: RunPlan,
+        signals: list[int] | None = None,
+        t_start: float | None = None,
+        err: TextIO | None = None,
+    ) -> None:
+        self.plan = plan
+        self.signals: list[int] = [] if signals is None else signals
+        self.t_start = T_START if t_start is None else t_start
+        self.progress = _Progress(sys.stderr if err is None else err)
+        self.children: list[Child] = []
+        self.recorder: Child | None = None
+        self.log = RunLog(plan.scenario)
+        self.end = EndState()
+        self.reason = 'interrupted'
+        self.detail = ''
+        # the watch loop's state
+        self.settle_until: float | None = None
+        self.died: Child | None = None  # the first child that died for good (no restart left)
+        self.died_code: int | None = None
+        self.drain_until = 0.0
+        self.late_warned = False
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        self.signals.append(signum)
+
+    # --- set-up ---------------------------------------------------------------------------
+
+    def _prepare(self) -> None:
+        """The children's environment (domain, discovery, the Fast DDS profile), the log
+        directory, fresh restart hand-over files, and the children (not started)."""
+        plan = self.plan
+        env = ros_environment(dict(os.environ), plan.discovery)
+        os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        self.log_dir = Path(plan.log_dir or tempfile.mkdtemp(prefix='viewplan_bringup_'))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        env = fastdds_environment(env, self.log_dir)
+        for key in ('FASTRTPS_DEFAULT_PROFILES_FILE',):
+            if key in env:
+                os.environ[key] = env[key]
+        self.env = env
+        if plan.record:
+            self.recorder = Child(
+                RECORDER.name, plan.recorder_command(), self.log_dir / 'recorder.log'
+            )
+        # restart hand-over files of the localizer and the planner (see their modules), fresh
+        state_dir = self.log_dir / 'state'
+        state_dir.mkdir(exist_ok=True)
+        for name in HANDOVER_NODES:
+            for old in (state_dir / f'{name}.json', state_dir / f'{name}.json.tmp'):
+                old.unlink(missing_ok=True)
+        self.children = [
+            Child(name, cmd, self.log_dir / f'{name}.log')
+            for name, cmd in plan.node_commands(state_dir)
+        ]
+        # with --nodes, the nodes started elsewhere are waited for as well
+        self.elsewhere = [n for n in plan.awaited if n not in {c.name for c in self.children}]
+
+    def _all(self) -> list[Child]:
+        return [*self.children, *([self.recorder] if self.recorder else [])]
+
+    def spin_for(self, seconds: float, until: Callable[[], bool] = lambda: False) -> bool:
+        """Spin the monitor until ``until()``, a signal, or ``seconds``; ``until()``."""
         deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline and not _signals:
+        while time.monotonic() < deadline and not self.signals:
             if until():
                 return True
-            executor.spin_once(timeout_sec=0.05)
+            self.executor.spin_once(timeout_sec=0.05)
         return until()
 
-    if _signals:  # a signal during validation (viewplan-bringup collects them from the start)
-        signal.signal(signal.SIGINT, previous[signal.SIGINT])
-        signal.signal(signal.SIGTERM, previous[signal.SIGTERM])
-        progress.message(
-            f'bringup: ended: interrupted ({signal.Signals(_signals[0]).name}) before any '
-            'process started'
-        )
-        return EXIT_NOT_REACHED
-    try:
-        if recorder is not None:
-            recorder.start(env)
-            progress.message(f'started recorder (pid {recorder.proc.pid}) -> {opts.record}')
+    def subscribed(self, name: str) -> bool:
+        """Node ``name`` is in the graph with a subscription of its own."""
+        try:
+            subs = self.monitor.get_subscriber_names_and_types_by_node(
+                name, self.plan.namespace or '/'
+            )
+        except Exception:  # noqa: BLE001 - not in the graph yet
+            return False
+        # /clock (use_sim_time) and /parameter_events come with the node itself, before its
+        # constructor has built anything: wait for a subscription of its own
+        return any(topic not in ('/clock', '/parameter_events') for topic, _types in subs)
 
-            def recorder_ready() -> bool:
-                infos = monitor.get_subscriptions_info_by_topic(
-                    monitor.resolve_topic_name('command')
-                )
-                return any(i.node_name == RECORDER.name for i in infos)
+    def all_discovered(self) -> bool:
+        """Every child (or its exit) and every node started elsewhere is in the graph."""
+        return all(
+            self.subscribed(c.name) or c.returncode is not None for c in self.children
+        ) and all(self.subscribed(n) for n in self.elsewhere)
 
-            if (
-                not spin_for(
-                    RECORDER_READY_S, lambda: recorder_ready() or recorder.returncode is not None
-                )
-                and not _signals
-            ):
-                raise RuntimeError('the recorder did not subscribe in time')
-            if recorder.returncode is not None:
-                raise RuntimeError(
-                    f'the recorder exited with code {recorder.returncode}: {recorder.tail(3)}'
-                )
-        # Every node at once, base_sim (the clock and the viewpoint trigger) too: it holds the
-        # start-up viewpoint until every other node (await_nodes, with --nodes also those
-        # started elsewhere) is in its graph with its own readers and they are matched, so the
-        # trigger reaches the camera live however late a node comes. (Before base_sim waited
-        # for the readers, the camera missed the start-up trigger in 2 of 4 runs started at
-        # once; bringup then started base_sim last, which cost its import time and a second.)
-        for c in children:
-            if _signals:  # interrupted while starting: start nothing more (the loop below ends)
-                break
-            c.start(env)
-            progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
-        late_warned = not any(c.name == 'base_sim' for c in children)
-        ns_name = opts.namespace or '/'
+    def _start_recorder(self, recorder: Child) -> None:
+        """Start the recorder and wait until it has subscribed (RuntimeError if it does not)."""
+        recorder.start(self.env)
+        self.progress.message(f'started recorder (pid {recorder.proc.pid}) -> {self.plan.record}')  # type: ignore[union-attr]
 
-        def subscribed(name: str) -> bool:
-            try:
-                subs = monitor.get_subscriber_names_and_types_by_node(name, ns_name)
-            except Exception:  # noqa: BLE001 - not in the graph yet
-                return False
-            # /clock (use_sim_time) and /parameter_events come with the node itself, before its
-            # constructor has built anything: wait for a subscription of its own
-            return any(topic not in ('/clock', '/parameter_events') for topic, _types in subs)
+        def recorder_ready() -> bool:
+            infos = self.monitor.get_subscriptions_info_by_topic(
+                self.monitor.resolve_topic_name('command')
+            )
+            return any(i.node_name == RECORDER.name for i in infos)
 
-        # with --nodes, the nodes started elsewhere are waited for as well
-        elsewhere = [n for n in awaited if n not in {c.name for c in children}]
-
-        def all_discovered() -> bool:
-            return all(subscribed(c.name) or c.returncode is not None for c in children) and all(
-                subscribed(n) for n in elsewhere
+        if (
+            not self.spin_for(
+                RECORDER_READY_S, lambda: recorder_ready() or recorder.returncode is not None
+            )
+            and not self.signals
+        ):
+            raise RuntimeError('the recorder did not subscribe in time')
+        if recorder.returncode is not None:
+            raise RuntimeError(
+                f'the recorder exited with code {recorder.returncode}: {recorder.tail(3)}'
             )
 
-        if not base_here:
-            monitor.subscribe()
-
-        settle_until: float | None = None
-        died: Child | None = None  # the first child that died for good (no restart left)
-        died_code: int | None = None
-        drain_until = 0.0
-        while True:
-            if _signals:
-                reason = 'interrupted'
-                detail = signal.Signals(_signals[0]).name
+    def _start_children(self) -> None:
+        """Every node at once, base_sim (the clock and the viewpoint trigger) too: it holds the
+        start-up viewpoint until every other node (await_nodes, with --nodes also those started
+        elsewhere) is in its graph with its own readers and they are matched, so the trigger
+        reaches the camera live however late a node comes. (Before base_sim waited for the
+        readers, the camera missed the start-up trigger in 2 of 4 runs started at once; bringup
+        then started base_sim last, which cost its import time and a second.)"""
+        for c in self.children:
+            if self.signals:  # interrupted while starting: start nothing more
                 break
-            executor.spin_once(timeout_sec=0.05)
+            c.start(self.env)
+            self.progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
+
+    # --- the run ----------------------------------------------------------------------------
+
+    def run(self) -> RunResult | None:
+        """Start, watch and stop the run; None if a signal came before any process started
+        (the message says so)."""
+        self._prepare()
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        plan = self.plan
+        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        context = rclpy.Context()
+        rclpy.init(
+            args=['bringup', '--ros-args', *plan._ns_args(), *plan.ros_args],
+            context=context,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
+        self.monitor = _make_monitor(plan.scenario, self.log, self.end, context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.monitor)
+        self.t0 = time.monotonic()
+        env = self.env
+        self.progress.message(
+            f"bringup: scenario '{plan.scenario.name}', ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
+            f'discovery {env["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()}, logs in {self.log_dir}'
+        )
+        if self.signals:  # a signal during validation (viewplan-bringup collects them early)
+            for s, h in previous.items():
+                signal.signal(s, h)
+            self.progress.message(
+                f'bringup: ended: interrupted ({signal.Signals(self.signals[0]).name}) before '
+                'any process started'
+            )
+            return None
+        starting: set[str] = set()  # children stopped while perhaps still starting
+        try:
+            if self.recorder is not None:
+                self._start_recorder(self.recorder)
+            self._start_children()
+            self.late_warned = not any(c.name == 'base_sim' for c in self.children)
+            if not plan.base_here:
+                self.monitor.subscribe()
+            self._watch()
+            if self.died is not None:
+                self._explain_death(self.died)
+        except RuntimeError as exc:
+            self.reason, self.detail = 'failed', str(exc)
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+            self.progress.show(self.log, time.monotonic() - self.t0, force=True)
+            starting, codes = self._stop()
+            self.executor.shutdown()
+            self.monitor.destroy_node()
+            rclpy.try_shutdown(context=context)
+        return RunResult(
+            self.reason,
+            self.detail,
+            self.log,
+            self.end,
+            codes,
+            starting,
+            time.monotonic(),
+            None if self.recorder is None else self.recorder.tail(1),
+        )
+
+    def _watch(self) -> None:
+        """Spin until the first end event (module text, step 5); sets the reason and detail."""
+        while True:
+            if self.signals:
+                self.reason = 'interrupted'
+                self.detail = signal.Signals(self.signals[0]).name
+                return
+            self.executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
-            progress.show(log, now - t0)
-            if not monitor.subscribed and all_discovered():
-                monitor.subscribe()
-            if end.first_viewpoint is None and log.triggers:
-                end.first_viewpoint = now - T_START
-                progress.message(f'bringup: viewpoint 0 at {end.first_viewpoint:.2f} s wall')
-            if not late_warned and now - t0 > NODES_READY_S:
-                late_warned = True
-                if not log.triggers:
-                    progress.message(
-                        f'bringup: warning: no start-up viewpoint after {NODES_READY_S:g} s: '
-                        f'base_sim waits for {", ".join(awaited_by_base)}; not discovered by '
-                        'bringup: '
-                        + (
-                            ', '.join(
-                                [c.name for c in children if not subscribed(c.name)]
-                                + [f'{n} (elsewhere)' for n in elsewhere if not subscribed(n)]
-                            )
-                            or 'none'
-                        )
-                    )
-            dead = [
-                c
-                for c in [*children, *([recorder] if recorder else [])]
-                if c.returncode is not None and not c.reported
-            ]
-            if dead and settle_until is None:
-                c = dead[0]
-                if c is not recorder and c.restarts < opts.respawn:
-                    c.restarts += 1
-                    progress.message(
-                        f'{c.name} exited with code {c.returncode}; restarting '
-                        f'({c.restarts}/{opts.respawn})'
-                    )
-                    c.log.close()
-                    c.start(env)
-                    continue
-                c.reported = True
-                if died is None:
-                    died, died_code = c, c.returncode
-                    if c is recorder or c.name == 'base_sim' or not end.sim_seen:
-                        # nothing to watch: the simulator (or the bag) is gone, or no base_sim
-                        # has reported yet (none started, or it is still starting up)
-                        break
-                    # watch on until the robot has stopped (see the module text)
-                    drain_until = now + DRAIN_S
-                    progress.message(
-                        f'{c.name} exited with code {c.returncode}; watching where the robot stops'
-                    )
-                else:
-                    end.notes.append(f'{c.name} exited with code {c.returncode} as well')
-            if settle_until is None:
-                if end.collisions > 0:
-                    reason, detail = 'collision', f'{end.collisions} collision(s) (base_sim)'
-                elif end.no_safe_step is not None:
-                    reason, detail = 'no_safe_step', end.no_safe_step
-                elif end.planner_goal or (
-                    end.sim_goal and 'planner' not in {c.name for c in children}
-                ):
-                    reason = 'goal'
-                elif died is not None and end.waited(2.0 * scenario.robot.cycle_time):
-                    reason, detail = 'stopped', 'waiting for a command'
-                    break  # the waiting base's diagnostics are the last word
-                elif died is not None and now > drain_until:
-                    reason, detail = 'still_moving', f'still moving after {DRAIN_S:g} s wall'
-                    break
-                elif now - t0 > opts.timeout:
-                    reason, detail = 'timeout', f'{opts.timeout:g} s wall'
-                    break
-                else:
-                    continue
-                settle_until = now + SETTLE_S  # let base_sim's last diagnostics and truth arrive
-            elif now >= settle_until or (
-                reason == 'goal'
+            self._observe(now)
+            deaths = self._deaths(now)
+            if deaths == 'restarted':
+                continue
+            if deaths == 'ended' or self._ended(now):
+                return
+
+    def _observe(self, now: float) -> None:
+        """Progress, the monitor's subscriptions, the start-up viewpoint and the warning when
+        it is late."""
+        log, end = self.log, self.end
+        self.progress.show(log, now - self.t0)
+        if not self.monitor.subscribed and self.all_discovered():
+            self.monitor.subscribe()
+        if end.first_viewpoint is None and log.triggers:
+            end.first_viewpoint = now - self.t_start
+            self.progress.message(f'bringup: viewpoint 0 at {end.first_viewpoint:.2f} s wall')
+        if not self.late_warned and now - self.t0 > NODES_READY_S:
+            self.late_warned = True
+            if not log.triggers:
+                missing = [c.name for c in self.children if not self.subscribed(c.name)] + [
+                    f'{n} (elsewhere)' for n in self.elsewhere if not self.subscribed(n)
+                ]
+                self.progress.message(
+                    f'bringup: warning: no start-up viewpoint after {NODES_READY_S:g} s: '
+                    f'base_sim waits for {", ".join(self.plan.awaited_by_base)}; not discovered '
+                    'by bringup: ' + (', '.join(missing) or 'none')
+                )
+
+    def _deaths(self, now: float) -> str:
+        """A child that exited: restarted (``--respawn``: 'restarted'), or the first death for
+        good, after which the run drains (or ends at once: 'ended'); '' otherwise."""
+        dead = [c for c in self._all() if c.returncode is not None and not c.reported]
+        if not dead or self.settle_until is not None:
+            return ''
+        c = dead[0]
+        if c is not self.recorder and c.restarts < self.plan.respawn:
+            c.restarts += 1
+            self.progress.message(
+                f'{c.name} exited with code {c.returncode}; restarting '
+                f'({c.restarts}/{self.plan.respawn})'
+            )
+            c.log.close()
+            c.start(self.env)
+            return 'restarted'
+        c.reported = True
+        if self.died is not None:
+            self.end.notes.append(f'{c.name} exited with code {c.returncode} as well')
+            return ''
+        self.died, self.died_code = c, c.returncode
+        if c is self.recorder or c.name == 'base_sim' or not self.end.sim_seen:
+            # nothing to watch: the simulator (or the bag) is gone, or no base_sim has
+            # reported yet (none started, or it is still starting up)
+            return 'ended'
+        # watch on until the robot has stopped (see the module text)
+        self.drain_until = now + DRAIN_S
+        self.progress.message(
+            f'{c.name} exited with code {c.returncode}; watching where the robot stops'
+        )
+        return ''
+
+    def _ended(self, now: float) -> bool:
+        """The end events, then the settling time after goal, collision or no safe step."""
+        end = self.end
+        if self.settle_until is not None:
+            return now >= self.settle_until or (
+                self.reason == 'goal'
                 and end.stopped_at_goal()
                 and end.last_capture_answered()
                 and end.localizer_caught_up()
-            ):
-                break
-        if died is not None:
-            # the run ends child_died whatever followed; the detail says what did
-            after = {
-                'stopped': 'then the base stopped at a viewpoint, waiting for a command',
-                'still_moving': f'the base was still moving {DRAIN_S:g} s later',
-                'goal': 'the planner then reported the goal',
-                'collision': f'then a collision: {detail}',
-                'no_safe_step': f'then the planner found no safe step: {detail}',
-                'timeout': f'then the run timed out ({detail})',
-                'interrupted': f'then the run was interrupted ({detail})',
-            }.get(reason, reason)
-            where = end.stopped_at(log)
-            detail = f'{died.name} exited with code {died_code}; {after}; {where}'
-            end.died = {'node': died.name, 'exit_code': died_code, 'then': reason}
-            tail = died.tail()
-            if tail:
-                detail += f'; last output:\n{tail}'
-            reason = 'child_died'
-    except RuntimeError as exc:
-        reason, detail = 'failed', str(exc)
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        progress.show(log, time.monotonic() - t0, force=True)
-        # children not (yet) in the graph may still be importing: SIGTERM first (stop_children)
+            )
+        if end.collisions > 0:
+            self.reason, self.detail = 'collision', f'{end.collisions} collision(s) (base_sim)'
+        elif end.no_safe_step is not None:
+            self.reason, self.detail = 'no_safe_step', end.no_safe_step
+        elif end.planner_goal or (
+            end.sim_goal and 'planner' not in {c.name for c in self.children}
+        ):
+            self.reason = 'goal'
+        elif self.died is not None and end.waited(2.0 * self.plan.scenario.robot.cycle_time):
+            self.reason, self.detail = 'stopped', 'waiting for a command'
+            return True  # the waiting base's diagnostics are the last word
+        elif self.died is not None and now > self.drain_until:
+            self.reason, self.detail = 'still_moving', f'still moving after {DRAIN_S:g} s wall'
+            return True
+        elif now - self.t0 > self.plan.timeout:
+            self.reason, self.detail = 'timeout', f'{self.plan.timeout:g} s wall'
+            return True
+        else:
+            return False
+        self.settle_until = now + SETTLE_S  # let base_sim's last diagnostics and truth arrive
+        return False
+
+    def _explain_death(self, died: Child) -> None:
+        """The run ends child_died whatever followed; the detail says what did."""
+        reason, detail = self.reason, self.detail
+        after = {
+            'stopped': 'then the base stopped at a viewpoint, waiting for a command',
+            'still_moving': f'the base was still moving {DRAIN_S:g} s later',
+            'goal': 'the planner then reported the goal',
+            'collision': f'then a collision: {detail}',
+            'no_safe_step': f'then the planner found no safe step: {detail}',
+            'timeout': f'then the run timed out ({detail})',
+            'interrupted': f'then the run was interrupted ({detail})',
+        }.get(reason, reason)
+        where = self.end.stopped_at(self.log)
+        detail = f'{died.name} exited with code {self.died_code}; {after}; {where}'
+        self.end.died = {'node': died.name, 'exit_code': self.died_code, 'then': reason}
+        tail = died.tail()
+        if tail:
+            detail += f'; last output:\n{tail}'
+        self.reason, self.detail = 'child_died', detail
+
+    def _stop(self) -> tuple[set[str], dict[str, int | None]]:
+        """Stop every child, the recorder last; which were perhaps still starting (not in the
+        graph: SIGTERM first, see :func:`stop_children`) and the exit codes."""
         try:
-            in_graph = {n for n, _ns in monitor.get_node_names_and_namespaces()}
+            in_graph = {n for n, _ns in self.monitor.get_node_names_and_namespaces()}
         except Exception:  # noqa: BLE001 - no graph: treat every child as starting
             in_graph = set()
-        starting = {c.name for c in [*children, *([recorder] if recorder else [])]} - in_graph
-        codes = stop_children(children, starting=starting)
-        if recorder is not None:
-            codes.update(stop_children([recorder], starting=starting))
-        executor.shutdown()
-        monitor.destroy_node()
-        rclpy.try_shutdown(context=context)
+        starting = {c.name for c in self._all()} - in_graph
+        codes = stop_children(self.children, starting=starting)
+        if self.recorder is not None:
+            codes.update(stop_children([self.recorder], starting=starting))
+        return starting, codes
 
-    ended = time.monotonic()
+
+# --- 3. the outputs: summary, plot, exit status ------------------------------------------------
+
+
+def report(plan: RunPlan, result: RunResult, progress: _Progress, t_start: float) -> int:
+    """Summarise the run (printed on stdout, and to ``--summary``), plot it (``--plot``), print
+    how it ended; the exit status (module text)."""
+    log, end, reason, detail = result.log, result.end, result.reason, result.detail
     log.reached_goal = end.sim_goal
     log.goal_time = end.sim_goal_time
     log.collisions = end.collisions
@@ -1359,7 +1556,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     log.sim_min_clearance = end.sim_min_clearance
     # perception against the truth (run_summary.perception)
     log.goal_declared = end.planner_goal
-    log.goal_tolerance = base_sim_goal_tolerance(param_values)
+    log.goal_tolerance = base_sim_goal_tolerance(plan.param_values)
     log.localizer_counters = end.diagnostics.get('localizer')
     log.captures = sorted(end.captures)
     log.detections = {
@@ -1369,14 +1566,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     entry = run_entry(log)
     planner_only = reason == 'goal' and (not entry['reached_goal'] or entry['false_goals'])
     log.outcome = 'goal (planner only)' if planner_only else reason
-    summary = summarize(scenario.name, [entry])
+    summary = summarize(plan.scenario.name, [entry])
     summary['outcome'] = log.outcome  # bringup only: the end reason (viewplan-sweep reads it)
     # every node's last diagnostics (counters of faults seen, commands, ...), by node name
     summary['node_diagnostics'] = {k: end.diagnostics[k] for k in sorted(end.diagnostics)}
     # bringup only: wall seconds from its start to the start-up viewpoint and to the end
     summary['wall_s'] = {
         'first_viewpoint': None if end.first_viewpoint is None else round(end.first_viewpoint, 3),
-        'end': round(ended - T_START, 3),
+        'end': round(result.ended - t_start, 3),
     }
     if end.died is not None:
         stop = log.truth[-1] if log.truth else None
@@ -1395,25 +1592,50 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     progress.message(f'bringup: ended: {reason}' + (f': {detail}' if detail else ''))
     progress.message('bringup: perception: ' + perception_line(entry))
+    codes, starting = result.codes, result.starting
     stopped = {n: -signal.SIGTERM if n in starting else -signal.SIGINT for n in codes}
     unclean = {n: c for n, c in codes.items() if c not in (0, None, stopped[n])}
     if unclean:
         progress.message(
             'bringup: exit codes: ' + ', '.join(f'{n} {c}' for n, c in unclean.items())
         )
-    if recorder is not None:
-        progress.message(f'bringup: bag {opts.record} ({recorder.tail(1)})')
-    if opts.summary:
-        Path(opts.summary).write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
-    if opts.plot:
+    if result.bag_note is not None:
+        progress.message(f'bringup: bag {plan.record} ({result.bag_note})')
+    if plan.summary:
+        Path(plan.summary).write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+    if plan.plot:
         try:
             log.ellipses = fig11_ellipses(log, end)
-            plot_run(log, opts.plot)
+            plot_run(log, plan.plot)
         except Exception as exc:  # noqa: BLE001 - the summary matters more than the plot
             progress.message(f'bringup: plot failed: {exc}')
     print(json.dumps(summary, indent=2), flush=True)
     ok = entry['reached_goal'] and not entry['collisions'] and not entry['false_goals']
     return EXIT_GOAL if ok else EXIT_NOT_REACHED
+
+
+def main(
+    argv: Sequence[str] | None = None,
+    signals: list[int] | None = None,
+    t_start: float | None = None,
+) -> int:
+    """Run the system on one scenario; see the module text. Returns the exit status.
+
+    ``signals``: the stop signals caught so far, and where later ones go until the
+    :class:`Supervisor` installs its handler (``viewplan-bringup``'s early handler fills it);
+    ``t_start``: bringup's start (monotonic), by default when this module was imported."""
+    opts, ros_args = parse_command_line(argv)
+    err = sys.stderr
+    try:
+        plan = validate(opts, ros_args)
+    except InvalidRun as exc:
+        print(f'error: {exc}', file=err)
+        return EXIT_INVALID
+    supervisor = Supervisor(plan, signals, t_start, err)
+    result = supervisor.run()
+    if result is None:  # interrupted before any process started
+        return EXIT_NOT_REACHED
+    return report(plan, result, supervisor.progress, supervisor.t_start)
 
 
 if __name__ == '__main__':

@@ -2,9 +2,9 @@
 
 A Ctrl-C or SIGTERM that arrives while :mod:`viewplan_ros.cli.bringup` is still importing numpy,
 yaml and the library would otherwise end in a ``KeyboardInterrupt`` traceback (or an abrupt kill
-with no message). Here the handlers are installed first; a signal that arrives before
-:func:`viewplan_ros.cli.bringup.main` runs is handed to it, and it ends ``interrupted`` before
-starting anything.
+with no message). Here the handlers are installed first; the signals they catch are handed to
+:func:`viewplan_ros.cli.bringup.main` (and so to its ``Supervisor``), which ends ``interrupted``
+before starting anything when one came.
 """
 
 from __future__ import annotations
@@ -17,25 +17,23 @@ from types import FrameType
 
 _T0 = time.monotonic()  # the start, for bringup's "viewpoint 0 at ... s wall"
 
-_early: list[int] = []
-
-
-def _on_early_signal(signum: int, _frame: FrameType | None) -> None:
-    _early.append(signum)
-
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Install the signal handlers, import bringup, and run it."""
+    """Install the signal handlers, import bringup, and run it.
+
+    The handler records the signals in a list of this call's own and stays installed until
+    bringup's :class:`~viewplan_ros.cli.bringup.Supervisor` installs its handler, which records
+    into the same list: a signal at any moment of start-up reaches the supervisor."""
+    early: list[int] = []
+
+    def on_early_signal(signum: int, _frame: FrameType | None) -> None:
+        early.append(signum)
+
     for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, _on_early_signal)
+        signal.signal(s, on_early_signal)
     from viewplan_ros.cli import bringup
 
-    bringup.T_START = _T0
-    # from here on bringup's own handler collects the signals (main keeps it while it runs)
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, bringup._on_signal)
-    bringup._signals.extend(_early)
-    return bringup.main(argv)
+    return bringup.main(argv, signals=early, t_start=_T0)
 
 
 if __name__ == '__main__':

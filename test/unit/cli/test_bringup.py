@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import re
@@ -414,3 +415,83 @@ def test_a_run_ends_once_the_localizer_counted_every_batch() -> None:
     assert not end.localizer_caught_up()
     end.diagnostics['localizer'] = {'batches': 3}
     assert end.localizer_caught_up()
+
+
+# --- the run plan and the supervisor's signals ---------------------------------------------------
+
+
+def _plan(*args: str) -> bringup.RunPlan:
+    opts, ros_args = bringup.parse_command_line(list(args))
+    return bringup.validate(opts, ros_args)
+
+
+def test_validate_gives_the_checked_run_plan(repo: Path, tmp_path: Path) -> None:
+    """validate: the scenario loaded, paths absolute, the namespace qualified; the command
+    lines carry the hand-over files and base_sim's await list (the monitor, the recorder)."""
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    plan = _plan(
+        '--scenario', str(scenario), '--namespace', 'r1', '--record', str(tmp_path / 'bag'),
+        '--seed', '3', '--faults', 'drop=0.5', '--fault-seed', '4', '--ros-args', '-p', 'x:=1',
+    )  # fmt: skip
+    assert plan.scenario.name == 'corridor_8m' and plan.scenario_path == str(scenario.resolve())
+    assert plan.namespace == '/r1' and plan.ros_args == ('-p', 'x:=1')
+    assert [s.name for s in plan.specs] == [*bringup.NODE_NAMES, 'fault_relay']
+    assert plan.awaited[-1] == 'recorder' and 'base_sim' not in plan.awaited
+    assert plan.awaited_by_base == [*plan.awaited, 'bringup_monitor']
+    commands = dict(plan.node_commands(tmp_path / 'state'))
+    for name in bringup.HANDOVER_NODES:
+        assert f'state_file:={tmp_path / "state" / f"{name}.json"}' in commands[name]
+    assert 'await_subscribers:=[base_sim,localizer]' in commands['planner']
+    assert 'detections:=detections_raw' in commands['segment_detector']
+    assert 'seed:=3' in commands['base_sim'] and 'seed:=4' in commands['fault_relay']
+    assert plan.recorder_command()[3:5] == ['--output', str(tmp_path / 'bag')]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plan.timeout = 1.0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ('args', 'needle'),
+    [
+        (['--only', 'base_sim', '--nodes', 'base_sim'], '--only and --nodes: give one of them'),
+        (['--faults', 'drop=2'], '--faults: '),
+        (['--faults', 'drop=0.1', '--fault-seed', '-1'], '--fault-seed: must lie in'),
+        (['--timeout', '0'], '--timeout: must be a positive number, got 0.0'),
+        (['--namespace', '1robot'], "--namespace: '1robot' is not a ROS namespace"),
+    ],
+)
+def test_validate_names_what_is_wrong(
+    repo: Path, no_children: list[object], args: list[str], needle: str
+) -> None:
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    with pytest.raises(bringup.InvalidRun) as exc:
+        _plan('--scenario', str(scenario), *args)
+    assert needle in str(exc.value)
+
+
+def test_record_bag_must_be_new(repo: Path, tmp_path: Path, no_children: list[object]) -> None:
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    with pytest.raises(bringup.InvalidRun, match='exists already'):
+        _plan('--scenario', str(scenario), '--record', str(tmp_path))
+
+
+def test_a_signal_handed_over_before_start_ends_the_run_before_any_child(
+    repo: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    no_children: list[object],
+    ros_env: dict[str, str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """viewplan-bringup's early handler hands its signals to main: a SIGTERM caught during the
+    imports or validation ends the run there (exit 1, nothing started), and the handlers in
+    place before are put back."""
+    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        monkeypatch.setenv(key, ros_env[key])  # bringup sets them for its monitor: put back
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '')  # and its Fast DDS profile
+    before = signal.getsignal(signal.SIGTERM)
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    args = ['--scenario', str(scenario), '--log-dir', str(tmp_path / 'logs')]
+    assert bringup.main(args, signals=[signal.SIGTERM]) == 1
+    assert 'interrupted (SIGTERM) before any process started' in capsys.readouterr().err
+    assert no_children == []
+    assert signal.getsignal(signal.SIGTERM) is before
