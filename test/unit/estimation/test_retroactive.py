@@ -212,3 +212,60 @@ def test_gate_lock_inflates_at_the_second_gated_viewpoint() -> None:
     assert est.apply_observations(T, obs()) == 'fused'
     assert est.counters.gate_lock_inflations == 1
     assert est.latest.x[1] > 0.03  # pulled towards the truth (0 without the rule)
+
+
+def _far_pair(rng: np.random.Generator) -> list[LandmarkObservation]:
+    """Two landmarks seen from 30 cm left of X0 (10 sigma of the tight prior below)."""
+    truth = np.array([0.0, 0.3, 0.0, 0.0])
+    seen = [
+        ekf.simulate_observation(truth, lm, RIG, 1.0, rng, image_width=640)
+        for lm in (np.array([2.5, 0.9]), np.array([3.0, -0.7]))
+    ]
+    assert all(o is not None for o in seen)
+    return seen  # type: ignore[return-value]
+
+
+TIGHT = np.diag([0.02**2, 0.02**2, np.radians(0.5) ** 2, 0.0])
+
+
+def test_two_blind_viewpoints_lock_the_gate() -> None:
+    """Batches came at two viewpoints in a row and fused nothing (one empty, one NaN batch
+    ignored and then an empty one): the estimate does not move, and the next batch, which the
+    gate rejects landmark by landmark, is fused under the gate-lock rule."""
+    est = RetroactiveEstimator(X0, TIGHT, 0.0, D, NOISE, T)
+    stop = np.zeros(3)
+    assert est.apply_observations(0.0, []) == 'empty'
+    est.apply_command(0.0, stop)
+    bad = LandmarkObservation(np.array([2.0, 0.5]), np.array([np.nan, 2.0]), np.eye(2) * 1e-4)
+    assert est.apply_observations(T, [bad]) == 'non_finite'  # ignored: not blind, not seen
+    assert est.apply_observations(T, []) == 'empty'
+    np.testing.assert_array_equal(est.latest.x, X0)
+    np.testing.assert_array_equal(est.latest.cov, TIGHT)
+    est.apply_command(T, stop)
+    assert est.apply_observations(2 * T, _far_pair(np.random.default_rng(3))) == 'fused'
+    assert est.counters.gate_lock_inflations == 1
+    assert est.latest.x[1] > 0.1  # pulled towards the truth
+
+
+def test_a_dropped_batch_or_a_fusion_ends_the_blind_row() -> None:
+    """Blind, no batch (dropped), blind: not two in a row, so the far pair stays gated; a
+    fusion ends a row as well."""
+    rng = np.random.default_rng(5)
+    est = RetroactiveEstimator(X0, TIGHT, 0.0, D, NOISE, T)
+    stop = np.zeros(3)
+    assert est.apply_observations(0.0, []) == 'empty'
+    est.apply_command(0.0, stop)
+    est.apply_command(T, stop)  # the batch of T never comes
+    assert est.apply_observations(2 * T, []) == 'empty'
+    est.apply_command(2 * T, stop)
+    assert est.apply_observations(3 * T, _far_pair(rng)) == 'fused'
+    assert est.counters.gate_lock_inflations == 0 and est.counters.gated == 2
+    est.apply_command(3 * T, stop)
+    seen = ekf.simulate_observation(X0, np.array([2.5, 0.9]), RIG, 1.0, rng, image_width=640)
+    assert seen is not None
+    assert est.apply_observations(4 * T, [seen]) == 'fused'  # fused: the row ends
+    est.apply_command(4 * T, stop)
+    assert est.apply_observations(5 * T, []) == 'empty'
+    est.apply_command(5 * T, stop)
+    assert est.apply_observations(6 * T, _far_pair(rng)) == 'fused'
+    assert est.counters.gate_lock_inflations == 0
