@@ -21,12 +21,12 @@ covariance and the map, :meth:`SegmentDetector.detect`
    position and camera heading jointly (a wrong pair can imply the right position with the
    wrong heading) against the predicted covariance plus the implied pose's own covariance, and
    rank the survivors by how many other landmarks they explain before the paper's distance
-   (see :meth:`SegmentDetector._associate`): with evenly spaced landmarks in view the closest
-   pair is not always the right one. The other visible landmarks then take their nearest
-   candidate as predicted from the chosen pose. If only one landmark is predicted in view (the
-   paper's "single landmark given"), or only one landmark is left with candidates after the
-   checks above, it takes the segment nearest (Mahalanobis, in the image) to its predicted
-   position. With several in view and no pair passing, nothing is associated
+   (see :func:`viewplan_ros.perception.association.associate`): with evenly spaced landmarks
+   in view the closest pair is not always the right one. The other visible landmarks then take
+   their nearest candidate as predicted from the chosen pose. If only one landmark is predicted
+   in view (the paper's "single landmark given"), or only one landmark is left with candidates
+   after the checks above, it takes the segment nearest (Mahalanobis, in the image) to its
+   predicted position. With several in view and no pair passing, nothing is associated
    (``single_fallback`` changes that);
 7. reports the associations of landmarks that step 1's visibility rules (section 3.3: whole
    window in both images, no occluder within the lateral uncertainty, corners, range) held back
@@ -45,6 +45,13 @@ covariance and the map, :meth:`SegmentDetector.detect`
 
 Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
 
+:meth:`SegmentDetector._detect` is steps 1-7, one method each (:meth:`~SegmentDetector.regions`,
+``_extract``, ``_match``, ``_candidates``, ``_associate``, ``_report``);
+:meth:`SegmentDetector.detect` adds step 8. The association of step 6 lives in
+:mod:`viewplan_ros.perception.association`, the occlusion geometry of step 1 in
+:mod:`viewplan_ros.core.visibility`; the names they export that callers imported from here
+before (``implied_pose``, ``implied_poses``, ``camera_jacobian``, ``heading_state``) still are.
+
 This module imports no rclpy and no message types.
 """
 
@@ -57,14 +64,23 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import shapely
 from numpy.typing import NDArray
-from shapely.geometry import Point, Polygon
 
 from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_3SIGMA_2DOF, CHI2_3SIGMA_3DOF
 from viewplan_ros.core.corners import CORNER_TOLERANCE, cameras, corner_faces, corner_unreliable
 from viewplan_ros.core.stereo import FloatArray, StereoRig
+from viewplan_ros.core.visibility import Occluders
+from viewplan_ros.perception.association import (
+    AssociationParams,
+    Triangulated,
+    associate,
+    camera_jacobian,
+    heading_state,
+    implied_cov,
+    implied_pose,
+    implied_poses,
+)
 from viewplan_ros.perception.matching import MatchParams, MatchTables, SegmentPair
 from viewplan_ros.perception.segments import (
     ExtractionParams,
@@ -75,6 +91,23 @@ from viewplan_ros.perception.segments import (
     row_of,
     search_regions,
 )
+
+# Importable from here as before the association and the occlusion geometry moved out.
+__all__ = [
+    'CHI2_3SIGMA_2DOF',
+    'CHI2_3SIGMA_3DOF',
+    'PIECE_PX',
+    'Detection',
+    'DetectionResult',
+    'DetectorConfig',
+    'MapLandmark',
+    'SegmentDetector',
+    'camera_jacobian',
+    'heading_state',
+    'implied_cov',
+    'implied_pose',
+    'implied_poses',
+]
 
 
 @dataclass(frozen=True)
@@ -224,123 +257,7 @@ class DetectionResult:
         return [d for d in self.detections if d.landmark_id >= 0]
 
 
-# --- geometry helpers ---------------------------------------------------------------------------
-
-
-def heading_state(x: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``[x, y, rho]`` with ``rho = theta + phi - pi/2`` (Eq. 9) and its 3x3 covariance."""
-    t = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
-    return np.array([x[0], x[1], stereo.camera_angle(x)]), t @ cov @ t.T
-
-
-def camera_jacobian(p: FloatArray, landmark: FloatArray) -> FloatArray:
-    """``dO/d[x, y, rho]`` of Eq. (12), ``O = R^T[rho] (L - p)``::
-
-    dO/dp = -R^T[rho],   dO/drho = dR^T[rho]/drho (L - p)    [1, m/rad]
-    """
-    c, s = math.cos(p[2]), math.sin(p[2])
-    rel = np.asarray(landmark) - p[:2]
-    out = np.empty((2, 3))
-    out[:, :2] = -np.array([[c, s], [-s, c]])
-    out[:, 2] = np.array([[-s, c], [-c, -s]]) @ rel
-    return out
-
-
-def implied_pose(
-    o_a: FloatArray, o_b: FloatArray, l_a: FloatArray, l_b: FloatArray
-) -> FloatArray | None:
-    """The camera pose ``[x, y, rho]`` that maps observations ``O_a, O_b`` onto ``L_a, L_b``.
-
-    From Eq. (9), ``L_b - L_a = R[rho] (O_b - O_a)`` fixes ``rho``; the position is the mean of
-    ``L - R[rho] O`` over the two landmarks. None if the observations coincide.
-    """
-    do = o_b - o_a
-    dl = l_b - l_a
-    if float(do @ do) < 1e-12:
-        return None
-    rho = math.atan2(dl[1], dl[0]) - math.atan2(do[1], do[0])
-    r = stereo.rotation(rho)
-    p = 0.5 * ((l_a - r @ o_a) + (l_b - r @ o_b))
-    return np.array([p[0], p[1], rho])
-
-
-def _implied_cov(
-    o_a: FloatArray,
-    o_b: FloatArray,
-    cov_a: FloatArray,
-    cov_b: FloatArray,
-    pose: FloatArray,
-) -> FloatArray:
-    """Covariance of :func:`implied_pose` from the observations' (first order, analytic).
-
-    With ``D = O_b - O_a`` and ``r^2 = |D|^2``: ``drho/dO_b = [D_y, -D_x] / r^2 = -drho/dO_a``;
-    ``p = (L_a + L_b)/2 - R[rho] (O_a + O_b)/2`` gives
-    ``dp/dO_a = -R/2 - R'[rho] (O_a + O_b)/2 drho/dO_a`` and the same with ``b``.
-    """
-    d = o_b - o_a
-    r2 = float(d @ d)
-    g_b = np.array([d[1], -d[0]]) / r2
-    rho = float(pose[2])
-    r = stereo.rotation(rho)
-    c, s_ = math.cos(rho), math.sin(rho)
-    dr_m = np.array([-s_, -c, c, -s_]).reshape(2, 2) @ (0.5 * (o_a + o_b))
-    jac = np.empty((3, 4))
-    jac[2, :2] = -g_b
-    jac[2, 2:] = g_b
-    jac[:2, :2] = -0.5 * r - np.outer(dr_m, -g_b)
-    jac[:2, 2:] = -0.5 * r - np.outer(dr_m, g_b)
-    cz = np.zeros((4, 4))
-    cz[:2, :2] = cov_a
-    cz[2:, 2:] = cov_b
-    return jac @ cz @ jac.T
-
-
-def implied_poses(
-    o_a: FloatArray,
-    o_b: FloatArray,
-    l_a: FloatArray,
-    l_b: FloatArray,
-    cov_a: FloatArray,
-    cov_b: FloatArray,
-) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """:func:`implied_pose` and its covariance for stacks of ``n`` observation pairs at once.
-
-    Returns the poses ``(n, 3)``, their covariances ``(n, 3, 3)`` (first order, as
-    ``_implied_cov``) and which are defined (the observations do not coincide); the others hold
-    finite garbage.
-    """
-    do = o_b - o_a
-    dl = l_b - l_a
-    r2 = np.einsum('ni,ni->n', do, do)
-    valid = r2 >= 1e-12
-    rho = np.arctan2(dl[:, 1], dl[:, 0]) - np.arctan2(do[:, 1], do[:, 0])
-    c, s_ = np.cos(rho), np.sin(rho)
-    rot = np.stack([np.stack([c, -s_], 1), np.stack([s_, c], 1)], 1)
-    p = 0.5 * (
-        (l_a - np.einsum('nij,nj->ni', rot, o_a)) + (l_b - np.einsum('nij,nj->ni', rot, o_b))
-    )
-    pose = np.concatenate([p, rho[:, None]], axis=1)
-    g_b = np.stack([do[:, 1], -do[:, 0]], 1) / np.where(valid, r2, 1.0)[:, None]
-    drot = np.stack([np.stack([-s_, -c], 1), np.stack([c, -s_], 1)], 1)
-    dr_m = np.einsum('nij,nj->ni', drot, 0.5 * (o_a + o_b))
-    jac = np.empty((len(do), 3, 4))
-    jac[:, 2, :2] = -g_b
-    jac[:, 2, 2:] = g_b
-    jac[:, :2, :2] = -0.5 * rot + dr_m[:, :, None] * g_b[:, None, :]
-    jac[:, :2, 2:] = -0.5 * rot - dr_m[:, :, None] * g_b[:, None, :]
-    cov = np.einsum('nij,njk,nlk->nil', jac[:, :, :2], cov_a, jac[:, :, :2])
-    cov += np.einsum('nij,njk,nlk->nil', jac[:, :, 2:], cov_b, jac[:, :, 2:])
-    return pose, cov, valid
-
-
-def _mahalanobis2(innov: FloatArray, cov: FloatArray) -> FloatArray:
-    """``e^T S^-1 e`` for stacks of 2-vectors ``(n, 2)`` and 2x2 covariances ``(n, 2, 2)``."""
-    a, b, d = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
-    det = a * d - b * b
-    ex, ey = innov[:, 0], innov[:, 1]
-    with np.errstate(divide='ignore', invalid='ignore'):
-        out = (d * ex * ex - 2.0 * b * ex * ey + a * ey * ey) / det
-    return np.where(det > 0.0, out, np.inf)
+# --- helpers ---------------------------------------------------------------------------------
 
 
 def _rows_and_columns(segments: list[Segment]) -> FloatArray:
@@ -361,15 +278,6 @@ def _inside_many(attr: FloatArray, columns: FloatArray, rows: FloatArray) -> NDA
 
 
 # --- the detector -------------------------------------------------------------------------------
-
-
-@dataclass
-class _Pair:
-    pair: SegmentPair
-    o: FloatArray
-    cov: FloatArray
-    xl: float
-    xr: float
 
 
 PIECE_PX = 1.5  # pieces of one edge lie this close in both images [px]
@@ -393,31 +301,16 @@ class SegmentDetector:
         self.rig = rig
         self.camera_height = camera_height
         self.config = config or DetectorConfig()
-        polys = [Polygon(p) for p in obstacles]
         # unit directions of the faces that meet at each corner landmark (from the vertex)
         self._corner_faces = corner_faces({lm.id: lm.xy for lm in self.landmarks}, obstacles)
-        # vectorised predicates (shapely 2): all obstacles at once, prepared once
-        self._poly_array = np.array(polys, dtype=object)
-        for poly in self._poly_array:
-            shapely.prepare(poly)
-        self._union = shapely.union_all(self._poly_array) if len(polys) else None
-        if self._union is not None:
-            shapely.prepare(self._union)
+        # the occlusion tests of section 3.3 (viewplan_ros.core.visibility), prepared once
+        self._occluders = Occluders(obstacles)
         self._lm_index = {lm.id: i for i, lm in enumerate(self.landmarks)}
         # every vertical edge the map shows: landmarks and obstacle corners (see aliased)
         corners_xy = np.array([v for poly in obstacles for v in poly], dtype=float).reshape(-1, 2)
         self._edges = np.concatenate([self._xy, corners_xy]) if len(corners_xy) else self._xy
         # the obstacles each landmark lies on (their own faces never "occlude" them sideways)
-        self._own = {
-            lm.id: {
-                i for i, poly in enumerate(polys) if poly.exterior.distance(Point(*lm.xy)) < 0.01
-            }
-            for lm in self.landmarks
-        }
-        self._own_mask = np.zeros((len(self.landmarks), len(polys)), dtype=bool)
-        for i, lm in enumerate(self.landmarks):
-            for k in self._own[lm.id]:
-                self._own_mask[i, k] = True
+        self._own_mask = self._occluders.own_faces(self._xy)
         # the wide search of step 8: the same detector with windows and gates wide_sigma wide
         self._wide: SegmentDetector | None = None
         cfg = self.config
@@ -454,7 +347,56 @@ class SegmentDetector:
         cam = scenario.camera  # type: ignore[attr-defined]
         return cls(lms, scenario.obstacles, cam.rig, cam.height, config)  # type: ignore[attr-defined]
 
-    # -- regions --
+    # -- the visibility rules of step 1 (section 3.3; the geometry: core.visibility) --
+
+    def occluded(self, x: FloatArray, landmark: MapLandmark) -> bool:
+        """Whether an obstacle hides ``landmark`` from the camera at ``x`` (line of sight,
+        :meth:`viewplan_ros.core.visibility.Occluders.sight_blocked`)."""
+        return bool(self._occluders.sight_blocked(x, landmark.xy.reshape(1, 2))[0])
+
+    def maybe_occluded(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
+        """Whether an obstacle may hide ``landmark`` anywhere in its predicted uncertainty.
+
+        The line of sight from the predicted camera position is widened into a thin triangle
+        whose half width at the landmark is its 3-sigma lateral uncertainty (the search
+        interval's half width, back-projected to the landmark's depth,
+        :meth:`_lateral_half`); the obstacles the landmark lies on are left out of this test
+        (:meth:`occluded`, the central line of sight, checks them; call it first;
+        :meth:`viewplan_ros.core.visibility.Occluders.wedge_blocked`). At the predicted pose
+        alone a landmark next to an occluding edge looks visible, yet at the true pose an
+        occluder's edge can stand in its search region -- the most common false association
+        otherwise.
+        """
+        idx = np.array([self._lm_index[landmark.id]])
+        return bool(self._wedge_blocked(x, idx, np.array([self._lateral_half(region)]))[0])
+
+    def _lateral_half(self, region: SearchRegion) -> float:
+        """The search interval's half width back-projected to the landmark's depth [m]."""
+        sigma_px = math.sqrt(max(float(region.cov[0, 0]), float(region.cov[1, 1])))
+        return self.config.region_sigma * sigma_px * region.depth / self.rig.focal_length
+
+    def _wedge_blocked(
+        self, x: FloatArray, idx: NDArray[np.int_], half: FloatArray
+    ) -> NDArray[np.bool_]:
+        """:meth:`maybe_occluded` for the landmarks ``idx`` with lateral half widths ``half``."""
+        return self._occluders.wedge_blocked(x, self._xy[idx], half, self._own_mask[idx])
+
+    def corner_unreliable(self, x: FloatArray, landmark: MapLandmark) -> bool:
+        """Whether the two cameras may see a corner landmark differently.
+
+        At a convex corner one camera of the pair can see a face meeting there that the other
+        camera does not (its plane passes between them), or see it nearly edge-on: the corner is
+        then a face boundary in one image and a silhouette against the background in the other,
+        with another polarity, and the stereo match goes to a neighbouring edge. True if, for a
+        face at the corner, the cameras lie on different sides of its plane or within
+        ``corner_margin_deg`` of it.
+        """
+        faces = self._corner_faces.get(landmark.id)
+        if not faces:
+            return False
+        view = float(x[2] + x[3])
+        cams = cameras(x[:2], view, self.rig.half_baseline)
+        return corner_unreliable(cams, landmark.xy, faces, self.config.corner_margin_deg)
 
     def aliased(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
         """Whether another vertical edge of the map, seen from the predicted pose ``x``, is
@@ -491,82 +433,7 @@ class SegmentDetector:
         near = (np.abs(xl - region.image[0]) <= hl) & (np.abs(xr - region.image[1]) <= hr)
         if not near.any():
             return False
-        return bool((~self._sight_blocked(x, pts[near])).any())
-
-    def occluded(self, x: FloatArray, landmark: MapLandmark) -> bool:
-        """Whether an obstacle hides ``landmark`` from the camera at ``x`` (line of sight)."""
-        return bool(self._sight_blocked(x, landmark.xy.reshape(1, 2))[0])
-
-    def _sight_blocked(self, x: FloatArray, targets: FloatArray) -> NDArray[np.bool_]:
-        """Line of sight from ``x`` to each target, stopped 2 cm short, crosses an obstacle."""
-        n = len(targets)
-        if self._union is None or n == 0:
-            return np.zeros(n, dtype=bool)
-        p = np.asarray(x[:2], dtype=float)
-        rel = targets - p
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        far = dist >= 0.05
-        safe = np.where(far, dist, 1.0)
-        ends = targets - rel * (0.02 / safe)[:, None]  # the landmark is on a face: stop short
-        lines = shapely.linestrings(np.stack([np.broadcast_to(p, ends.shape), ends], axis=1))
-        return far & shapely.intersects(lines, self._union)
-
-    def corner_unreliable(self, x: FloatArray, landmark: MapLandmark) -> bool:
-        """Whether the two cameras may see a corner landmark differently.
-
-        At a convex corner one camera of the pair can see a face meeting there that the other
-        camera does not (its plane passes between them), or see it nearly edge-on: the corner is
-        then a face boundary in one image and a silhouette against the background in the other,
-        with another polarity, and the stereo match goes to a neighbouring edge. True if, for a
-        face at the corner, the cameras lie on different sides of its plane or within
-        ``corner_margin_deg`` of it.
-        """
-        faces = self._corner_faces.get(landmark.id)
-        if not faces:
-            return False
-        view = float(x[2] + x[3])
-        cams = cameras(x[:2], view, self.rig.half_baseline)
-        return corner_unreliable(cams, landmark.xy, faces, self.config.corner_margin_deg)
-
-    def maybe_occluded(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
-        """Whether an obstacle may hide ``landmark`` anywhere in its predicted uncertainty.
-
-        The line of sight from the predicted camera position is widened into a thin triangle
-        whose half width at the landmark is its 3-sigma lateral uncertainty (the search
-        interval's half width, back-projected to the landmark's depth); the triangle stops 5 %
-        short of the landmark, and the obstacles the landmark lies on are left out of this test
-        (:meth:`occluded`, the central line of sight, checks them; call it first). At the
-        predicted pose alone a landmark next to an occluding edge looks visible, yet at the true
-        pose an occluder's edge can stand in its search region -- the most common false
-        association otherwise.
-        """
-        sigma_px = math.sqrt(max(float(region.cov[0, 0]), float(region.cov[1, 1])))
-        half = self.config.region_sigma * sigma_px * region.depth / self.rig.focal_length
-        idx = np.array([self._lm_index[landmark.id]])
-        return bool(self._wedge_blocked(x, idx, np.array([half]))[0])
-
-    def _wedge_blocked(
-        self, x: FloatArray, idx: NDArray[np.int_], half: FloatArray
-    ) -> NDArray[np.bool_]:
-        """:meth:`maybe_occluded` for the landmarks ``idx`` with lateral half widths ``half``."""
-        n = len(idx)
-        if self._union is None or n == 0:
-            return np.zeros(n, dtype=bool)
-        p = np.asarray(x[:2], dtype=float)
-        rel = self._xy[idx] - p
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        far = dist >= 0.05
-        normal = np.stack([-rel[:, 1], rel[:, 0]], axis=1) / np.where(far, dist, 1.0)[:, None]
-        tip = p + 0.95 * rel
-        w = (0.95 * np.maximum(half, 1e-6))[:, None] * normal
-        tri = np.stack(
-            [np.broadcast_to(p, tip.shape), tip + w, tip - w, np.broadcast_to(p, tip.shape)],
-            axis=1,
-        )
-        triangles = shapely.polygons(tri)
-        hit = shapely.intersects(triangles[:, None], self._poly_array[None, :])
-        hit &= ~self._own_mask[idx]
-        return far & hit.any(axis=1)
+        return bool((~self._occluders.sight_blocked(x, pts[near])).any())
 
     def _visible_from(
         self,
@@ -600,18 +467,8 @@ class SegmentDetector:
         )
         ok = np.array([r is not None and r.inside and r.depth <= cfg.max_range for r in found])
         if cfg.check_occlusion and ok.any():
-            ok &= ~self._sight_blocked(x4, self._xy[idx])
-            half = np.array(
-                [
-                    cfg.region_sigma
-                    * math.sqrt(max(float(r.cov[0, 0]), float(r.cov[1, 1])))
-                    * r.depth
-                    / self.rig.focal_length
-                    if r is not None
-                    else 0.0
-                    for r in found
-                ]
-            )
+            ok &= ~self._occluders.sight_blocked(x4, self._xy[idx])
+            half = np.array([self._lateral_half(r) if r is not None else 0.0 for r in found])
             live = np.flatnonzero(ok)
             ok[live[self._wedge_blocked(x4, idx[live], half[live])]] = False
         out = set()
@@ -624,9 +481,9 @@ class SegmentDetector:
     def regions(
         self, x: FloatArray, cov: FloatArray, geometry: ImageGeometry
     ) -> list[tuple[MapLandmark, SearchRegion]]:
-        """Search regions of the landmarks that can be seen from the predicted pose."""
+        """Step 1: search regions of the landmarks that can be seen from the predicted pose,
+        nearest first, with ``inside`` telling which the reporting rules let through."""
         cfg = self.config
-        out: list[tuple[MapLandmark, SearchRegion]] = []
         found = search_regions(
             x,
             cov,
@@ -641,73 +498,75 @@ class SegmentDetector:
         live = [i for i, r in enumerate(found) if r is not None]
         regs: dict[int, SearchRegion] = {i: r for i, r in enumerate(found) if r is not None}
         if cfg.check_occlusion and live:
-            blocked = self._sight_blocked(x, self._xy[live])
+            blocked = self._occluders.sight_blocked(x, self._xy[live])
             live = [i for i, b in zip(live, blocked, strict=True) if not b]
             inside = np.array([i for i in live if regs[i].inside], dtype=int)
             if len(inside):
-                f = self.rig.focal_length
-                half = np.array(
-                    [
-                        cfg.region_sigma
-                        * math.sqrt(max(float(regs[i].cov[0, 0]), float(regs[i].cov[1, 1])))
-                        * regs[i].depth
-                        / f
-                        for i in inside
-                    ]
-                )
+                half = np.array([self._lateral_half(regs[i]) for i in inside])
                 for i in inside[self._wedge_blocked(x, inside, half)]:
                     regs[int(i)] = dataclasses.replace(regs[int(i)], inside=False)
-        f = self.rig.focal_length
+        out: list[tuple[MapLandmark, SearchRegion]] = []
         for i in live:
-            lm, region = self.landmarks[i], regs[i]
-            # Searched but not reported: an obstacle within the lateral uncertainty (above), a
-            # corner the two cameras may see differently, a landmark beyond max_range.
-            inside = region.inside
-            if inside and region.depth > cfg.max_range:
-                inside = False
-            if inside and self.corner_unreliable(x, lm):
-                inside = False
-            # Extra rows above and below, so that an edge longer than the landmark (a corner of
-            # the room) shows that it overshoots the landmark's ends.
-            length = (lm.z_max - lm.z_min) * f / region.depth_range[0]
-            margin = int(math.ceil(2.0 * self._extent_tolerance(length))) + 2
-            rows = (
-                max(0, region.rows[0] - margin),
-                min(geometry.height - 1, region.rows[1] + margin),
-            )
-            # (the constructor directly: dataclasses.replace costs several times as much)
-            region = SearchRegion(
-                region.landmark_id,
-                region.image,
-                region.cov,
-                region.u_left,
-                region.u_right,
-                rows,
-                region.depth,
-                region.depth_range,
-                inside,
-            )
-            # Searched only when the predicted column lies inside both images. Beyond the image
-            # edge the bearing is far off the optical axis (near 90 deg for a landmark beside
-            # the robot), where Eq. (14)'s linearisation means nothing: such a window, clipped
-            # to the image, covers it whole with a sigma of hundreds of pixels, takes any edge
-            # as a candidate and spoils the pair hypotheses of the landmarks really in view.
-            # (Measured on lab_13m over DDS, seed 1: landmark 8 in mid-image was in its gate,
-            # but paired with a segment in the window of landmark 11, predicted 780 px left of
-            # the image with a 512 px sigma; the pair failed, nothing was reported, and six
-            # stops repeated that view until no_safe_step. test_detector_wide_prior.)
-            # (Up to outside_px beyond the edge in the wide search: a heading several sigma off
-            # after a sharp turn moves every landmark in view by a hundred pixels or more.)
-            u_l = float(region.image[0]) + geometry.cx_left
-            u_r = float(region.image[1]) + geometry.cx_right
-            lo, hi = -cfg.outside_px, geometry.width - 1 + cfg.outside_px
-            if not (lo <= u_l <= hi and lo <= u_r <= hi):
-                continue
-            out.append((lm, region))
+            lm = self.landmarks[i]
+            region = self._searched(lm, regs[i], x, geometry)
+            if region is not None:
+                out.append((lm, region))
         # The nearest ones only: far landmarks cost as much to search and say little (their
         # triangulation covariance grows with depth^2, Eq. 8).
         out.sort(key=lambda item: item[1].depth)
         return out[: cfg.max_landmarks]
+
+    def _searched(
+        self, lm: MapLandmark, region: SearchRegion, x: FloatArray, geometry: ImageGeometry
+    ) -> SearchRegion | None:
+        """``region`` as :meth:`regions` searches it (rows widened, ``inside`` with the range
+        and corner rules), or None if it is not searched at all."""
+        cfg = self.config
+        f = self.rig.focal_length
+        # Searched but not reported: an obstacle within the lateral uncertainty (regions), a
+        # corner the two cameras may see differently, a landmark beyond max_range.
+        inside = region.inside
+        if inside and region.depth > cfg.max_range:
+            inside = False
+        if inside and self.corner_unreliable(x, lm):
+            inside = False
+        # Extra rows above and below, so that an edge longer than the landmark (a corner of
+        # the room) shows that it overshoots the landmark's ends.
+        length = (lm.z_max - lm.z_min) * f / region.depth_range[0]
+        margin = int(math.ceil(2.0 * self._extent_tolerance(length))) + 2
+        rows = (
+            max(0, region.rows[0] - margin),
+            min(geometry.height - 1, region.rows[1] + margin),
+        )
+        # (the constructor directly: dataclasses.replace costs several times as much)
+        region = SearchRegion(
+            region.landmark_id,
+            region.image,
+            region.cov,
+            region.u_left,
+            region.u_right,
+            rows,
+            region.depth,
+            region.depth_range,
+            inside,
+        )
+        # Searched only when the predicted column lies inside both images. Beyond the image
+        # edge the bearing is far off the optical axis (near 90 deg for a landmark beside
+        # the robot), where Eq. (14)'s linearisation means nothing: such a window, clipped
+        # to the image, covers it whole with a sigma of hundreds of pixels, takes any edge
+        # as a candidate and spoils the pair hypotheses of the landmarks really in view.
+        # (Measured on lab_13m over DDS, seed 1: landmark 8 in mid-image was in its gate,
+        # but paired with a segment in the window of landmark 11, predicted 780 px left of
+        # the image with a 512 px sigma; the pair failed, nothing was reported, and six
+        # stops repeated that view until no_safe_step. test_detector_wide_prior.)
+        # (Up to outside_px beyond the edge in the wide search: a heading several sigma off
+        # after a sharp turn moves every landmark in view by a hundred pixels or more.)
+        u_l = float(region.image[0]) + geometry.cx_left
+        u_r = float(region.image[1]) + geometry.cx_right
+        lo, hi = -cfg.outside_px, geometry.width - 1 + cfg.outside_px
+        if not (lo <= u_l <= hi and lo <= u_r <= hi):
+            return None
+        return region
 
     def _extent_tolerance(self, length_px: float) -> float:
         cfg = self.config
@@ -723,7 +582,9 @@ class SegmentDetector:
         cov: FloatArray,
         geometry: ImageGeometry | None = None,
     ) -> DetectionResult:
-        """Detections in one rectified pair, given the predicted pose ``x`` and its ``cov``."""
+        """Detections in one rectified pair, given the predicted pose ``x`` and its ``cov``:
+        steps 1-7 (:meth:`_detect`), then step 8, the wide search, when they associated nothing
+        or one landmark while several were searched."""
         result = self._detect(left, right, x, cov, geometry)
         wide = self._wide
         if wide is not None and (
@@ -743,20 +604,49 @@ class SegmentDetector:
         cov: FloatArray,
         geometry: ImageGeometry | None = None,
     ) -> DetectionResult:
-        """Steps 1-7 at this detector's configuration."""
+        """Steps 1-7 of the module docstring at this detector's configuration."""
         if left.shape != right.shape or left.ndim != 2:
             raise ValueError(f'expected two equal 2-D images, got {left.shape} and {right.shape}')
         x = np.asarray(x, dtype=float)
         cov = np.asarray(cov, dtype=float)
         if geometry is None:
             geometry = ImageGeometry.centred(left.shape[1], left.shape[0], self.camera_height)
-        cfg = self.config
-        regions = self.regions(x, cov, geometry)
+        regions = self.regions(x, cov, geometry)  # 1
         result = DetectionResult(detections=[], regions=[r for _, r in regions])
         if not regions:
             return result
-        # One extraction per image over the union of the windows; each region then takes the
-        # segments inside its columns that overlap its rows.
+        segs_l, segs_r = self._extract(left, right, regions, result)  # 2
+        pairs, cands = self._match(segs_l, segs_r, regions, geometry)  # 3, 4
+        result.pairs = len(pairs)
+        gated, windowed = self._candidates(pairs, cands, regions, geometry, result)  # 5
+        assignment = self._associate(x, cov, pairs, gated, windowed, regions, result)  # 6
+        assignment = self._report(assignment, x, regions, geometry, result)  # 7
+        result.detections = [
+            Detection(
+                landmark_id=assignment.get(idx, -1),
+                o=pr.o,
+                cov=pr.cov,
+                xl=pr.xl,
+                xr=pr.xr,
+                top=pr.pair.left.top,
+                bottom=pr.pair.left.bottom,
+                polarity=pr.pair.left.polarity,
+                similarity=pr.pair.similarity,
+            )
+            for idx, pr in enumerate(pairs)
+        ]
+        return result
+
+    def _extract(
+        self,
+        left: NDArray[np.uint8],
+        right: NDArray[np.uint8],
+        regions: list[tuple[MapLandmark, SearchRegion]],
+        result: DetectionResult,
+    ) -> tuple[list[Segment], list[Segment]]:
+        """Step 2: one extraction per image over the union of the windows; each region then
+        takes the segments inside its columns that overlap its rows (:meth:`_match`)."""
+        cfg = self.config
         rows = (min(r.rows[0] for _, r in regions), max(r.rows[1] for _, r in regions))
         all_l = extract_segments(
             left,
@@ -772,8 +662,20 @@ class SegmentDetector:
         )
         result.segments_left = len(all_l)
         result.segments_right = len(all_r)
+        return all_l, all_r
 
-        pairs: list[_Pair] = []
+    def _match(
+        self,
+        all_l: list[Segment],
+        all_r: list[Segment],
+        regions: list[tuple[MapLandmark, SearchRegion]],
+        geometry: ImageGeometry,
+    ) -> tuple[list[Triangulated], dict[int, list[int]]]:
+        """Steps 3 and 4: match the segments of each window inside its disparity interval and
+        triangulate every pair once. Returns the pairs and, per landmark id, the indices of the
+        pairs matched in its window."""
+        cfg = self.config
+        pairs: list[Triangulated] = []
         seen: dict[tuple[int, int], int] = {}
         cands: dict[int, list[int]] = {}
         tables = MatchTables(all_l, all_r, cfg.matching)
@@ -812,10 +714,22 @@ class SegmentDetector:
                 if idx not in ids:
                     ids.append(idx)
             cands[lm.id] = ids
-        result.pairs = len(pairs)
+        return pairs, cands
 
-        # Step 5: candidates per landmark, gated in the image against Eq. (13), (14).
-        p_hat, cov3 = heading_state(x, cov)
+    def _candidates(
+        self,
+        pairs: list[Triangulated],
+        cands: dict[int, list[int]],
+        regions: list[tuple[MapLandmark, SearchRegion]],
+        geometry: ImageGeometry,
+        result: DetectionResult,
+    ) -> tuple[dict[int, list[tuple[int, float]]], dict[int, list[int]]]:
+        """Step 5: candidates per landmark, gated in the image against Eq. (13), (14), and
+        checked against the landmark's extent. Returns, per landmark id with candidates, the
+        gated ones ``(pair index, squared image distance)`` and every extent-checked pair of
+        its window (the support of step 6: the right hypothesis moves the others' predicted
+        columns, often out of the gates drawn around the wrong prediction)."""
+        cfg = self.config
         gated: dict[int, list[tuple[int, float]]] = {}
         by_id = {lm.id: lm for lm, _ in regions}
         # All (region, candidate) combinations at once for the gate; the extent check (a few
@@ -841,14 +755,6 @@ class SegmentDetector:
                     continue
                 gated.setdefault(lm.id, []).append((idx, float(d2_all[j])))
         result.candidates = sum(len(v) for v in gated.values())
-
-        # The paper's single-landmark rule applies when one landmark is left with candidates,
-        # not only when one was searched: near a wall end the other landmark of the pair is
-        # often a corner the two cameras see differently, or out of the image, and the landmark
-        # still in view must not be thrown away with it.
-        # Support (step 6) counts every candidate in a landmark's window that passes the extent
-        # check, not only those gated at the predicted pose: the right hypothesis moves the
-        # others' predicted columns, often out of the gates drawn around the wrong prediction.
         windowed = {
             lid: [
                 idx
@@ -858,81 +764,112 @@ class SegmentDetector:
             ]
             for lid in gated
         }
-        assignment = self._associate(
-            pairs,
-            gated,
-            by_id,
-            p_hat,
-            cov3,
-            result,
-            single_given=(len(regions) == 1 or len(gated) == 1) and not cfg.pairs_only,
-            windowed=windowed,
+        return gated, windowed
+
+    def _associate(
+        self,
+        x: FloatArray,
+        cov: FloatArray,
+        pairs: list[Triangulated],
+        gated: dict[int, list[tuple[int, float]]],
+        windowed: dict[int, list[int]],
+        regions: list[tuple[MapLandmark, SearchRegion]],
+        result: DetectionResult,
+    ) -> dict[int, int]:
+        """Step 6 (:func:`viewplan_ros.perception.association.associate`); pair index ->
+        landmark id. A single landmark another edge of the map could be (:meth:`aliased`) is
+        not associated."""
+        cfg = self.config
+        # The paper's single-landmark rule applies when one landmark is left with candidates,
+        # not only when one was searched: near a wall end the other landmark of the pair is
+        # often a corner the two cameras see differently, or out of the image, and the landmark
+        # still in view must not be thrown away with it.
+        single_given = (len(regions) == 1 or len(gated) == 1) and not cfg.pairs_only
+        p_hat, cov3 = heading_state(x, cov)
+        params = AssociationParams(
+            gate_chi2=cfg.gate_chi2,
+            pair_gate_chi2=cfg.pair_gate_chi2,
+            sigma_pixel=cfg.sigma_pixel,
+            pair_landmarks=cfg.pair_landmarks,
+            min_pair_separation=cfg.min_pair_separation,
+            single_fallback=cfg.single_fallback,
         )
-        window_of = {lm.id: r for lm, r in regions}
+        positions = {lm.id: lm.xy for lm, _ in regions}
+        found = associate(
+            pairs, gated, positions, p_hat, cov3, self.rig, params, single_given, windowed
+        )
+        result.mode = found.mode
+        result.pair_landmarks = found.pair_landmarks
+        result.implied_pose = found.implied_pose
+        result.implied_cov = found.implied_cov
+        result.support = found.support
+        result.rejected_pairs += found.rejected_pairs
+        result.ambiguous += found.ambiguous
+        result.ambiguous_pairs += found.ambiguous_pairs
+        assignment = found.assignment
         if result.mode == 'single':
             (lid,) = set(assignment.values())
-            if self.aliased(x, by_id[lid], window_of[lid]):
+            lm, region = {lm.id: (lm, r) for lm, r in regions}[lid]
+            if self.aliased(x, lm, region):
                 result.ambiguous += 1
                 result.mode = 'none'
                 assignment = {}
-        if not cfg.associate_border:
-            inside = {r.landmark_id for _, r in regions if r.inside}
-            if (
-                cfg.report_from_pair
-                and result.mode == 'pair'
-                and result.implied_cov is not None
-                and result.pair_landmarks is not None
-                and (result.support >= 1 or inside.intersection(result.pair_landmarks))
-            ):
-                # Section 3.3's visibility again, from the pose the pair established: with a
-                # large predicted uncertainty the predicted windows leave the image or reach an
-                # occluding edge, although the landmark is plainly in view. Only when a third
-                # landmark supports the pair or one of the pair is reported anyway, and not for
-                # corners (measured: those are where the false associations came from).
-                extra = sorted(v for v in set(assignment.values()) - inside if not by_id[v].corner)
-                inside |= self._visible_from(
-                    result.implied_pose, result.implied_cov, float(x[3]), extra, geometry
-                )
-            result.reported = sorted(inside)
-            kept = {k: v for k, v in assignment.items() if v in inside}
-            if not kept and cfg.report_when_empty:
-                # nothing passed the reporting rules: report the associations of landmarks on
-                # faces anyway (not corners), and let the filter's gates judge them
-                kept = {k: v for k, v in assignment.items() if not by_id[v].corner}
-                result.reported = sorted(set(kept.values()))
-            assignment = kept
-        else:
-            result.reported = sorted(r.landmark_id for _, r in regions)
-        for idx, pr in enumerate(pairs):
-            result.detections.append(
-                Detection(
-                    landmark_id=assignment.get(idx, -1),
-                    o=pr.o,
-                    cov=pr.cov,
-                    xl=pr.xl,
-                    xr=pr.xr,
-                    top=pr.pair.left.top,
-                    bottom=pr.pair.left.bottom,
-                    polarity=pr.pair.left.polarity,
-                    similarity=pr.pair.similarity,
-                )
-            )
-        return result
+        return assignment
 
-    def _triangulated(self, sp: SegmentPair, xl: float, xr: float) -> _Pair | None:
+    def _report(
+        self,
+        assignment: dict[int, int],
+        x: FloatArray,
+        regions: list[tuple[MapLandmark, SearchRegion]],
+        geometry: ImageGeometry,
+        result: DetectionResult,
+    ) -> dict[int, int]:
+        """Step 7: the associations the reporting rules let through (``result.reported``)."""
+        cfg = self.config
+        if cfg.associate_border:
+            result.reported = sorted(r.landmark_id for _, r in regions)
+            return assignment
+        by_id = {lm.id: lm for lm, _ in regions}
+        inside = {r.landmark_id for _, r in regions if r.inside}
+        if (
+            cfg.report_from_pair
+            and result.mode == 'pair'
+            and result.implied_cov is not None
+            and result.pair_landmarks is not None
+            and (result.support >= 1 or inside.intersection(result.pair_landmarks))
+        ):
+            # Section 3.3's visibility again, from the pose the pair established: with a
+            # large predicted uncertainty the predicted windows leave the image or reach an
+            # occluding edge, although the landmark is plainly in view. Only when a third
+            # landmark supports the pair or one of the pair is reported anyway, and not for
+            # corners (measured: those are where the false associations came from).
+            extra = sorted(v for v in set(assignment.values()) - inside if not by_id[v].corner)
+            inside |= self._visible_from(
+                result.implied_pose, result.implied_cov, float(x[3]), extra, geometry
+            )
+        result.reported = sorted(inside)
+        kept = {k: v for k, v in assignment.items() if v in inside}
+        if not kept and cfg.report_when_empty:
+            # nothing passed the reporting rules: report the associations of landmarks on
+            # faces anyway (not corners), and let the filter's gates judge them
+            kept = {k: v for k, v in assignment.items() if not by_id[v].corner}
+            result.reported = sorted(set(kept.values()))
+        return kept
+
+    def _triangulated(self, sp: SegmentPair, xl: float, xr: float) -> Triangulated | None:
         image = np.array([xl, xr])
         if not xl - xr > 0.0:
             return None
         o = stereo.triangulate(image, self.rig)  # Eq. (5)
         cov = stereo.triangulation_covariance(image, self.rig, self.config.sigma_pixel)  # Eq. (8)
-        return _Pair(sp, o, cov, xl, xr)
+        return Triangulated(sp, o, cov, xl, xr)
 
     def _extent_ok(
         self,
-        pr: _Pair,
+        pr: Triangulated,
         lm: MapLandmark,
         geometry: ImageGeometry,
-        pairs: list[_Pair] | None = None,
+        pairs: list[Triangulated] | None = None,
     ) -> bool:
         """Do the segment's ends agree with ``z_max`` / ``z_min`` at the measured depth?
 
@@ -976,266 +913,3 @@ class SegmentDetector:
         clipped = v_top < lo and v_bot > hi
         need = self.config.min_coverage_clipped if clipped else self.config.min_coverage
         return covered >= need * predicted
-
-    def _associate(
-        self,
-        pairs: list[_Pair],
-        gated: dict[int, list[tuple[int, float]]],
-        by_id: dict[int, MapLandmark],
-        p_hat: FloatArray,
-        cov3: FloatArray,
-        result: DetectionResult,
-        single_given: bool = False,
-        windowed: dict[int, list[int]] | None = None,
-    ) -> dict[int, int]:
-        """Step 6: the pair of landmarks that explains the image best, then the others.
-
-        Every two candidates of two different landmarks imply a pose (:func:`implied_pose`);
-        those outside the predicted uncertainty (chi-square on ``[x, y, rho]`` with the
-        predicted plus the implied covariance) are rejected. The paper then takes the implied
-        pose closest to the prediction; with more than two landmarks in view (a corridor of
-        evenly spaced landmarks) a wrong pair can be closer, so we add what the other landmarks
-        say. Each hypothesis is fused with the prediction (information form); its *support* is
-        the number of other landmarks with a candidate inside the gate where the fused pose
-        puts them (in the image, Eq. 11 and 14). Hypotheses are ranked by support, then by
-        cost = the paper's distance (Mahalanobis, implied vs predicted) plus each other
-        landmark's best squared image distance capped at the gate. All hypotheses are
-        evaluated at once (numpy over the stack of candidate pairs).
-        """
-        cfg = self.config
-        ids = sorted(gated, key=lambda lid: float(np.hypot(*(by_id[lid].xy - p_hat[:2]))))
-        if not ids:
-            return {}
-        # Flat arrays of every candidate for the vectorised support count.
-        c_lid = np.array([lid for lid in ids for _ in gated[lid]])
-        c_idx = np.array([idx for lid in ids for idx, _ in gated[lid]])
-        c_i = np.array([[pairs[i].xl, pairs[i].xr] for i in c_idx])
-        c_l = np.array([by_id[int(lid)].xy for lid in c_lid])
-        ids_arr = np.array(ids)
-        sizes = [len(gated[lid]) for lid in ids]
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
-        # Every hypothesis (landmark a, landmark b, candidate of a, candidate of b), in the
-        # order of the nested loops over the nearest ``pair_landmarks`` landmarks.
-        n_pair = min(cfg.pair_landmarks, len(ids))
-        hyp: list[tuple[int, int, int, int]] = []
-        for ai in range(n_pair):
-            for bi in range(ai + 1, n_pair):
-                l_a, l_b = by_id[ids[ai]].xy, by_id[ids[bi]].xy
-                if float(np.hypot(*(l_b - l_a))) < cfg.min_pair_separation:
-                    continue
-                for ka in range(starts[ai], starts[ai] + sizes[ai]):
-                    for kb in range(starts[bi], starts[bi] + sizes[bi]):
-                        if c_idx[ka] != c_idx[kb]:
-                            hyp.append((ai, bi, ka, kb))
-        # the candidates that count as support: every extent-checked one in each window
-        win = windowed or {lid: [idx for idx, _ in gated[lid]] for lid in ids}
-        s_sizes = [len(win[lid]) for lid in ids]
-        s_idx = np.array([idx for lid in ids for idx in win[lid]], dtype=np.intp)
-        s_i = np.array([[pairs[i].xl, pairs[i].xr] for i in s_idx])
-        s_l = np.array([by_id[lid].xy for lid in ids for _ in win[lid]])
-        s_starts = np.concatenate([[0], np.cumsum(s_sizes)[:-1]]).astype(np.intp)
-        assignment: dict[int, int] = {}
-        best = self._best_hypothesis(
-            hyp, pairs, c_idx, (s_idx, s_i, s_l, s_starts), c_l, ids_arr, p_hat, cov3, result
-        )
-        if best is not None:
-            ai, bi, ka, kb, pose, c_imp = best
-            la, lb = ids[ai], ids[bi]
-            result.pair_landmarks = (la, lb)
-            ia, ib = int(c_idx[ka]), int(c_idx[kb])
-            assignment[ia] = la
-            assignment[ib] = lb
-            result.mode = 'pair'
-            result.implied_pose = pose
-            result.implied_cov = c_imp
-            # The other landmarks, as seen from the chosen pose: a landmark and a candidate are
-            # associated when each is the other's nearest (mutual nearest neighbours inside the
-            # gate), so two far landmarks a few pixels apart are not swapped by a greedy order.
-            d2 = self._support(pose, c_imp, c_i, c_l, return_d2=True)
-            inside = (d2 <= cfg.gate_chi2) & (c_idx != ia) & (c_idx != ib)
-            inside &= (c_lid != la) & (c_lid != lb)
-            rows = np.flatnonzero(inside)
-            best_of_lm: dict[int, tuple[float, int]] = {}
-            best_of_pair: dict[int, tuple[float, int]] = {}
-            for k in rows.tolist():
-                lid, idx, dk = int(c_lid[k]), int(c_idx[k]), float(d2[k])
-                if lid not in best_of_lm or dk < best_of_lm[lid][0]:
-                    best_of_lm[lid] = (dk, idx)
-                if idx not in best_of_pair or dk < best_of_pair[idx][0]:
-                    best_of_pair[idx] = (dk, lid)
-            for lid, (_, idx) in best_of_lm.items():
-                if best_of_pair[idx][1] == lid:
-                    assignment[idx] = lid
-                else:
-                    result.ambiguous += 1
-            return assignment
-        # A single landmark (or no pair passes): the candidate nearest its prediction.
-        singles = [(d2, lid, idx) for lid in ids for idx, d2 in gated[lid]]
-        if singles and (single_given or cfg.single_fallback):
-            _, lid, idx = min(singles)
-            if single_given and len(gated[lid]) > 1:
-                # beyond the paper: two edges in the window of the one landmark given, and
-                # nothing else to tell them apart; the nearer is no more likely the landmark
-                # (measured: doorway_turn run 78 of 200, rendered, a 7 deg heading sigma)
-                result.ambiguous += 1
-                return assignment
-            assignment[idx] = lid
-            result.mode = 'single'
-        return assignment
-
-    def _best_hypothesis(
-        self,
-        hyp: list[tuple[int, int, int, int]],
-        pairs: list[_Pair],
-        c_idx: NDArray[np.int_],
-        support_set: tuple[NDArray[np.intp], FloatArray, FloatArray, NDArray[np.intp]],
-        c_l: FloatArray,
-        ids_arr: NDArray[np.int_],
-        p_hat: FloatArray,
-        cov3: FloatArray,
-        result: DetectionResult,
-    ) -> tuple[int, int, int, int, FloatArray, FloatArray] | None:
-        """The best pose hypothesis of :meth:`_associate`: ``(a, b, ka, kb, pose, cov)`` with
-        ``a, b`` indices into the landmark list, ``ka, kb`` into the candidate arrays and the
-        pose fused with the prediction; None if every hypothesis fails the implied-pose check.
-        """
-        cfg = self.config
-        if not hyp:
-            return None
-        h = np.array(hyp, dtype=np.intp)
-        ka, kb = h[:, 2], h[:, 3]
-        pa = [pairs[int(i)] for i in c_idx[ka]]
-        pb = [pairs[int(i)] for i in c_idx[kb]]
-        o_a = np.array([p.o for p in pa])
-        o_b = np.array([p.o for p in pb])
-        cov_a = np.array([p.cov for p in pa])
-        cov_b = np.array([p.cov for p in pb])
-        pose, c_imp, valid = implied_poses(o_a, o_b, c_l[ka], c_l[kb], cov_a, cov_b)
-        diff = pose - p_hat
-        diff[:, 2] = (diff[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
-        d2 = np.einsum('ni,ni->n', diff, np.linalg.solve(cov3 + c_imp, diff[:, :, None])[:, :, 0])
-        ok = valid & (d2 <= cfg.pair_gate_chi2)
-        result.rejected_pairs += int(np.count_nonzero(valid & ~ok))
-        keep = np.flatnonzero(ok)
-        if not len(keep):
-            return None
-        # Fuse with the prediction: the support check then uses the pose both agree on, so a
-        # loose far pair cannot explain everything.
-        eps = 1e-12 * np.eye(3)
-        info = np.linalg.inv(cov3 + eps)
-        ci = c_imp[keep] + eps
-        c_f = np.linalg.inv(info + np.linalg.inv(ci))
-        pose_f = p_hat + np.einsum(
-            'nij,nj->ni', c_f, np.linalg.solve(ci, diff[keep][:, :, None])[:, :, 0]
-        )
-        s_idx, s_i, s_l, starts = support_set
-        d2_all = self._support_many(pose_f, c_f, s_i, s_l)
-        hk = h[keep]
-        own = (s_idx[None, :] == c_idx[hk[:, 2]][:, None]) | (
-            s_idx[None, :] == c_idx[hk[:, 3]][:, None]
-        )
-        d2_all[own] = np.inf
-        per_lm = np.minimum.reduceat(d2_all, starts, axis=1)
-        lm_idx = np.arange(len(ids_arr))
-        mask = (lm_idx[None, :] != hk[:, 0:1]) & (lm_idx[None, :] != hk[:, 1:2])
-        support = np.count_nonzero(mask & (per_lm <= cfg.gate_chi2), axis=1)
-        cost = d2[keep] + np.where(mask, np.minimum(per_lm, cfg.gate_chi2), 0.0).sum(axis=1)
-        k = int(np.lexsort((np.arange(len(keep)), cost, -support))[0])
-        # Ambiguity, beyond the paper: another hypothesis with as much support whose pose
-        # disagrees with this one (chi-square beyond the pair gate) is as good an explanation,
-        # and closeness to the prediction cannot choose between them: the truth may be the
-        # farther one. (Measured on lab_13m over DDS, seed 6: the truth's pair, 4.65 from the
-        # prediction, lost to a wrong one at 3.26 with no support for either; the wrong fusion
-        # put the estimate 0.37 m off with a 0.14 m 3-sigma, and the robot hit the wall.)
-        rivals = np.flatnonzero(support >= support[k])
-        rivals = rivals[rivals != k]
-        if len(rivals):
-            dp = pose_f[rivals] - pose_f[k]
-            dp[:, 2] = (dp[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
-            c_sum = c_f[rivals] + c_f[k]
-            d2_r = np.einsum('ni,ni->n', dp, np.linalg.solve(c_sum, dp[:, :, None])[:, :, 0])
-            if np.any(d2_r > cfg.pair_gate_chi2):
-                result.ambiguous += 1
-                result.ambiguous_pairs += 1
-                return None
-        a, b, kka, kkb = (int(v) for v in hk[k])
-        result.support = int(support[k])
-        return a, b, kka, kkb, pose_f[k], c_f[k]
-
-    def _support_many(
-        self, pose: FloatArray, c_imp: FloatArray, c_i: FloatArray, c_l: FloatArray
-    ) -> FloatArray:
-        """:meth:`_support` distances for a stack of poses ``(h, 3)`` and covariances
-        ``(h, 3, 3)`` against every candidate at once: ``(h, m)``."""
-        c, s_ = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
-        rel_x = c_l[None, :, 0] - pose[:, 0:1]
-        rel_y = c_l[None, :, 1] - pose[:, 1:2]
-        ox = c * rel_x + s_ * rel_y  # Eq. (12)
-        oy = -s_ * rel_x + c * rel_y
-        a, f = self.rig.half_baseline, self.rig.focal_length
-        front = oy > 0.0
-        oy_s = np.where(front, oy, 1.0)
-        xl_p, xr_p = f * (ox + a) / oy_s, f * (ox - a) / oy_s  # Eq. (11)
-        shape = ox.shape
-        hj = np.empty((*shape, 2, 3))
-        hj[..., 0, 0] = -np.broadcast_to(c, shape)
-        hj[..., 0, 1] = -np.broadcast_to(s_, shape)
-        hj[..., 1, 0] = np.broadcast_to(s_, shape)
-        hj[..., 1, 1] = -np.broadcast_to(c, shape)
-        hj[..., 0, 2] = oy
-        hj[..., 1, 2] = -ox
-        di = np.empty((*shape, 2, 2))
-        di[..., 0, 0] = di[..., 1, 0] = f / oy_s
-        di[..., 0, 1] = -xl_p / oy_s
-        di[..., 1, 1] = -xr_p / oy_s
-        j = np.einsum('hmij,hmjk->hmik', di, hj)
-        s_mat = np.einsum('hmij,hjk,hmlk->hmil', j, c_imp, j)
-        s_mat[..., 0, 0] += self.config.sigma_pixel**2
-        s_mat[..., 1, 1] += self.config.sigma_pixel**2
-        ex = c_i[None, :, 0] - xl_p
-        ey = c_i[None, :, 1] - xr_p
-        sa, sb, sd = s_mat[..., 0, 0], s_mat[..., 0, 1], s_mat[..., 1, 1]
-        det = sa * sd - sb * sb
-        with np.errstate(divide='ignore', invalid='ignore'):
-            d2 = (sd * ex * ex - 2.0 * sb * ex * ey + sa * ey * ey) / det
-        return np.where(front & (det > 0.0), d2, np.inf)
-
-    def _support(
-        self,
-        pose: FloatArray,
-        c_imp: FloatArray,
-        c_i: FloatArray,
-        c_l: FloatArray,
-        return_d2: bool = False,
-    ) -> FloatArray:
-        """Which candidates are seen where ``pose`` puts their landmark (or the distances).
-
-        In the image: the measured ``[x_l, x_r]`` against Eq. (11) from ``pose``, with the
-        implied pose's covariance through Eq. (14) plus the pixel noise of Eq. (6).
-        """
-        c, s_ = math.cos(pose[2]), math.sin(pose[2])
-        rel = c_l - pose[:2]
-        ox = c * rel[:, 0] + s_ * rel[:, 1]  # Eq. (12)
-        oy = -s_ * rel[:, 0] + c * rel[:, 1]
-        a, f = self.rig.half_baseline, self.rig.focal_length
-        with np.errstate(divide='ignore', invalid='ignore'):
-            i_pred = np.stack([f * (ox + a) / oy, f * (ox - a) / oy], 1)  # Eq. (11)
-        # dO/d[x, y, rho] (see camera_jacobian) and dI/dO, per candidate.
-        h = np.empty((len(c_l), 2, 3))
-        h[:, 0, 0], h[:, 0, 1] = -c, -s_
-        h[:, 1, 0], h[:, 1, 1] = s_, -c
-        h[:, 0, 2] = oy
-        h[:, 1, 2] = -ox
-        di = np.empty((len(c_l), 2, 2))
-        di[:, 0, 0] = di[:, 1, 0] = f / oy
-        di[:, 0, 1] = -f * (ox + a) / oy**2
-        di[:, 1, 1] = -f * (ox - a) / oy**2
-        j = np.einsum('nij,njk->nik', di, h)
-        s_mat = np.einsum('nij,jk,nlk->nil', j, c_imp, j)
-        s_mat[:, 0, 0] += self.config.sigma_pixel**2
-        s_mat[:, 1, 1] += self.config.sigma_pixel**2
-        d2 = _mahalanobis2(c_i - i_pred, s_mat)
-        d2 = np.where(oy > 0.0, d2, np.inf)
-        if return_d2:
-            return d2
-        return d2 <= self.config.gate_chi2

@@ -14,14 +14,18 @@ from hypothesis import strategies as st
 
 from viewplan_ros.core import stereo
 from viewplan_ros.perception import segments
+from viewplan_ros.perception.association import (
+    camera_jacobian,
+    implied_cov,
+    implied_pose,
+    implied_poses,
+    support_d2,
+    support_d2_many,
+)
 from viewplan_ros.perception.detector import (
     DetectorConfig,
     MapLandmark,
     SegmentDetector,
-    _implied_cov,
-    camera_jacobian,
-    implied_pose,
-    implied_poses,
 )
 from viewplan_ros.perception.matching import MatchParams, MatchTables, match_segments, similarity
 from viewplan_ros.perception.segments import (
@@ -219,7 +223,7 @@ def test_implied_pose_inverts_eq9(
 
 
 def test_implied_poses_match_the_single_pair_functions() -> None:
-    """The stacked implied poses and covariances equal implied_pose and _implied_cov."""
+    """The stacked implied poses and covariances equal implied_pose and implied_cov."""
     rng = np.random.default_rng(3)
     n = 200
     o_a, o_b = rng.uniform([-2, 1], [2, 8], (n, 2)), rng.uniform([-2, 1], [2, 8], (n, 2))
@@ -233,25 +237,21 @@ def test_implied_poses_match_the_single_pair_functions() -> None:
         ref = implied_pose(o_a[k], o_b[k], l_a[k], l_b[k])
         assert ref is not None
         assert np.allclose(pose[k], ref, rtol=0, atol=1e-12)
-        ref_cov = _implied_cov(o_a[k], o_b[k], cov_a[k], cov_b[k], ref)
+        ref_cov = implied_cov(o_a[k], o_b[k], cov_a[k], cov_b[k], ref)
         assert np.allclose(cov[k], ref_cov, rtol=1e-12, atol=1e-15)
 
 
 def test_support_for_many_hypotheses_matches_one_at_a_time() -> None:
-    """SegmentDetector._support_many row by row equals _support (image Mahalanobis)."""
-    lms = [
-        MapLandmark(i, np.array([x, y]), 0.0, 2.0) for i, (x, y) in enumerate([(3, 1), (4, -1)])
-    ]
-    det = SegmentDetector(lms, [], RIG, 1.0)
+    """support_d2_many row by row equals support_d2 (image Mahalanobis)."""
     rng = np.random.default_rng(5)
     c_l = rng.uniform([2, -3], [8, 3], (30, 2))
     c_i = rng.uniform(-200, 200, (30, 2))
     pose = np.column_stack([rng.uniform(-1, 1, (12, 2)), rng.uniform(-0.5, 0.5, 12)])
     m = rng.normal(0.0, 0.05, (12, 3, 3))
     cov = m @ m.transpose(0, 2, 1)
-    many = det._support_many(pose, cov, c_i, c_l)
+    many = support_d2_many(pose, cov, c_i, c_l, RIG, 1.0)
     for k in range(12):
-        one = det._support(pose[k], cov[k], c_i, c_l, return_d2=True)
+        one = support_d2(pose[k], cov[k], c_i, c_l, RIG, 1.0)
         finite = np.isfinite(one)
         assert np.array_equal(finite, np.isfinite(many[k]))
         # x_l and x_r errors are strongly correlated (the heading moves both): the determinant
