@@ -14,9 +14,12 @@ Visible means, for the predicted state ``X`` with predicted covariance ``Sigma``
   Eq. (11) lie inside both images *together with their whole 3-sigma projected uncertainty*:
   ``|x_l| + 3 sigma_xl <= W/2 - 1/2`` and likewise for ``x_r``, where ``sigma_xl^2`` and
   ``sigma_xr^2`` are the diagonal of Eq. (14), ``Sigma_I = dJ/dX Sigma dJ/dX^T``;
-* beyond the paper, the line of sight from the pan axis to the landmark crosses no obstacle. A
-  landmark lies *on* an obstacle's face, so the sight line is cut ``OCCLUSION_EPS`` short of the
-  landmark: the face it lies on does not hide it, but an obstacle seen from behind does.
+* beyond the paper, the line of sight from the pan axis to the landmark crosses no obstacle:
+  the one rule the detector applies too,
+  :meth:`viewplan_ros.core.visibility.Occluders.sight_blocked` (a landmark lies *on* an
+  obstacle's face, so the sight line stops :data:`~viewplan_ros.core.visibility.SIGHT_STOP_SHORT`
+  short of it: the face it lies on does not hide it, but an obstacle seen from behind does), so
+  that the planner never aims at a landmark the detector takes for hidden;
 * beyond the paper, that holds from the whole k-sigma position ellipse (the ends of its
   principal axes), not only from the mean, when any landmark passes that test: a landmark
   seen along the face it lies on is hidden from half of the ellipse
@@ -35,19 +38,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import shapely
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
-from shapely.strtree import STRtree
 
 from viewplan_ros.core.corners import CORNER_MARGIN_DEG, cameras, corner_faces, corner_unreliable
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.stereo import StereoRig
+from viewplan_ros.core.visibility import SIGHT_STOP_SHORT, Occluders
 
 FloatArray = NDArray[np.float64]
 
-# [m] the sight line stops this short of the landmark so that the face it lies on does not hide it
-OCCLUSION_EPS = 1e-3
+# [m] the sight line stops this short of the landmark (the shared rule's margin, kept under its
+# old name)
+OCCLUSION_EPS = SIGHT_STOP_SHORT
 
 # maps of up to this many landmarks find the nearest ones without the tree (see
 # LandmarkPlanner._nearest)
@@ -154,8 +157,8 @@ class LandmarkPlanner:
         self._corner_faces = corner_faces(
             {int(i): xy for i, xy in zip(self.ids, self.xy, strict=True)}, scenario.obstacles
         )
-        self._obstacles = scenario.obstacle_polygons()
-        self._tree = STRtree(self._obstacles) if self._obstacles else None
+        # the line-of-sight rule the detector applies too (viewplan_ros.core.visibility)
+        self._occluders = Occluders(scenario.obstacles)
         self._pair_cache: dict[int, tuple[NDArray[np.int_], NDArray[np.int_]]] = {}
 
     # --- geometry ---------------------------------------------------------------------------
@@ -166,22 +169,8 @@ class LandmarkPlanner:
 
     def occluded_from(self, origins: FloatArray, landmarks: FloatArray) -> NDArray[np.bool_]:
         """(m, n): which of the (n, 2) landmarks an obstacle hides from each of the (m, 2)
-        ``origins``, in one spatial-index query."""
-        lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
-        org = np.asarray(origins, dtype=float).reshape(-1, 2)
-        out = np.zeros((len(org), len(lm)), dtype=bool)
-        if self._tree is None or not len(lm) or not len(org):
-            return out
-        d = lm[None, :, :] - org[:, None, :]
-        dist = np.hypot(d[..., 0], d[..., 1])
-        scale = np.where(dist > OCCLUSION_EPS, (dist - OCCLUSION_EPS) / np.maximum(dist, 1e-12), 0)
-        coords = np.empty((len(org), len(lm), 2, 2))  # sight line: origin, landmark - eps
-        coords[:, :, 0] = org[:, None, :]
-        coords[:, :, 1] = org[:, None, :] + d * scale[..., None]
-        lines = shapely.linestrings(coords.reshape(-1, 2, 2))
-        hit = self._tree.query(lines, predicate='intersects')
-        out.reshape(-1)[hit[0]] = True
-        return out
+        ``origins`` (:meth:`viewplan_ros.core.visibility.Occluders.sight_blocked_from`)."""
+        return self._occluders.sight_blocked_from(origins, landmarks)
 
     def _ellipse_points(self, x: FloatArray, cov: FloatArray) -> list[FloatArray]:
         """The ends of the principal axes of the k-sigma position ellipse of ``(x, cov)``

@@ -248,3 +248,27 @@ def test_beyond_the_nearest_when_none_of_them_is_visible() -> None:
     assert choice.pan is not None
     assert lp.visible(x, cov, choice.positions, np.full(len(choice.ids), choice.pan)).all()
     assert not lp.occluded(x, choice.positions).any()
+
+
+@pytest.mark.parametrize('name', ['lab_13m', 'gap_field', 'doorway_turn'])
+def test_planner_and_detector_share_one_line_of_sight_rule(name, repo) -> None:
+    """The landmark planner hides exactly the landmarks the detector takes for hidden
+    (viewplan_ros.core.visibility), from poses sampled along the target trajectory."""
+    from viewplan_ros.core.scenario import load_scenario
+    from viewplan_ros.perception.detector import DetectorConfig, SegmentDetector
+    from viewplan_ros.planning.trajectory import plan_target_trajectory
+
+    scenario = load_scenario(repo / 'config' / 'scenarios' / f'{name}.yaml')
+    planner = LandmarkPlanner(scenario)
+    detector = SegmentDetector.from_scenario(scenario, DetectorConfig())
+    traj = plan_target_trajectory(scenario)
+    rng = np.random.default_rng(6)
+    hidden = 0
+    for s in np.linspace(0.0, traj.length, 40):
+        p = traj.point(float(s)) + rng.normal(0.0, 0.1, 2)
+        x = np.array([p[0], p[1], traj.tangent(float(s)), 0.0])
+        by_planner = planner.occluded(x, planner.xy)
+        by_detector = [detector.occluded(x, lm) for lm in detector.landmarks]
+        assert by_planner.tolist() == by_detector, (name, s)
+        hidden += int(by_planner.sum())
+    assert hidden > 0  # the maps have landmarks behind obstacles to judge
