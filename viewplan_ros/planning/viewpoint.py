@@ -110,13 +110,18 @@ from scipy.spatial import cKDTree
 from shapely.geometry import LineString, Point
 
 from viewplan_ros.core.dubins import sample, shortest_path
-from viewplan_ros.core.motion import (
-    MotionNoise,
-    ellipse_axes,
-    input_jacobian,
-    sinc,
-    worst_positions,
+from viewplan_ros.core.motion import ellipse_axes, worst_positions
+from viewplan_ros.core.motion_batch import (
+    CheckPrediction,
+    CovarianceAt,
+    arc_points,
+    predict_checks,
+    predict_parts,
+    sinc_many,
 )
+
+# re-exported: callers (viewplan_ros.evaluation.monte_carlo, the tests) import them from here
+from viewplan_ros.core.motion_batch import predict_many as predict_many
 from viewplan_ros.core.regions import PlanningMap
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.planning.landmarks import LandmarkChoice, LandmarkPlanner
@@ -185,8 +190,6 @@ FAILURE_TEXT = {
     RECOVERY_COLLIDES: 'a recovery trajectory touches an obstacle region',
     GOAL_IMPRECISE: 'the step would land near the goal with a lateral error above goal_landing',
 }
-
-_SERIES = 1e-3
 
 # Recovery arcs scan every RS-th table point (4 cm with the default table) and interpolate: the
 # recovery end point moves by under 0.2 mm on a 1 m radius arc, and the scan costs a quarter.
@@ -310,283 +313,6 @@ class Plan:
         return np.array([self.s, self.steering, self.pan_increment])
 
 
-# --- vectorised motion model (Eq. 1-4) ------------------------------------------------------
-
-
-_EPS = float(np.finfo(float).eps)
-
-
-def _sinc(u: FloatArray) -> FloatArray:
-    """``sin(u) / u``: :func:`numpy.sinc` of ``u / pi``, its operations inlined (it is called
-    on every array of the motion model)."""
-    y = np.pi * (np.asarray(u, dtype=float) / np.pi)
-    y = np.where(y, y, _EPS)
-    return np.sin(y) / y
-
-
-def _dsinc(u: FloatArray) -> FloatArray:
-    u = np.asarray(u, dtype=float)
-    small = np.abs(u) < _SERIES
-    us = np.where(small, 1.0, u)
-    out = (us * np.cos(us) - np.sin(us)) / (us * us)
-    return np.where(small, -u / 3.0 + u**3 / 30.0, out)
-
-
-def arc_points(
-    starts: FloatArray, steering: FloatArray, s: FloatArray, fractions: FloatArray, d: float
-) -> FloatArray:
-    """Front-wheel positions (m, n, 2) after ``fractions * s`` of travel on each constant-steering
-    arc (Eq. 1, chord form) from the poses ``starts`` (m, 3) = ``[x, y, theta]``."""
-    st = np.asarray(starts, dtype=float).reshape(-1, 3)
-    travel = np.asarray(s, dtype=float)[:, None] * np.asarray(fractions, dtype=float)[None, :]
-    lam = np.asarray(steering, dtype=float)[:, None]
-    z = travel * np.sin(lam) / d
-    chord = travel * _sinc(0.5 * z)
-    alpha = st[:, 2:3] + lam + 0.5 * z
-    out = np.empty((*chord.shape, 2))
-    out[..., 0] = st[:, 0:1] + chord * np.cos(alpha)
-    out[..., 1] = st[:, 1:2] + chord * np.sin(alpha)
-    return out
-
-
-def predict_many(
-    x: FloatArray,
-    cov: FloatArray,
-    s: FloatArray,
-    steering: FloatArray,
-    d: float,
-    noise: MotionNoise,
-) -> tuple[FloatArray, FloatArray]:
-    """:func:`viewplan_ros.core.motion.predict` (Eq. 1, 3, 4) for n inputs ``[s_i, lambda_i, 0]``
-    from one state: means (n, 4) and covariances (n, 4, 4)."""
-    mean, out, _ = _predict_many(x, cov, s, steering, d, noise)
-    return mean, out
-
-
-def _arc_means(
-    x: FloatArray, s: FloatArray, lam: FloatArray, d: float
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Eq. (1) in the chord form for n inputs ``[s_i, lambda_i]`` from one state: the means
-    (n, 4), and of each arc ``zeta / 2``, ``sinc(zeta / 2)``, the chord and the cosine and sine
-    of its direction (what the Jacobians of :func:`_predict_many` and the spreads of
-    :func:`_predict_checks` reuse)."""
-    z = s * np.sin(lam) / d  # zeta
-    half = 0.5 * z
-    g = _sinc(half)
-    chord = s * g
-    alpha = x[2] + lam + half
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    mean = np.empty((s.size, 4))
-    mean[:, 0] = x[0] + chord * ca
-    mean[:, 1] = x[1] + chord * sa
-    mean[:, 2] = x[2] + z
-    mean[:, 3] = x[3]
-    return mean, half, g, chord, ca, sa
-
-
-def _predict_many(
-    x: FloatArray,
-    cov: FloatArray,
-    s: FloatArray,
-    steering: FloatArray,
-    d: float,
-    noise: MotionNoise,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """:func:`predict_many` and the prior's part ``F_X Sigma F_X^T`` (n, 4, 4)."""
-    s = np.asarray(s, dtype=float)
-    lam = np.asarray(steering, dtype=float)
-    mean, half, g, chord, ca, sa = _arc_means(x, s, lam, d)
-    dg = _dsinc(half)
-    dz_ds = np.sin(lam) / d
-    dz_dlam = s * np.cos(lam) / d
-    dc_ds = g + s * dg * 0.5 * dz_ds
-    dc_dlam = s * dg * 0.5 * dz_dlam
-    da_ds = 0.5 * dz_ds
-    da_dlam = 1.0 + 0.5 * dz_dlam
-    n = s.size
-    fx = np.zeros((n, 4, 4))
-    fx[:, 0, 0] = fx[:, 1, 1] = fx[:, 2, 2] = fx[:, 3, 3] = 1.0
-    fx[:, 0, 2] = -chord * sa
-    fx[:, 1, 2] = chord * ca
-    fu = np.zeros((n, 4, 3))
-    fu[:, 0, 0] = dc_ds * ca - chord * sa * da_ds
-    fu[:, 1, 0] = dc_ds * sa + chord * ca * da_ds
-    fu[:, 0, 1] = dc_dlam * ca - chord * sa * da_dlam
-    fu[:, 1, 1] = dc_dlam * sa + chord * ca * da_dlam
-    fu[:, 2, 0] = dz_ds
-    fu[:, 2, 1] = dz_dlam
-    fu[:, 3, 2] = 1.0
-    var = np.array([0.0, noise.sigma_lambda**2, noise.sigma_psi**2])
-    sig_u = np.zeros((n, 3, 3))
-    sig_u[:, 1, 1], sig_u[:, 2, 2] = var[1], var[2]
-    sig_u[:, 0, 0] = noise.sigma_s**2 * np.abs(s) / noise.s_max  # Eq. (4)
-    fxt = np.transpose(fx, (0, 2, 1))
-    fu_s = fu * np.stack([sig_u[:, 0, 0], sig_u[:, 1, 1], sig_u[:, 2, 2]], axis=-1)[:, None, :]
-    pxx = np.matmul(np.matmul(fx, cov), fxt)
-    out = pxx + np.matmul(fu_s, np.transpose(fu, (0, 2, 1)))
-    out = 0.5 * (out + np.transpose(out, (0, 2, 1)))  # Eq. (3)
-    return mean, out, pxx
-
-
-# the input-box points of predict_parts, in units of the truncation: corners, edge midpoints
-_BOX = np.array(
-    [[-1, -1], [-1, 1], [1, -1], [1, 1], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=float
-)
-
-
-# the box points and the input itself (zero error), for _predict_checks
-_BOX_AND_INPUT = np.vstack([_BOX, [[0.0, 0.0]]])
-
-
-def predict_parts(
-    x: FloatArray,
-    cov: FloatArray,
-    s: FloatArray,
-    steering: FloatArray,
-    d: float,
-    noise: MotionNoise,
-    t: float | None = 3.0,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`predict_many` and the two sources of its Eq. (3) spread, kept apart: means (n, 4),
-    covariances (n, 4, 4), the prior's part ``F_X Sigma F_X^T`` (n, 3, 3) on ``(x, y, theta)``,
-    and the displacements (n, 8, 3) of ``(x, y, theta)`` by Eq. (1) itself (not linearised)
-    when the travel and steering errors sit at the corners and edge midpoints of the box
-    ``|e| <= t`` sigmas (the pan increment moves none of them). Exact Eq. (1) matters: at a
-    corner of the box the travel and steering errors multiply (a 0.1 m step with 3 sigma of
-    both ends 18 mm farther across than the linearised corner). ``t = None`` (untruncated
-    input noise): no box, displacements (n, 0, 3)."""
-    mean, out, pxx = _predict_many(x, cov, s, steering, d, noise)
-    prior = pxx[:, :3, :3]
-    if t is None:
-        return mean, out, prior, np.zeros((len(mean), 0, 3))
-    s, lam = np.asarray(s, dtype=float), np.asarray(steering, dtype=float)
-    box = _input_box(x, mean, s, lam, d, noise, t)
-    return mean, out, prior, box
-
-
-def _input_box(
-    x: FloatArray,
-    mean: FloatArray,
-    s: FloatArray,
-    lam: FloatArray,
-    d: float,
-    noise: MotionNoise,
-    t: float,
-) -> FloatArray:
-    """Displacements (n, 8, 3) of ``(x, y, theta)`` from the means (n, 4) by Eq. (1) itself
-    when the travel and steering errors of the inputs ``[s_i, lambda_i]`` sit at the points
-    :data:`_BOX` of the box ``|e| <= t`` sigmas (see :func:`predict_parts`)."""
-    px, py, z_c, _, _, _ = _arc_box(x, s, lam, d, noise, t)
-    return _input_box_from(px, py, z_c, x, mean)
-
-
-def _input_box_from(
-    px: FloatArray, py: FloatArray, z_c: FloatArray, x: FloatArray, mean: FloatArray
-) -> FloatArray:
-    """:func:`_input_box` from :func:`_arc_box`'s box columns and the means."""
-    box = np.empty((len(mean), len(_BOX), 3))
-    box[:, :, 0] = px[:, :-1] - mean[:, 0:1]
-    box[:, :, 1] = py[:, :-1] - mean[:, 1:2]
-    box[:, :, 2] = z_c[:, :-1] - (mean[:, 2] - x[2])[:, None]
-    return box
-
-
-def _arc_box(
-    x: FloatArray, s: FloatArray, lam: FloatArray, d: float, noise: MotionNoise, t: float
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Eq. (1) in the chord form at the input-box points and, in the last column, at the input
-    itself (:data:`_BOX_AND_INPUT`) for n inputs ``[s_i, lambda_i]`` from one state: the front
-    positions ``x``, ``y`` and the heading changes (n, 9) each, and of the input itself the
-    chord and the cosine and sine of its direction (n,). The last column is the same numbers as
-    :func:`_arc_means` (the same operations on the same operands: a zero error leaves the input
-    as it is)."""
-    sig_s = noise.sigma_s * np.sqrt(np.abs(s) / noise.s_max)
-    s_c = s[:, None] + t * _BOX_AND_INPUT[None, :, 0] * sig_s[:, None]
-    lam_c = lam[:, None] + t * _BOX_AND_INPUT[None, :, 1] * noise.sigma_lambda
-    z_c = s_c * np.sin(lam_c) / d
-    chord_c = s_c * _sinc(0.5 * z_c)
-    alpha_c = x[2] + lam_c + 0.5 * z_c
-    cos_c, sin_c = np.cos(alpha_c), np.sin(alpha_c)
-    px = x[0] + chord_c * cos_c
-    py = x[1] + chord_c * sin_c
-    return px, py, z_c, chord_c[:, -1], cos_c[:, -1], sin_c[:, -1]
-
-
-@dataclass(frozen=True)
-class _Pred:
-    """What the planner's checks use of :func:`predict_parts` for n inputs from one state
-    (:func:`_predict_checks`): the means (n, 4) of Eq. (1), the prior's part of Eq. (3) on
-    ``(x, y)`` (n, 2, 2) and its heading variance, and the input box's image ``(dx, dy)``
-    (n, 8, 2) and ``dtheta`` (n, 8) (:func:`predict_parts`). Without truncation
-    (``box is None``) ``prior`` is the whole Eq. (3) covariance on ``(x, y)``, ``var_theta``
-    its heading variance (n,), and ``cov`` the whole covariance (n, 4, 4)."""
-
-    mean: FloatArray
-    prior: FloatArray
-    var_theta: FloatArray | float
-    box: FloatArray | None
-    box_theta: FloatArray | None
-    cov: FloatArray | None = None
-
-    def take(self, idx: NDArray[np.int_]) -> _Pred:
-        """The predictions of the inputs ``idx``."""
-        return _Pred(
-            self.mean[idx],
-            self.prior[idx],
-            self.var_theta if np.ndim(self.var_theta) == 0 else self.var_theta[idx],  # type: ignore[index]
-            None if self.box is None else self.box[idx],
-            None if self.box_theta is None else self.box_theta[idx],
-            None if self.cov is None else self.cov[idx],
-        )
-
-
-def _predict_checks(
-    x: FloatArray,
-    cov: FloatArray,
-    s: FloatArray,
-    steering: FloatArray,
-    d: float,
-    noise: MotionNoise,
-    t: float | None,
-) -> _Pred:
-    """:func:`predict_parts` without the full covariance (the checks of all candidates need
-    only the means, the prior's spread on ``(x, y, theta)`` and the input box).
-
-    ``F_X = I + v e_theta^T`` with ``v = (-c sin(alpha), c cos(alpha), 0, 0)`` (Eq. 2, ``c``
-    the chord, ``alpha`` its direction), so the prior's part of Eq. (3) is, elementwise,
-    ``(F_X Sigma F_X^T)_ij = (Sigma_ij + v_i Sigma_thetaj) + v_j (Sigma_itheta + v_i
-    Sigma_thetatheta)`` on ``(x, y)`` and ``Sigma_thetatheta`` on the heading: no n x 4 x 4
-    products. The box is :func:`predict_parts`'s (:func:`_input_box`), computed in one pass
-    with the means."""
-    s = np.asarray(s, dtype=float)
-    lam = np.asarray(steering, dtype=float)
-    if t is None:
-        mean, out, _ = _predict_many(x, cov, s, lam, d, noise)
-        return _Pred(mean, out[:, :2, :2], out[:, 2, 2], None, None, out)
-    # Eq. (1) at the box points and at the input itself (the mean) in one pass
-    px, py, z_c, chord, ca, sa = _arc_box(x, s, lam, d, noise, t)
-    n = s.size
-    mean = np.empty((n, 4))
-    mean[:, 0] = px[:, -1]
-    mean[:, 1] = py[:, -1]
-    mean[:, 2] = x[2] + z_c[:, -1]
-    mean[:, 3] = x[3]
-    c = np.asarray(cov, dtype=float)
-    c00, c01, c02 = float(c[0, 0]), float(c[0, 1]), float(c[0, 2])
-    c10, c11, c12 = float(c[1, 0]), float(c[1, 1]), float(c[1, 2])
-    c20, c21, c22 = float(c[2, 0]), float(c[2, 1]), float(c[2, 2])
-    va, vb = -chord * sa, chord * ca  # F_X[0, 2], F_X[1, 2]
-    r0 = c02 + va * c22  # (F_X Sigma)[0, 2], [1, 2]
-    r1 = c12 + vb * c22
-    prior = np.empty((n, 2, 2))
-    prior[:, 0, 0] = (c00 + va * c20) + va * r0
-    prior[:, 0, 1] = (c01 + va * c21) + vb * r0
-    prior[:, 1, 0] = (c10 + vb * c20) + va * r1
-    prior[:, 1, 1] = (c11 + vb * c21) + vb * r1
-    box = _input_box_from(px, py, z_c, x, mean)  # the input box of predict_parts
-    return _Pred(mean, prior, c22, box[:, :, :2], box[:, :, 2])
-
-
 def _support_across(
     prior_xy: FloatArray, box_xy: FloatArray | None, nrm: FloatArray, k: float
 ) -> tuple[FloatArray, FloatArray]:
@@ -667,59 +393,6 @@ def ellipse_rings(mean_xy: FloatArray, cov_xy: FloatArray, k: float) -> FloatArr
     ox = k * l11[:, None] * cu
     oy = k * (l21[:, None] * cu + l22[:, None] * su)
     return np.stack([mean_xy[:, 0:1] + ox, mean_xy[:, 1:2] + oy], axis=-1)
-
-
-class _CovAt:
-    """The Eq. (3) covariances (4 x 4) of one evaluation's candidates, computed when indexed
-    (:func:`_cov_one` for one, :func:`predict_many` for an index array): the checks of all
-    candidates need only
-    :func:`_predict_checks`, the plan only the chosen candidate's covariance."""
-
-    def __init__(
-        self, x: FloatArray, cov: FloatArray, s: FloatArray, lam: FloatArray, d: float,
-        noise: MotionNoise,
-    ) -> None:  # fmt: skip
-        self._args = (x, np.asarray(cov, dtype=float), s, lam, d, noise)
-
-    def __getitem__(self, i: int | NDArray[np.int_]) -> FloatArray:
-        x, cov, s, lam, d, noise = self._args
-        if np.ndim(i):  # many (the landing test): vectorised
-            return _predict_many(x, cov, s[i], lam[i], d, noise)[1]
-        return _cov_one(float(x[2]), cov, float(s[i]), float(lam[i]), d, noise)
-
-
-def _cov_one(
-    theta: float, cov: FloatArray, s: float, lam: float, d: float, noise: MotionNoise
-) -> FloatArray:
-    """Eq. (3) with Eq. (4) for one input ``[s, lambda, 0]`` from a state of heading ``theta``
-    and covariance ``cov``, in closed form: ``F_X = I + v e_theta^T`` with ``v = (-c sin alpha,
-    c cos alpha, 0, 0)``, so ``F_X Sigma F_X^T = Sigma + v Sigma_theta^T + (Sigma_theta + v
-    Sigma_thetatheta) v^T`` (``Sigma_theta`` the heading column), and ``F_U Sigma_U F_U^T =
-    var_s f_s f_s^T + var_lambda f_l f_l^T + var_psi e_phi e_phi^T`` with ``f_s``, ``f_l`` the
-    columns of Eq. (2) (:func:`viewplan_ros.core.motion.input_jacobian`)."""
-    half = 0.5 * s * math.sin(lam) / d  # zeta / 2
-    chord = s * sinc(half)
-    alpha = theta + lam + half
-    v = (-chord * math.sin(alpha), chord * math.cos(alpha), 0.0, 0.0)
-    fu = input_jacobian(theta, s, lam, d).tolist()
-    f_s, f_l = [r[0] for r in fu], [r[1] for r in fu]
-    var_s = noise.sigma_s**2 * abs(s) / noise.s_max  # Eq. (4)
-    var_l = noise.sigma_lambda**2
-    # 4 x 4 in Python floats: the operations of the matrix expression
-    # Sigma + v Sigma_theta^T + (Sigma_theta + v Sigma_thetatheta) v^T + F_U Sigma_U F_U^T,
-    # element by element in its order (the same numbers; 17 us against 27 us a call)
-    c = np.asarray(cov, dtype=float).tolist()
-    w = [c[i][2] + v[i] * c[2][2] for i in range(4)]  # Sigma_theta + v Sigma_thetatheta
-    out = [
-        [
-            ((c[i][j] + v[i] * c[2][j]) + w[i] * v[j])
-            + (var_s * (f_s[i] * f_s[j]) + var_l * (f_l[i] * f_l[j]))
-            for j in range(4)
-        ]
-        for i in range(4)
-    ]
-    out[3][3] += noise.sigma_psi**2
-    return np.array([[0.5 * (out[i][j] + out[j][i]) for j in range(4)] for i in range(4)])
 
 
 # _Table.nearest computes all distances (instead of querying the tree) for up to this many
@@ -896,8 +569,10 @@ class ViewpointPlanner:
         )
         return mean[:, None, :2] + off.reshape(n, m, 2)
 
-    def _worst_fast(self, p: _Pred, tan: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """:meth:`_worst` from :func:`_predict_checks`: the same worst positions and outmost
+    def _worst_fast(
+        self, p: CheckPrediction, tan: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`_worst` from :func:`predict_checks`: the same worst positions and outmost
         heading offsets, both sides from one prior spread."""
         k = self.config.k_sigma
         nrm = np.empty((len(tan), 2))
@@ -905,7 +580,7 @@ class ViewpointPlanner:
         nrm[:, 1] = np.cos(tan)
         off_l, off_r = _support_across(p.prior, p.box, nrm, k)
         var = p.var_theta
-        if isinstance(var, float):  # one prior for all (_predict_checks): scalar arithmetic
+        if isinstance(var, float):  # one prior for all (predict_checks): scalar arithmetic
             dth = k * math.sqrt(max(var, 0.0))
         else:
             dth = k * np.sqrt(np.maximum(var, 0.0))
@@ -914,8 +589,8 @@ class ViewpointPlanner:
         mean_xy = p.mean[:, :2]
         return mean_xy + off_l, mean_xy + off_r, dth
 
-    def _rings_fast(self, p: _Pred) -> FloatArray:
-        """:meth:`_rings` from :func:`_predict_checks`: the support points of the prior's
+    def _rings_fast(self, p: CheckPrediction) -> FloatArray:
+        """:meth:`_rings` from :func:`predict_checks`: the support points of the prior's
         k-sigma ellipse plus the input box in the directions of :data:`_RING`, all candidates
         and directions in one broadcast."""
         k = self.config.k_sigma
@@ -1052,7 +727,7 @@ class ViewpointPlanner:
         valid &= chord > 1e-9
         if inside is not None:
             valid &= inside
-        s = np.where(valid, chord / _sinc(half), np.inf)
+        s = np.where(valid, chord / sinc_many(half), np.inf)
         if not suffix:
             return idx, s, lam, None
         sufmin = np.minimum.accumulate(s[:, ::-1], axis=1)[:, ::-1]
@@ -1113,7 +788,7 @@ class ViewpointPlanner:
         c = np.hypot(rx, ry)
         b = (np.arctan2(ry, rx) - sx[2] + np.pi) % (2.0 * np.pi) - np.pi
         lam_e = np.arctan2(2.0 * d * np.sin(b), c + 2.0 * d * np.cos(b))
-        s_e = c / _sinc(b - lam_e)
+        s_e = c / sinc_many(b - lam_e)
         lam_e = np.minimum(np.maximum(lam_e, -self.lam_max), self.lam_max)
         return _Reach(ok, u, point, np.where(ok, s_e, 0.0), np.where(ok, lam_e, 0.0))
 
@@ -1151,9 +826,9 @@ class ViewpointPlanner:
         s, lam = reach.s, reach.steering
         u0 = float(self.table.u[i_x[0]])
         # step 2 on every candidate: Eq. (3) at the viewpoint, the worst positions
-        pred = _predict_checks(x, cov, s, lam, self.d, self.noise, self._trunc)
+        pred = predict_checks(x, cov, s, lam, self.d, self.noise, self._trunc)
         mean_v = pred.mean
-        cov_v = _CovAt(x, cov, s, lam, self.d, self.noise)  # the plan's, when chosen
+        cov_v = CovarianceAt(x, cov, s, lam, self.d, self.noise)  # the plan's, when chosen
         tan_v = self.table.tangent_at(reach.u)
         wl, wr, dth_v = self._worst_fast(pred, tan_v)
         bad = self._points_collide(np.concatenate([wl, wr]))
@@ -1179,7 +854,7 @@ class ViewpointPlanner:
             # step 3: swept region, Eq. (3) at each fraction of the step
             s_f = (fr[:, None] * s[live]).ravel()  # (fraction, candidate)
             lam_f = np.broadcast_to(lam[live], (nf, n)).ravel()
-            pred_f = _predict_checks(x, cov, s_f, lam_f, self.d, self.noise, self._trunc)
+            pred_f = predict_checks(x, cov, s_f, lam_f, self.d, self.noise, self._trunc)
             tan_f = self.table.tangent_at((u0 + fr[:, None] * (reach.u[live] - u0)).ravel())
             lf, rf, _ = self._worst_fast(pred_f, tan_f)
             # the left and the right worst positions along each step, (2 n, nf + 1, 2)

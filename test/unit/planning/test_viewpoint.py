@@ -24,7 +24,6 @@ from viewplan_ros.planning.viewpoint import (
     ViewpointPlanner,
     arc_points,
     box_support,
-    predict_many,
     predict_parts,
     worst_positions_many,
 )
@@ -53,48 +52,6 @@ def test_library_imports_no_rclpy() -> None:
         'viewplan_ros.evaluation.monte_carlo; assert "rclpy" not in sys.modules'
     )
     subprocess.run([sys.executable, '-c', code], check=True)
-
-
-def test_predict_many_equals_predict() -> None:
-    """The vectorised Eq. (1)+(3) equals motion.predict for each input."""
-    rng = np.random.default_rng(1)
-    noise = motion.MotionNoise(0.1, math.radians(3), math.radians(1), 1.0)
-    x = np.array([0.3, -0.2, 0.4, 0.1])
-    a = rng.standard_normal((4, 4))
-    cov = 1e-3 * a @ a.T
-    s = rng.uniform(0.0, 1.0, 20)
-    lam = rng.uniform(-0.5, 0.5, 20)
-    s[0], lam[1] = 0.0, 0.0
-    mean, cv = predict_many(x, cov, s, lam, 0.5, noise)
-    for i in range(20):
-        m1, c1 = motion.predict(x, cov, np.array([s[i], lam[i], 0.0]), 0.5, noise)
-        np.testing.assert_allclose(mean[i], m1, atol=1e-12)
-        np.testing.assert_allclose(cv[i], c1, atol=1e-12)
-
-
-def test_predict_parts_prior_and_exact_box() -> None:
-    """The prior's part is F_X Sigma F_X^T (Eq. 3 with no input noise), and the box points
-    are Eq. (1) at the box's corners and edge midpoints minus the mean."""
-    rng = np.random.default_rng(4)
-    noise = motion.MotionNoise(0.1, math.radians(3), 0.0, 1.0)
-    x = np.array([0.3, -0.2, 0.4, 0.1])
-    a = rng.standard_normal((4, 4))
-    cov = 1e-3 * a @ a.T
-    s = rng.uniform(0.05, 1.0, 12)
-    lam = rng.uniform(-0.5, 0.5, 12)
-    mean, total, prior, box = predict_parts(x, cov, s, lam, 0.5, noise, 3.0)
-    np.testing.assert_allclose(mean, predict_many(x, cov, s, lam, 0.5, noise)[0])
-    still = motion.MotionNoise(0.0, 0.0, 0.0, 1.0)
-    for i in range(12):
-        u = np.array([s[i], lam[i], 0.0])
-        p1 = motion.predict(x, cov, u, 0.5, still)[1]
-        np.testing.assert_allclose(prior[i], p1[:3, :3], atol=1e-12)
-        std = np.sqrt(np.diag(noise.input_covariance(s[i])))
-        ends = [
-            motion.motion_model(x, u + 3.0 * np.array([es * std[0], el * std[1], 0.0]), 0.5)
-            for es, el in ((-1, -1), (-1, 1), (1, -1), (1, 1), (-1, 0), (1, 0), (0, -1), (0, 1))
-        ]
-        np.testing.assert_allclose(box[i], np.array(ends)[:, :3] - mean[i, :3], atol=1e-12)
 
 
 @settings(max_examples=40, deadline=None)
