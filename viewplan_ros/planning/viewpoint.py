@@ -76,7 +76,7 @@ executed input lies in a box, and the box's image is computed with Eq. (1) itsel
 corners and edge midpoints (:func:`predict_parts`), not linearised: at a corner the travel and
 steering errors multiply (a 0.1 m step with both at 3 sigma ends 18 mm farther across than
 Eq. 3 predicts). A worst position
-is the Minkowski sum's extreme across the trajectory (:func:`box_support`); the end ring is its
+is the Minkowski sum's extreme across the trajectory (:func:`_support_across`); the end ring is its
 support points in 16 directions; the outmost heading adds the box's largest heading change to
 the prior's k-sigma. Measured (seed 0, online): with one k = 4 ellipse of the whole Eq. (3)
 covariance, 5 collisions in 5000 runs (doorway_turn runs 301 and 392, gap_field 746, lab_13m
@@ -88,13 +88,14 @@ localised robot there). Without truncation (``truncate_sigma: null``) the plain 
 of Eq. (3) is used.
 
 Search. :meth:`ViewpointPlanner.plan` evaluates the same predicate on the same grid as the
-linear scan :meth:`ViewpointPlanner.plan_linear_scan` and returns its first passing candidate, so
-the answers are identical by construction (a test compares them): it evaluates all candidates at
-once (:data:`SEARCH_CHUNKS`), every step vectorised (arc solution, Eq. 3, worst positions,
-shapely STRtree queries), the swept-region and recovery checks in batches of survivors, in order,
-stopping at the first batch that holds a safe candidate. Bisection would be faster still, but
-safety is not monotone in ``s`` near curves and corners, and a bisection could return a
-different answer.
+paper's loop taken literally (one candidate at a time with the scalar functions and shapely
+geometry objects: the test oracle, test/unit/planning/planner_oracle.py) and returns its first
+passing candidate, so the answers are identical by construction (tests compare them): it
+evaluates all candidates at once (:data:`SEARCH_CHUNKS`), every step vectorised (arc solution,
+Eq. 3, worst positions, shapely STRtree queries), the swept-region and recovery checks in
+batches of survivors, in order, stopping at the first batch that holds a safe candidate.
+Bisection would be faster still, but safety is not monotone in ``s`` near curves and corners,
+and a bisection could return a different answer.
 """
 
 from __future__ import annotations
@@ -107,7 +108,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
-from shapely.geometry import LineString, Point
+from shapely.geometry import LineString
 
 from viewplan_ros.core.dubins import sample, shortest_path
 from viewplan_ros.core.motion import ellipse_axes, worst_positions
@@ -116,12 +117,12 @@ from viewplan_ros.core.motion_batch import (
     CovarianceAt,
     arc_points,
     predict_checks,
-    predict_parts,
     sinc_many,
 )
 
 # re-exported: callers (viewplan_ros.evaluation.monte_carlo, the tests) import them from here
 from viewplan_ros.core.motion_batch import predict_many as predict_many
+from viewplan_ros.core.motion_batch import predict_parts as predict_parts
 from viewplan_ros.core.regions import PlanningMap
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.planning.landmarks import LandmarkChoice, LandmarkPlanner
@@ -316,10 +317,15 @@ class Plan:
 def _support_across(
     prior_xy: FloatArray, box_xy: FloatArray | None, nrm: FloatArray, k: float
 ) -> tuple[FloatArray, FloatArray]:
-    """:func:`box_support` with ``across`` along ``nrm`` and ``-nrm`` at once: the prior's
-    ``k P n / sqrt(n^T P n)`` is odd in ``n``, and the box's reach along ``-n`` is minus its
-    smallest projection on ``n``. Returns the offsets (n, 2) along ``+nrm`` and ``-nrm``.
-    Written out elementwise (2-vectors: the products of :func:`box_support`'s einsums)."""
+    """Offsets (n, 2) of the worst positions along the unit directions ``nrm`` (n, 2) and along
+    ``-nrm`` (3.2.1; module docstring, k): the point of the prior's k-sigma ellipse
+    (``prior_xy`` (n, 2, 2)) farthest along ``n``, ``k P n / sqrt(n^T P n)``, plus the input
+    box's reach along ``n`` (``box_xy`` (n, m, 2), :func:`predict_parts`; ``None``: no box) put
+    along ``n`` itself: the same reach, without the box corner's shift along the trajectory
+    (the travel error's whole 3 sigma, 0.3 m for a 1 m step, for a heading a degree off the
+    tangent). Both sides at once: the prior's offset is odd in ``n``, and the box's reach along
+    ``-n`` is minus its smallest projection on ``n``. Written out elementwise (2-vectors; the
+    test oracle's ``box_support`` is the einsum form)."""
     n0, n1 = nrm[:, 0:1], nrm[:, 1:2]
     sn = prior_xy[:, :, 0] * n0 + prior_xy[:, :, 1] * n1  # P n
     spread = np.sqrt(np.maximum(n0[:, 0] * sn[:, 0] + n1[:, 0] * sn[:, 1], 0.0))
@@ -329,43 +335,6 @@ def _support_across(
         return off, -off
     proj = n0 * box_xy[:, :, 0] + n1 * box_xy[:, :, 1]  # (n, m)
     return off + proj.max(axis=1)[:, None] * nrm, proj.min(axis=1)[:, None] * nrm - off
-
-
-def box_support(
-    prior_xy: FloatArray, box_xy: FloatArray, nrm: FloatArray, k: float, across: bool = False
-) -> FloatArray:
-    """Offsets (n, 2) of the points farthest along the unit directions ``nrm`` (n, 2) of the
-    prior's k-sigma ellipse (``prior_xy`` (n, 2, 2)) plus the input box's image (``box_xy``
-    (n, m, 2), from :func:`predict_parts`): ``k P n / sqrt(n^T P n)`` plus the box point
-    farthest along ``n``.
-
-    With ``across`` the box's part is put along ``n`` itself: the same reach along ``n``,
-    without the box corner's shift along the trajectory (the travel error's whole 3 sigma,
-    0.3 m for a 1 m step, for a heading a degree off the tangent). The worst positions across
-    the trajectory use it; the end ring keeps the corners."""
-    sn = np.einsum('nij,nj->ni', prior_xy, nrm)
-    spread = np.sqrt(np.clip(np.einsum('ni,ni->n', nrm, sn), 0.0, None))
-    off = np.where(
-        (spread > 0.0)[:, None], k * sn / np.where(spread > 0.0, spread, 1.0)[:, None], 0.0
-    )
-    proj = np.einsum('ni,nmi->nm', nrm, box_xy)
-    j = np.argmax(proj, axis=1)
-    if across:
-        return off + proj[np.arange(len(j)), j][:, None] * nrm
-    return off + box_xy[np.arange(len(j)), j]
-
-
-def worst_positions_many(
-    mean_xy: FloatArray, cov_xy: FloatArray, direction: FloatArray, k: float = 3.0
-) -> tuple[FloatArray, FloatArray]:
-    """:func:`viewplan_ros.core.motion.worst_positions` (3.2.1) for n ellipses: (left, right) (n,
-    2)."""
-    nrm = np.stack([-np.sin(direction), np.cos(direction)], axis=-1)
-    sn = np.einsum('...ij,...j->...i', cov_xy, nrm)
-    spread = np.sqrt(np.clip(np.einsum('...i,...i->...', nrm, sn), 0.0, None))
-    off = k * sn / np.where(spread > 0.0, spread, 1.0)[..., None]
-    off = np.where((spread > 0.0)[..., None], off, 0.0)
-    return mean_xy + off, mean_xy - off
 
 
 def _lateral_3sigma(cov_xy: FloatArray, direction: FloatArray) -> FloatArray:
@@ -532,48 +501,12 @@ class ViewpointPlanner:
 
     # --- worst positions -------------------------------------------------------------------
 
-    def _worst(
-        self,
-        mean: FloatArray,
-        cov: FloatArray,
-        prior: FloatArray,
-        box: FloatArray,
-        tan: FloatArray,
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Left and right worst positions (n, 2) and the outmost heading offset (n,) [rad] of
-        the predictions from :func:`predict_parts` (module docstring, k)."""
-        k = self.config.k_sigma
-        if self._trunc is None:
-            wl, wr = worst_positions_many(mean[:, :2], cov[:, :2, :2], tan, k)
-            return wl, wr, k * np.sqrt(np.clip(cov[:, 2, 2], 0.0, None))
-        nrm = np.stack([-np.sin(tan), np.cos(tan)], axis=-1)
-        p2, b2 = prior[:, :2, :2], box[:, :, :2]
-        left = mean[:, :2] + box_support(p2, b2, nrm, k, across=True)
-        right = mean[:, :2] + box_support(p2, b2, -nrm, k, across=True)
-        dth = k * np.sqrt(np.clip(prior[:, 2, 2], 0.0, None)) + np.abs(box[:, :, 2]).max(axis=1)
-        return left, right, dth
-
-    def _rings(
-        self, mean: FloatArray, cov: FloatArray, prior: FloatArray, box: FloatArray
-    ) -> FloatArray:
-        """Closed polylines (n, 17, 2) around the end of each step: the k-sigma ellipse, or with
-        truncated input noise the support points of the prior's ellipse plus the input box in
-        16 directions (module docstring, k)."""
-        k = self.config.k_sigma
-        if self._trunc is None:
-            return ellipse_rings(mean[:, :2], cov[:, :2, :2], k)
-        n, m = len(mean), len(_RING)
-        nrm = np.tile(np.column_stack([np.cos(_RING), np.sin(_RING)]), (n, 1))
-        off = box_support(
-            np.repeat(prior[:, :2, :2], m, axis=0), np.repeat(box[:, :, :2], m, axis=0), nrm, k
-        )
-        return mean[:, None, :2] + off.reshape(n, m, 2)
-
     def _worst_fast(
         self, p: CheckPrediction, tan: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """:meth:`_worst` from :func:`predict_checks`: the same worst positions and outmost
-        heading offsets, both sides from one prior spread."""
+        """Left and right worst positions (n, 2) and the outmost heading offsets (n,) [rad] of
+        the predictions ``p`` (:func:`predict_checks`) at the trajectory tangents ``tan``
+        (module docstring, k), both sides from one prior spread."""
         k = self.config.k_sigma
         nrm = np.empty((len(tan), 2))
         nrm[:, 0] = -np.sin(tan)
@@ -590,9 +523,10 @@ class ViewpointPlanner:
         return mean_xy + off_l, mean_xy + off_r, dth
 
     def _rings_fast(self, p: CheckPrediction) -> FloatArray:
-        """:meth:`_rings` from :func:`predict_checks`: the support points of the prior's
-        k-sigma ellipse plus the input box in the directions of :data:`_RING`, all candidates
-        and directions in one broadcast."""
+        """Closed polylines (n, 17, 2) around the end of each step of ``p``
+        (:func:`predict_checks`): the k-sigma ellipse, or with truncated input noise the
+        support points of the prior's k-sigma ellipse plus the input box in the directions of
+        :data:`_RING` (module docstring, k), all candidates and directions in one broadcast."""
         k = self.config.k_sigma
         if p.box is None:
             return ellipse_rings(p.mean[:, :2], p.prior, k)
@@ -1389,134 +1323,6 @@ class ViewpointPlanner:
         end = end[0]  # fractions of a unit travel = the travels themselves
         u = self.table.u[self.table.nearest(end)]
         return _Reach(np.ones(len(s), dtype=bool), u, end, s, lam)
-
-    def plan_linear_scan(self, x: FloatArray, cov: FloatArray) -> Plan:
-        """Reference: the paper's loop taken literally, one candidate at a time from ``s_max``
-        down, with the scalar library functions (:func:`~viewplan_ros.core.motion.predict`,
-        :func:`~viewplan_ros.core.motion.worst_positions`) and shapely geometry objects.
-
-        Slow; used to check :meth:`plan`.
-        """
-        return self._with_goal(x, cov, self._search_linear)
-
-    def _search_linear(self, x: FloatArray, cov: FloatArray, fallback: bool = True) -> Plan:
-        codes = []
-        for s_k in self.candidates:
-            code, info = self.check_step(x, cov, float(s_k))
-            codes.append(code)
-            if code == OK:
-                return self._step(x, self._single(info), 0)
-        if self._near_goal(x):
-            best: tuple[float, dict[str, object]] | None = None
-            for s_k in self.candidates:
-                tol = 0.5 * self.config.goal_tolerance
-                code, info = self.check_step(x, cov, float(s_k), tol)
-                u = float(info['reach'].u[0])  # type: ignore[attr-defined]
-                if code == OK and u >= self.table.length - 1e-9 and (best is None or u < best[0]):
-                    best = (u, info)
-            if best is not None:
-                return self._step(x, self._single(best[1]), 0)
-        best_t: tuple[float, dict[str, object]] | None = None
-        for turn in self._recovery_turns(x):
-            for s_k in self.candidates:
-                code, info = self.check_step(x, cov, float(s_k), turn=turn)
-                if code == OK:
-                    score = self._turn_score(x, info['reach'], 0)  # type: ignore[arg-type]
-                    if score is not None and (best_t is None or score > best_t[0]):
-                        best_t = (score, info)
-                    break
-        if best_t is not None:
-            return self._step(x, self._single(best_t[1]), 0, recovery=True)
-        if fallback:
-            alt = self._fallback(x, cov, lambda c: self._search_linear(x, c, fallback=False))
-            if alt is not None:
-                return alt
-        return self._stop(x, cov, 'stop', self._stop_reason(np.array(codes)))
-
-    @staticmethod
-    def _single(info: dict[str, object]) -> dict[str, object]:
-        return {
-            'code': np.array([OK]),
-            'reach': info['reach'],
-            'mean': info['mean'][None],  # type: ignore[index]
-            'cov': info['cov'][None],  # type: ignore[index]
-            'left': info['left'][None],  # type: ignore[index]
-            'right': info['right'][None],  # type: ignore[index]
-        }
-
-    def check_step(
-        self,
-        x: FloatArray,
-        cov: FloatArray,
-        s_k: float,
-        past_goal: float = 0.0,
-        turn: float | None = None,
-    ) -> tuple[int, dict[str, object]]:
-        """The safety predicate for one candidate travel, scalar code path (see
-        :meth:`plan_linear_scan`): ``(failure code, details)``."""
-        cfg = self.config
-        if turn is None:
-            reach = self._reach(np.asarray(x[:3])[None], np.array([s_k]), past_goal=past_goal)
-        else:
-            reach = self._turn_arcs(x, np.array([s_k]), turn)
-        info: dict[str, object] = {'reach': reach}
-        if not reach.ok[0]:
-            return UNREACHABLE, info
-        s, lam = float(reach.s[0]), float(reach.steering[0])
-        u0 = float(self.table.u[self.table.nearest(x[:2])[0]])
-        parts = predict_parts(
-            x, cov, np.array([s]), np.array([lam]), self.d, self.noise, self._trunc
-        )
-        mean, cov_v = parts[0][0], parts[1][0]  # Eq. (3)
-        tan = float(np.interp(reach.u[0], self.table.u, self.table.tan))
-        w = self._worst(*parts, np.array([tan]))
-        wl, wr, dth = w[0][0], w[1][0], float(w[2][0])
-        info.update(mean=mean, cov=cov_v, left=wl, right=wr)
-        regions = self._regions
-        if regions.intersects(Point(wl)) or regions.intersects(Point(wr)):
-            return WORST_IN_REGION, info
-        if reach.u[0] >= self.table.length - cfg.goal_tolerance and (
-            _lateral_3sigma(cov_v[None, :2, :2], np.array([tan]))[0] > cfg.goal_landing
-        ):
-            return GOAL_IMPRECISE, info
-        left_line, right_line = [], []
-        for f in cfg.sweep_fractions:
-            p_f = predict_parts(
-                x, cov, np.array([f * s]), np.array([lam]), self.d, self.noise, self._trunc
-            )
-            u_f = u0 + f * (float(reach.u[0]) - u0)
-            t_f = float(np.interp(u_f, self.table.u, self.table.tan))
-            a, b, _ = self._worst(*p_f, np.array([t_f]))
-            left_line.append(a[0])
-            right_line.append(b[0])
-        left_line.append(wl)
-        right_line.append(wr)
-        arc = arc_points(
-            np.asarray(x[:3])[None],
-            np.array([lam]),
-            np.array([s]),
-            np.linspace(0, 1, cfg.arc_samples),
-            self.d,
-        )[0]
-        ring = self._rings(*parts)[0]
-        for line in (left_line, right_line, arc, ring):
-            if regions.intersects(LineString(line)):
-                return SWEPT_COLLIDES, info
-        recoveries = []
-        for p in (wl, wr):
-            i = self.table.nearest(p)
-            side = float(np.sign(self.table.lateral(p, i)[0])) or (1.0 if p is wl else -1.0)
-            start = np.array([p[0], p[1], mean[2] + side * dth])
-            rec_lam, rec_s = self._recovery(start[None], np.array([side]), i)
-            recoveries.append((start, rec_lam, rec_s))
-        for start, rec_lam, rec_s in recoveries:
-            line = arc_points(
-                start[None], rec_lam, rec_s, np.linspace(0, 1, cfg.arc_samples), self.d
-            )[0]
-            if regions.intersects(LineString(line)):
-                return RECOVERY_COLLIDES, info
-        info['recoveries'] = recoveries
-        return OK, info
 
     def _recovery(
         self, starts: FloatArray, side: FloatArray, i0: NDArray[np.int_]

@@ -23,8 +23,15 @@ from viewplan_ros.planning.viewpoint import (
     StopCounter,
     ViewpointPlanner,
     arc_points,
-    box_support,
     predict_parts,
+)
+
+from planner_oracle import (
+    box_support,
+    check_step,
+    plan_linear_scan,
+    rings,
+    worst,
     worst_positions_many,
 )
 
@@ -97,10 +104,10 @@ def test_input_box_corners_stay_inside_the_worst_positions() -> None:
             parts = predict_parts(x, cov, np.array([s]), np.array([lam]), vp.d, vp.noise)
             mean = parts[0][0]
             tan = np.array([float(mean[2])])
-            wl, wr, dth = vp._worst(*parts, tan)
+            wl, wr, dth = worst(vp, *parts, tan)
             # the ring is the support points in 16 directions of 8 box points: the curved image
             # of the box's edges bulges beyond it by up to 22 mm on a 1 m step (measured)
-            ring = Polygon(vp._rings(*parts)[0]).buffer(0.025)
+            ring = Polygon(rings(vp, *parts)[0]).buffer(0.025)
             n = np.array([-math.sin(tan[0]), math.cos(tan[0])])
             std = np.sqrt(np.diag(vp.noise.input_covariance(s)))
             rng = np.random.default_rng(int(100 * s))
@@ -261,10 +268,10 @@ def test_returned_step_is_safe(corridor: ViewpointPlanner, e: tuple[float, ...])
         corridor.d,
     )[0]
     assert not regions.intersects(LineString(arc))
-    code, info = corridor.check_step(x, cov, plan.s)
+    code, info = check_step(corridor, x, cov, plan.s)
     if plan.reason.startswith('farthest safe step') or plan.reason.startswith('safe step'):
         assert code == OK
-        recoveries = info['recoveries']
+        recoveries = info.recoveries
         assert len(recoveries) == 2
         # the planner checks polylines of arc_samples points: the chord's sagitta on a 1 m arc
         # of the smallest radius (0.87 m) is 1.2 mm, so the finely sampled arc may enter a
@@ -275,7 +282,7 @@ def test_returned_step_is_safe(corridor: ViewpointPlanner, e: tuple[float, ...])
             assert not inner.intersects(LineString(line))
     at_goal = plan.u >= corridor.table.length - 1e-9
     if plan.s < corridor.s_max - 1e-6 and not at_goal:
-        code, _ = corridor.check_step(x, cov, plan.s + corridor.config.s_step)
+        code, _ = check_step(corridor, x, cov, plan.s + corridor.config.s_step)
         assert code != OK
 
 
@@ -285,7 +292,7 @@ def test_fast_search_equals_linear_scan(corridor: ViewpointPlanner, e: tuple[flo
     """Property: the vectorised search returns exactly the linear scan's step."""
     x, cov = _state(e)
     fast = corridor.plan(x, cov)
-    slow = corridor.plan_linear_scan(x, cov)
+    slow = plan_linear_scan(corridor, x, cov)
     assert fast.status == slow.status
     assert fast.s == pytest.approx(slow.s, abs=1e-9)
     assert fast.steering == pytest.approx(slow.steering, abs=1e-9)
@@ -300,7 +307,7 @@ def test_fast_search_equals_linear_scan_near_the_walls(corridor: ViewpointPlanne
         for sig in (0.03, 0.06, 0.09):
             x = np.array([3.0, ay, -ay, 0.0])
             cov = np.diag([sig**2, sig**2, (sig / 2) ** 2, 0.0])
-            fast, slow = corridor.plan(x, cov), corridor.plan_linear_scan(x, cov)
+            fast, slow = corridor.plan(x, cov), plan_linear_scan(corridor, x, cov)
             cases += 1
             agree += fast.status == slow.status and abs(fast.s - slow.s) < 1e-9
     assert agree == cases
@@ -558,11 +565,11 @@ def test_untruncated_noise_uses_the_plain_eq3_ellipse() -> None:
     parts = predict_parts(x, cov, np.array([0.6]), np.array([0.05]), vp.d, vp.noise, None)
     assert parts[3].shape == (1, 0, 3)
     tan = np.array([0.0])
-    wl, wr, _ = vp._worst(*parts, tan)
+    wl, wr, _ = worst(vp, *parts, tan)
     el, er = worst_positions_many(parts[0][:, :2], parts[1][:, :2, :2], tan, vp.config.k_sigma)
     np.testing.assert_allclose(wl, el)
     np.testing.assert_allclose(wr, er)
-    fast, slow = vp.plan(x, cov), vp.plan_linear_scan(x, cov)
+    fast, slow = vp.plan(x, cov), plan_linear_scan(vp, x, cov)
     assert fast.status == slow.status and fast.s == pytest.approx(slow.s, abs=1e-9)
 
 
