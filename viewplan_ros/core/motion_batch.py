@@ -251,10 +251,11 @@ class CheckPrediction:
 
     def take(self, idx: NDArray[np.int_]) -> CheckPrediction:
         """The predictions of the inputs ``idx``."""
+        var = self.var_theta  # one prior for all (a float), or one per input
         return CheckPrediction(
             self.mean[idx],
             self.prior[idx],
-            self.var_theta if np.ndim(self.var_theta) == 0 else self.var_theta[idx],  # type: ignore[index]
+            var if isinstance(var, float) else var[idx],
             None if self.box is None else self.box[idx],
             None if self.box_theta is None else self.box_theta[idx],
             None if self.cov is None else self.cov[idx],

@@ -21,17 +21,19 @@ from numpy.typing import NDArray
 from shapely.geometry import LineString, Point
 
 from viewplan_ros.core.motion_batch import arc_points, predict_parts
-from viewplan_ros.planning import viewpoint as vpm
-from viewplan_ros.planning.viewpoint import (
+from viewplan_ros.planning.bounds import RING, ellipse_rings, lateral_3sigma
+from viewplan_ros.planning.reach import Reach
+from viewplan_ros.planning.search import (
     GOAL_IMPRECISE,
     OK,
     RECOVERY_COLLIDES,
     SWEPT_COLLIDES,
     UNREACHABLE,
     WORST_IN_REGION,
-    Plan,
-    ViewpointPlanner,
+    Evaluation,
+    stop_reason,
 )
+from viewplan_ros.planning.viewpoint import Plan, ViewpointPlanner
 
 FloatArray = NDArray[np.float64]
 
@@ -84,7 +86,7 @@ def worst(
     """Left and right worst positions (n, 2) and the outmost heading offset (n,) [rad] of
     the predictions from :func:`predict_parts` (docs/planning.md, "k")."""
     k = vp.config.k_sigma
-    if vp._trunc is None:
+    if vp.evaluator.trunc is None:
         wl, wr = worst_positions_many(mean[:, :2], cov[:, :2, :2], tan, k)
         return wl, wr, k * np.sqrt(np.clip(cov[:, 2, 2], 0.0, None))
     nrm = np.stack([-np.sin(tan), np.cos(tan)], axis=-1)
@@ -102,10 +104,10 @@ def rings(
     truncated input noise the support points of the prior's ellipse plus the input box in
     16 directions (docs/planning.md, "k")."""
     k = vp.config.k_sigma
-    if vp._trunc is None:
-        return vpm.ellipse_rings(mean[:, :2], cov[:, :2, :2], k)
-    n, m = len(mean), len(vpm._RING)
-    nrm = np.tile(np.column_stack([np.cos(vpm._RING), np.sin(vpm._RING)]), (n, 1))
+    if vp.evaluator.trunc is None:
+        return ellipse_rings(mean[:, :2], cov[:, :2, :2], k)
+    n, m = len(mean), len(RING)
+    nrm = np.tile(np.column_stack([np.cos(RING), np.sin(RING)]), (n, 1))
     off = box_support(
         np.repeat(prior[:, :2, :2], m, axis=0), np.repeat(box[:, :, :2], m, axis=0), nrm, k
     )
@@ -118,7 +120,7 @@ class StepCheck:
     predicted its Eq. (3) mean (4,) and covariance (4, 4) and the two worst positions (2,); once
     safe, the two recovery trajectories ``(start pose, steering (1,), length (1,))``."""
 
-    reach: vpm._Reach
+    reach: Reach
     mean: FloatArray | None = None
     cov: FloatArray | None = None
     left: FloatArray | None = None
@@ -138,30 +140,34 @@ def check_step(
     details)``."""
     cfg = vp.config
     if turn is None:
-        reach = vp._reach(np.asarray(x[:3])[None], np.array([s_k]), past_goal=past_goal)
+        reach = vp.arcs.reach(np.asarray(x[:3])[None], np.array([s_k]), past_goal=past_goal)
     else:
-        reach = vp._turn_arcs(x, np.array([s_k]), turn)
+        reach = vp.arcs.turn_arcs(x, np.array([s_k]), turn)
     info = StepCheck(reach)
     if not reach.ok[0]:
         return UNREACHABLE, info
     s, lam = float(reach.s[0]), float(reach.steering[0])
     u0 = float(vp.table.u[vp.table.nearest(x[:2])[0]])
-    parts = predict_parts(x, cov, np.array([s]), np.array([lam]), vp.d, vp.noise, vp._trunc)
+    parts = predict_parts(
+        x, cov, np.array([s]), np.array([lam]), vp.d, vp.noise, vp.evaluator.trunc
+    )
     mean, cov_v = parts[0][0], parts[1][0]  # Eq. (3)
     tan = float(np.interp(reach.u[0], vp.table.u, vp.table.tan))
     w = worst(vp, *parts, np.array([tan]))
     wl, wr, dth = w[0][0], w[1][0], float(w[2][0])
     info.mean, info.cov, info.left, info.right = mean, cov_v, wl, wr
-    regions = vp._regions
+    regions = vp.obstacles.regions
     if regions.intersects(Point(wl)) or regions.intersects(Point(wr)):
         return WORST_IN_REGION, info
     if reach.u[0] >= vp.table.length - cfg.goal_tolerance and (
-        vpm._lateral_3sigma(cov_v[None, :2, :2], np.array([tan]))[0] > cfg.goal_landing
+        lateral_3sigma(cov_v[None, :2, :2], np.array([tan]))[0] > cfg.goal_landing
     ):
         return GOAL_IMPRECISE, info
     left_line, right_line = [], []
     for f in cfg.sweep_fractions:
-        p_f = predict_parts(x, cov, np.array([f * s]), np.array([lam]), vp.d, vp.noise, vp._trunc)
+        p_f = predict_parts(
+            x, cov, np.array([f * s]), np.array([lam]), vp.d, vp.noise, vp.evaluator.trunc
+        )
         u_f = u0 + f * (float(reach.u[0]) - u0)
         t_f = float(np.interp(u_f, vp.table.u, vp.table.tan))
         a, b, _ = worst(vp, *p_f, np.array([t_f]))
@@ -185,7 +191,7 @@ def check_step(
         i = vp.table.nearest(p)
         side = float(np.sign(vp.table.lateral(p, i)[0])) or (1.0 if p is wl else -1.0)
         start = np.array([p[0], p[1], mean[2] + side * dth])
-        rec_lam, rec_s = vp._recovery(start[None], np.array([side]), i)
+        rec_lam, rec_s = vp.arcs.recovery(start[None], np.array([side]), i)
         recoveries.append((start, rec_lam, rec_s))
     for start, rec_lam, rec_s in recoveries:
         line = arc_points(start[None], rec_lam, rec_s, np.linspace(0, 1, cfg.arc_samples), vp.d)[0]
@@ -195,25 +201,25 @@ def check_step(
     return OK, info
 
 
-def _single(info: StepCheck) -> dict[str, object]:
-    """One safe candidate of :func:`check_step` in the form of the planner's evaluation."""
+def _single(info: StepCheck) -> Evaluation:
+    """One safe candidate of :func:`check_step` as the planner's evaluation of it."""
     assert info.mean is not None and info.cov is not None
     assert info.left is not None and info.right is not None
-    return {
-        'code': np.array([OK]),
-        'reach': info.reach,
-        'mean': info.mean[None],
-        'cov': info.cov[None],
-        'left': info.left[None],
-        'right': info.right[None],
-    }
+    return Evaluation(
+        np.array([OK]),
+        info.reach,
+        info.mean[None],
+        info.cov[None],
+        info.left[None],
+        info.right[None],
+    )
 
 
 def plan_linear_scan(vp: ViewpointPlanner, x: FloatArray, cov: FloatArray) -> Plan:
     """:meth:`ViewpointPlanner.plan`'s goal rule around the literal loop (:func:`check_step`
     for each candidate from ``s_max`` down), the same final approach, recovery turns and
     fall-backs; the planner's stop counter is not involved (call it from fresh states)."""
-    return vp._with_goal(x, cov, lambda x_, c_: _search_linear(vp, x_, c_))
+    return vp.with_goal(x, cov, lambda x_, c_: _search_linear(vp, x_, c_))
 
 
 def _search_linear(
@@ -225,7 +231,7 @@ def _search_linear(
         codes.append(code)
         if code == OK:
             return vp._step(x, _single(info), 0)
-    if vp._near_goal(x):
+    if vp.near_goal(x):
         best: tuple[float, StepCheck] | None = None
         for s_k in vp.candidates:
             tol = 0.5 * vp.config.goal_tolerance
@@ -236,18 +242,18 @@ def _search_linear(
         if best is not None:
             return vp._step(x, _single(best[1]), 0)
     best_t: tuple[float, StepCheck] | None = None
-    for turn in vp._recovery_turns(x):
+    for turn in vp.manoeuvres.recovery_turns(x):
         for s_k in vp.candidates:
             code, info = check_step(vp, x, cov, float(s_k), turn=turn)
             if code == OK:
-                score = vp._turn_score(x, info.reach, 0)
+                score = vp.manoeuvres.turn_score(x, info.reach, 0)
                 if score is not None and (best_t is None or score > best_t[0]):
                     best_t = (score, info)
                 break
     if best_t is not None:
         return vp._step(x, _single(best_t[1]), 0, recovery=True)
     if fallback:
-        alt = vp._fallback(x, cov, lambda c: _search_linear(vp, x, c, fallback=False))
+        alt = vp.manoeuvres.fallback(x, cov, lambda c: _search_linear(vp, x, c, fallback=False))
         if alt is not None:
             return alt
-    return vp._stop(x, cov, 'stop', vp._stop_reason(np.array(codes)))
+    return vp._stop(x, cov, 'stop', stop_reason(np.array(codes), vp.config.s_min, vp.s_max))

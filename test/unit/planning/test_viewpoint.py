@@ -15,6 +15,7 @@ from shapely.geometry import LineString, Point
 from shapely.ops import unary_union
 
 from viewplan_ros.core import motion
+from viewplan_ros.core.motion_batch import predict_parts
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.planning.trajectory import TargetTrajectory
 from viewplan_ros.planning.viewpoint import (
@@ -23,7 +24,6 @@ from viewplan_ros.planning.viewpoint import (
     StopCounter,
     ViewpointPlanner,
     arc_points,
-    predict_parts,
 )
 
 from planner_oracle import (
@@ -334,10 +334,11 @@ def doorway() -> ViewpointPlanner:
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000))
 def test_recovery_arcs_are_the_shortest_single_arcs(doorway: ViewpointPlanner, seed: int) -> None:
-    """3.2.2 step 3: each recovery arc (``_reach`` with ``shortest``) is the shortest single arc
-    within the steering limit from its start to a scanned table point, computed point by point
-    with :func:`viewplan_ros.core.motion.steering_for_chord`, and it ends on that point."""
-    from viewplan_ros.planning.viewpoint import RS
+    """3.2.2 step 3: each recovery arc (``SingleArcs.reach`` with ``shortest``) is the shortest
+    single arc within the steering limit from its start to a scanned table point, computed point
+    by point with :func:`viewplan_ros.core.motion.steering_for_chord`, and it ends on that
+    point."""
+    from viewplan_ros.planning.reach import RS
 
     vp = doorway
     tb = vp.table
@@ -355,9 +356,9 @@ def test_recovery_arcs_are_the_shortest_single_arcs(doorway: ViewpointPlanner, s
     )
     i0 = tb.nearest(starts[:, :2])
     target = vp.s_max
-    rec = vp._reach(starts, np.full(6, target), i0=i0, stride=RS, past_goal=math.inf,
+    rec = vp.arcs.reach(starts, np.full(6, target), i0=i0, stride=RS, past_goal=math.inf,
                     shortest=True)  # fmt: skip
-    w = vp._window // RS + 2
+    w = vp.arcs.window // RS + 2
     for r, start in enumerate(starts):
         best = math.inf
         for j in range(int(i0[r]), min(tb.n, int(i0[r]) + RS * w), RS):
@@ -385,7 +386,7 @@ def test_table_nearest_equals_the_tree_query(doorway: ViewpointPlanner, seed: in
     half way between two: exactly equidistant)."""
     from scipy.spatial import cKDTree
 
-    from viewplan_ros.planning.viewpoint import _Table
+    from viewplan_ros.planning.reach import Table
 
     rng = np.random.default_rng(seed)
     tb = doorway.table
@@ -393,7 +394,7 @@ def test_table_nearest_equals_the_tree_query(doorway: ViewpointPlanner, seed: in
     for m in (1, 2, 4, 12):
         q = rng.uniform(-1.0, 1.0, (m, 2)) + tb.pts[rng.integers(0, tb.n, m)]
         assert np.array_equal(tb.nearest(q), tree.query(q)[1])
-    coarse = _Table(TargetTrajectory.straight((0.0, 0.0), (8.0, 0.0)), 1.0, 2.0)
+    coarse = Table(TargetTrajectory.straight((0.0, 0.0), (8.0, 0.0)), 1.0, 2.0)
     q = np.array([[rng.integers(0, 8) + 0.5, 0.0]])
     d2 = ((coarse.pts - q) ** 2).sum(axis=1)
     assert np.sort(d2)[0] == np.sort(d2)[1]  # a tie
@@ -427,8 +428,8 @@ def test_the_end_ellipse_of_every_step_clears_the_obstacle_regions() -> None:
     """Beyond the paper, the whole k-sigma ellipse at the viewpoint is checked, not only its two
     worst positions across the trajectory (a step that overshoots along its travel into a gap's
     post collided in gap_field, seed 0, run 39)."""
+    from viewplan_ros.planning.bounds import ellipse_rings
     from viewplan_ros.planning.trajectory import plan_target_trajectory
-    from viewplan_ros.planning.viewpoint import ellipse_rings
 
     sc = load_scenario(SCENARIOS / 'gap_field.yaml')
     vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
@@ -625,9 +626,9 @@ def test_trapped_robot_backs_up(
     follow = vp.plan(end, np.zeros((4, 4)))
     assert follow.status in ('step', 'goal') and not follow.reason.startswith('back-up')
     if vp.project(x) < vp.table.length - 1e-9:  # not yet past the goal: a normal step onwards
-        assert vp._clears(end, np.zeros((4, 4)), vp.project(x))
+        assert vp.manoeuvres.clears(end, np.zeros((4, 4)), vp.project(x))
     vp.reset()
-    monkeypatch.setattr(vp, '_back_up', lambda x, cov: None)
+    monkeypatch.setattr(vp.manoeuvres, 'back_up', lambda x, cov: None)
     assert vp.plan(x, cov).status == 'stop'
 
 
