@@ -15,6 +15,7 @@ from shapely.geometry import LineString, Point
 from shapely.ops import unary_union
 
 from viewplan_ros.core import motion
+from viewplan_ros.core.motion_batch import predict_parts
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.planning.trajectory import TargetTrajectory
 from viewplan_ros.planning.viewpoint import (
@@ -23,9 +24,14 @@ from viewplan_ros.planning.viewpoint import (
     StopCounter,
     ViewpointPlanner,
     arc_points,
+)
+
+from planner_oracle import (
     box_support,
-    predict_many,
-    predict_parts,
+    check_step,
+    plan_linear_scan,
+    rings,
+    worst,
     worst_positions_many,
 )
 
@@ -53,48 +59,6 @@ def test_library_imports_no_rclpy() -> None:
         'viewplan_ros.evaluation.monte_carlo; assert "rclpy" not in sys.modules'
     )
     subprocess.run([sys.executable, '-c', code], check=True)
-
-
-def test_predict_many_equals_predict() -> None:
-    """The vectorised Eq. (1)+(3) equals motion.predict for each input."""
-    rng = np.random.default_rng(1)
-    noise = motion.MotionNoise(0.1, math.radians(3), math.radians(1), 1.0)
-    x = np.array([0.3, -0.2, 0.4, 0.1])
-    a = rng.standard_normal((4, 4))
-    cov = 1e-3 * a @ a.T
-    s = rng.uniform(0.0, 1.0, 20)
-    lam = rng.uniform(-0.5, 0.5, 20)
-    s[0], lam[1] = 0.0, 0.0
-    mean, cv = predict_many(x, cov, s, lam, 0.5, noise)
-    for i in range(20):
-        m1, c1 = motion.predict(x, cov, np.array([s[i], lam[i], 0.0]), 0.5, noise)
-        np.testing.assert_allclose(mean[i], m1, atol=1e-12)
-        np.testing.assert_allclose(cv[i], c1, atol=1e-12)
-
-
-def test_predict_parts_prior_and_exact_box() -> None:
-    """The prior's part is F_X Sigma F_X^T (Eq. 3 with no input noise), and the box points
-    are Eq. (1) at the box's corners and edge midpoints minus the mean."""
-    rng = np.random.default_rng(4)
-    noise = motion.MotionNoise(0.1, math.radians(3), 0.0, 1.0)
-    x = np.array([0.3, -0.2, 0.4, 0.1])
-    a = rng.standard_normal((4, 4))
-    cov = 1e-3 * a @ a.T
-    s = rng.uniform(0.05, 1.0, 12)
-    lam = rng.uniform(-0.5, 0.5, 12)
-    mean, total, prior, box = predict_parts(x, cov, s, lam, 0.5, noise, 3.0)
-    np.testing.assert_allclose(mean, predict_many(x, cov, s, lam, 0.5, noise)[0])
-    still = motion.MotionNoise(0.0, 0.0, 0.0, 1.0)
-    for i in range(12):
-        u = np.array([s[i], lam[i], 0.0])
-        p1 = motion.predict(x, cov, u, 0.5, still)[1]
-        np.testing.assert_allclose(prior[i], p1[:3, :3], atol=1e-12)
-        std = np.sqrt(np.diag(noise.input_covariance(s[i])))
-        ends = [
-            motion.motion_model(x, u + 3.0 * np.array([es * std[0], el * std[1], 0.0]), 0.5)
-            for es, el in ((-1, -1), (-1, 1), (1, -1), (1, 1), (-1, 0), (1, 0), (0, -1), (0, 1))
-        ]
-        np.testing.assert_allclose(box[i], np.array(ends)[:, :3] - mean[i, :3], atol=1e-12)
 
 
 @settings(max_examples=40, deadline=None)
@@ -140,10 +104,10 @@ def test_input_box_corners_stay_inside_the_worst_positions() -> None:
             parts = predict_parts(x, cov, np.array([s]), np.array([lam]), vp.d, vp.noise)
             mean = parts[0][0]
             tan = np.array([float(mean[2])])
-            wl, wr, dth = vp._worst(*parts, tan)
+            wl, wr, dth = worst(vp, *parts, tan)
             # the ring is the support points in 16 directions of 8 box points: the curved image
             # of the box's edges bulges beyond it by up to 22 mm on a 1 m step (measured)
-            ring = Polygon(vp._rings(*parts)[0]).buffer(0.025)
+            ring = Polygon(rings(vp, *parts)[0]).buffer(0.025)
             n = np.array([-math.sin(tan[0]), math.cos(tan[0])])
             std = np.sqrt(np.diag(vp.noise.input_covariance(s)))
             rng = np.random.default_rng(int(100 * s))
@@ -304,10 +268,10 @@ def test_returned_step_is_safe(corridor: ViewpointPlanner, e: tuple[float, ...])
         corridor.d,
     )[0]
     assert not regions.intersects(LineString(arc))
-    code, info = corridor.check_step(x, cov, plan.s)
+    code, info = check_step(corridor, x, cov, plan.s)
     if plan.reason.startswith('farthest safe step') or plan.reason.startswith('safe step'):
         assert code == OK
-        recoveries = info['recoveries']
+        recoveries = info.recoveries
         assert len(recoveries) == 2
         # the planner checks polylines of arc_samples points: the chord's sagitta on a 1 m arc
         # of the smallest radius (0.87 m) is 1.2 mm, so the finely sampled arc may enter a
@@ -318,7 +282,7 @@ def test_returned_step_is_safe(corridor: ViewpointPlanner, e: tuple[float, ...])
             assert not inner.intersects(LineString(line))
     at_goal = plan.u >= corridor.table.length - 1e-9
     if plan.s < corridor.s_max - 1e-6 and not at_goal:
-        code, _ = corridor.check_step(x, cov, plan.s + corridor.config.s_step)
+        code, _ = check_step(corridor, x, cov, plan.s + corridor.config.s_step)
         assert code != OK
 
 
@@ -328,7 +292,7 @@ def test_fast_search_equals_linear_scan(corridor: ViewpointPlanner, e: tuple[flo
     """Property: the vectorised search returns exactly the linear scan's step."""
     x, cov = _state(e)
     fast = corridor.plan(x, cov)
-    slow = corridor.plan_linear_scan(x, cov)
+    slow = plan_linear_scan(corridor, x, cov)
     assert fast.status == slow.status
     assert fast.s == pytest.approx(slow.s, abs=1e-9)
     assert fast.steering == pytest.approx(slow.steering, abs=1e-9)
@@ -343,7 +307,7 @@ def test_fast_search_equals_linear_scan_near_the_walls(corridor: ViewpointPlanne
         for sig in (0.03, 0.06, 0.09):
             x = np.array([3.0, ay, -ay, 0.0])
             cov = np.diag([sig**2, sig**2, (sig / 2) ** 2, 0.0])
-            fast, slow = corridor.plan(x, cov), corridor.plan_linear_scan(x, cov)
+            fast, slow = corridor.plan(x, cov), plan_linear_scan(corridor, x, cov)
             cases += 1
             agree += fast.status == slow.status and abs(fast.s - slow.s) < 1e-9
     assert agree == cases
@@ -370,10 +334,11 @@ def doorway() -> ViewpointPlanner:
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000))
 def test_recovery_arcs_are_the_shortest_single_arcs(doorway: ViewpointPlanner, seed: int) -> None:
-    """3.2.2 step 3: each recovery arc (``_reach`` with ``shortest``) is the shortest single arc
-    within the steering limit from its start to a scanned table point, computed point by point
-    with :func:`viewplan_ros.core.motion.steering_for_chord`, and it ends on that point."""
-    from viewplan_ros.planning.viewpoint import RS
+    """3.2.2 step 3: each recovery arc (``SingleArcs.reach`` with ``shortest``) is the shortest
+    single arc within the steering limit from its start to a scanned table point, computed point
+    by point with :func:`viewplan_ros.core.motion.steering_for_chord`, and it ends on that
+    point."""
+    from viewplan_ros.planning.reach import RS
 
     vp = doorway
     tb = vp.table
@@ -391,9 +356,9 @@ def test_recovery_arcs_are_the_shortest_single_arcs(doorway: ViewpointPlanner, s
     )
     i0 = tb.nearest(starts[:, :2])
     target = vp.s_max
-    rec = vp._reach(starts, np.full(6, target), i0=i0, stride=RS, past_goal=math.inf,
+    rec = vp.arcs.reach(starts, np.full(6, target), i0=i0, stride=RS, past_goal=math.inf,
                     shortest=True)  # fmt: skip
-    w = vp._window // RS + 2
+    w = vp.arcs.window // RS + 2
     for r, start in enumerate(starts):
         best = math.inf
         for j in range(int(i0[r]), min(tb.n, int(i0[r]) + RS * w), RS):
@@ -421,7 +386,7 @@ def test_table_nearest_equals_the_tree_query(doorway: ViewpointPlanner, seed: in
     half way between two: exactly equidistant)."""
     from scipy.spatial import cKDTree
 
-    from viewplan_ros.planning.viewpoint import _Table
+    from viewplan_ros.planning.reach import Table
 
     rng = np.random.default_rng(seed)
     tb = doorway.table
@@ -429,7 +394,7 @@ def test_table_nearest_equals_the_tree_query(doorway: ViewpointPlanner, seed: in
     for m in (1, 2, 4, 12):
         q = rng.uniform(-1.0, 1.0, (m, 2)) + tb.pts[rng.integers(0, tb.n, m)]
         assert np.array_equal(tb.nearest(q), tree.query(q)[1])
-    coarse = _Table(TargetTrajectory.straight((0.0, 0.0), (8.0, 0.0)), 1.0, 2.0)
+    coarse = Table(TargetTrajectory.straight((0.0, 0.0), (8.0, 0.0)), 1.0, 2.0)
     q = np.array([[rng.integers(0, 8) + 0.5, 0.0]])
     d2 = ((coarse.pts - q) ** 2).sum(axis=1)
     assert np.sort(d2)[0] == np.sort(d2)[1]  # a tie
@@ -463,8 +428,8 @@ def test_the_end_ellipse_of_every_step_clears_the_obstacle_regions() -> None:
     """Beyond the paper, the whole k-sigma ellipse at the viewpoint is checked, not only its two
     worst positions across the trajectory (a step that overshoots along its travel into a gap's
     post collided in gap_field, seed 0, run 39)."""
+    from viewplan_ros.planning.bounds import ellipse_rings
     from viewplan_ros.planning.trajectory import plan_target_trajectory
-    from viewplan_ros.planning.viewpoint import ellipse_rings
 
     sc = load_scenario(SCENARIOS / 'gap_field.yaml')
     vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
@@ -601,11 +566,11 @@ def test_untruncated_noise_uses_the_plain_eq3_ellipse() -> None:
     parts = predict_parts(x, cov, np.array([0.6]), np.array([0.05]), vp.d, vp.noise, None)
     assert parts[3].shape == (1, 0, 3)
     tan = np.array([0.0])
-    wl, wr, _ = vp._worst(*parts, tan)
+    wl, wr, _ = worst(vp, *parts, tan)
     el, er = worst_positions_many(parts[0][:, :2], parts[1][:, :2, :2], tan, vp.config.k_sigma)
     np.testing.assert_allclose(wl, el)
     np.testing.assert_allclose(wr, er)
-    fast, slow = vp.plan(x, cov), vp.plan_linear_scan(x, cov)
+    fast, slow = vp.plan(x, cov), plan_linear_scan(vp, x, cov)
     assert fast.status == slow.status and fast.s == pytest.approx(slow.s, abs=1e-9)
 
 
@@ -661,9 +626,9 @@ def test_trapped_robot_backs_up(
     follow = vp.plan(end, np.zeros((4, 4)))
     assert follow.status in ('step', 'goal') and not follow.reason.startswith('back-up')
     if vp.project(x) < vp.table.length - 1e-9:  # not yet past the goal: a normal step onwards
-        assert vp._clears(end, np.zeros((4, 4)), vp.project(x))
+        assert vp.manoeuvres.clears(end, np.zeros((4, 4)), vp.project(x))
     vp.reset()
-    monkeypatch.setattr(vp, '_back_up', lambda x, cov: None)
+    monkeypatch.setattr(vp.manoeuvres, 'back_up', lambda x, cov: None)
     assert vp.plan(x, cov).status == 'stop'
 
 
