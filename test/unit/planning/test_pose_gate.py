@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_localizer import SCENARIO, T, detections_from, nearest_ids
+from localizer_fixtures import SCENARIO, T, detections_from, nearest_ids
 
 from viewplan_ros.core import motion
 from viewplan_ros.estimation.localizer import Estimate, LocalizerConfig, LocalizerCore
