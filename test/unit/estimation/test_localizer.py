@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from localizer_fixtures import SCENARIO, T, detections_from, nearest_ids
 
 from viewplan_ros.estimation.localizer import LocalizerConfig, LocalizerCore, RosDetection
+
+from localizer_fixtures import SCENARIO, T, detections_from, nearest_ids
 
 
 def core() -> LocalizerCore:

@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from localizer_fixtures import SCENARIO, T, detections_from, nearest_ids
 
 from viewplan_ros.core import motion
 from viewplan_ros.estimation.localizer import Estimate, LocalizerConfig, LocalizerCore
 from viewplan_ros.planning.pose_gate import PoseGate, restamp_window
+
+from localizer_fixtures import SCENARIO, T, detections_from, nearest_ids
 
 STEP = np.array([0.4, 0.0, 0.0])
 STOP = np.zeros(3)
