@@ -358,7 +358,7 @@ class StereoRenderer:
         runs = np.concatenate([values, np.full((w, 1), POLE_GREY, np.int16), values], axis=1)
         column_major = np.repeat(runs.astype(np.uint8).ravel(), lengths.ravel())
         # cv2.transpose: the same array as np.ascontiguousarray(.T), several times faster
-        return cv2.transpose(column_major.reshape(w, h))
+        return cv2.transpose(column_major.reshape(w, h))  # type: ignore[return-value]  # cv2: MatLike
 
     def _noisy(self, clean: Image, rng: np.random.Generator, half: int) -> Image:
         """Add the pixel noise (a random window of one half of the pool)."""
@@ -368,8 +368,8 @@ class StereoRenderer:
         start = half * _NOISE_POOL + int(rng.integers(0, _NOISE_POOL - n + 1))
         window = self._pool[start : start + n].reshape(clean.shape)
         if self._pool_fast:
-            return clean + window  # uint8 wrap-around == exact signed add, no clipping needed
-        return np.clip(clean.astype(np.int16) + window, 0, 255).astype(np.uint8)
+            return clean + window  # type: ignore[operator]  # _pool: NDArray[np.generic]; uint8 wrap-around == exact signed add, no clipping needed
+        return np.clip(clean.astype(np.int16) + window, 0, 255).astype(np.uint8)  # type: ignore[operator]  # _pool: NDArray[np.generic]
 
     def render(
         self, state: FloatArray, rng: np.random.Generator | None = None

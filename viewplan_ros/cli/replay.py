@@ -174,9 +174,9 @@ def read_bag(bag: str | Path, scenario: Scenario | None = None) -> Recording:
                     rec.pan_t.append(ros_convert.from_time(msg.header.stamp))
                     rec.pan_v.append(float(msg.position[names.index('pan')]))
             elif topic.endswith('pose'):
-                parsed = ros_convert.parse_pose(msg)
-                if not isinstance(parsed, str):
-                    rec.poses[_ns(msg.header.stamp)] = (parsed[1], parsed[2])
+                pose = ros_convert.parse_pose(msg)
+                if not isinstance(pose, str):
+                    rec.poses[_ns(msg.header.stamp)] = (pose[1], pose[2])
     rec.captures.sort()
     order = np.argsort(rec.truth_t, kind='stable')
     rec.truth_t = [rec.truth_t[i] for i in order]

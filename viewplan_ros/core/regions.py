@@ -195,7 +195,7 @@ class PlanningMap:
         pts = np.asarray(pts, dtype=float).reshape(-1, 2)
         if self.obstacle_regions.is_empty:
             return np.full(len(pts), math.inf)
-        return shapely.distance(self.obstacle_regions, shapely.points(pts))
+        return np.asarray(shapely.distance(self.obstacle_regions, shapely.points(pts)), np.float64)
 
     def in_narrow(self, pts: FloatArray) -> NDArray[np.bool_]:
         """Which of the (n, 2) points lie in narrow space."""
@@ -206,10 +206,11 @@ class PlanningMap:
 
     def piece_distances(self, pts: FloatArray) -> FloatArray:
         """(n, m) distances from each of n points to each of the m obstacles' regions."""
-        pts = shapely.points(np.asarray(pts, dtype=float).reshape(-1, 2))
+        xy = np.asarray(pts, dtype=float).reshape(-1, 2)
         if not self.pieces:
-            return np.zeros((len(pts), 0))
-        return np.stack([shapely.distance(c, pts) for c in self.pieces], axis=1)
+            return np.zeros((len(xy), 0))
+        points = shapely.points(xy)
+        return np.stack([shapely.distance(c, points) for c in self.pieces], axis=1)
 
     def sides(self, pts: FloatArray) -> FloatArray:
         """(n, 2) distances to the nearest obstacle region and to the nearest one that does not

@@ -11,7 +11,9 @@ module checks what the file alone can tell.
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -299,7 +301,7 @@ class _StrictLoader(yaml.SafeLoader):
                 None, None, f'cannot read {node.value!r:.40}: {exc}', node.start_mark
             ) from None
 
-    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict[Any, Any]:
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         if isinstance(node, yaml.MappingNode):
             seen: set[Any] = set()
             for key_node, _ in node.value:
@@ -443,7 +445,7 @@ def parse_scenario(data: Any, path: str = '<scenario>') -> Scenario:
         z_max = r.number(
             m['z_max'],
             key + '.z_max',
-            lambda v, lo=z_min: v > lo,
+            functools.partial(operator.lt, z_min),  # v > z_min
             f'> z_min ({z_min})',
             MAX_HEIGHT,
         )

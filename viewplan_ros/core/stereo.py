@@ -141,7 +141,7 @@ def projection_jacobian(x: FloatArray, landmark: FloatArray, rig: StereoRig) -> 
     rel = np.asarray(landmark) - x[:2]
     cx, cy = rotation(rho).T @ rel
     a, f = rig.half_baseline, rig.focal_length
-    di_do = (f / cy**2) * np.array([[cy, -(cx + a)], [cy, -(cx - a)]])
+    di_do: FloatArray = (f / cy**2) * np.array([[cy, -(cx + a)], [cy, -(cx - a)]])
     do_dx = np.zeros((2, 4))
     do_dx[:, :2] = -rotation(rho).T
     dang = _drotation(rho).T @ rel
@@ -173,11 +173,11 @@ def ros_to_camera(p: FloatArray) -> FloatArray:
 
 def covariance_camera_to_ros(cov: FloatArray) -> FloatArray:
     """Transform a 2x2 covariance with :func:`camera_to_ros` (``T cov T^T``)."""
-    t = np.array([[0.0, 1.0], [-1.0, 0.0]])
+    t = np.array([[0.0, 1.0], [-1.0, 0.0]], dtype=np.float64)
     return t @ cov @ t.T
 
 
 def covariance_ros_to_camera(cov: FloatArray) -> FloatArray:
     """Transform a 2x2 covariance with :func:`ros_to_camera` (``T cov T^T``)."""
-    t = np.array([[0.0, -1.0], [1.0, 0.0]])
+    t = np.array([[0.0, -1.0], [1.0, 0.0]], dtype=np.float64)
     return t @ cov @ t.T

@@ -94,7 +94,7 @@ def parse_spec(text: str) -> FaultSpec:
         except ValueError:
             kind = 'an integer' if key == 'delay' else 'a number'
             raise ValueError(f'{key}={raw.strip()!r}: expected {kind}') from None
-    return FaultSpec(**values)  # type: ignore[arg-type]
+    return FaultSpec(**values)  # type: ignore[arg-type]  # keys and types from fields(FaultSpec)
 
 
 @dataclass

@@ -57,6 +57,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 import shapely
@@ -544,7 +545,7 @@ def evaluate(
     tqdm.monitor_interval = 0  # no monitor thread: the worker processes are forked
     seeds = [run_seed(seed, i) for i in range(runs)]
 
-    def bar() -> tqdm:  # type: ignore[type-arg]
+    def bar() -> tqdm[NoReturn]:  # a bar without an iterable, updated by hand
         return tqdm(
             total=runs,
             desc=f'{sim.scenario.name}/{kind}',
@@ -581,10 +582,10 @@ def evaluate(
 _WORKER: tuple[Simulator, str] | None = None
 
 
-def _worker_run(seed: int) -> RunResult:
+def _worker_run(rng: np.random.Generator) -> RunResult:
     assert _WORKER is not None
     sim, kind = _WORKER
-    return sim.run(kind, seed)
+    return sim.run(kind, rng)
 
 
 def default_jobs() -> int:

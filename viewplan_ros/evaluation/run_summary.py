@@ -87,6 +87,7 @@ from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.evaluation.truth import (
     WRONG_ASSOCIATION_CHI2,
     WRONG_ASSOCIATION_FLOOR,
+    Vector,
     pose_nees,
     wrap,
 )
@@ -254,17 +255,33 @@ def summarize(
     """The summary JSON (docs/interfaces.md) over ``per_run`` entries, means as in
     ``viewplan-evaluate``."""
     n = len(runs)
-    times = [float(r['time_to_goal_s']) for r in runs if r['time_to_goal_s'] is not None]
-    clearances = [float(r['min_clearance_m']) for r in runs if r['min_clearance_m'] is not None]
+    times = [
+        float(r['time_to_goal_s'])  # type: ignore[arg-type]  # JSON entry: dict[str, object]
+        for r in runs
+        if r['time_to_goal_s'] is not None
+    ]
+    clearances = [
+        float(r['min_clearance_m'])  # type: ignore[arg-type]  # JSON entry: dict[str, object]
+        for r in runs
+        if r['min_clearance_m'] is not None
+    ]
     return {
         'scenario': scenario,
         'planner': planner,
         'runs': n,
         'reached_goal': int(sum(bool(r['reached_goal']) for r in runs)),
-        'collisions': int(sum(int(r['collisions']) for r in runs)),
-        'viewpoints': float(np.mean([int(r['viewpoints']) for r in runs])) if n else 0.0,
+        'collisions': int(sum(int(r['collisions']) for r in runs)),  # type: ignore[call-overload]  # JSON entry: dict[str, object]
+        'viewpoints': (
+            float(np.mean([int(r['viewpoints']) for r in runs]))  # type: ignore[call-overload]  # JSON entry: dict[str, object]
+            if n
+            else 0.0
+        ),
         'time_to_goal_s': float(np.mean(times)) if times else None,
-        'path_length_m': float(np.mean([float(r['path_length_m']) for r in runs])) if n else 0.0,
+        'path_length_m': (
+            float(np.mean([float(r['path_length_m']) for r in runs]))  # type: ignore[arg-type]  # JSON entry: dict[str, object]
+            if n
+            else 0.0
+        ),
         'min_clearance_m': float(min(clearances)) if clearances else None,
         **{k: _total(k, runs) for k in PERCEPTION_FIELDS},
         'per_run': [dict(r) for r in runs],
@@ -278,16 +295,14 @@ def _total(key: str, runs: Sequence[dict[str, object]]) -> float | int | None:
     if not known:
         return None
     if key == 'max_nees':
-        return float(max(float(v) for v in known))  # type: ignore[arg-type]
-    return int(sum(int(v) for v in known))  # type: ignore[call-overload]
+        return float(max(float(v) for v in known))  # type: ignore[arg-type]  # JSON entry: dict[str, object]
+    return int(sum(int(v) for v in known))  # type: ignore[call-overload]  # JSON entry: dict[str, object]
 
 
 # --- perception against the truth --------------------------------------------------------------
 
 
-def association_distance2(
-    camera: Sequence[float], detection: DetectionSample, landmark: Sequence[float]
-) -> float:
+def association_distance2(camera: Vector, detection: DetectionSample, landmark: Vector) -> float:
     """:func:`viewplan_ros.evaluation.truth.association_distance2` of one ``detections`` row."""
     return _distance2(camera, detection.xy, detection.cov, landmark)
 
@@ -298,8 +313,8 @@ class _Series:
 
     def __init__(self, rows: Sequence[Sequence[float]], angle: bool) -> None:
         a = np.array(sorted(rows, key=lambda r: r[0]), dtype=float)
-        self.t = a[:, 0] if len(a) else np.zeros(0)
-        self.v = a[:, 1:] if len(a) else np.zeros((0, 0))
+        self.t: FloatArray = a[:, 0] if len(a) else np.zeros(0)
+        self.v: FloatArray = a[:, 1:] if len(a) else np.zeros((0, 0))
         self.angle = angle
 
     def at(self, t: float, max_gap: float) -> FloatArray | None:
@@ -308,15 +323,17 @@ class _Series:
         if n == 0 or not self.t[0] - 1e-9 <= t <= self.t[-1] + 1e-9:
             return None
         i = int(np.searchsorted(self.t, t, side='right'))
+        # (np.array / np.asarray: numpy types a row of a 2-d array as Any)
         if i == 0:
-            return self.v[0].copy()
+            return np.array(self.v[0], dtype=np.float64)  # a copy
         if i >= n or abs(self.t[i - 1] - t) <= 1e-9:
-            return self.v[i - 1].copy()
+            return np.array(self.v[i - 1], dtype=np.float64)  # a copy
         t0, t1 = self.t[i - 1], self.t[i]
         if t1 - t0 > max_gap:
             return None
-        f = (t - t0) / (t1 - t0)
-        a, b = self.v[i - 1], self.v[i]
+        f = float((t - t0) / (t1 - t0))
+        a = np.asarray(self.v[i - 1], dtype=np.float64)
+        b = np.asarray(self.v[i], dtype=np.float64)
         d = b - a
         if self.angle:
             d[-1] = wrap(float(d[-1]))
@@ -433,8 +450,8 @@ def perception(log: RunLog) -> dict[str, object]:
     counters = log.localizer_counters
     fusions = empty = None
     if counters is not None and 'fused' in counters:
-        fusions = int(counters.get('fused', 0)) + int(counters.get('fused_late', 0))  # type: ignore[call-overload]
-        empty = int(counters.get('empty', 0))  # type: ignore[call-overload]
+        fusions = int(counters.get('fused', 0)) + int(counters.get('fused_late', 0))  # type: ignore[call-overload]  # counters: JSON
+        empty = int(counters.get('empty', 0))  # type: ignore[call-overload]  # counters: JSON
     return {
         'fusions': fusions,
         'empty_batches': empty,
@@ -451,7 +468,7 @@ def perception_line(entry: dict[str, object]) -> str:
         v = entry.get(key)
         if v is None:
             return '?'
-        return f'{float(v):.2f}' if key == 'max_nees' else str(v)  # type: ignore[arg-type]
+        return f'{float(v):.2f}' if key == 'max_nees' else str(v)  # type: ignore[arg-type]  # JSON entry: dict[str, object]
 
     return (
         f'{text("fusions")} fusions, {text("empty_batches")} empty batches, '
@@ -463,7 +480,7 @@ def perception_line(entry: dict[str, object]) -> str:
 # --- progress ----------------------------------------------------------------------------------
 
 
-def along_trajectory(trajectory: FloatArray, p: Sequence[float]) -> tuple[float, float]:
+def along_trajectory(trajectory: FloatArray, p: Vector) -> tuple[float, float]:
     """``(arc length of p's projection, total length)`` on the polyline ``trajectory`` [m]."""
     pts = np.asarray(trajectory, dtype=float).reshape(-1, 2)
     if len(pts) < 2:
@@ -481,7 +498,7 @@ def status_line(log: RunLog, elapsed_s: float) -> str:
     """One line of progress: viewpoints, distance along the trajectory (or to the goal), speed,
     3-sigma size, simulated and wall time."""
     parts = [f'viewpoints {log.viewpoints:3d}']
-    here: Sequence[float] | None = None
+    here: Vector | None = None
     if log.poses:
         here = log.poses[-1].xyt[:2]
     elif log.truth:

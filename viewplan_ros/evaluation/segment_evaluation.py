@@ -27,18 +27,36 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 from shapely.geometry import Point
 from shapely.ops import unary_union
 
 from viewplan_ros.core import motion, stereo
-from viewplan_ros.perception.detector import DetectorConfig, SegmentDetector
+from viewplan_ros.perception.detector import DetectionResult, DetectorConfig, SegmentDetector
 from viewplan_ros.perception.segments import ImageGeometry
 
-FloatArray = np.ndarray
+if TYPE_CHECKING:
+    from viewplan_ros.core.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
 # bins of the predicted position 3-sigma (semi-major axis of the x-y ellipse) [m]
 UNCERTAINTY_BINS = (0.0, 0.2, 0.4, 0.8)
+
+
+class Detector(Protocol):
+    """What :func:`evaluate` runs: :meth:`SegmentDetector.detect` or a stand-in."""
+
+    def detect(
+        self,
+        left: NDArray[np.uint8],
+        right: NDArray[np.uint8],
+        x: FloatArray,
+        cov: FloatArray,
+        geometry: ImageGeometry | None = None,
+    ) -> DetectionResult: ...
 
 
 def position_3sigma(cov: FloatArray) -> float:
@@ -108,10 +126,26 @@ class EvaluationReport:
         hi_edges = (*edges[1:], math.inf)
         for lo, hi in zip(edges, hi_edges, strict=True):
             rows = [r for r in self.per_pair if lo <= r[0] < hi]
-            sums = [int(sum(r[k] for r in rows)) for k in range(1, 7)]
+            visible, found, associated, false, in_view, in_view_found = (
+                int(sum(r[k] for r in rows)) for k in range(1, 7)
+            )
             frames = sum(1 for r in rows if r[5] > 0)
             frames_found = sum(1 for r in rows if r[5] > 0 and r[6] > 0)
-            out.append(UncertaintyBin(lo, hi, len(rows), *sums, frames, frames_found))
+            out.append(
+                UncertaintyBin(
+                    lo,
+                    hi,
+                    len(rows),
+                    visible,
+                    found,
+                    associated,
+                    false,
+                    in_view,
+                    in_view_found,
+                    frames,
+                    frames_found,
+                )
+            )
         return out
 
     def uncertainty_table(self, edges: tuple[float, ...] = UNCERTAINTY_BINS) -> str:
@@ -162,7 +196,7 @@ def _rate(num: int, den: int, digits: int = 3) -> str:
 
 
 def predicted_covariance(
-    rng: np.random.Generator, scenario: object, wide: bool = False
+    rng: np.random.Generator, scenario: Scenario, wide: bool = False
 ) -> FloatArray:
     """A covariance predicted through one step (Eq. 3) from a small post-update covariance.
 
@@ -170,8 +204,8 @@ def predicted_covariance(
     0.5-3 deg) and predicted through zero to three steps of random length: the predicted
     position 3-sigma then spans about 0.03-1.2 m, as between fusions in a narrow passage.
     """
-    robot = scenario.robot  # type: ignore[attr-defined]
-    sigma_pan = scenario.noise.sigma_pan  # type: ignore[attr-defined]
+    robot = scenario.robot
+    sigma_pan = scenario.noise.sigma_pan
     if wide:
         sp = float(rng.uniform(0.01, 0.08))
         sh = math.radians(float(rng.uniform(0.5, 3.0)))
@@ -189,13 +223,13 @@ def predicted_covariance(
             cov,
             np.array([s, lam, 0.0]),
             robot.wheelbase,
-            scenario.motion_noise,  # type: ignore[attr-defined]
+            scenario.motion_noise,
         )
     return cov
 
 
 def sample_viewpoints(
-    scenario: object, n: int, rng: np.random.Generator, wide: bool = False
+    scenario: Scenario, n: int, rng: np.random.Generator, wide: bool = False
 ) -> list[tuple[FloatArray, FloatArray]]:
     """``n`` predicted viewpoints ``(x_hat, cov)`` in free space, looking at a landmark.
 
@@ -204,11 +238,11 @@ def sample_viewpoints(
     random landmark within 6 m, within the pan limit of a random heading, like the planner's pan
     toward its chosen landmarks (section 3.3).
     """
-    regions = unary_union(scenario.obstacle_regions()).buffer(0.1)  # type: ignore[attr-defined]
-    lms = np.array([[lm.x, lm.y] for lm in scenario.landmarks])  # type: ignore[attr-defined]
-    pts = np.vstack([lms, [[scenario.start.x, scenario.start.y]], [scenario.goal]])  # type: ignore[attr-defined]
+    regions = unary_union(scenario.obstacle_regions()).buffer(0.1)
+    lms = np.array([[lm.x, lm.y] for lm in scenario.landmarks])
+    pts = np.vstack([lms, [[scenario.start.x, scenario.start.y]], [scenario.goal]])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
-    pan_limit = float(scenario.camera.pan_limit)  # type: ignore[attr-defined]
+    pan_limit = float(scenario.camera.pan_limit)
     out: list[tuple[FloatArray, FloatArray]] = []
     while len(out) < n:
         p = rng.uniform(lo, hi)
@@ -229,13 +263,13 @@ def sample_viewpoints(
 
 
 def evaluate(
-    scenario: object,
+    scenario: Scenario,
     n: int,
     seed: int = 0,
     config: DetectorConfig | None = None,
     match_tolerance_px: float = 3.0,
     wide: bool = False,
-    detector: object | None = None,
+    detector: Detector | None = None,
 ) -> EvaluationReport:
     """Run the detector on ``n`` rendered pairs and score it (see the module docstring).
 
@@ -247,21 +281,21 @@ def evaluate(
     from sim_nodes import render  # the simulator's renderer: same geometry as the camera node
 
     rng = np.random.default_rng(seed)
-    cam = scenario.camera  # type: ignore[attr-defined]
+    cam = scenario.camera
     if config is None:
-        config = DetectorConfig(sigma_pixel=float(scenario.noise.sigma_pixel))  # type: ignore[attr-defined]
+        config = DetectorConfig(sigma_pixel=float(scenario.noise.sigma_pixel))
     if detector is None:
         detector = SegmentDetector.from_scenario(scenario, config)
     geometry = ImageGeometry.centred(cam.image_width, cam.image_height, cam.height)
     rig = cam.rig
-    report = EvaluationReport(scenario=scenario.name)  # type: ignore[attr-defined]
-    by_id = {lm.id: lm for lm in scenario.landmarks}  # type: ignore[attr-defined]
+    report = EvaluationReport(scenario=scenario.name)
+    by_id = {lm.id: lm for lm in scenario.landmarks}
     for x_hat, cov in sample_viewpoints(scenario, n, rng, wide):
         x_true = rng.multivariate_normal(x_hat, cov + 1e-12 * np.eye(4))
         left, right = render.render_pair(scenario, x_true, rng)
         views = {v.id: v for v in render.landmark_views(scenario, x_true)}
         t0 = time.perf_counter()
-        result = detector.detect(left, right, x_hat, cov, geometry)  # type: ignore[attr-defined]
+        result = detector.detect(left, right, x_hat, cov, geometry)
         report.times.append(time.perf_counter() - t0)
         report.pairs += 1
         before = (report.visible, report.found, report.associated, report.false)
@@ -328,6 +362,10 @@ def evaluate(
         report.frames_in_view += in_view > 0
         report.frames_found += in_view > 0 and in_view_found > 0
         after = (report.visible, report.found, report.associated, report.false)
-        counts = tuple(int(b - a) for a, b in zip(before, after, strict=True))
-        report.per_pair.append((position_3sigma(cov), *counts, in_view, in_view_found))
+        visible, found, associated, false = (
+            int(b - a) for a, b in zip(before, after, strict=True)
+        )
+        report.per_pair.append(
+            (position_3sigma(cov), visible, found, associated, false, in_view, in_view_found)
+        )
     return report

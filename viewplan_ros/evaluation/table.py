@@ -33,16 +33,24 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from viewplan_ros.core.scenario import load_scenario
-from viewplan_ros.evaluation.monte_carlo import EvalConfig, Simulator, evaluate, jobs_arg, run_seed
+from viewplan_ros.evaluation.monte_carlo import (
+    EvalConfig,
+    RunResult,
+    Simulator,
+    evaluate,
+    jobs_arg,
+    run_seed,
+)
 
 DEFAULT_SPACINGS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2)
 
 
-def _brief(summary: dict[str, object], results: list) -> dict[str, object]:  # type: ignore[type-arg]
+def _brief(summary: dict[str, object], results: Sequence[RunResult]) -> dict[str, object]:
     out = {k: v for k, v in summary.items() if k != 'per_run'}
     out['stuck'] = sum(r.outcome == 'stuck' for r in results)
     out['max_cycles'] = sum(r.outcome == 'max_cycles' for r in results)
@@ -54,7 +62,9 @@ def _brief(summary: dict[str, object], results: list) -> dict[str, object]:  # t
     return out
 
 
-def _sweep(sim: Simulator, runs: int, seed: int, spacings: Sequence[float]) -> list[dict]:  # type: ignore[type-arg]
+def _sweep(
+    sim: Simulator, runs: int, seed: int, spacings: Sequence[float]
+) -> list[dict[str, Any]]:
     rows = []
     for sp in spacings:
         fixed = Simulator(
@@ -132,7 +142,7 @@ def _fmt(v: object, nd: int = 1) -> str:
     return str(v)
 
 
-def markdown(all_rows: Sequence[dict], runs: int, baseline_runs: int, seed: int) -> str:  # type: ignore[type-arg]
+def markdown(all_rows: Sequence[dict[str, Any]], runs: int, baseline_runs: int, seed: int) -> str:
     """The tables of docs/evaluation.md."""
     out = [
         f'Measured with `python -m viewplan_ros.evaluation.table --runs {runs} '

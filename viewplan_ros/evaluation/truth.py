@@ -21,6 +21,8 @@ from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_999_2DOF, CHI2_999_3DOF
 
 FloatArray = NDArray[np.float64]
+# a short vector (a pose, a point) as a sequence or an array
+Vector = Sequence[float] | FloatArray
 
 # chi-square quantile, 3 degrees of freedom, 99.9 %: the share of fused estimates above it is
 # what a consistent filter would have by chance, 1 in 1000.
@@ -48,7 +50,7 @@ def pose_nees(x: FloatArray, cov: FloatArray, truth: FloatArray) -> float:
 
 
 def association_distance2(
-    camera: Sequence[float], xy: FloatArray, cov: FloatArray, landmark: Sequence[float]
+    camera: Vector, xy: FloatArray, cov: FloatArray, landmark: Vector
 ) -> float:
     """Squared Mahalanobis distance between a detection at ``xy`` (ROS ``stereo_camera`` frame,
     x forward, y left; covariance ``cov``) put into the map from the true camera pose

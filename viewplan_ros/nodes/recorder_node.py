@@ -53,13 +53,14 @@ if __name__ == '__main__':
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 import argparse
+import functools
 import importlib
 import sys
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -80,7 +81,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from viewplan_ros.ros.node_common import catch_stop_signals, stop_signals
 
-BAG_VERSION = 9
+BAG_VERSION: Literal[9] = 9
 
 # Subscriber queue depth of best-effort topics (reliable ones are keep-all): deep enough that a
 # burst (an image pair, a diagnostics burst) waits while a callback writes.
@@ -289,7 +290,7 @@ class RecorderNode(Node):
         self._subs[topic] = self.create_subscription(
             cls,
             topic,
-            lambda data, t=topic, m=msgtype: self._on_message(t, m, data),
+            functools.partial(self._on_message, topic, msgtype),  # (data) -> on_message
             qos,
             raw=True,
         )

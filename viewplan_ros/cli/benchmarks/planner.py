@@ -38,7 +38,7 @@ SCENARIOS = Path(__file__).resolve().parents[3] / 'config' / 'scenarios'
 SECTION = 'planner'
 
 
-def _base(name: str, obstacles: list, landmarks: list, goal: tuple[float, float]) -> Scenario:  # type: ignore[type-arg]
+def _base(name: str, obstacles: list, landmarks: list, goal: tuple[float, float]) -> Scenario:
     return parse_scenario(
         {
             'name': name,
@@ -67,7 +67,8 @@ def generated_map(n: int, seed: int = 0) -> Scenario:
     (8, 0)), one landmark on each: the robot's surroundings are alike, the map grows."""
     rng = np.random.default_rng(seed)
     side = math.sqrt(4.0 * n) + 4.0
-    obstacles, landmarks = [], []
+    obstacles: list[list[list[float]]] = []
+    landmarks: list[tuple[float, float]] = []
     while len(obstacles) < n:
         cx, cy = rng.uniform(-2.0, side), rng.uniform(-0.5 * side, 0.5 * side)
         if abs(cy) < 1.2 + 0.2:
@@ -89,7 +90,7 @@ def _states(sim: Simulator, runs: int) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def _cycle_times(planner: ViewpointPlanner, states: list, repeats: int) -> np.ndarray:  # type: ignore[type-arg]
+def _cycle_times(planner: ViewpointPlanner, states: list, repeats: int) -> np.ndarray:
     times = []
     for _ in range(repeats):
         for x, cov in states:

@@ -100,10 +100,10 @@ def measure(scenario: str = 'lab_13m', seed: int = 0, rate: float = 20.0) -> dic
                 elif conn.topic == '/pose':
                     poses.append(log_ns)
                 elif conn.topic == '/clock':
-                    c = typestore.deserialize_cdr(raw, conn.msgtype).clock
+                    c = typestore.deserialize_cdr(raw, conn.msgtype).clock  # type: ignore[attr-defined]  # rosbags: a message is object
                     clock.append((log_ns, c.sec + 1e-9 * c.nanosec))
                 if conn.topic in topics:
-                    h = typestore.deserialize_cdr(raw, conn.msgtype).header.stamp
+                    h = typestore.deserialize_cdr(raw, conn.msgtype).header.stamp  # type: ignore[attr-defined]  # rosbags: a message is object
                     key = int(h.sec) * 1_000_000_000 + int(h.nanosec)
                     by_stamp[topics[conn.topic]].setdefault(key, log_ns)
     pose_ns, cmd_all = np.array(sorted(poses)), np.array(sorted(commands))
