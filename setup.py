@@ -54,6 +54,8 @@ setup(
     + sorted(
         '.'.join(p.parent.relative_to(HERE).parts) for p in (HERE / PACKAGE).rglob('*/__init__.py')
     ),
+    # PEP 561: the packages carry their type hints
+    package_data={PACKAGE: ['py.typed'], 'sim_nodes': ['py.typed']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
