@@ -40,7 +40,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -50,7 +50,7 @@ from viewplan_ros.cli.bringup import MAX_RATE, parse_rate
 from viewplan_ros.cli.common import run_cli
 from viewplan_ros.core.errors import ScenarioError
 from viewplan_ros.core.scenario import load_scenario
-from viewplan_ros.evaluation.run_summary import summarize
+from viewplan_ros.evaluation.run_summary import RunEntry, summarize
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -144,11 +144,12 @@ class Run:
     outcome: str = 'not run'
 
     @property
-    def entry(self) -> dict[str, Any] | None:
+    def entry(self) -> RunEntry | None:
         """The run's ``per_run`` entry, if bringup wrote a summary."""
         if self.summary is None or not self.summary.get('per_run'):
             return None
-        return dict(self.summary['per_run'][0])
+        entry: RunEntry = self.summary['per_run'][0]  # JSON: bringup's run_entry()
+        return entry.copy()
 
     @property
     def ok(self) -> bool:
@@ -454,7 +455,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 run.summary = None
             run.outcome = run_outcome(run.exit_code, run.summary)
             m.runs.append(run)
-            e = run.entry or {}
+            e: Mapping[str, object] = run.entry or {}
             print(
                 f'[{i}/{total}] {m.name} seed {seed} (domain {run.domain}): {run.outcome}, '
                 f'{e.get("viewpoints", "?")} viewpoints, {run.wall_s:.1f} s wall',

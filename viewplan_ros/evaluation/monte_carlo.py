@@ -150,7 +150,7 @@ class RunResult:
     cycles: list[Cycle] = field(default_factory=list)
     true_path: list[FloatArray] = field(default_factory=list)
 
-    def as_dict(self) -> dict[str, object]:
+    def as_dict(self) -> run_summary.RunEntry:
         return {
             'reached_goal': bool(self.reached_goal),
             'collisions': int(self.collisions),

@@ -73,9 +73,10 @@ publishes for k+1 is its e4 of Fig. 9, with the observation of k fused):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -104,7 +105,39 @@ FloatArray = NDArray[np.float64]
 # pose (x, y, theta) against the truth after a fusion; ``false_goals``: 1 when the goal was
 # declared while the true pose was outside the goal tolerance. Summed over runs, ``max_nees``
 # the largest.
-PERCEPTION_FIELDS = ('fusions', 'empty_batches', 'wrong_associations', 'max_nees', 'false_goals')
+PerceptionField = Literal[
+    'fusions', 'empty_batches', 'wrong_associations', 'max_nees', 'false_goals'
+]
+PERCEPTION_FIELDS: tuple[PerceptionField, ...] = (
+    'fusions',
+    'empty_batches',
+    'wrong_associations',
+    'max_nees',
+    'false_goals',
+)
+
+
+class PerceptionEntry(TypedDict):
+    """The :data:`PERCEPTION_FIELDS` of a run (:func:`perception`)."""
+
+    fusions: int | None
+    empty_batches: int | None
+    wrong_associations: int | None
+    max_nees: float | None
+    false_goals: int | None
+
+
+class RunEntry(PerceptionEntry):
+    """A ``per_run`` entry of the summary JSON (:data:`RUN_FIELDS`, docs/interfaces.md)."""
+
+    reached_goal: bool
+    collisions: int
+    viewpoints: int
+    time_to_goal_s: float | None
+    path_length_m: float
+    min_clearance_m: float | None
+
+
 # max_nees: truth is interpolated only across gaps of at most this many cycles (T)
 TRUTH_MAX_GAP = 0.25
 # a detection batch or trigger belongs to a capture when their stamps differ by at most this [s]
@@ -219,7 +252,7 @@ def min_clearance(scenario: Scenario, xy: FloatArray) -> float | None:
     return float(unary_union(regions).distance(geom))
 
 
-def run_entry(log: RunLog) -> dict[str, object]:
+def run_entry(log: RunLog) -> RunEntry:
     """The ``per_run`` entry of one run (:data:`RUN_FIELDS`, docs/interfaces.md)."""
     xy = np.array([(x, y) for _t, x, y, _yaw in log.truth], dtype=float).reshape(-1, 2)
     start = log.start_time
@@ -250,53 +283,37 @@ def run_entry(log: RunLog) -> dict[str, object]:
 
 
 def summarize(
-    scenario: str, runs: Sequence[dict[str, object]], planner: str = 'online'
+    scenario: str, runs: Sequence[RunEntry], planner: str = 'online'
 ) -> dict[str, object]:
     """The summary JSON (docs/interfaces.md) over ``per_run`` entries, means as in
     ``viewplan-evaluate``."""
     n = len(runs)
-    times = [
-        float(r['time_to_goal_s'])  # type: ignore[arg-type]  # JSON entry: dict[str, object]
-        for r in runs
-        if r['time_to_goal_s'] is not None
-    ]
-    clearances = [
-        float(r['min_clearance_m'])  # type: ignore[arg-type]  # JSON entry: dict[str, object]
-        for r in runs
-        if r['min_clearance_m'] is not None
-    ]
+    times = [float(r['time_to_goal_s']) for r in runs if r['time_to_goal_s'] is not None]
+    clearances = [float(r['min_clearance_m']) for r in runs if r['min_clearance_m'] is not None]
     return {
         'scenario': scenario,
         'planner': planner,
         'runs': n,
         'reached_goal': int(sum(bool(r['reached_goal']) for r in runs)),
-        'collisions': int(sum(int(r['collisions']) for r in runs)),  # type: ignore[call-overload]  # JSON entry: dict[str, object]
-        'viewpoints': (
-            float(np.mean([int(r['viewpoints']) for r in runs]))  # type: ignore[call-overload]  # JSON entry: dict[str, object]
-            if n
-            else 0.0
-        ),
+        'collisions': int(sum(int(r['collisions']) for r in runs)),
+        'viewpoints': float(np.mean([int(r['viewpoints']) for r in runs])) if n else 0.0,
         'time_to_goal_s': float(np.mean(times)) if times else None,
-        'path_length_m': (
-            float(np.mean([float(r['path_length_m']) for r in runs]))  # type: ignore[arg-type]  # JSON entry: dict[str, object]
-            if n
-            else 0.0
-        ),
+        'path_length_m': float(np.mean([float(r['path_length_m']) for r in runs])) if n else 0.0,
         'min_clearance_m': float(min(clearances)) if clearances else None,
         **{k: _total(k, runs) for k in PERCEPTION_FIELDS},
         'per_run': [dict(r) for r in runs],
     }
 
 
-def _total(key: str, runs: Sequence[dict[str, object]]) -> float | int | None:
+def _total(key: PerceptionField, runs: Sequence[RunEntry]) -> float | int | None:
     """A :data:`PERCEPTION_FIELDS` entry over runs: the sum (``max_nees``: the largest), None
     when no run knows it."""
-    known = [r[key] for r in runs if r.get(key) is not None]
+    known = [v for r in runs if (v := r.get(key)) is not None]
     if not known:
         return None
     if key == 'max_nees':
-        return float(max(float(v) for v in known))  # type: ignore[arg-type]  # JSON entry: dict[str, object]
-    return int(sum(int(v) for v in known))  # type: ignore[call-overload]  # JSON entry: dict[str, object]
+        return float(max(float(v) for v in known))
+    return int(sum(int(v) for v in known))
 
 
 # --- perception against the truth --------------------------------------------------------------
@@ -445,7 +462,7 @@ def false_goal(log: RunLog) -> int | None:
     return int(math.hypot(x - gx, y - gy) > log.goal_tolerance)
 
 
-def perception(log: RunLog) -> dict[str, object]:
+def perception(log: RunLog) -> PerceptionEntry:
     """The :data:`PERCEPTION_FIELDS` of one run (see the module text)."""
     counters = log.localizer_counters
     fusions = empty = None
@@ -461,14 +478,14 @@ def perception(log: RunLog) -> dict[str, object]:
     }
 
 
-def perception_line(entry: dict[str, object]) -> str:
+def perception_line(entry: Mapping[str, object]) -> str:
     """The :data:`PERCEPTION_FIELDS` of a ``per_run`` entry (or a summary) as one line."""
 
     def text(key: str) -> str:
         v = entry.get(key)
         if v is None:
             return '?'
-        return f'{float(v):.2f}' if key == 'max_nees' else str(v)  # type: ignore[arg-type]  # JSON entry: dict[str, object]
+        return f'{float(v):.2f}' if key == 'max_nees' else str(v)  # type: ignore[arg-type]  # max_nees: float
 
     return (
         f'{text("fusions")} fusions, {text("empty_batches")} empty batches, '
