@@ -73,9 +73,10 @@ publishes for k+1 is its e4 of Fig. 9, with the observation of k fused):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,6 +88,7 @@ from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.evaluation.truth import (
     WRONG_ASSOCIATION_CHI2,
     WRONG_ASSOCIATION_FLOOR,
+    Vector,
     pose_nees,
     wrap,
 )
@@ -103,7 +105,39 @@ FloatArray = NDArray[np.float64]
 # pose (x, y, theta) against the truth after a fusion; ``false_goals``: 1 when the goal was
 # declared while the true pose was outside the goal tolerance. Summed over runs, ``max_nees``
 # the largest.
-PERCEPTION_FIELDS = ('fusions', 'empty_batches', 'wrong_associations', 'max_nees', 'false_goals')
+PerceptionField = Literal[
+    'fusions', 'empty_batches', 'wrong_associations', 'max_nees', 'false_goals'
+]
+PERCEPTION_FIELDS: tuple[PerceptionField, ...] = (
+    'fusions',
+    'empty_batches',
+    'wrong_associations',
+    'max_nees',
+    'false_goals',
+)
+
+
+class PerceptionEntry(TypedDict):
+    """The :data:`PERCEPTION_FIELDS` of a run (:func:`perception`)."""
+
+    fusions: int | None
+    empty_batches: int | None
+    wrong_associations: int | None
+    max_nees: float | None
+    false_goals: int | None
+
+
+class RunEntry(PerceptionEntry):
+    """A ``per_run`` entry of the summary JSON (:data:`RUN_FIELDS`, docs/interfaces.md)."""
+
+    reached_goal: bool
+    collisions: int
+    viewpoints: int
+    time_to_goal_s: float | None
+    path_length_m: float
+    min_clearance_m: float | None
+
+
 # max_nees: truth is interpolated only across gaps of at most this many cycles (T)
 TRUTH_MAX_GAP = 0.25
 # a detection batch or trigger belongs to a capture when their stamps differ by at most this [s]
@@ -218,7 +252,7 @@ def min_clearance(scenario: Scenario, xy: FloatArray) -> float | None:
     return float(unary_union(regions).distance(geom))
 
 
-def run_entry(log: RunLog) -> dict[str, object]:
+def run_entry(log: RunLog) -> RunEntry:
     """The ``per_run`` entry of one run (:data:`RUN_FIELDS`, docs/interfaces.md)."""
     xy = np.array([(x, y) for _t, x, y, _yaw in log.truth], dtype=float).reshape(-1, 2)
     start = log.start_time
@@ -249,7 +283,7 @@ def run_entry(log: RunLog) -> dict[str, object]:
 
 
 def summarize(
-    scenario: str, runs: Sequence[dict[str, object]], planner: str = 'online'
+    scenario: str, runs: Sequence[RunEntry], planner: str = 'online'
 ) -> dict[str, object]:
     """The summary JSON (docs/interfaces.md) over ``per_run`` entries, means as in
     ``viewplan-evaluate``."""
@@ -271,23 +305,21 @@ def summarize(
     }
 
 
-def _total(key: str, runs: Sequence[dict[str, object]]) -> float | int | None:
+def _total(key: PerceptionField, runs: Sequence[RunEntry]) -> float | int | None:
     """A :data:`PERCEPTION_FIELDS` entry over runs: the sum (``max_nees``: the largest), None
     when no run knows it."""
-    known = [r[key] for r in runs if r.get(key) is not None]
+    known = [v for r in runs if (v := r.get(key)) is not None]
     if not known:
         return None
     if key == 'max_nees':
-        return float(max(float(v) for v in known))  # type: ignore[arg-type]
-    return int(sum(int(v) for v in known))  # type: ignore[call-overload]
+        return float(max(float(v) for v in known))
+    return int(sum(int(v) for v in known))
 
 
 # --- perception against the truth --------------------------------------------------------------
 
 
-def association_distance2(
-    camera: Sequence[float], detection: DetectionSample, landmark: Sequence[float]
-) -> float:
+def association_distance2(camera: Vector, detection: DetectionSample, landmark: Vector) -> float:
     """:func:`viewplan_ros.evaluation.truth.association_distance2` of one ``detections`` row."""
     return _distance2(camera, detection.xy, detection.cov, landmark)
 
@@ -298,8 +330,8 @@ class _Series:
 
     def __init__(self, rows: Sequence[Sequence[float]], angle: bool) -> None:
         a = np.array(sorted(rows, key=lambda r: r[0]), dtype=float)
-        self.t = a[:, 0] if len(a) else np.zeros(0)
-        self.v = a[:, 1:] if len(a) else np.zeros((0, 0))
+        self.t: FloatArray = a[:, 0] if len(a) else np.zeros(0)
+        self.v: FloatArray = a[:, 1:] if len(a) else np.zeros((0, 0))
         self.angle = angle
 
     def at(self, t: float, max_gap: float) -> FloatArray | None:
@@ -308,15 +340,17 @@ class _Series:
         if n == 0 or not self.t[0] - 1e-9 <= t <= self.t[-1] + 1e-9:
             return None
         i = int(np.searchsorted(self.t, t, side='right'))
+        # (np.array / np.asarray: numpy types a row of a 2-d array as Any)
         if i == 0:
-            return self.v[0].copy()
+            return np.array(self.v[0], dtype=np.float64)  # a copy
         if i >= n or abs(self.t[i - 1] - t) <= 1e-9:
-            return self.v[i - 1].copy()
+            return np.array(self.v[i - 1], dtype=np.float64)  # a copy
         t0, t1 = self.t[i - 1], self.t[i]
         if t1 - t0 > max_gap:
             return None
-        f = (t - t0) / (t1 - t0)
-        a, b = self.v[i - 1], self.v[i]
+        f = float((t - t0) / (t1 - t0))
+        a = np.asarray(self.v[i - 1], dtype=np.float64)
+        b = np.asarray(self.v[i], dtype=np.float64)
         d = b - a
         if self.angle:
             d[-1] = wrap(float(d[-1]))
@@ -428,13 +462,13 @@ def false_goal(log: RunLog) -> int | None:
     return int(math.hypot(x - gx, y - gy) > log.goal_tolerance)
 
 
-def perception(log: RunLog) -> dict[str, object]:
+def perception(log: RunLog) -> PerceptionEntry:
     """The :data:`PERCEPTION_FIELDS` of one run (see the module text)."""
     counters = log.localizer_counters
     fusions = empty = None
     if counters is not None and 'fused' in counters:
-        fusions = int(counters.get('fused', 0)) + int(counters.get('fused_late', 0))  # type: ignore[call-overload]
-        empty = int(counters.get('empty', 0))  # type: ignore[call-overload]
+        fusions = int(counters.get('fused', 0)) + int(counters.get('fused_late', 0))  # type: ignore[call-overload]  # counters: JSON
+        empty = int(counters.get('empty', 0))  # type: ignore[call-overload]  # counters: JSON
     return {
         'fusions': fusions,
         'empty_batches': empty,
@@ -444,14 +478,14 @@ def perception(log: RunLog) -> dict[str, object]:
     }
 
 
-def perception_line(entry: dict[str, object]) -> str:
+def perception_line(entry: Mapping[str, object]) -> str:
     """The :data:`PERCEPTION_FIELDS` of a ``per_run`` entry (or a summary) as one line."""
 
     def text(key: str) -> str:
         v = entry.get(key)
         if v is None:
             return '?'
-        return f'{float(v):.2f}' if key == 'max_nees' else str(v)  # type: ignore[arg-type]
+        return f'{float(v):.2f}' if key == 'max_nees' else str(v)  # type: ignore[arg-type]  # max_nees: float
 
     return (
         f'{text("fusions")} fusions, {text("empty_batches")} empty batches, '
@@ -463,7 +497,7 @@ def perception_line(entry: dict[str, object]) -> str:
 # --- progress ----------------------------------------------------------------------------------
 
 
-def along_trajectory(trajectory: FloatArray, p: Sequence[float]) -> tuple[float, float]:
+def along_trajectory(trajectory: FloatArray, p: Vector) -> tuple[float, float]:
     """``(arc length of p's projection, total length)`` on the polyline ``trajectory`` [m]."""
     pts = np.asarray(trajectory, dtype=float).reshape(-1, 2)
     if len(pts) < 2:
@@ -481,7 +515,7 @@ def status_line(log: RunLog, elapsed_s: float) -> str:
     """One line of progress: viewpoints, distance along the trajectory (or to the goal), speed,
     3-sigma size, simulated and wall time."""
     parts = [f'viewpoints {log.viewpoints:3d}']
-    here: Sequence[float] | None = None
+    here: Vector | None = None
     if log.poses:
         here = log.poses[-1].xyt[:2]
     elif log.truth:
