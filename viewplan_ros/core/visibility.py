@@ -69,7 +69,7 @@ class Occluders:
 
     def __init__(self, obstacles: Sequence[Sequence[tuple[float, float]]]) -> None:
         self.polygons = [Polygon(p) for p in obstacles]
-        self._array = np.array(self.polygons, dtype=object)
+        self._array: NDArray[np.object_] = np.array(self.polygons, dtype=object)
         for poly in self._array:
             shapely.prepare(poly)
         self._union = shapely.union_all(self._array) if len(self.polygons) else None
@@ -134,7 +134,7 @@ class Occluders:
             [np.broadcast_to(p, tip.shape), tip + w, tip - w, np.broadcast_to(p, tip.shape)],
             axis=1,
         )
-        triangles = shapely.polygons(tri)
+        triangles: NDArray[np.object_] = np.asarray(shapely.polygons(tri))
         hit = shapely.intersects(triangles[:, None], self._array[None, :])
         hit &= ~own
         return far & hit.any(axis=1)

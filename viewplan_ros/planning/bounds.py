@@ -64,6 +64,7 @@ def worst_positions(
     nrm[:, 1] = np.cos(tan)
     off_l, off_r = support_across(p.prior, p.box, nrm, k)
     var = p.var_theta
+    dth: float | FloatArray
     if isinstance(var, float):  # one prior for all (predict_checks): scalar arithmetic
         dth = k * math.sqrt(max(var, 0.0))
     else:
@@ -71,6 +72,8 @@ def worst_positions(
     if p.box_theta is not None:
         dth = dth + np.abs(p.box_theta).max(axis=1)
     mean_xy = p.mean[:, :2]
+    if isinstance(dth, float):  # a shared prior without an input box: one offset for all
+        return mean_xy + off_l, mean_xy + off_r, np.full(len(tan), dth)
     return mean_xy + off_l, mean_xy + off_r, dth
 
 

@@ -167,12 +167,12 @@ class Evaluator:
             tan_f = self.table.tangent_at((u0 + fr[:, None] * (reach.u[live] - u0)).ravel())
             lf, rf, _ = worst_positions(pred_f, tan_f, cfg.k_sigma)
             # the left and the right worst positions along each step, (2 n, nf + 1, 2)
-            sides = np.empty((2, nf + 1, n, 2))
-            sides[0, :nf] = lf.reshape(nf, n, 2)
-            sides[1, :nf] = rf.reshape(nf, n, 2)
-            sides[0, nf] = wl[live]
-            sides[1, nf] = wr[live]
-            sides = sides.transpose(0, 2, 1, 3).reshape(2 * n, nf + 1, 2)
+            by_side = np.empty((2, nf + 1, n, 2))
+            by_side[0, :nf] = lf.reshape(nf, n, 2)
+            by_side[1, :nf] = rf.reshape(nf, n, 2)
+            by_side[0, nf] = wl[live]
+            by_side[1, nf] = wr[live]
+            sides = by_side.transpose(0, 2, 1, 3).reshape(2 * n, nf + 1, 2)
             rings = end_rings(pred.take(live), cfg.k_sigma)
             # step 4: recovery trajectories from both worst positions (built for the whole
             # batch: one collision query with the swept region's polylines)
