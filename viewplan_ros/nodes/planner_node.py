@@ -98,6 +98,7 @@ from viewplan_ros.ros.node_common import (
     Param,
     declare_parameters,
     diagnostic_array,
+    log_lines,
     run_node,
     stamp_far_ahead,
 )
@@ -328,12 +329,10 @@ class PlannerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _log(self, lines: tuple[LogLine, ...]) -> None:
-        log = self.get_logger()
-        for line in lines:
-            {'info': log.info, 'warning': log.warning, 'error': log.error}[line.level](line.text)
+        log_lines(self.get_logger(), lines)
         error = self.core.take_save_error()
         if error:
-            log.error(error)
+            self.get_logger().error(error)
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         parsed = ros_convert.parse_pose(msg)

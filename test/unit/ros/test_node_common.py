@@ -106,3 +106,33 @@ def test_non_finite_numbers_are_named(value: object, bad: bool) -> None:
     assert bool(reason) == bad
     if bad:
         assert 'finite' in reason
+
+
+def test_log_lines_writes_each_level_from_its_own_call_site(
+    capfd: pytest.CaptureFixture[str],
+) -> None:
+    """A warning, then an error, then a warning again: rclpy refuses one call site that logs
+    at two severities (the planner node died of it), log_lines writes every line."""
+    from dataclasses import dataclass
+
+    import rclpy.logging
+
+    @dataclass
+    class Line:
+        level: str
+        text: str
+
+    logger = rclpy.logging.get_logger('test_log_lines')
+
+    def one_call_site(line: Line) -> None:
+        {'warning': logger.warning, 'error': logger.error}[line.level](line.text)
+
+    one_call_site(Line('warning', 'first'))
+    with pytest.raises(ValueError, match='severity'):
+        one_call_site(Line('error', 'second'))
+    lines = [Line('warning', 'w1'), Line('error', 'e1'), Line('info', 'i1'), Line('warning', 'w2')]
+    nc.log_lines(logger, lines)
+    nc.log_lines(logger, reversed(lines))
+    err = capfd.readouterr().err
+    for level, text in (('WARN', 'w1'), ('ERROR', 'e1'), ('INFO', 'i1'), ('WARN', 'w2')):
+        assert err.count(f'[{level}]') >= 1 and err.count(f'[test_log_lines]: {text}') == 2
