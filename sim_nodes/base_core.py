@@ -37,14 +37,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
-from numpy.typing import NDArray
 from shapely.ops import unary_union
 
 from viewplan_ros.core import motion
 from viewplan_ros.core.scenario import Scenario
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.ros.contract import COMMAND_JOINTS, parse_command_fields
-
-FloatArray = NDArray[np.float64]
 
 JOINT_NAMES = COMMAND_JOINTS  # the command contract's (viewplan_ros.ros.contract)
 # Commands exactly at a limit are accepted; this absorbs the planner's floating-point rounding.

@@ -56,8 +56,8 @@ from numpy.typing import NDArray
 
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.stereo import StereoRig
+from viewplan_ros.core.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 Image = NDArray[np.uint8]
 
 WALL_HEIGHT = 2.5  # m, height of every obstacle face

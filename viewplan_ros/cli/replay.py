@@ -53,8 +53,7 @@ from numpy.typing import NDArray
 
 from viewplan_ros.core.errors import ScenarioError, ViewplanError
 from viewplan_ros.core.scenario import Scenario, load_scenario, parse_scenario
-
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 
 @dataclass

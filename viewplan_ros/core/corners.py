@@ -14,9 +14,8 @@ import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 # [m] a landmark this close to a polygon vertex is a corner of that polygon
 CORNER_TOLERANCE = 0.01

@@ -18,9 +18,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 _TWO_PI = 2.0 * math.pi
 

@@ -29,13 +29,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_999_2DOF, chi2_999
 from viewplan_ros.core.stereo import StereoRig
-
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 # chi-square quantile, 2 degrees of freedom, 99.9 %: a correct observation fails it 1 in 1000.
 GATE_CHI2_999 = CHI2_999_2DOF

@@ -27,9 +27,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 STATE_DIM = 4
 INPUT_DIM = 3

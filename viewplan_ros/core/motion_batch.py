@@ -30,8 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from viewplan_ros.core.motion import MotionNoise, input_jacobian, sinc
-
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 _SERIES = 1e-3
 _EPS = float(np.finfo(float).eps)

@@ -31,8 +31,7 @@ from shapely.strtree import STRtree
 
 from viewplan_ros.core.motion import MotionNoise, predict, worst_positions
 from viewplan_ros.core.scenario import Scenario
-
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 # Points per quarter circle when shapely rounds a buffered corner: 8 keeps the chord error of a
 # 0.6 m corner radius under 6 mm while keeping the polygons small for the visibility graph.

@@ -50,7 +50,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry import Point, Polygon
 
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 # [m] the sight line stops this short of the landmark: the face it lies on must not hide it
 SIGHT_STOP_SHORT = 0.02

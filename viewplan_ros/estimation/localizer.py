@@ -38,15 +38,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_999_2DOF
 from viewplan_ros.core.ekf import LandmarkObservation
 from viewplan_ros.core.scenario import Scenario
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.estimation.retroactive import RetroactiveEstimator
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -65,13 +65,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from viewplan_ros.core import ekf, motion
 from viewplan_ros.core.ekf import LandmarkObservation
 from viewplan_ros.core.motion import MotionNoise
-
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 
 @dataclass

@@ -61,13 +61,13 @@ from typing import NoReturn
 
 import numpy as np
 import shapely
-from numpy.typing import NDArray
 from shapely.geometry import LineString, Point
 
 from sim_nodes.render import StereoRenderer
 from viewplan_ros.core import ekf, motion, stereo
 from viewplan_ros.core.errors import ViewplanError
 from viewplan_ros.core.scenario import Scenario, load_scenario
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.evaluation import run_summary, sim_perception, truth
 from viewplan_ros.perception.detector import SegmentDetector
 from viewplan_ros.planning.trajectory import TargetTrajectory, plan_target_trajectory
@@ -79,8 +79,6 @@ from viewplan_ros.planning.viewpoint import (
     arc_points,
     predict_many,
 )
-
-FloatArray = NDArray[np.float64]
 
 PLANNERS = ('online', 'offline', 'fixed', 'threshold')
 # the summary JSON (docs/interfaces.md), shared with viewplan-bringup (one definition)

@@ -26,11 +26,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 from shapely.geometry.polygon import orient
 
 from viewplan_ros.core import motion
 from viewplan_ros.core.regions import _polygons
+from viewplan_ros.core.types import FloatArray
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -41,7 +41,6 @@ if TYPE_CHECKING:
     from viewplan_ros.core.regions import PlanningMap
     from viewplan_ros.core.scenario import Scenario
 
-FloatArray = NDArray[np.float64]
 # One palette for every tool: a colour means the same thing in each picture.
 STYLE: dict[str, str] = {
     'obstacle': '#555555',

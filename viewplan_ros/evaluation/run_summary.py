@@ -79,12 +79,12 @@ from pathlib import Path
 from typing import Literal, TypedDict
 
 import numpy as np
-from numpy.typing import NDArray
 from shapely.geometry import LineString, Point
 from shapely.ops import unary_union
 
 from viewplan_ros.core import motion
 from viewplan_ros.core.scenario import Scenario
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.evaluation.truth import (
     WRONG_ASSOCIATION_CHI2,
     WRONG_ASSOCIATION_FLOOR,
@@ -96,7 +96,6 @@ from viewplan_ros.evaluation.truth import association_distance2 as _distance2
 
 __all__ = ['WRONG_ASSOCIATION_CHI2', 'WRONG_ASSOCIATION_FLOOR', 'pose_nees', 'wrap']
 
-FloatArray = NDArray[np.float64]
 
 # What perception and fusion did in a run (None where the source cannot know it):
 # ``fusions``: observation batches fused with at least one landmark; ``empty_batches``: batches

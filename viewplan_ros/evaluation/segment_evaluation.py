@@ -35,13 +35,13 @@ from shapely.geometry import Point
 from shapely.ops import unary_union
 
 from viewplan_ros.core import motion, stereo
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.perception.detector import DetectionResult, DetectorConfig, SegmentDetector
 from viewplan_ros.perception.segments import ImageGeometry
 
 if TYPE_CHECKING:
     from viewplan_ros.core.scenario import Scenario
 
-FloatArray = NDArray[np.float64]
 # bins of the predicted position 3-sigma (semi-major axis of the x-y ellipse) [m]
 UNCERTAINTY_BINS = (0.0, 0.2, 0.4, 0.8)
 

@@ -31,16 +31,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from sim_nodes.render import StereoRenderer
 from viewplan_ros.core import stereo
 from viewplan_ros.core.scenario import Scenario
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.estimation.localizer import LocalizerConfig, LocalizerCore, RosDetection
 from viewplan_ros.evaluation import truth
 from viewplan_ros.perception.detector import DetectorConfig, SegmentDetector
-
-FloatArray = NDArray[np.float64]
 
 PERCEPTIONS = ('rendered', 'ideal')
 

@@ -15,12 +15,11 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
 
 from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_999_2DOF, CHI2_999_3DOF
+from viewplan_ros.core.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 # a short vector (a pose, a point) as a sequence or an array
 Vector = Sequence[float] | FloatArray
 

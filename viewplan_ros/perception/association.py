@@ -23,7 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from viewplan_ros.core import stereo
-from viewplan_ros.core.stereo import FloatArray, StereoRig
+from viewplan_ros.core.stereo import StereoRig
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.perception.matching import SegmentPair
 
 

@@ -69,7 +69,8 @@ from numpy.typing import NDArray
 from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_3SIGMA_2DOF, CHI2_3SIGMA_3DOF
 from viewplan_ros.core.corners import CORNER_TOLERANCE, cameras, corner_faces, corner_unreliable
-from viewplan_ros.core.stereo import FloatArray, StereoRig
+from viewplan_ros.core.stereo import StereoRig
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.core.visibility import Occluders
 from viewplan_ros.perception.association import (
     AssociationParams,

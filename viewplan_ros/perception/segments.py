@@ -20,7 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from viewplan_ros.core import stereo
-from viewplan_ros.core.stereo import FloatArray, StereoRig
+from viewplan_ros.core.stereo import StereoRig
+from viewplan_ros.core.types import FloatArray
 
 # Sobel's 3x3 x-kernel answers 4 * (step height) to an ideal step edge; dividing by this makes the
 # gradient read in grey levels of contrast, so ``edge_threshold`` means what it says.

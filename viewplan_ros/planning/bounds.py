@@ -16,11 +16,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
 
 from viewplan_ros.core.motion_batch import CheckPrediction
-
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 # points of the k-sigma ellipse ring of a step's end (16 and the closing point), and their
 # directions

@@ -19,8 +19,7 @@ from numpy.typing import NDArray
 from shapely.geometry import LineString
 
 from viewplan_ros.core.regions import PlanningMap
-
-FloatArray = NDArray[np.float64]
+from viewplan_ros.core.types import FloatArray
 
 # largest number of obstacle-region components queried as one prepared union (more: STRtree)
 PREPARED_UNION_MAX = 64

@@ -36,12 +36,10 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.planning.pose_gate import PoseGate
 from viewplan_ros.planning.viewpoint import Plan, StopCounter
-
-FloatArray = NDArray[np.float64]
 
 RUNNING, GOAL_REACHED, NO_SAFE_STEP = 'running', 'goal_reached', 'no_safe_step'
 STATES = (RUNNING, GOAL_REACHED, NO_SAFE_STEP)

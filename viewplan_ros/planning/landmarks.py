@@ -44,9 +44,8 @@ from scipy.spatial import cKDTree
 from viewplan_ros.core.corners import CORNER_MARGIN_DEG, cameras, corner_faces, corner_unreliable
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.stereo import StereoRig
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.core.visibility import SIGHT_STOP_SHORT, Occluders
-
-FloatArray = NDArray[np.float64]
 
 # [m] the sight line stops this short of the landmark (the shared rule's margin, kept under its
 # old name)

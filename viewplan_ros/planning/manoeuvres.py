@@ -25,17 +25,16 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from viewplan_ros.core.dubins import Piece, sample, shortest_path
 from viewplan_ros.core.motion_batch import arc_points
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.planning.reach import Reach
 from viewplan_ros.planning.search import OK, Evaluation
 
 if TYPE_CHECKING:
     from viewplan_ros.planning.viewpoint import Plan, ViewpointPlanner
 
-FloatArray = NDArray[np.float64]
 
 # Re-join manoeuvre (see Manoeuvres.rejoin): Dubins paths of the rear axle with this
 # multiple of the smallest rear radius d / tan(lambda_max) (the rest of the steering range is

@@ -52,11 +52,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.estimation.localizer import LocalizerConfig
-
-FloatArray = NDArray[np.float64]
 
 # stamps this close count as equal (the localizer re-publishes a pose with its exact stamp)
 STAMP_EPS = 1e-6

@@ -20,9 +20,8 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from viewplan_ros.core.motion_batch import arc_points, sinc_many
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.planning.trajectory import TargetTrajectory
-
-FloatArray = NDArray[np.float64]
 
 # Recovery arcs scan every RS-th table point (4 cm with the default table) and interpolate: the
 # recovery end point moves by under 0.2 mm on a 1 m radius arc, and the scan costs a quarter.

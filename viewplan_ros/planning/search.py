@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from viewplan_ros.core.motion import MotionNoise
 from viewplan_ros.core.motion_batch import CovarianceAt, arc_points, predict_checks
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.planning.bounds import end_rings, lateral_3sigma, worst_positions
 from viewplan_ros.planning.collision import ObstacleIndex
 from viewplan_ros.planning.reach import Reach, SingleArcs, Table
@@ -25,7 +26,6 @@ from viewplan_ros.planning.reach import Reach, SingleArcs, Table
 if TYPE_CHECKING:
     from viewplan_ros.planning.viewpoint import Plan, PlannerConfig, ViewpointPlanner
 
-FloatArray = NDArray[np.float64]
 
 # Failure codes of one candidate step, in the order the checks run.
 OK = 0

@@ -29,6 +29,7 @@ from shapely.ops import unary_union
 from viewplan_ros.core.errors import PlanningError, ScenarioError
 from viewplan_ros.core.regions import PlanningMap, _polygons, safety_margin, turning_radius
 from viewplan_ros.core.scenario import Scenario
+from viewplan_ros.core.types import FloatArray
 
 __all__ = [
     'Arc',
@@ -40,7 +41,6 @@ __all__ = [
     'turning_radius',
 ]
 
-FloatArray = NDArray[np.float64]
 
 _TWO_PI = 2.0 * math.pi
 

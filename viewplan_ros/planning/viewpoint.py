@@ -114,7 +114,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from viewplan_ros.core.motion import ellipse_axes, worst_positions
 
@@ -124,6 +123,7 @@ from viewplan_ros.core.motion_batch import predict_many as predict_many
 from viewplan_ros.core.motion_batch import predict_parts as predict_parts
 from viewplan_ros.core.regions import PlanningMap
 from viewplan_ros.core.scenario import Scenario
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.planning.collision import ObstacleIndex
 from viewplan_ros.planning.landmarks import LandmarkChoice, LandmarkPlanner
 from viewplan_ros.planning.manoeuvres import Manoeuvres
@@ -137,8 +137,6 @@ from viewplan_ros.planning.search import UNREACHABLE as UNREACHABLE
 from viewplan_ros.planning.search import WORST_IN_REGION as WORST_IN_REGION
 from viewplan_ros.planning.search import Evaluation, Evaluator, search
 from viewplan_ros.planning.trajectory import TargetTrajectory
-
-FloatArray = NDArray[np.float64]
 
 
 def _pan_increment(choice: LandmarkChoice, phi: float) -> float:

@@ -21,12 +21,12 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
+
+from viewplan_ros.core.types import FloatArray
 
 if TYPE_CHECKING:
     from sensor_msgs.msg import JointState
 
-FloatArray = NDArray[np.float64]
 
 # --- topics (relative names: a namespace or remapping applies to all) ---------------------------
 

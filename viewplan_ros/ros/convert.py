@@ -19,9 +19,9 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseWithCovarianceStamped, Quaternion
-from numpy.typing import NDArray
 from std_msgs.msg import Header
 
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.ros.contract import (
     BASE_FRAME,
     CAMERA_FRAME,
@@ -30,8 +30,6 @@ from viewplan_ros.ros.contract import (
     command_message,
     parse_command,
 )
-
-FloatArray = NDArray[np.float64]
 
 # The command contract and the frames live in viewplan_ros.ros.contract; these modules' users
 # (the nodes, bringup, replay, the tests) reach them here too.

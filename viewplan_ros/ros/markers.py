@@ -12,17 +12,15 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Path
-from numpy.typing import NDArray
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from viewplan_ros.core.motion import ellipse_axes
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.planning.trajectory import TargetTrajectory
 from viewplan_ros.ros.convert import MAP_FRAME, header, yaw_quaternion
-
-FloatArray = NDArray[np.float64]
 
 
 def path_message(trajectory: TargetTrajectory, stamp: float, step: float = 0.05) -> Path:
