@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from viewplan_ros.core.angles import wrap_angle
 from viewplan_ros.core.types import FloatArray
 
 _TWO_PI = 2.0 * math.pi
@@ -108,7 +109,7 @@ def shortest_path(start: FloatArray, goal: FloatArray, radius: float) -> list[Pi
         pieces = [(turns[c], v * radius) for c, v in zip(word, (t, p, q), strict=True)]
         total = sum(length for _, length in pieces)
         end = integrate(start, pieces, radius)
-        dh = (end[2] - float(goal[2]) + math.pi) % _TWO_PI - math.pi
+        dh = wrap_angle(end[2] - float(goal[2]))
         if math.hypot(end[0] - goal[0], end[1] - goal[1]) > 1e-6 * max(1.0, radius) or (
             abs(dh) > 1e-6
         ):

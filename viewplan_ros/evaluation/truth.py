@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from viewplan_ros.core import stereo
+from viewplan_ros.core.angles import wrap_angle
 from viewplan_ros.core.chi2 import CHI2_999_2DOF, CHI2_999_3DOF
 from viewplan_ros.core.types import FloatArray
 
@@ -34,9 +35,7 @@ WRONG_ASSOCIATION_CHI2 = CHI2_999_2DOF
 WRONG_ASSOCIATION_FLOOR = 0.05  # m
 
 
-def wrap(angle: float) -> float:
-    """``angle`` in [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+wrap = wrap_angle  # the name run_summary and the tests know
 
 
 def pose_nees(x: FloatArray, cov: FloatArray, truth: FloatArray) -> float:

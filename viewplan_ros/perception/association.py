@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from viewplan_ros.core import stereo
+from viewplan_ros.core.angles import wrap_angles
 from viewplan_ros.core.stereo import StereoRig
 from viewplan_ros.core.types import FloatArray
 from viewplan_ros.perception.matching import SegmentPair
@@ -340,7 +341,7 @@ def _best_hypothesis(
     cov_b = np.array([p.cov for p in pb])
     pose, c_imp, valid = implied_poses(o_a, o_b, c_l[ka], c_l[kb], cov_a, cov_b)
     diff = pose - p_hat
-    diff[:, 2] = (diff[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+    diff[:, 2] = wrap_angles(diff[:, 2])
     d2 = np.einsum('ni,ni->n', diff, np.linalg.solve(cov3 + c_imp, diff[:, :, None])[:, :, 0])
     ok = valid & (d2 <= cfg.pair_gate_chi2)
     out.rejected_pairs += int(np.count_nonzero(valid & ~ok))
@@ -379,7 +380,7 @@ def _best_hypothesis(
     rivals = rivals[rivals != k]
     if len(rivals):
         dp = pose_f[rivals] - pose_f[k]
-        dp[:, 2] = (dp[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        dp[:, 2] = wrap_angles(dp[:, 2])
         c_sum = c_f[rivals] + c_f[k]
         d2_r = np.einsum('ni,ni->n', dp, np.linalg.solve(c_sum, dp[:, :, None])[:, :, 0])
         if np.any(d2_r > cfg.pair_gate_chi2):

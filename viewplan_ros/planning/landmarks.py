@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from viewplan_ros.core.angles import wrap_angles
 from viewplan_ros.core.corners import CORNER_MARGIN_DEG, cameras, corner_faces, corner_unreliable
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.stereo import StereoRig
@@ -77,10 +78,6 @@ class LandmarkChoice:
     positions: FloatArray
     pan: float | None
     reason: str
-
-
-def _wrap(a: FloatArray | float) -> FloatArray | float:
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def image_columns_and_sigma(
@@ -315,7 +312,7 @@ class LandmarkPlanner:
             return LandmarkChoice((), empty, None, 'every nearby landmark is occluded'), []
         pts = self.xy[idx]
         bearing = np.arctan2(pts[:, 1] - x[1], pts[:, 0] - x[0])  # world bearing of each
-        rel = np.asarray(_wrap(bearing - x[2]))  # relative to the body
+        rel = wrap_angles(bearing - x[2])  # relative to the body
         # pairs, nearest (smallest distance sum) first
         n = len(idx)
         lim = self.pan_limit
@@ -323,7 +320,7 @@ class LandmarkPlanner:
             ii, jj = self._pairs(n)
             order = np.lexsort((dist[ii], dist[ii] + dist[jj]))
             ii, jj = ii[order], jj[order]
-            centre = rel[ii] + 0.5 * np.asarray(_wrap(rel[jj] - rel[ii]))  # mean of the bearings
+            centre = rel[ii] + 0.5 * wrap_angles(rel[jj] - rel[ii])  # mean of the bearings
             pan = np.minimum(np.maximum(centre, -lim), lim)
             # the nearest pairs first (most often one of them is visible), then the rest
             first = min(PAIRS_FIRST, len(ii))
@@ -381,9 +378,11 @@ def centre_pan(x: FloatArray, positions: FloatArray, pan_limit: float) -> float 
     pts = np.asarray(positions, dtype=float).reshape(-1, 2)
     if not len(pts):
         return None
-    rel = np.asarray(_wrap(np.arctan2(pts[:, 1] - x[1], pts[:, 0] - x[0]) - x[2]))
+    rel = wrap_angles(np.arctan2(pts[:, 1] - x[1], pts[:, 0] - x[0]) - x[2])
     centre = (
-        float(rel[0] + 0.5 * float(_wrap(rel[-1] - rel[0]))) if len(rel) > 1 else float(rel[0])
+        float(rel[0] + 0.5 * float(wrap_angles(np.asarray(rel[-1] - rel[0]))))
+        if len(rel) > 1
+        else float(rel[0])
     )
     return float(min(max(centre, -pan_limit), pan_limit))
 

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from viewplan_ros.core.angles import wrap_angle
 from viewplan_ros.core.dubins import Piece, sample, shortest_path
 from viewplan_ros.core.motion_batch import arc_points
 from viewplan_ros.core.types import FloatArray
@@ -61,7 +62,7 @@ BACKUP_STEERINGS = (0.0, -0.5, 0.5, -1.0, 1.0)
 
 def heading_error(heading: float, tangent: float) -> float:
     """``heading - tangent`` wrapped to ``[-pi, pi)`` [rad]."""
-    return (heading - tangent + math.pi) % (2.0 * math.pi) - math.pi
+    return wrap_angle(heading - tangent)
 
 
 class Manoeuvres:

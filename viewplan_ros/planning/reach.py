@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from viewplan_ros.core.angles import wrap_angles
 from viewplan_ros.core.motion_batch import arc_points, sinc_many
 from viewplan_ros.core.types import FloatArray
 from viewplan_ros.planning.trajectory import TargetTrajectory
@@ -212,7 +213,7 @@ class SingleArcs:
         ry = q[..., 1] - st[:, 1:2]
         chord = np.hypot(rx, ry)
         beta = np.arctan2(ry, rx) - st[:, 2:3]
-        beta = (beta + np.pi) % (2.0 * np.pi) - np.pi
+        beta = wrap_angles(beta)
         d = self.d
         # steering_for_chord: tan(lambda) = 2 d sin(beta) / (c + 2 d cos(beta))
         lam = np.arctan2(2.0 * d * np.sin(beta), chord + 2.0 * d * np.cos(beta))
@@ -280,7 +281,7 @@ class SingleArcs:
         rx = point[:, 0] - sx[0]
         ry = point[:, 1] - sx[1]
         c = np.hypot(rx, ry)
-        b = (np.arctan2(ry, rx) - sx[2] + np.pi) % (2.0 * np.pi) - np.pi
+        b = wrap_angles(np.arctan2(ry, rx) - sx[2])
         lam_e = np.arctan2(2.0 * d * np.sin(b), c + 2.0 * d * np.cos(b))
         s_e = c / sinc_many(b - lam_e)
         lam_e = np.minimum(np.maximum(lam_e, -self.lam_max), self.lam_max)

@@ -26,6 +26,7 @@ from scipy.spatial import QhullError, Voronoi
 from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import unary_union
 
+from viewplan_ros.core.angles import wrap_angle
 from viewplan_ros.core.errors import PlanningError, ScenarioError
 from viewplan_ros.core.regions import PlanningMap, _polygons, safety_margin, turning_radius
 from viewplan_ros.core.scenario import Scenario
@@ -323,10 +324,6 @@ NARROW_TOLERANCE = 0.05
 _MAX_REPAIRS = 40
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % _TWO_PI - math.pi
-
-
 @dataclass
 class _Graph:
     nodes: list[tuple[float, float]]
@@ -484,7 +481,7 @@ def plan_target_trajectory(
             traj = _smooth(pm, aligned, strict=True)
         except PlanningError:
             traj = None
-        if traj is not None and abs(_wrap(traj.tangent(0.0) - sc.start.theta)) > 1e-6:
+        if traj is not None and abs(wrap_angle(traj.tangent(0.0) - sc.start.theta)) > 1e-6:
             traj = None
     if traj is None:
         traj = _smooth(pm, polyline)
@@ -505,13 +502,13 @@ def _align_start(polyline: FloatArray, theta: float, radius: float) -> FloatArra
     p0, p1 = np.asarray(polyline[0], dtype=float), np.asarray(polyline[1], dtype=float)
     u = np.array([math.cos(theta), math.sin(theta)])
     first = p1 - p0
-    if abs(_wrap(math.atan2(first[1], first[0]) - theta)) < 1e-6:
+    if abs(wrap_angle(math.atan2(first[1], first[0]) - theta)) < 1e-6:
         return None
     a = 0.0
     for _ in range(30):
         v = p0 + a * u
         w = p1 - v
-        dl = abs(_wrap(math.atan2(w[1], w[0]) - theta))
+        dl = abs(wrap_angle(math.atan2(w[1], w[0]) - theta))
         a_new = radius * math.tan(0.5 * dl)
         if abs(a_new - a) < 1e-9:
             break
@@ -752,7 +749,7 @@ def _fit_fillets(pts: list[FloatArray], radius: float) -> list[FloatArray]:
         h = [math.atan2(v[1], v[0]) for v in d]
         delta = np.zeros(n + 1)
         for k in range(1, n):
-            delta[k] = _wrap(h[k] - h[k - 1])
+            delta[k] = wrap_angle(h[k] - h[k - 1])
         t = radius * np.tan(0.5 * np.abs(delta))
         need = t[:-1] + t[1:]
         ratio = need / seg_len
@@ -768,7 +765,7 @@ def _fit_fillets(pts: list[FloatArray], radius: float) -> list[FloatArray]:
             for f in np.linspace(0.05, 0.95, 19):
                 q = a + f * (b - a)
                 v1, v2 = q - end, b - q
-                dl = abs(_wrap(math.atan2(v2[1], v2[0]) - math.atan2(v1[1], v1[0])))
+                dl = abs(wrap_angle(math.atan2(v2[1], v2[0]) - math.atan2(v1[1], v1[0])))
                 tq = radius * math.tan(0.5 * dl)
                 t_far = t[outer] if 0 < outer < n else 0.0
                 if tq <= np.hypot(*v1) and tq + t_far <= np.hypot(*v2):
@@ -804,7 +801,7 @@ def _build(pts: list[FloatArray], radius: float) -> tuple[TargetTrajectory, list
     heading = [math.atan2(d[0][1], d[0][0])]
     delta = [0.0]
     for k in range(1, n):
-        dl = _wrap(math.atan2(d[k][1], d[k][0]) - math.atan2(d[k - 1][1], d[k - 1][0]))
+        dl = wrap_angle(math.atan2(d[k][1], d[k][0]) - math.atan2(d[k - 1][1], d[k - 1][0]))
         delta.append(dl)
         heading.append(heading[-1] + dl)
     delta.append(0.0)
