@@ -69,6 +69,7 @@ from numpy.typing import NDArray
 from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_3SIGMA_2DOF, CHI2_3SIGMA_3DOF
 from viewplan_ros.core.corners import CORNER_TOLERANCE, cameras, corner_faces, corner_unreliable
+from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.stereo import StereoRig
 from viewplan_ros.core.types import FloatArray
 from viewplan_ros.core.visibility import Occluders
@@ -330,23 +331,23 @@ class SegmentDetector:
 
     @classmethod
     def from_scenario(
-        cls, scenario: object, config: DetectorConfig | None = None
+        cls, scenario: Scenario, config: DetectorConfig | None = None
     ) -> SegmentDetector:
         """A detector for a :class:`viewplan_ros.core.scenario.Scenario`."""
         vertices = np.array(
-            [v for poly in scenario.obstacles for v in poly],  # type: ignore[attr-defined]
+            [v for poly in scenario.obstacles for v in poly],
             dtype=float,
         ).reshape(-1, 2)
         lms = []
-        for lm in scenario.landmarks:  # type: ignore[attr-defined]
+        for lm in scenario.landmarks:
             xy = np.array([lm.x, lm.y])
             corner = (
                 bool(len(vertices))
                 and float(np.min(np.hypot(*(vertices - xy).T))) <= CORNER_TOLERANCE
             )
             lms.append(MapLandmark(lm.id, xy, lm.z_min, lm.z_max, corner))
-        cam = scenario.camera  # type: ignore[attr-defined]
-        return cls(lms, scenario.obstacles, cam.rig, cam.height, config)  # type: ignore[attr-defined]
+        cam = scenario.camera
+        return cls(lms, scenario.obstacles, cam.rig, cam.height, config)
 
     # -- the visibility rules of step 1 (section 3.3; the geometry: core.visibility) --
 

@@ -24,6 +24,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import QhullError, Voronoi
 from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
 from viewplan_ros.core.angles import wrap_angle
@@ -59,7 +60,8 @@ class Line:
         return 0.0
 
     def end(self) -> tuple[float, float]:
-        return tuple(self.point(self.length))  # type: ignore[return-value]
+        p = self.point(self.length)
+        return (p[0], p[1])
 
     def point(self, u: float) -> FloatArray:
         """Point at arc length ``u`` from the segment's start."""
@@ -103,7 +105,8 @@ class Arc:
         )
 
     def end(self) -> tuple[float, float]:
-        return tuple(self.point(self.length))  # type: ignore[return-value]
+        p = self.point(self.length)
+        return (p[0], p[1])
 
     def point(self, u: float) -> FloatArray:
         """Point at arc length ``u`` from the arc's start."""
@@ -334,11 +337,11 @@ class _Graph:
         return len(self.nodes) - 1
 
 
-def _ring_vertices(geom: object) -> FloatArray:
+def _ring_vertices(geom: BaseGeometry) -> FloatArray:
     """Vertices of every ring of a (multi)polygon that are convex toward the free space."""
 
     out: list[FloatArray] = []
-    for poly in _polygons(geom):  # type: ignore[arg-type]
+    for poly in _polygons(geom):
         poly = shapely.geometry.polygon.orient(poly, 1.0)
         assert isinstance(poly, Polygon)
         # exterior is counter-clockwise: its convex corners bulge into free space; holes are
@@ -634,7 +637,7 @@ def _roadmap(
         g.edges.append((nid, esc, float(np.hypot(*(q - p)))))
         ends.append(esc)
     cand = [i_start, i_goal] + corner_ids + ends
-    special: dict[int, object] = {}
+    special: dict[int, BaseGeometry] = {}
     for nid in [i_start, i_goal] + ends:
         p = g.nodes[nid]
         if not vis_test.is_empty and shapely.intersects_xy(vis_test, p[0], p[1]):
@@ -659,7 +662,7 @@ def _roadmap(
             for k in np.flatnonzero(~plain & ~blocked):
                 geoms = [special[c] for c in (cand[ii[k]], cand[jj[k]]) if c in special]
                 test = geoms[0] if len(geoms) == 1 else geoms[0].intersection(geoms[1])
-                blocked[k] = bool(test.intersects(lines[k]))  # type: ignore[attr-defined]
+                blocked[k] = bool(test.intersects(lines[k]))
         length = np.hypot(*(xy[ii] - xy[jj]).T)
         for k in np.flatnonzero(~blocked):
             g.edges.append((cand[ii[k]], cand[jj[k]], float(length[k])))
