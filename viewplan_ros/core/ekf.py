@@ -64,22 +64,6 @@ INFLATED_MIN_LANDMARKS = 2
 # from the predicted heading, the three correctly associated landmarks were refused as
 # 'moved', the next two stops saw nothing at 19 deg off, and the robot drove into the wall.)
 CONFIRMED_LANDMARKS = 3
-# Viewpoints in a row whose batch came and fused nothing (empty, every landmark gated, or
-# refused) after which the next batch is fused under the gate-lock rule, as after a gate lock
-# (see :mod:`viewplan_ros.estimation.retroactive`). (Measured: doorway_turn, rendered
-# perception, seed 0, run 902: a 54 deg turn left the heading 19 deg off at 6 deg sigma; the
-# batches of the next four viewpoints were empty, the fifth's two correctly associated
-# landmarks were refused as not jointly compatible with the prior, and the robot stopped until
-# the run was declared stuck.)
-BLIND_LOCK = 2
-
-
-def inflated(cov: FloatArray, factor: float) -> FloatArray:
-    """``cov`` with its pose block (x, y, theta) scaled by ``factor`` (sigmas by its root)."""
-    wide = np.array(cov, dtype=float)
-    wide[:3, :] *= math.sqrt(factor)
-    wide[:, :3] *= math.sqrt(factor)
-    return wide
 
 
 @dataclass(frozen=True)
@@ -197,7 +181,10 @@ def update(
     else:
         return result
     for factor in factors:
-        retry = _update(x, inflated(cov, factor), observations, gate_chi2, iterations, need)
+        wide = np.array(cov, dtype=float)
+        wide[:3, :] *= math.sqrt(factor)
+        wide[:, :3] *= math.sqrt(factor)
+        retry = _update(x, wide, observations, gate_chi2, iterations, need)
         if retry.fused:
             return dataclasses.replace(retry, inflation=float(factor), confirmed=confirmed)
     return result

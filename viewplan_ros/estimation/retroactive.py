@@ -39,13 +39,7 @@ counted as ``gate_lock_inflations``); the retry must pass the same joint checks 
 see :func:`viewplan_ros.core.ekf.update`. A rejected batch of at least
 :data:`viewplan_ros.core.ekf.CONFIRMED_LANDMARKS` landmarks is retried that way at once, and is
 fused only if that many are jointly compatible under the inflated prior (``confirmed_inflations``).
-Blind: the gate-lock rule also holds after :data:`viewplan_ros.core.ekf.BLIND_LOCK` viewpoints
-in a row whose batches came and fused nothing (empty, every landmark gated, or refused): the
-landmark planner chose landmarks it predicted in view, and seeing none of them that often says
-the estimate has drifted beyond its covariance as surely as a gate lock does. A batch that
-never came (dropped) is not blind. The evaluation's rendered perception runs this estimator;
-its ideal perception (:mod:`viewplan_ros.evaluation.monte_carlo`) applies the gate-lock rule
-alone (with perfect association, a blind viewpoint there is one with nothing in view).
+The evaluation (:mod:`viewplan_ros.evaluation.monte_carlo`) applies the same rule.
 
 Commands: a command not stamped later than the previous one is a duplicate or out-of-order
 command and is ignored (``stale_commands``), as is a non-finite one (``bad_commands``).
@@ -88,7 +82,6 @@ class Viewpoint:
     anchored: bool = False  # the stamp is a real capture instant, not a prediction
     earliest: float | None = None  # predicted arrival had the base not waited (see anchor)
     all_gated: bool = False  # observations there, and the gate rejected every one
-    blind: int = 0  # viewpoints in a row, up to this one, whose batch came and fused nothing
 
 
 @dataclass
@@ -249,7 +242,6 @@ class RetroactiveEstimator:
 
         view.observations = tuple(observations)
         if not observations:
-            self._replay(position)
             return self._count('empty')
         self._replay(position)
         return self._count('fused_late' if newer else 'fused')
@@ -268,9 +260,7 @@ class RetroactiveEstimator:
         does not count them again)."""
         view.all_gated = False
         if view.observations:
-            locked = previous is not None and (
-                previous.all_gated or previous.blind >= ekf.BLIND_LOCK
-            )
+            locked = previous is not None and previous.all_gated
             result = ekf.update(
                 view.prior_x,
                 view.prior_cov,
@@ -288,11 +278,6 @@ class RetroactiveEstimator:
                 self.counters.confirmed_inflations += wide and result.confirmed
         else:
             view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
-        fused = bool(view.observations) and not view.all_gated
-        if view.observations is None or fused:
-            view.blind = 0
-        else:
-            view.blind = 1 + (previous.blind if previous is not None else 0)
 
     def _replay(self, position: int) -> None:
         """Re-fuse the viewpoint at ``position`` and re-predict every later one (Fig. 9, e4)."""

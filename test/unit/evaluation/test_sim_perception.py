@@ -122,15 +122,3 @@ def test_rendered_and_ideal_differ_only_in_perception(corridor: Simulator) -> No
 def test_unknown_perception_is_refused(corridor: Simulator) -> None:
     with pytest.raises(ValueError, match='unknown perception'):
         Simulator(corridor.scenario, corridor.trajectory, config=EvalConfig(perception='x'))
-
-
-def test_a_robot_blind_after_a_sharp_turn_fuses_its_landmarks_again() -> None:
-    """doorway_turn, rendered perception, seed 0, run 902: a 54 deg turn leaves the heading
-    19 deg off at 6 deg sigma and the next four batches are empty. After two blind viewpoints
-    the gate is locked (``retroactive``), the next batch of two correctly associated landmarks
-    is fused under the inflated prior, and the run reaches the goal (without the rule: stuck
-    after 22 viewpoints, 10 empty batches)."""
-    sim = Simulator(load_scenario(SCENARIOS / 'doorway_turn.yaml'))
-    r = sim.run('online', run_seed(0, 902))
-    assert r.outcome == 'goal', (r.outcome, r.viewpoints, r.empty_batches)
-    assert r.wrong_associations == 0 and not r.collisions
