@@ -524,6 +524,15 @@ class Child:
     log: Any = None
     reported: bool = False
 
+    def alive(self) -> bool:
+        """Started and not yet exited."""
+        return self.proc is not None and self.proc.poll() is None
+
+    @property
+    def pid(self) -> int:
+        """The process id once started, -1 before."""
+        return -1 if self.proc is None else self.proc.pid
+
     def start(self, env: dict[str, str]) -> None:
         """Start (or restart) the process, appending its output to its log file."""
         self.log = self.log_path.open('ab')
@@ -574,9 +583,9 @@ def stop_children(
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + grace
-        while time.monotonic() < deadline and any(c.proc.poll() is None for c in running):  # type: ignore[union-attr]
+        while time.monotonic() < deadline and any(c.alive() for c in running):
             time.sleep(0.05)
-        running = [c for c in running if c.proc.poll() is None]  # type: ignore[union-attr]
+        running = [c for c in running if c.alive()]
         if not running:
             break
     codes: dict[str, int | None] = {}
@@ -1305,7 +1314,7 @@ class Supervisor:
     def _start_recorder(self, recorder: Child) -> None:
         """Start the recorder and wait until it has subscribed (RuntimeError if it does not)."""
         recorder.start(self.env)
-        self.progress.message(f'started recorder (pid {recorder.proc.pid}) -> {self.plan.record}')  # type: ignore[union-attr]
+        self.progress.message(f'started recorder (pid {recorder.pid}) -> {self.plan.record}')
 
         def recorder_ready() -> bool:
             infos = self.monitor.get_subscriptions_info_by_topic(
@@ -1336,7 +1345,7 @@ class Supervisor:
             if self.signals:  # interrupted while starting: start nothing more
                 break
             c.start(self.env)
-            self.progress.message(f'started {c.name} (pid {c.proc.pid})')  # type: ignore[union-attr]
+            self.progress.message(f'started {c.name} (pid {c.pid})')
 
     # --- the run ----------------------------------------------------------------------------
 

@@ -172,7 +172,7 @@ def declare_parameters(node: Node, params: Sequence[Param], into: type[T]) -> T:
             f'ignored parameter(s) {typos}: not parameters of this node '
             f'(it has {sorted(declared)})'
         )
-    names = {f.name for f in dataclasses.fields(into)}  # type: ignore[arg-type]
+    names = {f.name for f in dataclasses.fields(into)}  # type: ignore[arg-type]  # a dataclass
     return into(**{k: v for k, v in values.items() if k in names})
 
 
@@ -215,7 +215,7 @@ def _install_common_checks(node: Node) -> None:
     """The checks every node makes on every parameter change (see declare_parameters)."""
     if getattr(node, '_viewplan_checks', False):
         return
-    node._viewplan_checks = True  # type: ignore[attr-defined]
+    node._viewplan_checks = True  # type: ignore[attr-defined]  # our marker on rclpy's Node
 
     def callback(changes: list[rclpy.parameter.Parameter]) -> SetParametersResult:
         for change in changes:
