@@ -161,6 +161,7 @@ GRACE_S = 5.0  # after SIGINT, before SIGTERM; and again before SIGKILL
 RECORDER_READY_S = 20.0  # how long to wait for the recorder's subscriptions
 NODES_READY_S = 30.0  # after this long without the start-up viewpoint: a warning
 SETTLE_S = 1.0  # wall seconds after the end event to let final messages arrive
+REPAIR_S = 0.3  # with --record: wall seconds more for reliable repairs (6 heartbeat periods)
 DRAIN_S = 30.0  # after a child died for good: wall seconds to watch for the robot to stop
 T_START = time.monotonic()  # bringup's start (viewplan-bringup sets it before its imports)
 MAX_RATE = 'max'  # --rate max: base_sim's skip_ahead (simulated time as fast as the pipeline)
@@ -1243,6 +1244,7 @@ class Supervisor:
         self.died: Child | None = None  # the first child that died for good (no restart left)
         self.died_code: int | None = None
         self.drain_until = 0.0
+        self.answered_at: float | None = None
         self.late_warned = False
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
@@ -1488,12 +1490,22 @@ class Supervisor:
         """The end events, then the settling time after goal, collision or no safe step."""
         end = self.end
         if self.settle_until is not None:
-            return now >= self.settle_until or (
+            if now >= self.settle_until:
+                return True
+            done = (
                 self.reason == 'goal'
                 and end.stopped_at_goal()
                 and end.last_capture_answered()
                 and end.localizer_caught_up()
             )
+            if not done or self.recorder is None:
+                return done
+            # recording: the writers stay up a little longer, so that the recorder gets what
+            # they still repair (measured: a CI run's bag lacked the goal pair's two
+            # camera_info, published before its images, which the bag had)
+            if self.answered_at is None:
+                self.answered_at = now
+            return now >= self.answered_at + REPAIR_S
         if end.collisions > 0:
             self.reason, self.detail = 'collision', f'{end.collisions} collision(s) (base_sim)'
         elif end.no_safe_step is not None:
