@@ -32,7 +32,9 @@
    * ``goal``: the planner's diagnostics say ``goal_reached: True`` (it stops commanding); the
      run *reached the goal* if ``base_sim``'s diagnostics (the true pose) also say
      ``goal_reached: True``. Bringup ends once ``base_sim`` has then reported waiting at a
-     viewpoint (or after ``SETTLE_S``);
+     viewpoint, the last capture's detections have come and the localizer has counted every
+     batch (with ``--record``, ``REPAIR_S`` later, so the recorder gets what the writers still
+     repair), or after ``SETTLE_S``;
    * ``collision``: ``base_sim``'s ``collisions`` counter is above 0;
    * ``no_safe_step``: the planner's ``no_safe_step: True`` (its ``reason`` is printed);
    * ``timeout``: ``--timeout`` wall seconds;
