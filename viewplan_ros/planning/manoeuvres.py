@@ -15,11 +15,13 @@ normal step (:class:`~viewplan_ros.planning.search.Evaluator`):
 * the back-up manoeuvre (:meth:`Manoeuvres.back_up`): a reverse step after which a forward plan
   exists;
 
-and the rule that picks them after a failed search (:meth:`Manoeuvres.fallback`).
+and the rules that pick them after a failed search (:meth:`Manoeuvres.fallback`) and after
+stops in a row without progress (:meth:`Manoeuvres.unstick`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -34,7 +36,8 @@ from viewplan_ros.planning.reach import Reach
 from viewplan_ros.planning.search import OK, Evaluation
 
 if TYPE_CHECKING:
-    from viewplan_ros.planning.viewpoint import Plan, ViewpointPlanner
+    from viewplan_ros.planning.plans import Plan
+    from viewplan_ros.planning.viewpoint import StopCounter, ViewpointPlanner
 
 
 # Re-join manoeuvre (see Manoeuvres.rejoin): Dubins paths of the rear axle with this
@@ -58,6 +61,12 @@ APPROACH_STEERINGS = 13
 # first, and steering angles as fractions of max_steering, straight first
 BACKUP_TRAVELS = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 BACKUP_STEERINGS = (0.0, -0.5, 0.5, -1.0, 1.0)
+# stops in a row without progress (StopCounter) after which a stop backs up instead, if it can,
+# provided the last stop's observation still tightened the estimate (its x-y variance at most
+# this fraction of the stop before): a robot that observes nothing (vision lost) stands still
+# (Manoeuvres.unstick)
+BACKUP_AFTER_STOPS = 4
+BACKUP_TIGHTENING = 0.99
 
 
 def heading_error(heading: float, tangent: float) -> float:
@@ -130,6 +139,32 @@ class Manoeuvres:
             if closer is not None:
                 return closer
         return self.rejoin(x, cov) or self.back_up(x, cov)
+
+    def unstick(self, x: FloatArray, cov: FloatArray, plan: Plan, stops: StopCounter) -> Plan:
+        """The stop ``plan`` after :data:`BACKUP_AFTER_STOPS` or more stops in a row without
+        progress (``stops``, :class:`~viewplan_ros.planning.viewpoint.StopCounter`: observing
+        where the robot stands no longer shrinks the estimate by 10 %): the back-up manoeuvre
+        (:meth:`back_up`) if one is safe, else ``plan`` itself. From elsewhere other landmarks
+        are in view (gap_field, seed 0, run 39 stood in the gap, each stop's observation
+        tightening the estimate by under 10 %, until the run was declared stuck). Only while
+        the stops still tighten the estimate a little (by 1 %, :data:`BACKUP_TIGHTENING`): a
+        robot that observes nothing at all (its detector dead) stands still rather than wander
+        on motion-only uncertainty (measured over DDS, corridor_8m with the detector killed:
+        without this condition it backed up and stopped in turns for 160 viewpoints)."""
+        tightened = (
+            stops.before is not None
+            and stops.last is not None
+            and stops.last <= BACKUP_TIGHTENING * stops.before
+        )
+        if not tightened:
+            return plan
+        back = self.back_up(np.asarray(x, dtype=float), np.asarray(cov, dtype=float))
+        if back is None:
+            return plan
+        return dataclasses.replace(
+            back,
+            reason=f'{back.reason} after {stops.count} stops without progress; {plan.reason}',
+        )
 
     def _path_clearance(self, start: FloatArray, pieces: list[Piece], radius: float) -> float:
         """Smallest distance [m] of the front wheel's path along a rear-axle Dubins path from

@@ -93,6 +93,10 @@ class Table:
             self._last = (key, i.copy())
         return i
 
+    def project(self, p: FloatArray) -> float:
+        """Arc length of the table point nearest to ``p`` [m]."""
+        return float(self.u[self.nearest(p[:2])[0]])
+
     def tangent_at(self, u: FloatArray) -> FloatArray:
         return np.interp(u, self.u, self.tan)
 
@@ -180,6 +184,15 @@ class SingleArcs:
         if key is not None:
             self._cache = (key, (idx, s, lam, sufmin))
         return self._pick(st, targets, row_of, idx, s, lam, sufmin, w, shortest)
+
+    def reach_one(self, x: FloatArray, s: float) -> tuple[float, float, float] | None:
+        """``(s, lambda, u)`` of the arc from the pose ``x`` to the farthest trajectory point
+        reachable with travel ``<= s`` (:meth:`reach` for one start and one travel), or None if
+        nothing is reachable."""
+        r = self.reach(np.asarray(x[:3], dtype=float)[None], np.array([s]))
+        if not r.ok[0]:
+            return None
+        return float(r.s[0]), float(r.steering[0]), float(r.u[0])
 
     def _tabulate(
         self,

@@ -4,12 +4,15 @@
 (the arc onto the trajectory, Eq. 3 at the viewpoint, the worst positions and the landing test
 on all candidates at once; the swept region, end ring and recovery trajectories on the
 survivors in batches) and returns an :class:`Evaluation`. :func:`search` is the planner's
-search: the candidate travels from ``s_max`` down in :data:`SEARCH_CHUNKS`, then the final
-approach, the recovery turns and the fall-backs (:mod:`viewplan_ros.planning.manoeuvres`).
+search: the candidate travels (:func:`candidate_travels`) from ``s_max`` down in
+:data:`SEARCH_CHUNKS`, then the final approach, the recovery turns and the fall-backs
+(:mod:`viewplan_ros.planning.manoeuvres`); :func:`with_goal` the goal rule around it.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -24,7 +27,8 @@ from viewplan_ros.planning.collision import ObstacleIndex
 from viewplan_ros.planning.reach import Reach, SingleArcs, Table
 
 if TYPE_CHECKING:
-    from viewplan_ros.planning.viewpoint import Plan, PlannerConfig, ViewpointPlanner
+    from viewplan_ros.planning.plans import Plan
+    from viewplan_ros.planning.viewpoint import PlannerConfig, ViewpointPlanner
 
 
 # Failure codes of one candidate step, in the order the checks run.
@@ -58,6 +62,13 @@ FAILURE_TEXT = {
     RECOVERY_COLLIDES: 'a recovery trajectory touches an obstacle region',
     GOAL_IMPRECISE: 'the step would land near the goal with a lateral error above goal_landing',
 }
+
+
+def candidate_travels(s_max: float, s_min: float, s_step: float) -> FloatArray:
+    """The candidate travels ``s_max, s_max - s_step, ...`` down to ``s_min`` (3.2.2 step 2's
+    "decrease s_t by a certain value"), largest first."""
+    n = int(math.floor((s_max - s_min) / s_step + 1e-9)) + 1
+    return s_max - s_step * np.arange(n)
 
 
 @dataclass(frozen=True)
@@ -272,6 +283,67 @@ def search(
         if alt is not None:
             return alt
     return planner._stop(x, cov, 'stop', stop_reason(code, planner.config.s_min, planner.s_max))
+
+
+def with_goal(
+    planner: ViewpointPlanner,
+    x: FloatArray,
+    cov: FloatArray,
+    inner: Callable[[FloatArray, FloatArray], Plan],
+) -> Plan:
+    """The goal rule around the search ``inner`` (:func:`search`, or the test oracle's linear
+    scan): within ``goal_settle`` of the goal the plan is 'goal'; within ``goal_tolerance`` it
+    is 'goal' unless a safe step ends exactly on the goal; past the goal outside the tolerance,
+    the manoeuvres back to it. Beyond the paper, the goal is declared only when the worst
+    position (:meth:`~viewplan_ros.planning.viewpoint.ViewpointPlanner.goal_worst`) is within
+    ``goal_tolerance`` too; until then the robot stops and observes."""
+    cfg = planner.config
+    x = np.asarray(x, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    dist = planner.goal_distance(x)
+    if dist <= cfg.goal_tolerance:
+        worst = planner.goal_worst(x, cov)
+        if worst > cfg.goal_tolerance and (
+            dist <= cfg.goal_settle or planner.project(x) >= planner.table.length - 1e-9
+        ):
+            # where the estimate alone would declare the goal: observe until it is sure
+            return planner._stop(
+                x, cov, 'stop', f'at the goal, but the worst position is {worst:.3f} m from it'
+            )
+    if dist <= cfg.goal_settle:
+        return planner._stop(x, cov, 'goal', f'the estimate is {dist:.3f} m from the goal')
+    passed = planner.project(x) >= planner.table.length - 1e-9
+    if passed and dist <= cfg.goal_tolerance:
+        # no forward arc ends on a goal behind the front wheel; the search would end in the
+        # same 'goal' after its costliest path (45 ms of the final approach, recovery turns
+        # and fallbacks: the planning cycle's 99th percentile on corridor_8m)
+        return planner._stop(
+            x, cov, 'goal', f'past the goal, within the goal tolerance ({dist:.3f} m)'
+        )
+    if passed and dist > cfg.goal_tolerance:
+        # beyond the paper: loop back to the goal (the re-join manoeuvre) rather than stand
+        # there for ever
+        m = planner.manoeuvres
+        back = m.approach_goal(x, cov) or m.rejoin(x, cov, goal_only=True) or m.back_up(x, cov)
+        if back is not None:
+            return back
+        return planner._stop(
+            x, cov, 'stop', f'passed the goal outside the tolerance ({dist:.3f} m from it)'
+        )
+    plan = inner(x, cov)
+    on_goal = plan.status == 'step' and abs(plan.u - planner.table.length) < 1e-6
+    if dist <= cfg.goal_tolerance and not on_goal:
+        worst = planner.goal_worst(x, cov)
+        if worst > cfg.goal_tolerance:
+            if plan.status == 'step':
+                return plan  # closer first
+            return planner._stop(
+                x, cov, 'stop', f'near the goal, but the worst position is {worst:.3f} m from it'
+            )
+        return planner._stop(
+            x, cov, 'goal', f'within the goal tolerance ({dist:.3f} m) and no safe step onto it'
+        )
+    return plan
 
 
 def stop_reason(code: NDArray[np.int_] | int, s_min: float, s_max: float) -> str:

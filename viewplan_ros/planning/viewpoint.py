@@ -95,38 +95,43 @@ step vectorised (arc solution, Eq. 3, worst positions, shapely STRtree queries),
 swept-region and recovery checks in batches of survivors, in order, stopping at the first batch
 that holds a safe candidate.
 Bisection would be faster still, but safety is not monotone in ``s`` near curves and corners,
-and a bisection could return a different answer.
-Modules. This class is the facade: it owns the trajectory table and the collision index, keeps
-the goal rule and the state of a run (the stops in a row), and builds the plans; the parts are
+Modules. :class:`ViewpointPlanner` is the facade: it builds the parts of one scenario and
+trajectory, keeps the state of a run (the stops in a row) and answers ``plan``; the parts are
 :mod:`viewplan_ros.planning.reach` (the table and the single arcs of steps 1 and 4),
 :mod:`viewplan_ros.planning.bounds` (worst positions and end rings),
 :mod:`viewplan_ros.planning.collision` (the obstacle regions as a collision index),
-:mod:`viewplan_ros.planning.search` (the predicate on many candidates and the search) and
-:mod:`viewplan_ros.planning.manoeuvres` (what happens when no normal step is safe), over the
-batched motion model :mod:`viewplan_ros.core.motion_batch`.
+:mod:`viewplan_ros.planning.search` (the candidate travels, the predicate on many candidates,
+the search and the goal rule around it), :mod:`viewplan_ros.planning.manoeuvres` (what happens
+when no normal step is safe, or the stops make no progress) and
+:mod:`viewplan_ros.planning.plans` (:class:`Plan` and how a step or a stop becomes one), over
+the batched motion model :mod:`viewplan_ros.core.motion_batch`.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from viewplan_ros.core.motion import ellipse_axes, worst_positions
-
-# re-exported: callers (viewplan_ros.evaluation.monte_carlo, the tests, docs) import them here
+# the `name as name` imports are re-exported: callers (viewplan_ros.evaluation.monte_carlo,
+# viewplan_ros.planning.command_policy, the tests, docs) import them here
+from viewplan_ros.core.motion import ellipse_axes
+from viewplan_ros.core.motion import worst_positions as worst_positions
 from viewplan_ros.core.motion_batch import arc_points as arc_points
 from viewplan_ros.core.motion_batch import predict_many as predict_many
 from viewplan_ros.core.motion_batch import predict_parts as predict_parts
 from viewplan_ros.core.regions import PlanningMap
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.types import FloatArray
-from viewplan_ros.planning.collision import ObstacleIndex
-from viewplan_ros.planning.landmarks import LandmarkChoice, LandmarkPlanner
+from viewplan_ros.planning.collision import ObstacleIndex as ObstacleIndex
+from viewplan_ros.planning.landmarks import LandmarkChoice as LandmarkChoice
+from viewplan_ros.planning.landmarks import LandmarkPlanner
+from viewplan_ros.planning.manoeuvres import BACKUP_AFTER_STOPS as BACKUP_AFTER_STOPS
+from viewplan_ros.planning.manoeuvres import BACKUP_TIGHTENING as BACKUP_TIGHTENING
 from viewplan_ros.planning.manoeuvres import Manoeuvres
+from viewplan_ros.planning.plans import Plan as Plan
+from viewplan_ros.planning.plans import look_elsewhere, step_plan, stop_plan
 from viewplan_ros.planning.reach import SingleArcs, Table
 from viewplan_ros.planning.search import GOAL_IMPRECISE as GOAL_IMPRECISE
 from viewplan_ros.planning.search import OK as OK
@@ -135,21 +140,9 @@ from viewplan_ros.planning.search import SWEPT_COLLIDES as SWEPT_COLLIDES
 from viewplan_ros.planning.search import UNKNOWN as UNKNOWN
 from viewplan_ros.planning.search import UNREACHABLE as UNREACHABLE
 from viewplan_ros.planning.search import WORST_IN_REGION as WORST_IN_REGION
-from viewplan_ros.planning.search import Evaluation, Evaluator, search
+from viewplan_ros.planning.search import Evaluation, Evaluator, candidate_travels, search
+from viewplan_ros.planning.search import with_goal as _with_goal
 from viewplan_ros.planning.trajectory import TargetTrajectory
-
-
-def _pan_increment(choice: LandmarkChoice, phi: float) -> float:
-    """The pan command that turns the head from ``phi`` to ``choice``'s direction (none
-    without landmarks: the head keeps its direction)."""
-    return 0.0 if choice.pan is None else choice.pan - phi
-
-
-# stops in a row without progress (StopCounter) after which a stop backs up instead, if it can,
-# provided the last stop's observation still tightened the estimate (its x-y variance at most
-# this fraction of the stop before): a robot that observes nothing (vision lost) stands still
-BACKUP_AFTER_STOPS = 4
-BACKUP_TIGHTENING = 0.99
 
 # a stop whose estimate's position variance is at most this fraction of the previous stop's
 # made progress (StopCounter)
@@ -226,37 +219,6 @@ class PlannerConfig:
     arc_samples: int = 12
 
 
-@dataclass(frozen=True)
-class Plan:
-    """One planning cycle's answer.
-
-    ``status`` is ``'step'`` (move), ``'goal'`` (the estimate is at the goal: stop) or ``'stop'``
-    (no safe step: stop and observe again; ``reason`` says why). ``s`` [m], ``steering`` [rad]
-    and ``pan_increment`` [rad] are the command ``U = [s, lambda, psi]``; ``viewpoint`` (4,) and
-    ``predicted_cov`` (4x4) the predicted state and its Eq. (3) covariance at the next viewpoint
-    without its observation (e2); ``worst_positions`` (2, 2) the left and right worst positions
-    there; ``landmarks`` the ids to observe from it; ``u`` the viewpoint's arc length on the
-    target trajectory.
-    """
-
-    status: str
-    s: float
-    steering: float
-    pan_increment: float
-    viewpoint: FloatArray
-    predicted_cov: FloatArray
-    worst_positions: FloatArray
-    landmarks: tuple[int, ...]
-    reason: str
-    u: float
-    landmark_choice: LandmarkChoice | None = field(default=None, repr=False)
-
-    @property
-    def command(self) -> FloatArray:
-        """``U = [s, lambda, psi]``."""
-        return np.array([self.s, self.steering, self.pan_increment])
-
-
 class ViewpointPlanner:
     """Sections 3.2 and 3.3 for one scenario and target trajectory (no ROS)."""
 
@@ -269,21 +231,19 @@ class ViewpointPlanner:
     ) -> None:
         self.scenario = scenario
         self.trajectory = trajectory
-        self.config = config or PlannerConfig()
+        self.config = cfg = config or PlannerConfig()
         self.map = planning_map or PlanningMap.from_scenario(scenario)
         self.noise = scenario.motion_noise
         self.d = float(scenario.robot.wheelbase)
         self.s_max = float(scenario.robot.s_max)
         self.lam_max = float(scenario.robot.max_steering)
         self.goal = np.array(scenario.goal, dtype=float)
-        self.landmarks = LandmarkPlanner(scenario, k_sigma=self.config.visibility_k_sigma)
+        self.landmarks = LandmarkPlanner(scenario, k_sigma=cfg.visibility_k_sigma)
         # landmarks looked at by the stops in a row so far (see plan); empty after a step
         self._tried: set[int] = set()
         self._stops = StopCounter()  # stops in a row without progress (see plan)
-        self.table = Table(trajectory, self.config.table_step, 2.0 * self.s_max)
-        cfg = self.config
-        n = int(math.floor((self.s_max - cfg.s_min) / cfg.s_step + 1e-9)) + 1
-        self.candidates = self.s_max - cfg.s_step * np.arange(n)
+        self.table = Table(trajectory, cfg.table_step, 2.0 * self.s_max)
+        self.candidates = candidate_travels(self.s_max, cfg.s_min, cfg.s_step)
         self.arcs = SingleArcs(self.table, self.d, self.lam_max, self.s_max)
         self.obstacles = ObstacleIndex(self.map)
         # the simulator's (and base_sim's) bound on each input error, in sigmas (module
@@ -300,6 +260,49 @@ class ViewpointPlanner:
         )
         self.manoeuvres = Manoeuvres(self)
 
+    def plan(self, x: FloatArray, cov: FloatArray) -> Plan:
+        """The farthest safe step from the estimate ``(x, cov)`` and the landmarks to observe.
+
+        Beyond the paper: a stop that follows a stop looks at other landmarks. The planner only
+        stops again when the observation at the first stop did not make a step safe, most often
+        because it saw nothing (the landmark chosen from the estimate is out of the real image, or
+        its edge does not show against the background); looking at the same landmarks again sees
+        the same nothing, cycle after cycle (measured: lab_13m over DDS, seeds 3, 5 and 6 stopped
+        five times on one view and gave up). So the landmarks of the stops in a row are avoided
+        (:func:`~viewplan_ros.planning.plans.look_elsewhere`) until a step is taken; when every
+        nearby landmark has been tried, the choice starts afresh. And after
+        :data:`~viewplan_ros.planning.manoeuvres.BACKUP_AFTER_STOPS` stops in a row without
+        progress (:class:`StopCounter`), the stop becomes the back-up manoeuvre if one is safe
+        (:meth:`Manoeuvres.unstick`). Stateful: :meth:`reset` before a new run.
+        """
+        plan = self.with_goal(x, cov, self._search)
+        if self._stops.update(plan.status, cov) >= BACKUP_AFTER_STOPS:
+            plan = self.manoeuvres.unstick(x, cov, plan, self._stops)
+            if plan.status == 'step':
+                self._stops.update('step', cov)  # backed up: the row ends
+        if plan.status != 'stop':
+            self._tried.clear()
+            return plan
+        if self._tried:
+            other = look_elsewhere(self, plan, x, cov, frozenset(self._tried))
+            if other is None:
+                self._tried.clear()  # every landmark in view tried: start afresh
+            else:
+                plan = other
+        self._tried.update(plan.landmarks)
+        return plan
+
+    def reset(self) -> None:
+        """Forget the stops of a previous run (see :meth:`plan`)."""
+        self._tried.clear()
+        self._stops = StopCounter()
+
+    def with_goal(
+        self, x: FloatArray, cov: FloatArray, search: Callable[[FloatArray, FloatArray], Plan]
+    ) -> Plan:
+        """The goal rule around a search (:func:`viewplan_ros.planning.search.with_goal`)."""
+        return _with_goal(self, x, cov, search)
+
     def goal_distance(self, x: FloatArray) -> float:
         """Distance of the estimate from the goal [m]."""
         return float(np.hypot(*(np.asarray(x[:2]) - self.goal)))
@@ -314,64 +317,6 @@ class ViewpointPlanner:
         """The estimate is within ``goal_tolerance`` of the goal."""
         return self.goal_distance(x) <= self.config.goal_tolerance
 
-    def with_goal(
-        self, x: FloatArray, cov: FloatArray, search: Callable[[FloatArray, FloatArray], Plan]
-    ) -> Plan:
-        """The goal rule around a search: within ``goal_settle`` the plan is 'goal'; within
-        ``goal_tolerance`` it is 'goal' unless a safe step ends exactly on the goal."""
-        x = np.asarray(x, dtype=float)
-        cov = np.asarray(cov, dtype=float)
-        dist = self.goal_distance(x)
-        if dist <= self.config.goal_tolerance:
-            worst = self.goal_worst(x, cov)
-            if worst > self.config.goal_tolerance and (
-                dist <= self.config.goal_settle or self.project(x) >= self.table.length - 1e-9
-            ):
-                # where the estimate alone would declare the goal: observe until it is sure
-                return self._stop(
-                    x, cov, 'stop', f'at the goal, but the worst position is {worst:.3f} m from it'
-                )
-        if dist <= self.config.goal_settle:
-            return self._stop(x, cov, 'goal', f'the estimate is {dist:.3f} m from the goal')
-        passed = self.project(x) >= self.table.length - 1e-9
-        if passed and dist <= self.config.goal_tolerance:
-            # no forward arc ends on a goal behind the front wheel; the search would end in the
-            # same 'goal' after its costliest path (45 ms of the final approach, recovery turns
-            # and fallbacks: the planning cycle's 99th percentile on corridor_8m)
-            return self._stop(
-                x, cov, 'goal', f'past the goal, within the goal tolerance ({dist:.3f} m)'
-            )
-        if passed and dist > self.config.goal_tolerance:
-            # beyond the paper: loop back to the goal (the re-join manoeuvre) rather than stand
-            # there for ever
-            m = self.manoeuvres
-            back = m.approach_goal(x, cov) or m.rejoin(x, cov, goal_only=True) or m.back_up(x, cov)
-            if back is not None:
-                return back
-            return self._stop(
-                x, cov, 'stop', f'passed the goal outside the tolerance ({dist:.3f} m from it)'
-            )
-        plan = search(x, cov)
-        on_goal = plan.status == 'step' and abs(plan.u - self.table.length) < 1e-6
-        if dist <= self.config.goal_tolerance and not on_goal:
-            worst = self.goal_worst(x, cov)
-            if worst > self.config.goal_tolerance:
-                if plan.status == 'step':
-                    return plan  # closer first
-                return self._stop(
-                    x,
-                    cov,
-                    'stop',
-                    f'near the goal, but the worst position is {worst:.3f} m from it',
-                )
-            return self._stop(
-                x,
-                cov,
-                'goal',
-                f'within the goal tolerance ({dist:.3f} m) and no safe step onto it',
-            )
-        return plan
-
     def near_goal(self, x: FloatArray) -> bool:
         """The goal disc is within one step: the final approach may end anywhere on the
         trajectory's continuation inside the goal tolerance when the goal itself is not safely
@@ -379,73 +324,13 @@ class ViewpointPlanner:
         gap = float(np.hypot(*(np.asarray(x[:2]) - self.goal)))
         return gap <= self.s_max + self.config.goal_tolerance
 
-    def plan(self, x: FloatArray, cov: FloatArray) -> Plan:
-        """The farthest safe step from the estimate ``(x, cov)`` and the landmarks to observe.
+    def reach(self, x: FloatArray, s: float) -> tuple[float, float, float] | None:
+        """For the baselines (no safety check): :meth:`SingleArcs.reach_one`."""
+        return self.arcs.reach_one(x, s)
 
-        Beyond the paper: a stop that follows a stop looks at other landmarks. The planner only
-        stops again when the observation at the first stop did not make a step safe, most often
-        because it saw nothing (the landmark chosen from the estimate is out of the real image, or
-        its edge does not show against the background); looking at the same landmarks again sees
-        the same nothing, cycle after cycle (measured: lab_13m over DDS, seeds 3, 5 and 6 stopped
-        five times on one view and gave up). So the landmarks of the stops in a row are avoided
-        until a step is taken; when every nearby landmark has been tried, the choice starts afresh.
-        And after :data:`BACKUP_AFTER_STOPS` stops in a row without progress (:class:`StopCounter`:
-        observing where it stands no longer shrinks the estimate by 10 %), the stop becomes the
-        back-up manoeuvre if one is safe (:meth:`Manoeuvres.back_up`): from elsewhere other
-        landmarks are in view (gap_field, seed 0, run 39 stood in the gap, each stop's observation
-        tightening the estimate by under 10 %, until the run was declared stuck). Only while the
-        stops still tighten the estimate a little (by 1 %, :data:`BACKUP_TIGHTENING`): a robot that
-        observes nothing at all (its detector dead) stands still rather than wander on motion-only
-        uncertainty (measured over DDS, corridor_8m with the detector killed: without this
-        condition it backed up and stopped in turns for 160 viewpoints). Stateful: :meth:`reset`
-        before a new run.
-        """
-        plan = self.with_goal(x, cov, self._search)
-        stops = self._stops
-        if (
-            stops.update(plan.status, cov) >= BACKUP_AFTER_STOPS
-            and stops.before is not None
-            and stops.last is not None
-            and stops.last <= BACKUP_TIGHTENING * stops.before
-        ):
-            back = self.manoeuvres.back_up(
-                np.asarray(x, dtype=float), np.asarray(cov, dtype=float)
-            )
-            if back is not None:
-                plan = dataclasses.replace(
-                    back,
-                    reason=f'{back.reason} after {stops.count} stops without '
-                    f'progress; {plan.reason}',
-                )
-                stops.update('step', cov)
-        if plan.status != 'stop':
-            self._tried.clear()
-            return plan
-        if self._tried:
-            x = np.asarray(x, dtype=float)
-            choice = self.landmarks.select(x, np.asarray(cov, dtype=float), frozenset(self._tried))
-            if choice.ids:
-                psi = _pan_increment(choice, float(x[3]))
-                view = np.array(plan.viewpoint, dtype=float)
-                view[3] = float(x[3]) + psi
-                plan = dataclasses.replace(
-                    plan,
-                    pan_increment=float(psi),
-                    viewpoint=view,
-                    landmarks=choice.ids,
-                    landmark_choice=choice,
-                    reason=f'{plan.reason}; landmarks (others than the last stops): '
-                    f'{choice.reason}',
-                )
-            else:
-                self._tried.clear()
-        self._tried.update(plan.landmarks)
-        return plan
-
-    def reset(self) -> None:
-        """Forget the stops of a previous run (see :meth:`plan`)."""
-        self._tried.clear()
-        self._stops = StopCounter()
+    def project(self, p: FloatArray) -> float:
+        """Arc length of the table point nearest to ``p`` [m]."""
+        return self.table.project(p)
 
     def _search(self, x: FloatArray, cov: FloatArray) -> Plan:
         """The search without the goal rule (:func:`viewplan_ros.planning.search.search`)."""
@@ -459,73 +344,9 @@ class ViewpointPlanner:
         recovery: bool = False,
         reason: str | None = None,
     ) -> Plan:
-        """The step to candidate ``i`` of the evaluation ``res`` from ``x``, with the landmarks
-        to observe from its predicted viewpoint (3.3) and the reason in words (``reason``
-        replaces it; ``recovery``: a recovery turn)."""
-        reach = res.reach
-        mean = np.array(res.mean[i], dtype=float)
-        cov_v = np.array(res.cov[i], dtype=float)
-        choice = self.landmarks.select(mean, cov_v)
-        psi = _pan_increment(choice, float(x[3]))
-        mean[3] = float(x[3]) + psi
-        worst = np.array([res.left[i], res.right[i]], dtype=float)
-        s = float(reach.s[i])
-        goal = bool(reach.u[i] >= self.table.length - 1e-9)  # on the goal or past it, in tolerance
-        why = 'safe step to the goal' if goal else 'farthest safe step'
-        if s < self.s_max - 1e-9 and not goal:
-            why = 'farthest safe step (shortened by uncertainty)'
-        if recovery:
-            why = 'recovery turn: no safe arc onto the trajectory, fixed steering towards it'
-        if reason is not None:
-            why = reason
-        return Plan(
-            status='step',
-            s=s,
-            steering=float(reach.steering[i]),
-            pan_increment=float(psi),
-            viewpoint=mean,
-            predicted_cov=cov_v,
-            worst_positions=worst,
-            landmarks=choice.ids,
-            reason=f'{why}; landmarks: {choice.reason}',
-            u=float(reach.u[i]),
-            landmark_choice=choice,
-        )
+        """:func:`viewplan_ros.planning.plans.step_plan`."""
+        return step_plan(self, x, res, i, recovery, reason)
 
     def _stop(self, x: FloatArray, cov: FloatArray, status: str, reason: str) -> Plan:
-        """A plan without motion (``status`` 'stop' or 'goal') at the estimate ``(x, cov)``,
-        with its worst positions and the landmarks to observe from where the robot stands."""
-        choice = self.landmarks.select(x, cov)
-        psi = _pan_increment(choice, float(x[3]))
-        view = np.array(x, dtype=float)
-        view[3] += psi
-        u = float(self.table.u[self.table.nearest(x[:2])[0]])
-        tan = float(np.interp(u, self.table.u, self.table.tan))
-        wl, wr = worst_positions(view[:2], cov[:2, :2], tan, self.config.k_sigma)
-        return Plan(
-            status=status,
-            s=0.0,
-            steering=0.0,
-            pan_increment=float(psi),
-            viewpoint=view,
-            predicted_cov=np.array(cov, dtype=float),
-            worst_positions=np.array([wl, wr]),
-            landmarks=choice.ids,
-            reason=reason,
-            u=u,
-            landmark_choice=choice,
-        )
-
-    # --- helpers for the baselines (same arc solution, no safety check) ---------------------
-
-    def reach(self, x: FloatArray, s: float) -> tuple[float, float, float] | None:
-        """``(s, lambda, u)`` of the arc from ``x`` to the farthest trajectory point reachable with
-        travel ``<= s`` (step 1), or None if nothing is reachable."""
-        r = self.arcs.reach(np.asarray(x[:3], dtype=float)[None], np.array([s]))
-        if not r.ok[0]:
-            return None
-        return float(r.s[0]), float(r.steering[0]), float(r.u[0])
-
-    def project(self, p: FloatArray) -> float:
-        """Arc length of the table point nearest to ``p`` [m]."""
-        return float(self.table.u[self.table.nearest(p[:2])[0]])
+        """:func:`viewplan_ros.planning.plans.stop_plan`."""
+        return stop_plan(self, x, cov, status, reason)

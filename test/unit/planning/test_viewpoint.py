@@ -61,6 +61,17 @@ def test_library_imports_no_rclpy() -> None:
     subprocess.run([sys.executable, '-c', code], check=True)
 
 
+def test_the_facade_reexports_the_names_that_moved() -> None:
+    """What moved out of viewpoint into its parts is still imported from viewpoint, and is the
+    same object (every caller sees one Plan class)."""
+    from viewplan_ros.planning import manoeuvres, plans, viewpoint
+
+    assert viewpoint.Plan is plans.Plan
+    assert viewpoint.BACKUP_AFTER_STOPS == manoeuvres.BACKUP_AFTER_STOPS == 4
+    assert viewpoint.BACKUP_TIGHTENING == manoeuvres.BACKUP_TIGHTENING == 0.99
+    assert viewpoint.LandmarkChoice is plans.LandmarkChoice
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000))
 def test_box_support_bounds_the_sum(seed: int) -> None:
