@@ -76,7 +76,8 @@ class MotionNoise:
 
 def zeta(s: float, steering: float, wheelbase: float) -> float:
     """Rotation of the body for travel s at steering angle lambda, ``s sin(lambda) / d`` [rad]."""
-    return s * np.sin(steering) / wheelbase
+    rotation: float = s * np.sin(steering) / wheelbase  # np.float64, a float
+    return rotation
 
 
 def motion_model(x: FloatArray, u: FloatArray, wheelbase: float) -> FloatArray:
@@ -182,7 +183,8 @@ def second_order_covariance(
     h = input_hessians(x, u, wheelbase)
     sigma_u = noise.input_covariance(float(u[0]))
     hs = h @ sigma_u  # (4, 3, 3): H_i Sigma_U
-    return 0.5 * np.einsum('ikj,ljk->il', hs, hs)
+    cov: FloatArray = 0.5 * np.einsum('ikj,ljk->il', hs, hs)
+    return cov
 
 
 def predict(
@@ -226,7 +228,8 @@ def sample_input(
         while bad.any():
             e[bad] = rng.standard_normal(int(bad.sum()))
             bad = np.abs(e) > truncate_sigma
-    return np.asarray(u, dtype=float) + std * e
+    executed: FloatArray = np.asarray(u, dtype=float) + std * e
+    return executed
 
 
 def steering_for_chord(chord: float, bearing: float, wheelbase: float) -> tuple[float, float]:

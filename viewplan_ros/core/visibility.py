@@ -91,7 +91,8 @@ class Occluders:
         of the ``(n, 2)`` targets, stopped :data:`SIGHT_STOP_SHORT` short, crosses an
         obstacle; never for a target nearer than :data:`SIGHT_MIN_RANGE`."""
         p = np.asarray(origin[:2], dtype=float).reshape(1, 2)
-        return self.sight_blocked_from(p, targets)[0]
+        row: NDArray[np.bool_] = self.sight_blocked_from(p, targets)[0]
+        return row
 
     def sight_blocked_from(self, origins: FloatArray, targets: FloatArray) -> NDArray[np.bool_]:
         """``(m, n)``: :meth:`sight_blocked` from each of the ``(m, 2)`` origins to each of the
@@ -107,7 +108,9 @@ class Occluders:
         ends = tgt[None, :, :] - rel * (SIGHT_STOP_SHORT / safe)[..., None]
         starts = np.broadcast_to(org[:, None, :], ends.shape)
         lines = shapely.linestrings(np.stack([starts, ends], axis=2).reshape(-1, 2, 2))
-        return far & shapely.intersects(lines, self._union).reshape(far.shape)
+        crossed = shapely.intersects(lines, self._union).reshape(far.shape)
+        blocked: NDArray[np.bool_] = far & crossed
+        return blocked
 
     def wedge_blocked(
         self,
@@ -137,4 +140,5 @@ class Occluders:
         triangles: NDArray[np.object_] = np.asarray(shapely.polygons(tri))
         hit = shapely.intersects(triangles[:, None], self._array[None, :])
         hit &= ~own
-        return far & hit.any(axis=1)
+        blocked: NDArray[np.bool_] = far & hit.any(axis=1)
+        return blocked
