@@ -151,7 +151,8 @@ class LandmarkPlanner:
         # the detector will not report
         self.corner_margin_deg = float(corner_margin_deg)
         self._corner_faces = corner_faces(
-            {int(i): xy for i, xy in zip(self.ids, self.xy, strict=True)}, scenario.obstacles
+            {int(i): xy for i, xy in zip(self.ids, self.xy.tolist(), strict=True)},
+            scenario.obstacles,
         )
         # the line-of-sight rule the detector applies too (viewplan_ros.core.visibility)
         self._occluders = Occluders(scenario.obstacles)
@@ -161,7 +162,9 @@ class LandmarkPlanner:
 
     def occluded(self, p: FloatArray, landmarks: FloatArray) -> NDArray[np.bool_]:
         """Which of the (n, 2) landmarks an obstacle hides from the point ``p`` (the pan axis)."""
-        return self.occluded_from(np.asarray(p[:2], dtype=float)[None], landmarks)[0]
+        hidden = self.occluded_from(np.asarray(p[:2], dtype=float)[None], landmarks)
+        row: NDArray[np.bool_] = hidden[0]
+        return row
 
     def occluded_from(self, origins: FloatArray, landmarks: FloatArray) -> NDArray[np.bool_]:
         """(m, n): which of the (n, 2) landmarks an obstacle hides from each of the (m, 2)
@@ -193,7 +196,7 @@ class LandmarkPlanner:
             if faces:
                 p = self.xy[i]
                 view = math.atan2(p[1] - x[1], p[0] - x[0])
-                cams = cameras(x[:2], view, self.rig.half_baseline)
+                cams = cameras((float(x[0]), float(x[1])), view, self.rig.half_baseline)
                 out[j] = corner_unreliable(cams, p, faces, self.corner_margin_deg)
         return out
 
@@ -287,8 +290,8 @@ class LandmarkPlanner:
             if not (first[1:] == first[:-1]).any():
                 idx = order[:k]
                 return np.sqrt(d2[idx]), idx
-        dist, idx = self._kd.query(p, k=k)
-        return np.atleast_1d(dist), np.atleast_1d(idx)
+        tree_dist, tree_idx = self._kd.query(p, k=k)
+        return np.atleast_1d(tree_dist), np.atleast_1d(tree_idx)
 
     def _choose(
         self, x: FloatArray, cov: FloatArray, idx: NDArray[np.int_], dist: FloatArray

@@ -98,13 +98,16 @@ class Table:
         return float(self.u[self.nearest(p[:2])[0]])
 
     def tangent_at(self, u: FloatArray) -> FloatArray:
-        return np.interp(u, self.u, self.tan)
+        """The trajectory's heading [rad] at the arc lengths ``u``, interpolated."""
+        tan: FloatArray = np.interp(u, self.u, self.tan)
+        return tan
 
     def lateral(self, p: FloatArray, idx: NDArray[np.int_]) -> FloatArray:
         """Signed offset (+ left) of the points p (m, 2) from the table points idx."""
         t = self.tan[idx]
         rel = np.asarray(p, dtype=float).reshape(-1, 2) - self.pts[idx]
-        return -np.sin(t) * rel[:, 0] + np.cos(t) * rel[:, 1]
+        offset: FloatArray = -np.sin(t) * rel[:, 0] + np.cos(t) * rel[:, 1]
+        return offset
 
 
 @dataclass(frozen=True)
