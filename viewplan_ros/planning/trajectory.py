@@ -15,6 +15,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 import shapely
@@ -218,12 +219,15 @@ class TargetTrajectory:
         r = (self._turn[i] * self._rad[i])[:, None]
         on_arc = self._center[i] + r * np.stack([np.sin(h), -np.cos(h)], axis=1)
         on_line = self._p0[i] + u[:, None] * np.stack([np.cos(h0), np.sin(h0)], axis=1)
-        return np.where(arc[:, None], on_arc, on_line)
+        pts: FloatArray = np.where(arc[:, None], on_arc, on_line)
+        return pts
 
     def tangents(self, s: FloatArray) -> FloatArray:
         """Headings (n,) [rad] at the arc lengths ``s`` (vectorised :meth:`tangent`)."""
         i, u = self._locate_many(s)
-        return self._h0[i] + np.where(self._is_arc[i], self._turn[i] * u / self._rad[i], 0.0)
+        turned = np.where(self._is_arc[i], self._turn[i] * u / self._rad[i], 0.0)
+        heading: FloatArray = self._h0[i] + turned
+        return heading
 
     def sample(self, step: float = 0.05) -> tuple[FloatArray, FloatArray]:
         """Arc lengths and points every ``step`` [m] or less, with both ends and every joint."""
@@ -390,8 +394,10 @@ def _medial_axis(pm: PlanningMap, reach: float) -> tuple[FloatArray, list[tuple[
             if line.geom_type != 'LineString' or line.length <= 0.0:
                 continue
             n = max(2, math.ceil(line.length / MEDIAL_SPACING) + 1)
-            xy = np.asarray(shapely.line_interpolate_point(line, np.linspace(0.0, line.length, n)))
-            xy = shapely.get_coordinates(xy)
+            on_line: NDArray[np.object_] = np.asarray(
+                shapely.line_interpolate_point(line, np.linspace(0.0, line.length, n))
+            )
+            xy = shapely.get_coordinates(on_line)
             pts.append(xy)
             owner.append(np.full(len(xy), k))
     if len(pts) < 2:
@@ -539,7 +545,9 @@ def _check_endpoints(
         raise ScenarioError(sc.path, 'goal', 'coincides with the start')
 
 
-def _no_path_error(pm: PlanningMap, start: tuple[float, float], goal: tuple[float, float]):
+def _no_path_error(
+    pm: PlanningMap, start: tuple[float, float], goal: tuple[float, float]
+) -> ScenarioError:
     """The error for an unreachable goal, naming a passage narrower than the robot if any."""
 
     sc = pm.scenario
@@ -639,14 +647,16 @@ def _roadmap(
     cand = [i_start, i_goal] + corner_ids + ends
     special: dict[int, BaseGeometry] = {}
     for nid in [i_start, i_goal] + ends:
-        p = g.nodes[nid]
-        if not vis_test.is_empty and shapely.intersects_xy(vis_test, p[0], p[1]):
-            r = float(vis.boundary.distance(Point(p))) + 2.0 * MEDIAL_SPACING
-            special[nid] = vis_test.difference(Point(p).buffer(r, quad_segs=4))
+        node = g.nodes[nid]
+        if not vis_test.is_empty and shapely.intersects_xy(vis_test, node[0], node[1]):
+            r = float(vis.boundary.distance(Point(node))) + 2.0 * MEDIAL_SPACING
+            special[nid] = vis_test.difference(Point(node).buffer(r, quad_segs=4))
     xy = np.array([g.nodes[c] for c in cand])
     ii, jj = np.triu_indices(len(cand), k=1)
     if len(ii):
-        lines = shapely.linestrings(np.stack([xy[ii], xy[jj]], axis=1))
+        lines: NDArray[np.object_] = np.asarray(
+            shapely.linestrings(np.stack([xy[ii], xy[jj]], axis=1))
+        )
         blocked = np.zeros(len(ii), dtype=bool)
         if not obst.is_empty:
             blocked |= shapely.intersects(obst, lines)
@@ -694,14 +704,18 @@ def _roadmap_path(
     cols = np.concatenate([e[:, 1], e[:, 0]]).astype(int)
     w = np.concatenate([e[:, 2], e[:, 2]]) + 1e-12
     mat = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
-    dist, pred = dijkstra(mat, indices=i_start, return_predecessors=True)
+    # one source as a list of one (the stubs type no scalar indices): rows of one
+    dist_rows, pred_rows = dijkstra(mat, indices=[i_start], return_predecessors=True)
+    dist, pred = dist_rows[0], pred_rows[0]
     if not math.isfinite(dist[i_goal]):
         raise _no_path_error(pm, start, goal)
     path = [i_goal]
     while path[-1] != i_start:
         path.append(int(pred[path[-1]]))
     pts = np.array([g.nodes[k] for k in reversed(path)])
-    simplified = shapely.linestrings(pts).simplify(MEDIAL_TOLERANCE, preserve_topology=False)
+    path_line = shapely.linestrings(pts)
+    assert isinstance(path_line, LineString)  # one (n, 2) polyline: one geometry
+    simplified = path_line.simplify(MEDIAL_TOLERANCE, preserve_topology=False)
     return np.asarray(simplified.coords)
 
 
@@ -724,12 +738,15 @@ def _clean(pts: list[FloatArray]) -> list[FloatArray]:
     return out
 
 
-def _line_intersection(p1: FloatArray, d1: FloatArray, p2: FloatArray, d2: FloatArray):
+def _line_intersection(
+    p1: FloatArray, d1: FloatArray, p2: FloatArray, d2: FloatArray
+) -> FloatArray | None:
     den = d1[0] * d2[1] - d1[1] * d2[0]
     if abs(den) < 1e-12:
         return None
     t = ((p2[0] - p1[0]) * d2[1] - (p2[1] - p1[1]) * d2[0]) / den
-    return p1 + t * d1
+    point: FloatArray = p1 + t * d1
+    return point
 
 
 def _fit_fillets(pts: list[FloatArray], radius: float) -> list[FloatArray]:
@@ -779,14 +796,14 @@ def _fit_fillets(pts: list[FloatArray], radius: float) -> list[FloatArray]:
             else:
                 pts[k] = moved
         else:
-            a, b = j, j + 1
-            same = np.sign(delta[a]) == np.sign(delta[b])
+            ja, jb = j, j + 1
+            same = np.sign(delta[ja]) == np.sign(delta[jb])
             x = None
-            if same and abs(delta[a]) + abs(delta[b]) < math.pi - 0.05:
-                x = _line_intersection(pts[a - 1], d[a - 1], pts[b], d[b])
+            if same and abs(delta[ja]) + abs(delta[jb]) < math.pi - 0.05:
+                x = _line_intersection(pts[ja - 1], d[ja - 1], pts[jb], d[jb])
             if x is None:
-                x = 0.5 * (pts[a] + pts[b])
-            pts[a : b + 1] = [x]
+                x = 0.5 * (pts[ja] + pts[jb])
+            pts[ja : jb + 1] = [x]
         pts = _clean(pts)
     return pts
 
@@ -833,6 +850,21 @@ def _build(pts: list[FloatArray], radius: float) -> tuple[TargetTrajectory, list
     return TargetTrajectory(segs), origin
 
 
+# one state of _smooth's repairs: (hits, intruding samples, deepest intrusion), the corners, the
+# trajectory through them and the origin of its segments, its samples (arc lengths, points),
+# the intruding samples and their depths (None: none intrudes)
+_Repair: TypeAlias = tuple[
+    tuple[int, int, float],
+    list[FloatArray],
+    TargetTrajectory,
+    list[tuple[str, int]],
+    FloatArray,
+    FloatArray,
+    NDArray[np.intp],
+    FloatArray | None,
+]
+
+
 def _smooth(pm: PlanningMap, polyline: FloatArray, strict: bool = False) -> TargetTrajectory:
     """Lines and arcs of radius >= the turning radius, repaired against the enlarged regions.
 
@@ -859,7 +891,7 @@ def _smooth(pm: PlanningMap, polyline: FloatArray, strict: bool = False) -> Targ
 
     has_narrow = not pm.narrow_space.is_empty
 
-    def evaluate(corners: list[FloatArray]):
+    def evaluate(corners: list[FloatArray]) -> _Repair:
         corners = _fit_fillets(corners, radius)
         traj, origin = _build(corners, radius)
         s, xy = traj.sample(CHECK_STEP)
@@ -871,13 +903,16 @@ def _smooth(pm: PlanningMap, polyline: FloatArray, strict: bool = False) -> Targ
         for p, r in exempt:
             bad &= ~((np.hypot(*(xy - p).T) < r) & ~hit)
         k_bad = np.flatnonzero(bad)
-        depth = shapely.distance(boundary, shapely.points(xy[k_bad])) if len(k_bad) else None
+        depth = None
+        if len(k_bad):
+            depth = np.asarray(shapely.distance(boundary, shapely.points(xy[k_bad])), dtype=float)
         score = (int(hit.sum()), int(len(k_bad)), 0.0 if depth is None else float(depth.max()))
         return score, corners, traj, origin, s, xy, k_bad, depth
 
-    def moves(state) -> list[list[FloatArray]]:
+    def moves(state: _Repair) -> list[list[FloatArray]]:
         """Candidate edits of the corners near the deepest intrusion."""
         _, corners, traj, origin, s, xy, k_bad, depth = state
+        assert depth is not None  # a state with an intrusion (score not (0, 0, ...))
         w = int(np.argmax(depth))
         _q, dep = xy[k_bad[w]], float(depth[w]) + INTRUSION_TOLERANCE + 0.005
         idx, _, _ = traj.segment_at(float(s[k_bad[w]]))
@@ -932,9 +967,8 @@ def _smooth(pm: PlanningMap, polyline: FloatArray, strict: bool = False) -> Targ
         return best[2]
     if strict:
         raise PlanningError(f'{sc.path}: the smoothed trajectory grazes an enlarged region')
-    best = best[2]
-    assert best is not None
-    s, xy = best.sample(CHECK_STEP)
+    least = best[2]
+    s, xy = least.sample(CHECK_STEP)
     hit = pm.collides_xy_many(xy)
     if hit.any():
         q = xy[int(np.flatnonzero(hit)[0])]
@@ -942,7 +976,7 @@ def _smooth(pm: PlanningMap, polyline: FloatArray, strict: bool = False) -> Targ
             f'{sc.path}: cannot fit lines and arcs of radius >= {radius:.3f} m (the turning '
             f'radius) through the free space near ({q[0]:.2f}, {q[1]:.2f})'
         )
-    return best
+    return least
 
 
 def _narrow_spans(pm: PlanningMap, traj: TargetTrajectory) -> tuple[tuple[float, float], ...]:
