@@ -93,14 +93,21 @@ class Table:
             self._last = (key, i.copy())
         return i
 
+    def project(self, p: FloatArray) -> float:
+        """Arc length of the table point nearest to ``p`` [m]."""
+        return float(self.u[self.nearest(p[:2])[0]])
+
     def tangent_at(self, u: FloatArray) -> FloatArray:
-        return np.interp(u, self.u, self.tan)
+        """The trajectory's heading [rad] at the arc lengths ``u``, interpolated."""
+        tan: FloatArray = np.interp(u, self.u, self.tan)
+        return tan
 
     def lateral(self, p: FloatArray, idx: NDArray[np.int_]) -> FloatArray:
         """Signed offset (+ left) of the points p (m, 2) from the table points idx."""
         t = self.tan[idx]
         rel = np.asarray(p, dtype=float).reshape(-1, 2) - self.pts[idx]
-        return -np.sin(t) * rel[:, 0] + np.cos(t) * rel[:, 1]
+        offset: FloatArray = -np.sin(t) * rel[:, 0] + np.cos(t) * rel[:, 1]
+        return offset
 
 
 @dataclass(frozen=True)
@@ -180,6 +187,15 @@ class SingleArcs:
         if key is not None:
             self._cache = (key, (idx, s, lam, sufmin))
         return self._pick(st, targets, row_of, idx, s, lam, sufmin, w, shortest)
+
+    def reach_one(self, x: FloatArray, s: float) -> tuple[float, float, float] | None:
+        """``(s, lambda, u)`` of the arc from the pose ``x`` to the farthest trajectory point
+        reachable with travel ``<= s`` (:meth:`reach` for one start and one travel), or None if
+        nothing is reachable."""
+        r = self.reach(np.asarray(x[:3], dtype=float)[None], np.array([s]))
+        if not r.ok[0]:
+            return None
+        return float(r.s[0]), float(r.steering[0]), float(r.u[0])
 
     def _tabulate(
         self,
