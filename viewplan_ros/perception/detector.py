@@ -45,12 +45,17 @@ covariance and the map, :meth:`SegmentDetector.detect`
 
 Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
 
-:meth:`SegmentDetector._detect` is steps 1-7, one method each (:meth:`~SegmentDetector.regions`,
-``_extract``, ``_match``, ``_candidates``, ``_associate``, ``_report``);
-:meth:`SegmentDetector.detect` adds step 8. The association of step 6 lives in
-:mod:`viewplan_ros.perception.association`, the occlusion geometry of step 1 in
-:mod:`viewplan_ros.core.visibility`; the names they export that callers imported from here
-before (``implied_pose``, ``implied_poses``, ``camera_jacobian``, ``heading_state``) still are.
+The detector is this module's :class:`SegmentDetector`, a short orchestration of modules of one
+step or two each: step 1, and the visibility rules step 7 applies again, in
+:mod:`viewplan_ros.perception.windows` (:class:`~viewplan_ros.perception.windows.SearchWindows`,
+on the line-of-sight geometry of :mod:`viewplan_ros.core.visibility`, the landmark planner's
+too); steps 2-4 in :mod:`viewplan_ros.perception.pairs`; step 5 in
+:mod:`viewplan_ros.perception.candidates`; step 6 in :mod:`viewplan_ros.perception.association`
+(called from :meth:`SegmentDetector._associate`); step 7 in
+:mod:`viewplan_ros.perception.report`. :meth:`SegmentDetector._detect` is steps 1-7;
+:meth:`SegmentDetector.detect` adds step 8. The names callers imported from here before the
+steps moved out (``implied_pose``, ``implied_poses``, ``camera_jacobian``, ``heading_state``,
+``implied_cov``, ``PIECE_PX``) still are.
 
 This module imports no rclpy and no message types.
 """
@@ -59,20 +64,17 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_3SIGMA_2DOF, CHI2_3SIGMA_3DOF
-from viewplan_ros.core.corners import CORNER_TOLERANCE, cameras, corner_faces, corner_unreliable
+from viewplan_ros.core.corners import CORNER_TOLERANCE
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.stereo import StereoRig
 from viewplan_ros.core.types import FloatArray
-from viewplan_ros.core.visibility import Occluders
 from viewplan_ros.perception.association import (
     AssociationParams,
     Triangulated,
@@ -83,18 +85,14 @@ from viewplan_ros.perception.association import (
     implied_pose,
     implied_poses,
 )
-from viewplan_ros.perception.matching import MatchParams, MatchTables, SegmentPair
-from viewplan_ros.perception.segments import (
-    ExtractionParams,
-    ImageGeometry,
-    SearchRegion,
-    Segment,
-    extract_segments,
-    row_of,
-    search_regions,
-)
+from viewplan_ros.perception.candidates import PIECE_PX, candidates
+from viewplan_ros.perception.matching import MatchParams
+from viewplan_ros.perception.pairs import extract_in_windows, window_pairs
+from viewplan_ros.perception.report import reported
+from viewplan_ros.perception.segments import ExtractionParams, ImageGeometry, SearchRegion
+from viewplan_ros.perception.windows import SearchWindows
 
-# Importable from here as before the association and the occlusion geometry moved out.
+# Importable from here as before the steps moved out.
 __all__ = [
     'CHI2_3SIGMA_2DOF',
     'CHI2_3SIGMA_3DOF',
@@ -259,32 +257,6 @@ class DetectionResult:
         return [d for d in self.detections if d.landmark_id >= 0]
 
 
-# --- helpers ---------------------------------------------------------------------------------
-
-
-def _rows_and_columns(segments: list[Segment]) -> FloatArray:
-    """``(4, n)``: top, bottom, u at v = 0, slope of each segment (for :func:`_inside_many`)."""
-    return np.array(
-        [[g.top, g.bottom, g.u - g.slope * g.v_mid, g.slope] for g in segments], dtype=float
-    ).T.reshape(4, len(segments))
-
-
-def _inside_many(attr: FloatArray, columns: FloatArray, rows: FloatArray) -> NDArray[np.bool_]:
-    """Which segments lie in each of ``r`` windows (``(r, 2)`` inclusive columns and rows):
-    ``(r, n)``, true where the segment's line crosses the window's columns within its rows (the
-    segment and the rows overlapping), for ``attr`` from :func:`_rows_and_columns`."""
-    top = np.maximum(attr[0][None, :], rows[:, 0:1])
-    bottom = np.minimum(attr[1][None, :], rows[:, 1:2])
-    u = attr[2][None, :] + attr[3][None, :] * 0.5 * (top + bottom)
-    return (bottom >= top) & (u >= columns[:, 0:1]) & (u <= columns[:, 1:2])
-
-
-# --- the detector -------------------------------------------------------------------------------
-
-
-PIECE_PX = 1.5  # pieces of one edge lie this close in both images [px]
-
-
 class SegmentDetector:
     """Section 4's landmark detector for one map and one stereo rig (see the module docstring)."""
 
@@ -297,22 +269,13 @@ class SegmentDetector:
         config: DetectorConfig | None = None,
     ) -> None:
         self.landmarks = list(landmarks)
-        self._xy = np.array([lm.xy for lm in self.landmarks], dtype=float).reshape(-1, 2)
-        self._z = np.array([(lm.z_min, lm.z_max) for lm in self.landmarks]).reshape(-1, 2)
-        self._ids = [lm.id for lm in self.landmarks]
         self.rig = rig
         self.camera_height = camera_height
         self.config = config or DetectorConfig()
+        # step 1's windows and the visibility rules of section 3.3, at this configuration
+        self._windows = SearchWindows(self.landmarks, obstacles, rig, self.config)
         # unit directions of the faces that meet at each corner landmark (from the vertex)
-        self._corner_faces = corner_faces({lm.id: lm.xy for lm in self.landmarks}, obstacles)
-        # the occlusion tests of section 3.3 (viewplan_ros.core.visibility), prepared once
-        self._occluders = Occluders(obstacles)
-        self._lm_index = {lm.id: i for i, lm in enumerate(self.landmarks)}
-        # every vertical edge the map shows: landmarks and obstacle corners (see aliased)
-        corners_xy = np.array([v for poly in obstacles for v in poly], dtype=float).reshape(-1, 2)
-        self._edges = np.concatenate([self._xy, corners_xy]) if len(corners_xy) else self._xy
-        # the obstacles each landmark lies on (their own faces never "occlude" them sideways)
-        self._own_mask = self._occluders.own_faces(self._xy)
+        self._corner_faces = self._windows.corner_faces
         # the wide search of step 8: the same detector with windows and gates wide_sigma wide
         self._wide: SegmentDetector | None = None
         cfg = self.config
@@ -328,6 +291,7 @@ class SegmentDetector:
                 pairs_only=True,
                 outside_px=max(cfg.outside_px, cfg.wide_outside_px),
             )
+            self._wide._windows = self._windows.with_config(self._wide.config)
 
     @classmethod
     def from_scenario(
@@ -349,230 +313,34 @@ class SegmentDetector:
         cam = scenario.camera
         return cls(lms, scenario.obstacles, cam.rig, cam.height, config)
 
-    # -- the visibility rules of step 1 (section 3.3; the geometry: core.visibility) --
+    # -- the visibility rules of step 1 (perception.windows; the geometry: core.visibility) --
 
     def occluded(self, x: FloatArray, landmark: MapLandmark) -> bool:
-        """Whether an obstacle hides ``landmark`` from the camera at ``x`` (line of sight,
-        :meth:`viewplan_ros.core.visibility.Occluders.sight_blocked`)."""
-        return bool(self._occluders.sight_blocked(x, landmark.xy.reshape(1, 2))[0])
+        """Whether an obstacle hides ``landmark`` at ``x`` (:meth:`SearchWindows.occluded`)."""
+        return self._windows.occluded(x, landmark)
 
     def maybe_occluded(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
-        """Whether an obstacle may hide ``landmark`` anywhere in its predicted uncertainty.
-
-        The line of sight from the predicted camera position is widened into a thin triangle
-        whose half width at the landmark is its 3-sigma lateral uncertainty (the search
-        interval's half width, back-projected to the landmark's depth,
-        :meth:`_lateral_half`); the obstacles the landmark lies on are left out of this test
-        (:meth:`occluded`, the central line of sight, checks them; call it first;
-        :meth:`viewplan_ros.core.visibility.Occluders.wedge_blocked`). At the predicted pose
-        alone a landmark next to an occluding edge looks visible, yet at the true pose an
-        occluder's edge can stand in its search region -- the most common false association
-        otherwise.
-        """
-        idx = np.array([self._lm_index[landmark.id]])
-        return bool(self._wedge_blocked(x, idx, np.array([self._lateral_half(region)]))[0])
-
-    def _lateral_half(self, region: SearchRegion) -> float:
-        """The search interval's half width back-projected to the landmark's depth [m]."""
-        sigma_px = math.sqrt(max(float(region.cov[0, 0]), float(region.cov[1, 1])))
-        return self.config.region_sigma * sigma_px * region.depth / self.rig.focal_length
-
-    def _wedge_blocked(
-        self, x: FloatArray, idx: NDArray[np.int_], half: FloatArray
-    ) -> NDArray[np.bool_]:
-        """:meth:`maybe_occluded` for the landmarks ``idx`` with lateral half widths ``half``."""
-        return self._occluders.wedge_blocked(x, self._xy[idx], half, self._own_mask[idx])
+        """Whether an obstacle may hide ``landmark`` anywhere in its predicted uncertainty
+        (:meth:`SearchWindows.maybe_occluded`)."""
+        return self._windows.maybe_occluded(x, landmark, region)
 
     def corner_unreliable(self, x: FloatArray, landmark: MapLandmark) -> bool:
-        """Whether the two cameras may see a corner landmark differently.
-
-        At a convex corner one camera of the pair can see a face meeting there that the other
-        camera does not (its plane passes between them), or see it nearly edge-on: the corner is
-        then a face boundary in one image and a silhouette against the background in the other,
-        with another polarity, and the stereo match goes to a neighbouring edge. True if, for a
-        face at the corner, the cameras lie on different sides of its plane or within
-        ``corner_margin_deg`` of it.
-        """
-        faces = self._corner_faces.get(landmark.id)
-        if not faces:
-            return False
-        view = float(x[2] + x[3])
-        cams = cameras(x[:2], view, self.rig.half_baseline)
-        return corner_unreliable(cams, landmark.xy, faces, self.config.corner_margin_deg)
+        """Whether the two cameras may see a corner landmark differently
+        (:meth:`SearchWindows.corner_unreliable`)."""
+        return self._windows.corner_unreliable(x, landmark)
 
     def aliased(self, x: FloatArray, landmark: MapLandmark, region: SearchRegion) -> bool:
-        """Whether another vertical edge of the map, seen from the predicted pose ``x``, is
-        predicted inside ``landmark``'s search window (both images): an obstacle corner or
-        another landmark in plain sight from the mean. (A corner spans the whole wall height,
-        and the extent check would reject it for a landmark on a face; but a window that holds
-        one is wide for its surroundings, and the truth then lies beyond it often enough: with
-        corners counted for every landmark, doorway_turn reached the goal in 99 of 100 rendered
-        runs with 1 false goal, against 96 and 3 without the rule; gap_field 89 against 94,
-        every failure a stop without a false goal or a collision.)
-
-        One landmark alone cannot be told from such an edge (beyond the paper; measured:
-        doorway_turn and gap_field, rendered, the single landmark associated with the
-        neighbouring edge under a 6-7 deg heading sigma, the estimate then 0.5 m off with a
-        0.1 m 3-sigma and a false goal)."""
-        pts = self._edges
-        keep = np.hypot(*(pts - landmark.xy).T) > CORNER_TOLERANCE
-        pts = pts[keep]
-        if not len(pts):
-            return False
-        r = stereo.rotation(stereo.camera_angle(x))
-        o = (pts - np.asarray(x[:2], dtype=float)) @ r  # Eq. (12), R^T (P - X) per row
-        front = o[:, 1] > 0.1
-        if not front.any():
-            return False
-        o = o[front]
-        pts = pts[front]
-        a, f = self.rig.half_baseline, self.rig.focal_length
-        xl = f * (o[:, 0] + a) / o[:, 1]  # Eq. (11)
-        xr = f * (o[:, 0] - a) / o[:, 1]
-        k = self.config.region_sigma
-        hl = k * math.sqrt(float(region.cov[0, 0]))
-        hr = k * math.sqrt(float(region.cov[1, 1]))
-        near = (np.abs(xl - region.image[0]) <= hl) & (np.abs(xr - region.image[1]) <= hr)
-        if not near.any():
-            return False
-        return bool((~self._occluders.sight_blocked(x, pts[near])).any())
-
-    def _visible_from(
-        self,
-        pose: FloatArray,
-        cov3: FloatArray,
-        phi: float,
-        landmark_ids: list[int],
-        geometry: ImageGeometry,
-    ) -> set[int]:
-        """Which of ``landmark_ids`` the reporting rules of :meth:`regions` pass from the camera
-        pose ``[x, y, rho]`` with covariance ``cov3`` (the pose a landmark pair implies, fused
-        with the prediction): whole window in both images, no obstacle on the line of sight or
-        within the lateral uncertainty, corner rule, ``max_range``."""
-        if not landmark_ids:
-            return set()
-        cfg = self.config
-        x4 = np.array([pose[0], pose[1], pose[2] + 0.5 * math.pi - phi, phi])
-        cov4 = np.zeros((4, 4))
-        cov4[:3, :3] = cov3
-        idx = np.array([self._lm_index[i] for i in landmark_ids], dtype=int)
-        found = search_regions(
-            x4,
-            cov4,
-            self._xy[idx],
-            self._z[idx],
-            [self._ids[i] for i in idx],
-            self.rig,
-            geometry,
-            cfg.sigma_pixel,
-            k=cfg.region_sigma,
-        )
-        ok = np.array([r is not None and r.inside and r.depth <= cfg.max_range for r in found])
-        if cfg.check_occlusion and ok.any():
-            ok &= ~self._occluders.sight_blocked(x4, self._xy[idx])
-            half = np.array([self._lateral_half(r) if r is not None else 0.0 for r in found])
-            live = np.flatnonzero(ok)
-            ok[live[self._wedge_blocked(x4, idx[live], half[live])]] = False
-        out = set()
-        for k in np.flatnonzero(ok).tolist():
-            lm = self.landmarks[int(idx[k])]
-            if not self.corner_unreliable(x4, lm):
-                out.add(lm.id)
-        return out
+        """Whether another vertical edge of the map is predicted inside ``landmark``'s search
+        window (:meth:`SearchWindows.aliased`)."""
+        return self._windows.aliased(x, landmark, region)
 
     def regions(
         self, x: FloatArray, cov: FloatArray, geometry: ImageGeometry
     ) -> list[tuple[MapLandmark, SearchRegion]]:
         """Step 1: search regions of the landmarks that can be seen from the predicted pose,
-        nearest first, with ``inside`` telling which the reporting rules let through."""
-        cfg = self.config
-        found = search_regions(
-            x,
-            cov,
-            self._xy,
-            self._z,
-            self._ids,
-            self.rig,
-            geometry,
-            cfg.sigma_pixel,
-            k=cfg.region_sigma,
-        )
-        live = [i for i, r in enumerate(found) if r is not None]
-        regs: dict[int, SearchRegion] = {i: r for i, r in enumerate(found) if r is not None}
-        if cfg.check_occlusion and live:
-            blocked = self._occluders.sight_blocked(x, self._xy[live])
-            live = [i for i, b in zip(live, blocked, strict=True) if not b]
-            inside = np.array([i for i in live if regs[i].inside], dtype=int)
-            if len(inside):
-                half = np.array([self._lateral_half(regs[i]) for i in inside])
-                for i in inside[self._wedge_blocked(x, inside, half)]:
-                    regs[int(i)] = dataclasses.replace(regs[int(i)], inside=False)
-        out: list[tuple[MapLandmark, SearchRegion]] = []
-        for i in live:
-            lm = self.landmarks[i]
-            region = self._searched(lm, regs[i], x, geometry)
-            if region is not None:
-                out.append((lm, region))
-        # The nearest ones only: far landmarks cost as much to search and say little (their
-        # triangulation covariance grows with depth^2, Eq. 8).
-        out.sort(key=lambda item: item[1].depth)
-        return out[: cfg.max_landmarks]
-
-    def _searched(
-        self, lm: MapLandmark, region: SearchRegion, x: FloatArray, geometry: ImageGeometry
-    ) -> SearchRegion | None:
-        """``region`` as :meth:`regions` searches it (rows widened, ``inside`` with the range
-        and corner rules), or None if it is not searched at all."""
-        cfg = self.config
-        f = self.rig.focal_length
-        # Searched but not reported: an obstacle within the lateral uncertainty (regions), a
-        # corner the two cameras may see differently, a landmark beyond max_range.
-        inside = region.inside
-        if inside and region.depth > cfg.max_range:
-            inside = False
-        if inside and self.corner_unreliable(x, lm):
-            inside = False
-        # Extra rows above and below, so that an edge longer than the landmark (a corner of
-        # the room) shows that it overshoots the landmark's ends.
-        length = (lm.z_max - lm.z_min) * f / region.depth_range[0]
-        margin = int(math.ceil(2.0 * self._extent_tolerance(length))) + 2
-        rows = (
-            max(0, region.rows[0] - margin),
-            min(geometry.height - 1, region.rows[1] + margin),
-        )
-        # (the constructor directly: dataclasses.replace costs several times as much)
-        region = SearchRegion(
-            region.landmark_id,
-            region.image,
-            region.cov,
-            region.u_left,
-            region.u_right,
-            rows,
-            region.depth,
-            region.depth_range,
-            inside,
-        )
-        # Searched only when the predicted column lies inside both images. Beyond the image
-        # edge the bearing is far off the optical axis (near 90 deg for a landmark beside
-        # the robot), where Eq. (14)'s linearisation means nothing: such a window, clipped
-        # to the image, covers it whole with a sigma of hundreds of pixels, takes any edge
-        # as a candidate and spoils the pair hypotheses of the landmarks really in view.
-        # (Measured on lab_13m over DDS, seed 1: landmark 8 in mid-image was in its gate,
-        # but paired with a segment in the window of landmark 11, predicted 780 px left of
-        # the image with a 512 px sigma; the pair failed, nothing was reported, and six
-        # stops repeated that view until no_safe_step. test_detector_wide_prior.)
-        # (Up to outside_px beyond the edge in the wide search: a heading several sigma off
-        # after a sharp turn moves every landmark in view by a hundred pixels or more.)
-        u_l = float(region.image[0]) + geometry.cx_left
-        u_r = float(region.image[1]) + geometry.cx_right
-        lo, hi = -cfg.outside_px, geometry.width - 1 + cfg.outside_px
-        if not (lo <= u_l <= hi and lo <= u_r <= hi):
-            return None
-        return region
-
-    def _extent_tolerance(self, length_px: float) -> float:
-        cfg = self.config
-        return cfg.extent_tolerance_px + cfg.extent_tolerance_ratio * length_px
+        nearest first, with ``inside`` telling which the reporting rules let through
+        (:meth:`SearchWindows.regions`)."""
+        return self._windows.regions(x, cov, geometry)
 
     # -- the whole pipeline --
 
@@ -609,6 +377,7 @@ class SegmentDetector:
         """Steps 1-7 of the module docstring at this detector's configuration."""
         if left.shape != right.shape or left.ndim != 2:
             raise ValueError(f'expected two equal 2-D images, got {left.shape} and {right.shape}')
+        cfg = self.config
         x = np.asarray(x, dtype=float)
         cov = np.asarray(cov, dtype=float)
         if geometry is None:
@@ -617,12 +386,21 @@ class SegmentDetector:
         result = DetectionResult(detections=[], regions=[r for _, r in regions])
         if not regions:
             return result
-        segs_l, segs_r = self._extract(left, right, regions, result)  # 2
-        pairs, cands = self._match(segs_l, segs_r, regions, geometry)  # 3, 4
+        segs_l, segs_r = extract_in_windows(left, right, regions, cfg.extraction)  # 2
+        result.segments_left, result.segments_right = len(segs_l), len(segs_r)
+        pairs, cands = window_pairs(
+            segs_l, segs_r, regions, geometry, self.rig, cfg.matching, cfg.sigma_pixel
+        )  # 3, 4
         result.pairs = len(pairs)
-        gated, windowed = self._candidates(pairs, cands, regions, geometry, result)  # 5
+        found = candidates(pairs, cands, regions, geometry, self.rig, cfg)  # 5
+        result.candidates = found.count
+        result.rejected_gate = found.rejected_gate
+        result.rejected_extent = found.rejected_extent
+        gated, windowed = found.gated, found.windowed
         assignment = self._associate(x, cov, pairs, gated, windowed, regions, result)  # 6
-        assignment = self._report(assignment, x, regions, geometry, result)  # 7
+        assignment, result.reported = reported(
+            assignment, x, regions, geometry, result, self._windows
+        )  # 7
         result.detections = [
             Detection(
                 landmark_id=assignment.get(idx, -1),
@@ -638,135 +416,6 @@ class SegmentDetector:
             for idx, pr in enumerate(pairs)
         ]
         return result
-
-    def _extract(
-        self,
-        left: NDArray[np.uint8],
-        right: NDArray[np.uint8],
-        regions: list[tuple[MapLandmark, SearchRegion]],
-        result: DetectionResult,
-    ) -> tuple[list[Segment], list[Segment]]:
-        """Step 2: one extraction per image over the union of the windows; each region then
-        takes the segments inside its columns that overlap its rows (:meth:`_match`)."""
-        cfg = self.config
-        rows = (min(r.rows[0] for _, r in regions), max(r.rows[1] for _, r in regions))
-        all_l = extract_segments(
-            left,
-            (min(r.u_left[0] for _, r in regions), max(r.u_left[1] for _, r in regions)),
-            rows,
-            cfg.extraction,
-        )
-        all_r = extract_segments(
-            right,
-            (min(r.u_right[0] for _, r in regions), max(r.u_right[1] for _, r in regions)),
-            rows,
-            cfg.extraction,
-        )
-        result.segments_left = len(all_l)
-        result.segments_right = len(all_r)
-        return all_l, all_r
-
-    def _match(
-        self,
-        all_l: list[Segment],
-        all_r: list[Segment],
-        regions: list[tuple[MapLandmark, SearchRegion]],
-        geometry: ImageGeometry,
-    ) -> tuple[list[Triangulated], dict[int, list[int]]]:
-        """Steps 3 and 4: match the segments of each window inside its disparity interval and
-        triangulate every pair once. Returns the pairs and, per landmark id, the indices of the
-        pairs matched in its window."""
-        cfg = self.config
-        pairs: list[Triangulated] = []
-        seen: dict[tuple[int, int], int] = {}
-        cands: dict[int, list[int]] = {}
-        tables = MatchTables(all_l, all_r, cfg.matching)
-        rows_arr = np.array([r.rows for _, r in regions], dtype=float)
-        in_l = _inside_many(
-            _rows_and_columns(all_l), np.array([r.u_left for _, r in regions], float), rows_arr
-        )
-        in_r = _inside_many(
-            _rows_and_columns(all_r), np.array([r.u_right for _, r in regions], float), rows_arr
-        )
-        two_af = 2.0 * self.rig.half_baseline * self.rig.focal_length
-        for k, (lm, region) in enumerate(regions):
-            segs_l = np.flatnonzero(in_l[k])
-            segs_r = np.flatnonzero(in_r[k])
-            if not len(segs_l) or not len(segs_r):
-                cands[lm.id] = []
-                continue
-            # The region's depth interval (segments.disparity_interval) as disparities; in
-            # columns: u_l - u_r = x_l - x_r + (cx_l - cx_r).
-            shift = geometry.cx_left - geometry.cx_right
-            near, far = region.depth_range
-            d_range = (max(two_af / far, 0.5) + shift, two_af / near + shift)
-            matched = tables.match(segs_l, segs_r, d_range, ascending=True)
-            ids: list[int] = []
-            for sp in matched:
-                key = (id(sp.left), id(sp.right))
-                idx = seen.get(key)
-                if idx is None:
-                    new_pair = self._triangulated(
-                        sp, sp.u_left - geometry.cx_left, sp.u_right - geometry.cx_right
-                    )
-                    if new_pair is None:
-                        continue
-                    pairs.append(new_pair)
-                    idx = seen[key] = len(pairs) - 1
-                if idx not in ids:
-                    ids.append(idx)
-            cands[lm.id] = ids
-        return pairs, cands
-
-    def _candidates(
-        self,
-        pairs: list[Triangulated],
-        cands: dict[int, list[int]],
-        regions: list[tuple[MapLandmark, SearchRegion]],
-        geometry: ImageGeometry,
-        result: DetectionResult,
-    ) -> tuple[dict[int, list[tuple[int, float]]], dict[int, list[int]]]:
-        """Step 5: candidates per landmark, gated in the image against Eq. (13), (14), and
-        checked against the landmark's extent. Returns, per landmark id with candidates, the
-        gated ones ``(pair index, squared image distance)`` and every extent-checked pair of
-        its window (the support of step 6: the right hypothesis moves the others' predicted
-        columns, often out of the gates drawn around the wrong prediction)."""
-        cfg = self.config
-        gated: dict[int, list[tuple[int, float]]] = {}
-        by_id = {lm.id: lm for lm, _ in regions}
-        # All (region, candidate) combinations at once for the gate; the extent check (a few
-        # rows of arithmetic) only for the ones that pass it.
-        flat = [(k, idx) for k, (lm, _) in enumerate(regions) for idx in cands[lm.id]]
-        if flat:
-            rk = np.array([k for k, _ in flat], dtype=np.intp)
-            pk = np.array([idx for _, idx in flat], dtype=np.intp)
-            inv = np.linalg.inv(np.array([r.cov for _, r in regions]))[rk]
-            image = np.array([r.image for _, r in regions])[rk]
-            meas = np.array([[pr.xl, pr.xr] for pr in pairs])[pk]
-            e = meas - image
-            t0 = e[:, 0] * inv[:, 0, 0] + e[:, 1] * inv[:, 1, 0]
-            t1 = e[:, 0] * inv[:, 0, 1] + e[:, 1] * inv[:, 1, 1]
-            d2_all = t0 * e[:, 0] + t1 * e[:, 1]
-            passed = d2_all <= cfg.gate_chi2
-            result.rejected_gate += int(np.count_nonzero(~passed))
-            for j in np.flatnonzero(passed).tolist():
-                lm = regions[int(rk[j])][0]
-                idx = int(pk[j])
-                if not self._extent_ok(pairs[idx], lm, geometry, pairs):
-                    result.rejected_extent += 1
-                    continue
-                gated.setdefault(lm.id, []).append((idx, float(d2_all[j])))
-        result.candidates = sum(len(v) for v in gated.values())
-        windowed = {
-            lid: [
-                idx
-                for idx in cands.get(lid, [])
-                if any(idx == g for g, _ in gated[lid])
-                or self._extent_ok(pairs[idx], by_id[lid], geometry, pairs)
-            ]
-            for lid in gated
-        }
-        return gated, windowed
 
     def _associate(
         self,
@@ -817,101 +466,3 @@ class SegmentDetector:
                 result.mode = 'none'
                 assignment = {}
         return assignment
-
-    def _report(
-        self,
-        assignment: dict[int, int],
-        x: FloatArray,
-        regions: list[tuple[MapLandmark, SearchRegion]],
-        geometry: ImageGeometry,
-        result: DetectionResult,
-    ) -> dict[int, int]:
-        """Step 7: the associations the reporting rules let through (``result.reported``)."""
-        cfg = self.config
-        if cfg.associate_border:
-            result.reported = sorted(r.landmark_id for _, r in regions)
-            return assignment
-        by_id = {lm.id: lm for lm, _ in regions}
-        inside = {r.landmark_id for _, r in regions if r.inside}
-        if (
-            cfg.report_from_pair
-            and result.mode == 'pair'
-            and result.implied_cov is not None
-            and result.pair_landmarks is not None
-            and (result.support >= 1 or inside.intersection(result.pair_landmarks))
-        ):
-            # Section 3.3's visibility again, from the pose the pair established: with a
-            # large predicted uncertainty the predicted windows leave the image or reach an
-            # occluding edge, although the landmark is plainly in view. Only when a third
-            # landmark supports the pair or one of the pair is reported anyway, and not for
-            # corners (measured: those are where the false associations came from).
-            extra = sorted(v for v in set(assignment.values()) - inside if not by_id[v].corner)
-            inside |= self._visible_from(
-                result.implied_pose, result.implied_cov, float(x[3]), extra, geometry
-            )
-        result.reported = sorted(inside)
-        kept = {k: v for k, v in assignment.items() if v in inside}
-        if not kept and cfg.report_when_empty:
-            # nothing passed the reporting rules: report the associations of landmarks on
-            # faces anyway (not corners), and let the filter's gates judge them
-            kept = {k: v for k, v in assignment.items() if not by_id[v].corner}
-            result.reported = sorted(set(kept.values()))
-        return kept
-
-    def _triangulated(self, sp: SegmentPair, xl: float, xr: float) -> Triangulated | None:
-        image = np.array([xl, xr])
-        if not xl - xr > 0.0:
-            return None
-        o = stereo.triangulate(image, self.rig)  # Eq. (5)
-        cov = stereo.triangulation_covariance(image, self.rig, self.config.sigma_pixel)  # Eq. (8)
-        return Triangulated(sp, o, cov, xl, xr)
-
-    def _extent_ok(
-        self,
-        pr: Triangulated,
-        lm: MapLandmark,
-        geometry: ImageGeometry,
-        pairs: list[Triangulated] | None = None,
-    ) -> bool:
-        """Do the segment's ends agree with ``z_max`` / ``z_min`` at the measured depth?
-
-        With ``pairs``, the pieces of one edge count together: every pair within ``PIECE_PX``
-        of this one in both images. An occluding edge in front of a background that changes
-        brightness (a wall, then a window, then the floor) flips its polarity along its
-        length, and the extraction gives one segment per polarity.
-        """
-        depth = float(pr.o[1])
-        f = self.rig.focal_length
-        v_top = row_of(lm.z_max, depth, geometry, f)
-        v_bot = row_of(lm.z_min, depth, geometry, f)
-        lo, hi = 0.0, float(geometry.height - 1)
-        p_top, p_bot = min(max(v_top, lo), hi), min(max(v_bot, lo), hi)
-        predicted = p_bot - p_top + 1.0
-        if predicted < 2.0:
-            return False
-        tol = self._extent_tolerance(v_bot - v_top + 1.0)
-        pieces = [pr]
-        if pairs is not None:
-            pieces = [
-                q for q in pairs if abs(q.xl - pr.xl) <= PIECE_PX and abs(q.xr - pr.xr) <= PIECE_PX
-            ] or [pr]
-        spans = sorted(
-            (
-                0.5 * (q.pair.left.top + q.pair.right.top),
-                0.5 * (q.pair.left.bottom + q.pair.right.bottom),
-            )
-            for q in pieces
-        )
-        top = spans[0][0]
-        bottom = max(b for _, b in spans)
-        if not lm.corner and (top < p_top - tol or bottom > p_bot + tol):
-            return False
-        covered, reach = 0.0, -math.inf
-        for a, b in spans:  # the union of the pieces' rows inside the predicted extent
-            a, b = max(a, p_top, reach), min(b, p_bot)
-            if b >= a:
-                covered += b - a + 1.0
-                reach = b + 1.0
-        clipped = v_top < lo and v_bot > hi
-        need = self.config.min_coverage_clipped if clipped else self.config.min_coverage
-        return covered >= need * predicted
