@@ -34,7 +34,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.perception.segments import Segment, join_pieces
 
 
@@ -140,8 +142,8 @@ class MatchTables:
 
     def match(
         self,
-        li: np.ndarray,
-        ri: np.ndarray,
+        li: NDArray[np.intp],
+        ri: NDArray[np.intp],
         disparity_range: tuple[float, float],
         ascending: bool = False,
     ) -> list[SegmentPair]:
@@ -213,7 +215,7 @@ class MatchTables:
         return edge
 
 
-def _dp(sl: list[list[float]], li: np.ndarray) -> list[tuple[int, int, float]]:
+def _dp(sl: list[list[float]], li: NDArray[np.intp]) -> list[tuple[int, int, float]]:
     """The order-preserving set of pairs with the largest total similarity over the table
     ``sl`` (rows: left segments ``li``; columns: right segments, their positions returned):
     ``(left index, column, similarity)`` in order."""
@@ -270,10 +272,13 @@ def dp_order(segments: list[Segment], collinear_px: float) -> list[int]:
     """
     u = np.array([s.u for s in segments], dtype=float)
     top = np.array([s.top for s in segments], dtype=float)
-    return columns(u, top, collinear_px)[0].tolist()
+    order: list[int] = columns(u, top, collinear_px)[0].tolist()
+    return order
 
 
-def columns(u: np.ndarray, top: np.ndarray, collinear_px: float) -> tuple[np.ndarray, np.ndarray]:
+def columns(
+    u: FloatArray, top: FloatArray, collinear_px: float
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """The DP's order (:func:`dp_order`) of segments at columns ``u`` with first rows ``top``,
     and per segment the index of its *column*: from the leftmost segment not yet in a column,
     the segments whose ``u`` is within ``collinear_px`` of it."""
@@ -291,8 +296,8 @@ def columns(u: np.ndarray, top: np.ndarray, collinear_px: float) -> tuple[np.nda
 
 
 def _column_extent(
-    top: np.ndarray, bottom: np.ndarray, column: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+    top: FloatArray, bottom: FloatArray, column: NDArray[np.intp]
+) -> tuple[FloatArray, FloatArray]:
     """Per segment, the first and last row of all the segments of its column (:func:`columns`)."""
     n = int(column.max()) + 1 if len(column) else 0
     c_top = np.full(n, np.inf)
@@ -302,14 +307,14 @@ def _column_extent(
     return c_top[column], c_bottom[column]
 
 
-def _ranks(order: np.ndarray) -> np.ndarray:
+def _ranks(order: NDArray[np.intp]) -> NDArray[np.intp]:
     """``rank[i]``: the position of index ``i`` in ``order``."""
     rank = np.empty(len(order), dtype=np.intp)
     rank[order] = np.arange(len(order))
     return rank
 
 
-def _attributes(segs: list[Segment]) -> np.ndarray:
+def _attributes(segs: list[Segment]) -> FloatArray:
     """Rows: u, v_mid, slope, top, bottom, polarity, strength, grey left, grey right."""
     return np.array(
         [
@@ -325,10 +330,10 @@ def _similarity_matrix(
     ls: list[Segment],
     rs: list[Segment],
     params: MatchParams,
-    a: np.ndarray | None = None,
-    b: np.ndarray | None = None,
-    lines: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
-) -> np.ndarray:
+    a: FloatArray | None = None,
+    b: FloatArray | None = None,
+    lines: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None,
+) -> FloatArray:
     """:func:`similarity` of every left/right pair at once, shape (len(ls), len(rs)); ``a``,
     ``b``: the :func:`_attributes` of ``ls`` and ``rs`` as ``(9, n, 1)`` and ``(9, 1, m)``, if
     already at hand.
@@ -362,14 +367,15 @@ def _similarity_matrix(
 
 
 def _extent_terms(
-    params: MatchParams, ta: np.ndarray, ba: np.ndarray, tb: np.ndarray, bb: np.ndarray
-) -> np.ndarray:
+    params: MatchParams, ta: FloatArray, ba: FloatArray, tb: FloatArray, bb: FloatArray
+) -> FloatArray:
     """The weighted overlap and length terms of row spans ``ta..ba`` and ``tb..bb``."""
     overlap = np.maximum(np.minimum(ba, bb) - np.maximum(ta, tb) + 1.0, 0.0)
     union = np.maximum(ba, bb) - np.minimum(ta, tb) + 1.0
     la, lb = ba - ta + 1.0, bb - tb + 1.0
     length = np.minimum(la, lb) / np.maximum(la, lb)
-    return params.w_overlap * overlap / union + params.w_length * length
+    terms: FloatArray = params.w_overlap * overlap / union + params.w_length * length
+    return terms
 
 
 def _overlap_mid(a: Segment, b: Segment) -> float | None:

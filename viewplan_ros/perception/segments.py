@@ -352,7 +352,8 @@ def extract_segments(
     gx = np.ascontiguousarray(
         cv2.Sobel(patch, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)[
             v0 - b0 : v1 - b0 + 1 : step
-        ]
+        ],
+        dtype=np.int16,  # CV_16S already: typing only, no conversion
     )
     n_rows, n_cols = gx.shape
     # Candidates: |Sobel x| >= threshold (exact integer tests, no rounding) in the requested
@@ -363,7 +364,7 @@ def extract_segments(
         return []
     mag = np.abs(gx)
     threshold = float(params.edge_threshold * _SOBEL_GAIN)
-    cand = cv2.compare(mag[:, c_lo:c_hi], threshold, cv2.CMP_GE)
+    cand = cv2.compare(mag[:, c_lo:c_hi], threshold, cv2.CMP_GE)  # type: ignore[call-overload]  # cv2 takes a scalar src2; its stubs do not
     points = cv2.findNonZero(cand)
     if points is None:
         return []
@@ -421,7 +422,8 @@ def _chains(
     if n <= 1:
         return []
     gxf = gx.ravel()
-    lab = 2 * labels.ravel()[flat] + (gxf[flat] > 0)
+    label_of: NDArray[np.int32] = np.asarray(labels, dtype=np.int32).ravel()  # CV_32S already
+    lab = 2 * label_of[flat] + (gxf[flat] > 0)
     rr = flat // n_cols
     # Row span of every (component, sign) first, so that the short ones -- most of them: texture
     # and noise -- are dropped before any sorting or fitting.
