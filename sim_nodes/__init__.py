@@ -6,5 +6,8 @@
 * :mod:`sim_nodes.ros_messages` — message conversions at the node boundary;
 * :mod:`sim_nodes.base_sim_node`, :mod:`sim_nodes.stereo_camera_sim_node` — the two nodes.
 
+Imports viewplan_ros.core (the models) and viewplan_ros.ros (the topic and command contract)
+only; the evaluation layer takes the renderer from here.
+
 See docs/sim.md (the simulator), docs/interfaces.md (topics), docs/parameters.md (parameters).
 """

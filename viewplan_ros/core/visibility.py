@@ -7,7 +7,7 @@ here, on the polygons of the map (shapely 2, vectorised over every sight line at
 * :meth:`Occluders.sight_blocked` (:meth:`Occluders.sight_blocked_from` for many origins): the
   *line of sight* from the camera to the landmark crosses an obstacle. The one rule of what an
   obstacle hides, for the landmark planner (``viewplan_ros.planning.landmarks``: which landmarks
-  to look at) and for the detector (``viewplan_ros.perception.detector``: which to search and
+  to look at) and for the detector (``viewplan_ros.perception.windows``: which to search and
   report, and which map edges can be mistaken for a landmark), so that the two agree on what is
   in sight by construction, not by convention.
 * :meth:`Occluders.wedge_blocked` (the detector's reporting rule): an obstacle may hide the
