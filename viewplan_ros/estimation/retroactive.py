@@ -143,6 +143,7 @@ class RetroactiveEstimator:
         self._views: deque[Viewpoint] = deque([first], maxlen=self.history)
         if self.stamp_tolerance is None:
             self.stamp_tolerance = 0.25 * self.cycle_time
+        self._tolerance: float = float(self.stamp_tolerance)  # resolved, for the comparisons
 
     # --- queries -----------------------------------------------------------------------------
 
@@ -159,7 +160,7 @@ class RetroactiveEstimator:
     def find(self, stamp: float) -> Viewpoint | None:
         """The viewpoint captured within the tolerance of ``stamp``, if it is in the history."""
         best = min(self._views, key=lambda v: abs(v.stamp - stamp))
-        return best if abs(best.stamp - stamp) <= self.stamp_tolerance else None
+        return best if abs(best.stamp - stamp) <= self._tolerance else None
 
     # --- inputs ------------------------------------------------------------------------------
 
@@ -208,7 +209,7 @@ class RetroactiveEstimator:
                 if view.anchored:
                     break  # captures come in order: nothing older is still waiting for one
                 bound = view.stamp if view.earliest is None else min(view.stamp, view.earliest)
-                if bound <= stamp + self.stamp_tolerance:
+                if bound <= stamp + self._tolerance:
                     delta = stamp - view.stamp
                     for later in views[i:]:
                         later.stamp += delta
@@ -228,7 +229,7 @@ class RetroactiveEstimator:
         """
         if not np.isfinite(stamp) or not all(o.is_finite() for o in observations):
             return self._count('non_finite')
-        if stamp < self._views[0].stamp - self.stamp_tolerance:
+        if stamp < self._views[0].stamp - self._tolerance:
             return self._count('too_late')
         view = self.find(stamp)
         if view is None:
