@@ -417,9 +417,24 @@ def ros_environment(
 # overwritten it long before: measured with this package's IMAGE_QOS, 20 bursts of
 # (2 camera_info + 2 640x480 images) 0.15 s apart to the recorder lost camera_info samples in 3 of
 # 4 runs (up to 10 of 20) with the default, none in 4 runs with a 50 ms heartbeat.
+# Participants announce themselves every 3 s by default (after 5 announcements 0.1 s apart at
+# creation), and a participant that starts later than another often meets it only at that one's
+# next announcement: measured, two nodes started 0.5-2.5 s apart saw each other after 2.2-3.4 s;
+# with a 0.1 s announcement period after 0.01-0.35 s. bringup's children start within a second
+# or two of each other and base_sim waits for all of them, so every run paid up to 3 s at
+# start-up (and a restarted node as much again). The announcements are a few hundred bytes.
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- written by viewplan-bringup: faster reliable repair for every writer (see bringup.py) -->
+<!-- written by viewplan-bringup: faster discovery and reliable repair (see bringup.py) -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="viewplan_default_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement><sec>0</sec><nanosec>100000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <publisher profile_name="viewplan_default_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
