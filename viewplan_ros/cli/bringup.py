@@ -233,9 +233,31 @@ def _sources_key() -> str:
     return h.hexdigest()
 
 
-def _params_cache_file() -> Path:
+PARAMS_CACHE_KEEP = 8  # cache files kept, one per source tree (the newest)
+
+
+def _params_cache_file(key: str) -> Path:
+    """The cache file of one set of sources: one file per key, so that two source trees (a
+    worktree and the installed package, say) used in turn do not evict each other's (measured
+    with one shared file: each run after the other tree's imported all five node modules again,
+    2.5-4.7 s on a loaded 2-core machine)."""
     base = os.environ.get('XDG_CACHE_HOME') or str(Path.home() / '.cache')
-    return Path(base) / 'viewplan_ros' / 'declared_params.json'
+    return Path(base) / 'viewplan_ros' / f'declared_params-{key[:16]}.json'
+
+
+def _prune_params_cache(keep: Path) -> None:
+    """Remove all but the :data:`PARAMS_CACHE_KEEP` newest cache files (``keep`` stays)."""
+    try:
+        files = sorted(
+            keep.parent.glob('declared_params-*.json'),
+            key=lambda f: f.stat().st_mtime,
+            reverse=True,
+        )
+        for f in files[PARAMS_CACHE_KEEP:]:
+            if f != keep:
+                f.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 _PARAMS_CACHE: dict[str, Any] = {}
@@ -247,12 +269,12 @@ def _node_params(module: str) -> dict[str, Any] | None:
 
     Importing a node module to read them costs what the node's own start costs (measured on a
     loaded 2-core machine: 4.3 s for all five nodes, before any process could start), so they are
-    cached in ``$XDG_CACHE_HOME/viewplan_ros/declared_params.json`` (``~/.cache``), keyed by the
-    sources (:func:`_sources_key`): any edit, install or other Python reads them afresh."""
+    cached in ``$XDG_CACHE_HOME/viewplan_ros/declared_params-KEY.json`` (``~/.cache``), keyed by
+    the sources (:func:`_sources_key`): any edit, install or other Python reads them afresh."""
     if not _PARAMS_CACHE:
         _PARAMS_CACHE['key'] = key = _sources_key()
         try:
-            data = json.loads(_params_cache_file().read_text(encoding='utf-8'))
+            data = json.loads(_params_cache_file(key).read_text(encoding='utf-8'))
             _PARAMS_CACHE['modules'] = data['modules'] if data.get('key') == key else {}
         except (OSError, ValueError, KeyError, TypeError, AttributeError):
             _PARAMS_CACHE['modules'] = {}
@@ -267,11 +289,12 @@ def _node_params(module: str) -> dict[str, Any] | None:
             None if params is None else [[p.name, p.default, p.low, p.high] for p in params]
         )
         try:
-            path = _params_cache_file()
+            path = _params_cache_file(_PARAMS_CACHE['key'])
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
             tmp.write_text(json.dumps({'key': _PARAMS_CACHE['key'], 'modules': modules}))
             os.replace(tmp, path)
+            _prune_params_cache(path)
         except (OSError, TypeError, ValueError):
             pass  # no cache: validation imports the modules every time
     rows = modules[module]
