@@ -1275,6 +1275,8 @@ class Supervisor:
         self.progress = _Progress(sys.stderr if err is None else err)
         self.children: list[Child] = []
         self.recorder: Child | None = None
+        self.monitor: Any = None  # bringup's own node, and its executor (_start_monitor)
+        self.executor: Any = None
         self.log = RunLog(plan.scenario)
         self.end = EndState()
         self.reason = 'interrupted'
@@ -1395,21 +1397,8 @@ class Supervisor:
         """Start, watch and stop the run; None if a signal came before any process started
         (the message says so)."""
         self._prepare()
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-
         plan = self.plan
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        context = rclpy.Context()
-        rclpy.init(
-            args=['bringup', '--ros-args', *plan._ns_args(), *plan.ros_args],
-            context=context,
-            signal_handler_options=SignalHandlerOptions.NO,
-        )
-        self.monitor = _make_monitor(plan.scenario, self.log, self.end, context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.monitor)
         self.t0 = time.monotonic()
         env = self.env
         self.progress.message(
@@ -1425,10 +1414,18 @@ class Supervisor:
             )
             return None
         starting: set[str] = set()  # children stopped while perhaps still starting
+        context: Any = None
         try:
+            # Without a recorder to wait for, the children start before bringup's own node:
+            # they take a second or more to import and build theirs, and base_sim waits for
+            # the monitor anyway (measured: importing rclpy, initialising and building the
+            # monitor took 0.3-0.6 s, all of it before the first child started).
+            if self.recorder is None:
+                self._start_children()
+            context = self._start_monitor()
             if self.recorder is not None:
                 self._start_recorder(self.recorder)
-            self._start_children()
+                self._start_children()
             self.late_warned = not any(c.name == 'base_sim' for c in self.children)
             if not plan.base_here:
                 self.monitor.subscribe()
@@ -1442,9 +1439,10 @@ class Supervisor:
                 signal.signal(s, h)
             self.progress.show(self.log, time.monotonic() - self.t0, force=True)
             starting, codes = self._stop()
-            self.executor.shutdown()
-            self.monitor.destroy_node()
-            rclpy.try_shutdown(context=context)
+            if context is not None:
+                self.executor.shutdown()
+                self.monitor.destroy_node()
+                context.try_shutdown()
         return RunResult(
             self.reason,
             self.detail,
@@ -1455,6 +1453,24 @@ class Supervisor:
             time.monotonic(),
             None if self.recorder is None else self.recorder.tail(1),
         )
+
+    def _start_monitor(self) -> Any:
+        """rclpy, bringup's own context and its monitor node (not yet subscribed); the
+        context."""
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        context = rclpy.Context()
+        rclpy.init(
+            args=['bringup', '--ros-args', *self.plan._ns_args(), *self.plan.ros_args],
+            context=context,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
+        self.monitor = _make_monitor(self.plan.scenario, self.log, self.end, context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.monitor)
+        return context
 
     def _watch(self) -> None:
         """Spin until the first end event (module text, step 5); sets the reason and detail."""
@@ -1593,7 +1609,7 @@ class Supervisor:
         graph: SIGTERM first, see :func:`stop_children`) and the exit codes."""
         try:
             in_graph = {n for n, _ns in self.monitor.get_node_names_and_namespaces()}
-        except Exception:  # noqa: BLE001 - no graph: treat every child as starting
+        except Exception:  # noqa: BLE001 - no graph (or no monitor): every child as starting
             in_graph = set()
         starting = {c.name for c in self._all()} - in_graph
         codes = stop_children(self.children, starting=starting)
