@@ -204,4 +204,6 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    raise SystemExit(main())
+    from viewplan_ros.ros.node_common import exit_process  # skips the interpreter's teardown
+
+    exit_process(main())

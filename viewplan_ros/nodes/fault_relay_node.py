@@ -14,7 +14,6 @@ but its point layout (for the NaN); it injects faults, it filters none.
 from __future__ import annotations
 
 import copy
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,4 +147,6 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    from viewplan_ros.ros.node_common import exit_process  # skips the interpreter's teardown
+
+    exit_process(main())

@@ -61,7 +61,6 @@ setting); with a noisy pan the localizer's estimate would have to be carried too
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 
@@ -423,4 +422,6 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    from viewplan_ros.ros.node_common import exit_process  # skips the interpreter's teardown
+
+    exit_process(main())

@@ -431,4 +431,6 @@ def _run(args_all: list[str]) -> int:
 
 
 if __name__ == '__main__':
-    raise SystemExit(main())
+    from viewplan_ros.ros.node_common import exit_process  # skips the interpreter's teardown
+
+    exit_process(main())

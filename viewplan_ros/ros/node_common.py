@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import signal
 import sys
 import threading
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from types import FrameType
-from typing import Any, Protocol, TypeVar
+from typing import Any, NoReturn, Protocol, TypeVar
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -412,3 +413,27 @@ def _run_node(factory: Callable[[], Node], args: Iterable[str] | None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def exit_process(status: int) -> NoReturn:
+    """End a node's process with ``status`` once its ``main`` has returned: the node destroyed
+    (with it the DDS participant, which tells the others it has gone), the context shut down,
+    a recorder's bag closed. For ``if __name__ == '__main__'`` only, never in a process that
+    goes on (a test calling ``main``).
+
+    What is left is Python's own teardown of every module and object, which only frees memory
+    the process gives back anyway: measured 0.8-1.5 s per node on a loaded 2-core machine (about
+    1 s of every run's shut-down, the nodes stopping at once), under 0.1 s skipped. Python's
+    and C's buffered output is flushed first."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)  # C stdio: rcutils' console output
+    except (OSError, AttributeError):
+        pass
+    os._exit(status)
