@@ -15,7 +15,8 @@
    else one derived from this process's id (1..100); discovery ``localhost`` unless
    ``--discovery subnet`` (or ``ROS_AUTOMATIC_DISCOVERY_RANGE`` in the environment) opens it.
 3. Starts, with ``--record``, the recorder (:mod:`viewplan_ros.nodes.recorder_node`) and waits
-   until it has subscribed; then every node at once as ``python -m MODULE --ros-args --params-file
+   until it has subscribed; then every node at once (without ``--record`` before bringup's own
+   monitor node, which they do not need) as ``python -m MODULE --ros-args --params-file
    P -p scenario:=S -p use_sim_time:=true`` (``base_sim`` with ``use_sim_time:=false``, ``seed``
    and ``rate_factor``, or ``skip_ahead:=true`` for ``--rate max``: it publishes ``/clock``, and
    holds the start-up viewpoint until the other nodes are in its graph with their readers,
