@@ -227,8 +227,10 @@ def test_recorder_interrupted(
         try:
             start = time.monotonic()
             if phase == 'writing':
+                # starting and matching is not stopping: START_TIMEOUT (seen at load 12 on 2
+                # cores: 2 of 12 recorders had not matched within EXIT_TIMEOUT, 10 s)
                 while not pub.all_matched():
-                    assert time.monotonic() - start < EXIT_TIMEOUT, 'recorder never matched'
+                    assert time.monotonic() - start < START_TIMEOUT, 'recorder never matched'
                     assert proc.poll() is None, proc.communicate()
                     pub.step()
                     executor.spin_once(timeout_sec=TICK)
