@@ -15,7 +15,8 @@
    else one derived from this process's id (1..100); discovery ``localhost`` unless
    ``--discovery subnet`` (or ``ROS_AUTOMATIC_DISCOVERY_RANGE`` in the environment) opens it.
 3. Starts, with ``--record``, the recorder (:mod:`viewplan_ros.nodes.recorder_node`) and waits
-   until it has subscribed; then every node at once as ``python -m MODULE --ros-args --params-file
+   until it has subscribed; then every node at once (without ``--record`` before bringup's own
+   monitor node, which they do not need) as ``python -m MODULE --ros-args --params-file
    P -p scenario:=S -p use_sim_time:=true`` (``base_sim`` with ``use_sim_time:=false``, ``seed``
    and ``rate_factor``, or ``skip_ahead:=true`` for ``--rate max``: it publishes ``/clock``, and
    holds the start-up viewpoint until the other nodes are in its graph with their readers,
@@ -233,9 +234,31 @@ def _sources_key() -> str:
     return h.hexdigest()
 
 
-def _params_cache_file() -> Path:
+PARAMS_CACHE_KEEP = 8  # cache files kept, one per source tree (the newest)
+
+
+def _params_cache_file(key: str) -> Path:
+    """The cache file of one set of sources: one file per key, so that two source trees (a
+    worktree and the installed package, say) used in turn do not evict each other's (measured
+    with one shared file: each run after the other tree's imported all five node modules again,
+    2.5-4.7 s on a loaded 2-core machine)."""
     base = os.environ.get('XDG_CACHE_HOME') or str(Path.home() / '.cache')
-    return Path(base) / 'viewplan_ros' / 'declared_params.json'
+    return Path(base) / 'viewplan_ros' / f'declared_params-{key[:16]}.json'
+
+
+def _prune_params_cache(keep: Path) -> None:
+    """Remove all but the :data:`PARAMS_CACHE_KEEP` newest cache files (``keep`` stays)."""
+    try:
+        files = sorted(
+            keep.parent.glob('declared_params-*.json'),
+            key=lambda f: f.stat().st_mtime,
+            reverse=True,
+        )
+        for f in files[PARAMS_CACHE_KEEP:]:
+            if f != keep:
+                f.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 _PARAMS_CACHE: dict[str, Any] = {}
@@ -247,12 +270,12 @@ def _node_params(module: str) -> dict[str, Any] | None:
 
     Importing a node module to read them costs what the node's own start costs (measured on a
     loaded 2-core machine: 4.3 s for all five nodes, before any process could start), so they are
-    cached in ``$XDG_CACHE_HOME/viewplan_ros/declared_params.json`` (``~/.cache``), keyed by the
-    sources (:func:`_sources_key`): any edit, install or other Python reads them afresh."""
+    cached in ``$XDG_CACHE_HOME/viewplan_ros/declared_params-KEY.json`` (``~/.cache``), keyed by
+    the sources (:func:`_sources_key`): any edit, install or other Python reads them afresh."""
     if not _PARAMS_CACHE:
         _PARAMS_CACHE['key'] = key = _sources_key()
         try:
-            data = json.loads(_params_cache_file().read_text(encoding='utf-8'))
+            data = json.loads(_params_cache_file(key).read_text(encoding='utf-8'))
             _PARAMS_CACHE['modules'] = data['modules'] if data.get('key') == key else {}
         except (OSError, ValueError, KeyError, TypeError, AttributeError):
             _PARAMS_CACHE['modules'] = {}
@@ -267,11 +290,12 @@ def _node_params(module: str) -> dict[str, Any] | None:
             None if params is None else [[p.name, p.default, p.low, p.high] for p in params]
         )
         try:
-            path = _params_cache_file()
+            path = _params_cache_file(_PARAMS_CACHE['key'])
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
             tmp.write_text(json.dumps({'key': _PARAMS_CACHE['key'], 'modules': modules}))
             os.replace(tmp, path)
+            _prune_params_cache(path)
         except (OSError, TypeError, ValueError):
             pass  # no cache: validation imports the modules every time
     rows = modules[module]
@@ -417,9 +441,24 @@ def ros_environment(
 # overwritten it long before: measured with this package's IMAGE_QOS, 20 bursts of
 # (2 camera_info + 2 640x480 images) 0.15 s apart to the recorder lost camera_info samples in 3 of
 # 4 runs (up to 10 of 20) with the default, none in 4 runs with a 50 ms heartbeat.
+# Participants announce themselves every 3 s by default (after 5 announcements 0.1 s apart at
+# creation), and a participant that starts later than another often meets it only at that one's
+# next announcement: measured, two nodes started 0.5-2.5 s apart saw each other after 2.2-3.4 s;
+# with a 0.1 s announcement period after 0.01-0.35 s. bringup's children start within a second
+# or two of each other and base_sim waits for all of them, so every run paid up to 3 s at
+# start-up (and a restarted node as much again). The announcements are a few hundred bytes.
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- written by viewplan-bringup: faster reliable repair for every writer (see bringup.py) -->
+<!-- written by viewplan-bringup: faster discovery and reliable repair (see bringup.py) -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="viewplan_default_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement><sec>0</sec><nanosec>100000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <publisher profile_name="viewplan_default_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
@@ -1237,6 +1276,8 @@ class Supervisor:
         self.progress = _Progress(sys.stderr if err is None else err)
         self.children: list[Child] = []
         self.recorder: Child | None = None
+        self.monitor: Any = None  # bringup's own node, and its executor (_start_monitor)
+        self.executor: Any = None
         self.log = RunLog(plan.scenario)
         self.end = EndState()
         self.reason = 'interrupted'
@@ -1357,21 +1398,8 @@ class Supervisor:
         """Start, watch and stop the run; None if a signal came before any process started
         (the message says so)."""
         self._prepare()
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-
         plan = self.plan
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        context = rclpy.Context()
-        rclpy.init(
-            args=['bringup', '--ros-args', *plan._ns_args(), *plan.ros_args],
-            context=context,
-            signal_handler_options=SignalHandlerOptions.NO,
-        )
-        self.monitor = _make_monitor(plan.scenario, self.log, self.end, context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.monitor)
         self.t0 = time.monotonic()
         env = self.env
         self.progress.message(
@@ -1387,10 +1415,18 @@ class Supervisor:
             )
             return None
         starting: set[str] = set()  # children stopped while perhaps still starting
+        context: Any = None
         try:
+            # Without a recorder to wait for, the children start before bringup's own node:
+            # they take a second or more to import and build theirs, and base_sim waits for
+            # the monitor anyway (measured: importing rclpy, initialising and building the
+            # monitor took 0.3-0.6 s, all of it before the first child started).
+            if self.recorder is None:
+                self._start_children()
+            context = self._start_monitor()
             if self.recorder is not None:
                 self._start_recorder(self.recorder)
-            self._start_children()
+                self._start_children()
             self.late_warned = not any(c.name == 'base_sim' for c in self.children)
             if not plan.base_here:
                 self.monitor.subscribe()
@@ -1404,9 +1440,10 @@ class Supervisor:
                 signal.signal(s, h)
             self.progress.show(self.log, time.monotonic() - self.t0, force=True)
             starting, codes = self._stop()
-            self.executor.shutdown()
-            self.monitor.destroy_node()
-            rclpy.try_shutdown(context=context)
+            if context is not None:
+                self.executor.shutdown()
+                self.monitor.destroy_node()
+                context.try_shutdown()
         return RunResult(
             self.reason,
             self.detail,
@@ -1417,6 +1454,24 @@ class Supervisor:
             time.monotonic(),
             None if self.recorder is None else self.recorder.tail(1),
         )
+
+    def _start_monitor(self) -> Any:
+        """rclpy, bringup's own context and its monitor node (not yet subscribed); the
+        context."""
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        context = rclpy.Context()
+        rclpy.init(
+            args=['bringup', '--ros-args', *self.plan._ns_args(), *self.plan.ros_args],
+            context=context,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
+        self.monitor = _make_monitor(self.plan.scenario, self.log, self.end, context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.monitor)
+        return context
 
     def _watch(self) -> None:
         """Spin until the first end event (module text, step 5); sets the reason and detail."""
@@ -1555,7 +1610,7 @@ class Supervisor:
         graph: SIGTERM first, see :func:`stop_children`) and the exit codes."""
         try:
             in_graph = {n for n, _ns in self.monitor.get_node_names_and_namespaces()}
-        except Exception:  # noqa: BLE001 - no graph: treat every child as starting
+        except Exception:  # noqa: BLE001 - no graph (or no monitor): every child as starting
             in_graph = set()
         starting = {c.name for c in self._all()} - in_graph
         codes = stop_children(self.children, starting=starting)
