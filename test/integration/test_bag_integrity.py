@@ -424,12 +424,12 @@ RECORDER_STAGES = [
     ('return', 'rclpy/context.py:init'),  # rclpy initialised (rclpy would install handlers now)
     ('call', 'rosbags/rosbag2/writer.py:open'),  # the bag being opened
     ('call', 'rclpy/node.py:create_subscription'),  # the first subscription
-    ('call', 'rclpy/executors.py:spin_once'),  # the first spin
+    ('call', 'viewplan_ros/ros/node_common.py:new_executor'),  # before the first spin
 ]
 NODE_STAGES = [
     ('return', 'rclpy/context.py:init'),
     ('call', 'rclpy/node.py:create_publisher'),  # the node being built
-    ('call', 'rclpy/executors.py:spin_once'),
+    ('call', 'viewplan_ros/ros/node_common.py:new_executor'),  # before the first spin
 ]
 
 

@@ -63,7 +63,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -79,7 +79,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from viewplan_ros.ros.node_common import catch_stop_signals, stop_signals
+from viewplan_ros.ros.node_common import catch_stop_signals, new_executor, stop_signals
 
 BAG_VERSION: Literal[9] = 9
 
@@ -352,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def drain(node: RecorderNode, executor: SingleThreadedExecutor, signals: list[int]) -> None:
+def drain(node: RecorderNode, executor: Executor, signals: list[int]) -> None:
     """After a stop signal: write until quiet for :data:`QUIET_S`, at most :data:`DRAIN_S`, or
     until a second signal."""
     first = len(signals)
@@ -387,7 +387,7 @@ def _run(args_all: list[str]) -> int:
         return 2
     rclpy.init(args=['recorder', *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node: RecorderNode | None = None
-    executor: SingleThreadedExecutor | None = None
+    executor: Executor | None = None
     status = 0
     try:
         if stop_signals:  # stopped before anything was subscribed: no bag at all
@@ -404,7 +404,7 @@ def _run(args_all: list[str]) -> int:
             if not sep or not key:
                 raise ValueError(f'--custom {item!r}: expected KEY=VALUE')
             node.bag.writer.set_custom_data(key, value)
-        executor = SingleThreadedExecutor()
+        executor = new_executor()  # node_common's: the wait set no longer costs per message
         executor.add_node(node)
         print(f'recording {opts.output}', flush=True)
         while not stop_signals and rclpy.ok():
