@@ -30,6 +30,7 @@ from sim_nodes import ros_messages as rm
 from sim_nodes.render import POLE_RADIUS, WALL_HEIGHT, StereoRenderer
 from viewplan_ros.core.errors import ParameterError
 from viewplan_ros.core.scenario import load_scenario
+from viewplan_ros.ros import contract
 from viewplan_ros.ros.node_common import (
     IMAGE_QOS,
     LATCHED_READER_QOS,
@@ -120,17 +121,17 @@ class StereoCameraSimNode(Node):
         self.bad_triggers = 0
         self.stale_triggers = 0
         self.last_problem = ''
-        self.left_pub = self.create_publisher(Image, 'stereo/left/image_raw', IMAGE_QOS)
-        self.right_pub = self.create_publisher(Image, 'stereo/right/image_raw', IMAGE_QOS)
+        self.left_pub = self.create_publisher(Image, contract.LEFT_IMAGE, IMAGE_QOS)
+        self.right_pub = self.create_publisher(Image, contract.RIGHT_IMAGE, IMAGE_QOS)
         self.left_info_pub = self.create_publisher(
-            CameraInfo, 'stereo/left/camera_info', IMAGE_QOS
+            CameraInfo, contract.LEFT_CAMERA_INFO, IMAGE_QOS
         )
         self.right_info_pub = self.create_publisher(
-            CameraInfo, 'stereo/right/camera_info', IMAGE_QOS
+            CameraInfo, contract.RIGHT_CAMERA_INFO, IMAGE_QOS
         )
-        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, TELEMETRY_QOS)
         self.create_subscription(
-            PoseStamped, 'camera_trigger', self._on_trigger, LATCHED_READER_QOS
+            PoseStamped, contract.CAMERA_TRIGGER, self._on_trigger, LATCHED_READER_QOS
         )
         cam = self.scenario.camera
         self.get_logger().info(

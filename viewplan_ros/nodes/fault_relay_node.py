@@ -26,6 +26,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from viewplan_ros.core.errors import ParameterError
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.evaluation.faults import FaultInjector, FaultSpec, with_nan
+from viewplan_ros.ros import contract
 from viewplan_ros.ros.node_common import (
     RELIABLE_QOS,
     TELEMETRY_QOS,
@@ -115,9 +116,11 @@ class FaultRelayNode(Node):
             raise ParameterError(f'fault_relay: {exc}') from None
         cycle = load_scenario(p.scenario).robot.cycle_time
         self.injector: FaultInjector[PointCloud2] = FaultInjector(spec, cycle, p.seed)
-        self.pub = self.create_publisher(PointCloud2, 'detections', RELIABLE_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
-        self.create_subscription(PointCloud2, 'detections_raw', self._on_batch, RELIABLE_QOS)
+        self.pub = self.create_publisher(PointCloud2, contract.DETECTIONS, RELIABLE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, TELEMETRY_QOS)
+        self.create_subscription(
+            PointCloud2, contract.DETECTIONS_RAW, self._on_batch, RELIABLE_QOS
+        )
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._tick, clock=steady)
         self.create_timer(p.diagnostics_period, self._diagnose, clock=steady)

@@ -79,6 +79,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from viewplan_ros.ros import contract
 from viewplan_ros.ros.node_common import catch_stop_signals, new_executor, stop_signals
 
 BAG_VERSION: Literal[9] = 9
@@ -105,21 +106,21 @@ class TopicSpec:
 # are those whose publishers offer TRANSIENT_LOCAL (node_common.LATCHED_QOS and IMAGE_QOS,
 # base_sim's trigger).
 SYSTEM_TOPICS: tuple[TopicSpec, ...] = (
-    TopicSpec('command', 'sensor_msgs/msg/JointState'),
-    TopicSpec('camera_trigger', 'geometry_msgs/msg/PoseStamped', latched=True),
-    TopicSpec('stereo/left/image_raw', 'sensor_msgs/msg/Image', latched=True),
-    TopicSpec('stereo/right/image_raw', 'sensor_msgs/msg/Image', latched=True),
-    TopicSpec('stereo/left/camera_info', 'sensor_msgs/msg/CameraInfo', latched=True),
-    TopicSpec('stereo/right/camera_info', 'sensor_msgs/msg/CameraInfo', latched=True),
-    TopicSpec('detections', 'sensor_msgs/msg/PointCloud2'),
-    TopicSpec('pose', 'geometry_msgs/msg/PoseWithCovarianceStamped', latched=True),
-    TopicSpec('target_trajectory', 'nav_msgs/msg/Path', latched=True),
-    TopicSpec('markers', 'visualization_msgs/msg/MarkerArray', latched=True),
-    TopicSpec('ground_truth', 'geometry_msgs/msg/PoseStamped'),
-    TopicSpec('odom', 'nav_msgs/msg/Odometry'),
-    TopicSpec('joint_states', 'sensor_msgs/msg/JointState'),
-    TopicSpec('/clock', 'rosgraph_msgs/msg/Clock'),
-    TopicSpec('diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'),
+    TopicSpec(contract.COMMAND, 'sensor_msgs/msg/JointState'),
+    TopicSpec(contract.CAMERA_TRIGGER, 'geometry_msgs/msg/PoseStamped', latched=True),
+    TopicSpec(contract.LEFT_IMAGE, 'sensor_msgs/msg/Image', latched=True),
+    TopicSpec(contract.RIGHT_IMAGE, 'sensor_msgs/msg/Image', latched=True),
+    TopicSpec(contract.LEFT_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo', latched=True),
+    TopicSpec(contract.RIGHT_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo', latched=True),
+    TopicSpec(contract.DETECTIONS, 'sensor_msgs/msg/PointCloud2'),
+    TopicSpec(contract.POSE, 'geometry_msgs/msg/PoseWithCovarianceStamped', latched=True),
+    TopicSpec(contract.TARGET_TRAJECTORY, 'nav_msgs/msg/Path', latched=True),
+    TopicSpec(contract.MARKERS, 'visualization_msgs/msg/MarkerArray', latched=True),
+    TopicSpec(contract.GROUND_TRUTH, 'geometry_msgs/msg/PoseStamped'),
+    TopicSpec(contract.ODOM, 'nav_msgs/msg/Odometry'),
+    TopicSpec(contract.JOINT_STATES, 'sensor_msgs/msg/JointState'),
+    TopicSpec(contract.CLOCK, 'rosgraph_msgs/msg/Clock'),
+    TopicSpec(contract.DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray'),
 )
 
 

@@ -64,6 +64,7 @@ from viewplan_ros.perception.detector import (
 )
 from viewplan_ros.perception.matching import MatchParams
 from viewplan_ros.perception.segments import ExtractionParams, ImageGeometry
+from viewplan_ros.ros import contract
 from viewplan_ros.ros import convert as ros_convert
 from viewplan_ros.ros import detections as ros_detections
 from viewplan_ros.ros.node_common import (
@@ -273,31 +274,33 @@ class SegmentDetectorNode(Node):
         }
         self._warned: set[str] = set()
 
-        self.det_pub = self.create_publisher(PointCloud2, 'detections', RELIABLE_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', TELEMETRY_QOS)
+        self.det_pub = self.create_publisher(PointCloud2, contract.DETECTIONS, RELIABLE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, TELEMETRY_QOS)
         self.create_subscription(
-            Image, 'stereo/left/image_raw', lambda m: self._on_image('left', m), IMAGE_QOS
+            Image, contract.LEFT_IMAGE, lambda m: self._on_image('left', m), IMAGE_QOS
         )
         self.create_subscription(
-            Image, 'stereo/right/image_raw', lambda m: self._on_image('right', m), IMAGE_QOS
+            Image, contract.RIGHT_IMAGE, lambda m: self._on_image('right', m), IMAGE_QOS
         )
         self.create_subscription(
             CameraInfo,
-            'stereo/left/camera_info',
+            contract.LEFT_CAMERA_INFO,
             lambda m: self._on_info('left', m),
             CAMERA_INFO_QOS,
         )
         self.create_subscription(
             CameraInfo,
-            'stereo/right/camera_info',
+            contract.RIGHT_CAMERA_INFO,
             lambda m: self._on_info('right', m),
             CAMERA_INFO_QOS,
         )
         self.create_subscription(
-            PoseWithCovarianceStamped, 'pose', self._on_pose, LATCHED_READER_QOS
+            PoseWithCovarianceStamped, contract.POSE, self._on_pose, LATCHED_READER_QOS
         )
         if p.pan_joint:
-            self.create_subscription(JointState, 'joint_states', self._on_joints, TELEMETRY_QOS)
+            self.create_subscription(
+                JointState, contract.JOINT_STATES, self._on_joints, TELEMETRY_QOS
+            )
         # Wall-clock timers: housekeeping must go on when simulated time stands still.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.05, self._housekeeping, clock=steady)

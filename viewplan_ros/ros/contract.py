@@ -40,6 +40,13 @@ DIAGNOSTICS = 'diagnostics'
 JOINT_STATES = 'joint_states'
 GROUND_TRUTH = 'ground_truth'
 ODOM = 'odom'
+LEFT_IMAGE = 'stereo/left/image_raw'
+RIGHT_IMAGE = 'stereo/right/image_raw'
+LEFT_CAMERA_INFO = 'stereo/left/camera_info'
+RIGHT_CAMERA_INFO = 'stereo/right/camera_info'
+# the detector's output under ``viewplan-bringup --faults`` (remapped), the fault relay's input
+DETECTIONS_RAW = 'detections_raw'
+CLOCK = '/clock'  # global: one simulated clock for every namespace
 
 # --- frames (REP-103/105) ---------------------------------------------------------------------
 
