@@ -5,9 +5,11 @@
   detection, fusion and planning in between). Receive times are the bag's log times, all
   taken by one process, so no clocks are compared across processes.
 * the chain, stage by stage (median over the viewpoints, the same bag's log times):
-  trigger -> left image (render and image transport), image -> ``detections`` stamped with it
-  (detection), detections -> the next ``pose`` (fusion), that pose -> the next ``command``
-  (planning); with the transport between processes in each.
+  trigger -> the first image of its pair (render and image transport), first -> second image
+  (the detector starts on the second), second image -> ``detections`` stamped with it (detection),
+  detections -> the next ``pose`` (fusion), that pose -> the next ``command`` (planning); with
+  the transport between processes in each. The stages of one viewpoint add up to its trigger ->
+  command time.
 * speed-up: simulated seconds driven (first capture to the end of the run) per wall second
   over the same span.
 * ``--rate max`` (:func:`measure_max`): one corridor_8m ``viewplan-bringup --rate max`` run
@@ -36,8 +38,9 @@ from viewplan_ros.cli.benchmarks import Row
 REPO = Path(__file__).resolve().parents[3]
 # the chain's stages: (key, label), each from the previous stage's message to the next one's
 STAGES = {
-    'render': 'trigger -> image (render)',
-    'detect': 'image -> detections (detect)',
+    'render': 'trigger -> first image (render)',
+    'pair': 'first -> second image (pair)',
+    'detect': 'second image -> detections (detect)',
     'fuse': 'detections -> pose (fuse)',
     'plan': 'pose -> command (plan)',
 }
@@ -85,10 +88,16 @@ def measure(scenario: str = 'lab_13m', seed: int = 0, rate: float = 20.0) -> dic
         commands: list[int] = []
         poses: list[int] = []
         clock: list[tuple[int, float]] = []  # (log time [ns], simulated time [s])
-        by_stamp: dict[str, dict[int, int]] = {'trigger': {}, 'image': {}, 'detections': {}}
+        by_stamp: dict[str, dict[int, int]] = {
+            'trigger': {},
+            'image': {},
+            'right': {},
+            'detections': {},
+        }
         topics = {
             '/camera_trigger': 'trigger',
             '/stereo/left/image_raw': 'image',
+            '/stereo/right/image_raw': 'right',
             '/detections': 'detections',
         }
         with Reader(bag) as reader:
@@ -108,9 +117,11 @@ def measure(scenario: str = 'lab_13m', seed: int = 0, rate: float = 20.0) -> dic
                     by_stamp[topics[conn.topic]].setdefault(key, log_ns)
     pose_ns, cmd_all = np.array(sorted(poses)), np.array(sorted(commands))
     for key, trig in by_stamp['trigger'].items():
-        image, det = by_stamp['image'].get(key), by_stamp['detections'].get(key)
-        if image is None or det is None:
+        left, right = by_stamp['image'].get(key), by_stamp['right'].get(key)
+        det = by_stamp['detections'].get(key)
+        if left is None or right is None or det is None:
             continue
+        first, second = min(left, right), max(left, right)
         after = pose_ns[pose_ns > det]
         if not len(after):
             continue
@@ -118,7 +129,15 @@ def measure(scenario: str = 'lab_13m', seed: int = 0, rate: float = 20.0) -> dic
         if not len(cmd):
             continue
         for name, (a, b) in zip(
-            STAGES, ((trig, image), (image, det), (det, after[0]), (after[0], cmd[0])), strict=True
+            STAGES,
+            (
+                (trig, first),
+                (first, second),
+                (second, det),
+                (det, after[0]),
+                (after[0], cmd[0]),
+            ),
+            strict=True,
         ):
             stages[name].append(b - a)
     latencies = []
