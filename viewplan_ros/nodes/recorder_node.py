@@ -63,7 +63,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -79,7 +79,8 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from viewplan_ros.ros.node_common import catch_stop_signals, stop_signals
+from viewplan_ros.ros import contract
+from viewplan_ros.ros.node_common import catch_stop_signals, new_executor, stop_signals
 
 BAG_VERSION: Literal[9] = 9
 
@@ -105,21 +106,21 @@ class TopicSpec:
 # are those whose publishers offer TRANSIENT_LOCAL (node_common.LATCHED_QOS and IMAGE_QOS,
 # base_sim's trigger).
 SYSTEM_TOPICS: tuple[TopicSpec, ...] = (
-    TopicSpec('command', 'sensor_msgs/msg/JointState'),
-    TopicSpec('camera_trigger', 'geometry_msgs/msg/PoseStamped', latched=True),
-    TopicSpec('stereo/left/image_raw', 'sensor_msgs/msg/Image', latched=True),
-    TopicSpec('stereo/right/image_raw', 'sensor_msgs/msg/Image', latched=True),
-    TopicSpec('stereo/left/camera_info', 'sensor_msgs/msg/CameraInfo', latched=True),
-    TopicSpec('stereo/right/camera_info', 'sensor_msgs/msg/CameraInfo', latched=True),
-    TopicSpec('detections', 'sensor_msgs/msg/PointCloud2'),
-    TopicSpec('pose', 'geometry_msgs/msg/PoseWithCovarianceStamped', latched=True),
-    TopicSpec('target_trajectory', 'nav_msgs/msg/Path', latched=True),
-    TopicSpec('markers', 'visualization_msgs/msg/MarkerArray', latched=True),
-    TopicSpec('ground_truth', 'geometry_msgs/msg/PoseStamped'),
-    TopicSpec('odom', 'nav_msgs/msg/Odometry'),
-    TopicSpec('joint_states', 'sensor_msgs/msg/JointState'),
-    TopicSpec('/clock', 'rosgraph_msgs/msg/Clock'),
-    TopicSpec('diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'),
+    TopicSpec(contract.COMMAND, 'sensor_msgs/msg/JointState'),
+    TopicSpec(contract.CAMERA_TRIGGER, 'geometry_msgs/msg/PoseStamped', latched=True),
+    TopicSpec(contract.LEFT_IMAGE, 'sensor_msgs/msg/Image', latched=True),
+    TopicSpec(contract.RIGHT_IMAGE, 'sensor_msgs/msg/Image', latched=True),
+    TopicSpec(contract.LEFT_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo', latched=True),
+    TopicSpec(contract.RIGHT_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo', latched=True),
+    TopicSpec(contract.DETECTIONS, 'sensor_msgs/msg/PointCloud2'),
+    TopicSpec(contract.POSE, 'geometry_msgs/msg/PoseWithCovarianceStamped', latched=True),
+    TopicSpec(contract.TARGET_TRAJECTORY, 'nav_msgs/msg/Path', latched=True),
+    TopicSpec(contract.MARKERS, 'visualization_msgs/msg/MarkerArray', latched=True),
+    TopicSpec(contract.GROUND_TRUTH, 'geometry_msgs/msg/PoseStamped'),
+    TopicSpec(contract.ODOM, 'nav_msgs/msg/Odometry'),
+    TopicSpec(contract.JOINT_STATES, 'sensor_msgs/msg/JointState'),
+    TopicSpec(contract.CLOCK, 'rosgraph_msgs/msg/Clock'),
+    TopicSpec(contract.DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray'),
 )
 
 
@@ -352,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def drain(node: RecorderNode, executor: SingleThreadedExecutor, signals: list[int]) -> None:
+def drain(node: RecorderNode, executor: Executor, signals: list[int]) -> None:
     """After a stop signal: write until quiet for :data:`QUIET_S`, at most :data:`DRAIN_S`, or
     until a second signal."""
     first = len(signals)
@@ -387,7 +388,7 @@ def _run(args_all: list[str]) -> int:
         return 2
     rclpy.init(args=['recorder', *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node: RecorderNode | None = None
-    executor: SingleThreadedExecutor | None = None
+    executor: Executor | None = None
     status = 0
     try:
         if stop_signals:  # stopped before anything was subscribed: no bag at all
@@ -404,7 +405,7 @@ def _run(args_all: list[str]) -> int:
             if not sep or not key:
                 raise ValueError(f'--custom {item!r}: expected KEY=VALUE')
             node.bag.writer.set_custom_data(key, value)
-        executor = SingleThreadedExecutor()
+        executor = new_executor()  # node_common's: the wait set no longer costs per message
         executor.add_node(node)
         print(f'recording {opts.output}', flush=True)
         while not stop_signals and rclpy.ok():
