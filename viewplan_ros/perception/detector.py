@@ -42,6 +42,10 @@ covariance and the map, :meth:`SegmentDetector.detect`
    holds only 97 % of it), and the windows then miss the landmarks or catch the wrong edge. The
    wide search associates a landmark pair that a third landmark confirms, or nothing
    (``mode == 'wide'``).
+9. re-localises along the heading (``relocalise``, beyond the paper) when every search so far
+   associated nothing: the prior split into heading slices, each searched as a prior of its
+   own, and the pose they agree on searched once more (:mod:`viewplan_ros.perception.relocalise`;
+   ``mode == 'relocalised'``).
 
 Every triangulated pair is returned, associated (``landmark_id``) or not (``-1``).
 
@@ -53,7 +57,8 @@ too); steps 2-4 in :mod:`viewplan_ros.perception.pairs`; step 5 in
 :mod:`viewplan_ros.perception.candidates`; step 6 in :mod:`viewplan_ros.perception.association`
 (called from :meth:`SegmentDetector._associate`); step 7 in
 :mod:`viewplan_ros.perception.report`. :meth:`SegmentDetector._detect` is steps 1-7;
-:meth:`SegmentDetector.detect` adds step 8. The names callers imported from here before the
+:meth:`SegmentDetector.detect` adds steps 8 and 9 (step 9 in
+:mod:`viewplan_ros.perception.relocalise`). The names callers imported from here before the
 steps moved out (``implied_pose``, ``implied_poses``, ``camera_jacobian``, ``heading_state``,
 ``implied_cov``, ``PIECE_PX``) still are.
 
@@ -88,6 +93,7 @@ from viewplan_ros.perception.association import (
 from viewplan_ros.perception.candidates import PIECE_PX, candidates
 from viewplan_ros.perception.matching import MatchParams
 from viewplan_ros.perception.pairs import extract_in_windows, window_pairs
+from viewplan_ros.perception.relocalise import RelocaliseParams, relocalise
 from viewplan_ros.perception.report import reported
 from viewplan_ros.perception.segments import ExtractionParams, ImageGeometry, SearchRegion
 from viewplan_ros.perception.windows import SearchWindows
@@ -193,7 +199,9 @@ class DetectorConfig:
     predicted inside, see :meth:`SegmentDetector.regions`); ``wide_outside_px``: the wide
     search's ``outside_px`` (measured: doorway_turn, rendered perception, seed 0, run 26 was
     0.5 m and 17 deg off after a sharp turn; five of the seven landmarks in view were predicted
-    outside the image and never searched, and the robot stood until declared stuck).
+    outside the image and never searched, and the robot stood until declared stuck);
+    ``relocalise``: step 9's slices and rules (``relocalise.RelocaliseParams``; None switches
+    it off; see docs/detector.md, step 10).
     """
 
     extraction: ExtractionParams = field(default_factory=ExtractionParams)
@@ -221,6 +229,7 @@ class DetectorConfig:
     report_when_empty: bool = True
     outside_px: float = 0.0
     wide_outside_px: float = 160.0
+    relocalise: RelocaliseParams | None = field(default_factory=RelocaliseParams)
 
 
 @dataclass
@@ -354,7 +363,8 @@ class SegmentDetector:
     ) -> DetectionResult:
         """Detections in one rectified pair, given the predicted pose ``x`` and its ``cov``:
         steps 1-7 (:meth:`_detect`), then step 8, the wide search, when they associated nothing
-        or one landmark while several were searched."""
+        or one landmark while several were searched, then step 9, the re-localisation, when
+        nothing is associated still."""
         result = self._detect(left, right, x, cov, geometry)
         wide = self._wide
         if wide is not None and (
@@ -364,6 +374,18 @@ class SegmentDetector:
             if again.mode == 'pair' and again.support >= self.config.wide_support:
                 again.mode = 'wide'
                 return again
+        reloc = self.config.relocalise
+        if reloc is not None and wide is not None and not result.associated:
+            found, disagreed = relocalise(
+                lambda xs, cs: self._detect(left, right, xs, cs, geometry),
+                np.asarray(x, dtype=float),
+                np.asarray(cov, dtype=float),
+                reloc,
+            )
+            result.ambiguous += disagreed
+            if found is not None and found.associated:
+                found.mode = 'relocalised'
+                return found
         return result
 
     def _detect(
