@@ -92,11 +92,18 @@ def test_a_lone_landmark_that_could_be_another_edge_is_not_associated(
 ) -> None:
     """One landmark given, and another edge of the map (a corner, a landmark) predicted in its
     window, or two edges found there: nothing is associated (counted ambiguous). Each of these
-    was a wrong association fused, then a false goal or a collision."""
+    was a wrong association fused, then a false goal or a collision. Steps 1-8 associate
+    nothing; the re-localisation of step 9 (every slice searched with the same rules) may then
+    find the landmarks in view, and what it reports is right (corridor_8m run 33: landmarks 17,
+    18 and 19)."""
     sc = load_scenario(SCENARIOS / f'{name}.yaml')
-    result = _detect(sc, np.array(x_true), np.array(prior), _cov(rows))
+    x, p, c = np.array(x_true), np.array(prior), _cov(rows)
+    result = _detect(sc, x, p, c, relocalise=None)
     assert result.associated == []
     assert result.ambiguous >= 1
+    full = _detect(sc, x, p, c)
+    assert full.associated == [] or full.mode == 'relocalised'
+    assert not any(_wrong(sc, x, full))
 
 
 def test_aliased_sees_the_corner_beside_a_landmark() -> None:
@@ -134,8 +141,12 @@ def test_the_wide_search_looks_beyond_the_image_edge() -> None:
             [-0.009126, 0.015335, 0.012789],
         ]
     )
-    inside = _detect(sc, x_true, prior, cov, wide_outside_px=0.0)
+    inside = _detect(sc, x_true, prior, cov, wide_outside_px=0.0, relocalise=None)
     assert not inside.associated
+    # step 9 finds them too, from the heading slices, and right
+    sliced = _detect(sc, x_true, prior, cov, wide_outside_px=0.0)
+    assert sliced.mode == 'relocalised' and len(sliced.associated) >= 3
+    assert not any(_wrong(sc, x_true, sliced))
     wide = _detect(sc, x_true, prior, cov)
     assert wide.mode == 'wide' and wide.associated and wide.support >= 1
     assert not any(_wrong(sc, x_true, wide))

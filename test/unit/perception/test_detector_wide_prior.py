@@ -58,15 +58,17 @@ VIEWS = {
 }
 
 
-def _renders(repo, view, matching: MatchParams | None = None):  # noqa: ANN001, ANN202
+def _renders(repo, view, matching: MatchParams | None = None, **overrides):  # noqa: ANN001, ANN003, ANN202
     """The detector's results on five noisy renders from the view's true pose, with its prior,
-    and the landmarks truly visible there (by id)."""
+    and the landmarks truly visible there (by id); ``overrides`` replace DetectorConfig fields."""
     sc = load_scenario(repo / 'config' / 'scenarios' / 'lab_13m.yaml')
     truth, prior_x, prior_cov = (np.array(v, dtype=float) for v in view)
     det = SegmentDetector.from_scenario(
         sc,
         DetectorConfig(
-            sigma_pixel=float(sc.noise.sigma_pixel), matching=matching or MatchParams()
+            sigma_pixel=float(sc.noise.sigma_pixel),
+            matching=matching or MatchParams(),
+            **overrides,
         ),
     )
     true_cols = {v.id: v for v in landmark_views(sc, truth) if v.visible}
@@ -111,7 +113,7 @@ AMBIGUOUS = (
 # truth's pair then has the support of landmark 3 and wins in every render. The rule is checked
 # with the matching as the paper has it (collinear_px < 0), which reproduces the case recorded.
 def test_ambiguous_pair_hypotheses_associate_nothing_wrong(repo) -> None:
-    results, true_cols = _renders(repo, AMBIGUOUS, MatchParams(collinear_px=-1.0))
+    results, true_cols = _renders(repo, AMBIGUOUS, MatchParams(collinear_px=-1.0), relocalise=None)
     ambiguous = 0
     for result in results:
         ambiguous += result.ambiguous_pairs
@@ -119,6 +121,11 @@ def test_ambiguous_pair_hypotheses_associate_nothing_wrong(repo) -> None:
             view = true_cols[d.landmark_id]
             assert abs(d.xl + 320.0 - view.u_left) <= 3.0, (d.landmark_id, d.xl, view)
     assert ambiguous >= 1  # the case is still the one recorded
+    # with step 9 the ambiguous views are searched again along the heading; still nothing wrong
+    for result in _renders(repo, AMBIGUOUS, MatchParams(collinear_px=-1.0))[0]:
+        for d in result.associated:
+            view = true_cols[d.landmark_id]
+            assert abs(d.xl + 320.0 - view.u_left) <= 3.0, (d.landmark_id, d.xl, view)
 
 
 def test_pieces_of_edges_resolve_the_ambiguous_view(repo) -> None:
