@@ -169,7 +169,7 @@ class LocalizerCore:
         if est.anchor(stamp):
             return True
         latest = est.latest
-        if np.isfinite(stamp) and latest.anchored and stamp > latest.stamp + est.stamp_tolerance:  # type: ignore[operator]  # set in __post_init__, TODO(split)
+        if np.isfinite(stamp) and latest.anchored and stamp > latest.stamp + est.tolerance:
             est.counters.unmatched_captures -= 1  # not (yet) unmatched: kept for the next one
             if self._early_capture is not None:
                 est.counters.unmatched_captures += 1

@@ -148,6 +148,11 @@ class RetroactiveEstimator:
     # --- queries -----------------------------------------------------------------------------
 
     @property
+    def tolerance(self) -> float:
+        """``stamp_tolerance`` as resolved (a quarter cycle when it was None) [s]."""
+        return self._tolerance
+
+    @property
     def latest(self) -> Viewpoint:
         """The newest viewpoint: its posterior is the current estimate (Fig. 9's e4)."""
         return self._views[-1]
