@@ -47,7 +47,6 @@ class PairResult(Protocol):
     support: int
     implied_pose: FloatArray | None
     implied_cov: FloatArray | None
-    ambiguous: int
 
 
 R = TypeVar('R', bound=PairResult)
