@@ -17,7 +17,7 @@ import operator
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 from shapely.geometry import Point, Polygon
@@ -288,10 +288,16 @@ def paper_settings(
     }
 
 
-class _StrictLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a repeated mapping key (the last one would win silently)
-    and reports a value it cannot construct (a 13th month, ``!!int 0x``) as a YAML error at its
-    line, instead of letting ValueError escape."""
+if TYPE_CHECKING:
+    _SafeLoader = yaml.SafeLoader
+else:  # libyaml's parser when PyYAML has it: a file nested 3000 deep is refused in 2 ms, not 1 s
+    _SafeLoader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+class _StrictLoader(_SafeLoader):
+    """``yaml.SafeLoader`` (libyaml's parser when present) that refuses a repeated mapping key
+    (the last one would win silently) and reports a value it cannot construct (a 13th month,
+    ``!!int 0x``) as a YAML error at its line, instead of letting ValueError escape."""
 
     def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
         try:
