@@ -169,6 +169,12 @@ class StereoRenderer:
             else:
                 self._on_face[lm.id] = hit
         self.poles = np.array(poles, dtype=float).reshape(-1, 4)
+        lms = scenario.landmarks
+        self._landmark_xy = np.array([[lm.x, lm.y] for lm in lms], dtype=float).reshape(-1, 2)
+        self._landmark_z = np.array([[lm.z_min, lm.z_max] for lm in lms], dtype=float).reshape(
+            -1, 2
+        )
+        self._landmark_on_face = np.array([lm.id in self._on_face for lm in lms], dtype=bool)
 
         panels: list[_Panel] = []
         by_face: dict[int, list[tuple[float, float, float]]] = {}
@@ -385,43 +391,54 @@ class StereoRenderer:
         return left, right_img
 
     def landmark_views(self, state: FloatArray) -> list[LandmarkView]:
-        """Ground truth: each landmark's columns (Eq. 11 plus cx), rows and visibility."""
+        """Ground truth: each landmark's columns (Eq. 11 plus cx), rows and visibility.
+
+        One ray cast per camera for all the landmarks in front (each column's ray is cast on
+        its own, so this is the per-landmark cast batched)."""
         centre, fwd, right = self._axes(np.asarray(state, dtype=float))
+        rel = self._landmark_xy - centre  # (L, 2)
+        # Eq. (12), as the 2-vector dot products of one landmark (bit for bit)
+        c_x = np.array([float(r @ right) for r in rel]).reshape(-1)
+        c_y = np.array([float(r @ fwd) for r in rel]).reshape(-1)
+        front = c_y > 1e-6
+        cy_f = np.where(front, c_y, 1.0)
+        x_lr = np.stack([self.f * (c_x + self.a) / cy_f, self.f * (c_x - self.a) / cy_f])  # Eq. 11
+        v_top = self._row(self._landmark_z[:, 1], cy_f)
+        v_bottom = self._row(self._landmark_z[:, 0], cy_f)
+        rows_in = (v_top < self.height - 0.5) & (v_bottom > -0.5)
+        visible = np.zeros((2, len(c_y)), dtype=bool)
+        idx = np.flatnonzero(front)
+        if len(idx):
+            for i, sign in enumerate((-1.0, 1.0)):
+                cam = centre + sign * self.a * right
+                x = x_lr[i, idx]
+                inside = (-0.5 <= x + self.cx) & (x + self.cx <= self.width - 0.5) & rows_in[idx]
+                depth, _, _ = self._cast(cam, fwd, right, x)
+                pdepth, _ = self._pole_cast(cam, fwd, right, x)
+                limit = c_y[idx] - _OCCLUSION_TOLERANCE
+                # a pole never hides itself
+                blocked = (depth < limit) | (self._landmark_on_face[idx] & (pdepth < limit))
+                visible[i, idx] = inside & ~blocked
         out = []
-        for lm in self.landmarks:
-            rel = np.array([lm.x, lm.y]) - centre
-            c_x, c_y = float(rel @ right), float(rel @ fwd)  # Eq. (12)
-            if c_y <= 1e-6:
+        for j, lm in enumerate(self.landmarks):
+            on_face = bool(self._landmark_on_face[j])
+            if not front[j]:
+                nan = np.nan
                 out.append(
-                    LandmarkView(lm.id, np.nan, np.nan, np.nan, np.nan, c_y, False, False, False)
+                    LandmarkView(lm.id, nan, nan, nan, nan, float(c_y[j]), False, False, False)
                 )
                 continue
-            x_l = self.f * (c_x + self.a) / c_y  # Eq. (11)
-            x_r = self.f * (c_x - self.a) / c_y
-            v_top = float(self._row(lm.z_max, np.array(c_y)))
-            v_bottom = float(self._row(lm.z_min, np.array(c_y)))
-            rows_in = v_top < self.height - 0.5 and v_bottom > -0.5
-            vis = []
-            for sign, x in ((-1.0, x_l), (1.0, x_r)):
-                cam = centre + sign * self.a * right
-                inside = -0.5 <= x + self.cx <= self.width - 0.5 and rows_in
-                depth, _, _ = self._cast(cam, fwd, right, np.array([x]))
-                pdepth, _ = self._pole_cast(cam, fwd, right, np.array([x]))
-                blocked = bool(depth[0] < c_y - _OCCLUSION_TOLERANCE)
-                if lm.id in self._on_face:  # a pole never hides itself
-                    blocked = blocked or bool(pdepth[0] < c_y - _OCCLUSION_TOLERANCE)
-                vis.append(bool(inside and not blocked))
             out.append(
                 LandmarkView(
                     lm.id,
-                    x_l + self.cx,
-                    x_r + self.cx,
-                    v_top,
-                    v_bottom,
-                    c_y,
-                    vis[0],
-                    vis[1],
-                    lm.id in self._on_face,
+                    float(x_lr[0, j] + self.cx),
+                    float(x_lr[1, j] + self.cx),
+                    float(v_top[j]),
+                    float(v_bottom[j]),
+                    float(c_y[j]),
+                    bool(visible[0, j]),
+                    bool(visible[1, j]),
+                    on_face,
                 )
             )
         return out
