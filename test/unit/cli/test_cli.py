@@ -40,6 +40,7 @@ def test_arguments_reach_main() -> None:
     assert seen == [['--quick']]
 
 
+@pytest.mark.integration  # starts a process
 def test_closed_pipe_is_quiet(repo) -> None:
     """`viewplan-plan ... | head -1` ends without a traceback."""
     import subprocess

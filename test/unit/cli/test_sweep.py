@@ -161,6 +161,7 @@ sys.exit(1 if seed == 1 else 0)
 """
 
 
+@pytest.mark.integration  # starts a process
 def test_main_runs_every_seed_on_its_own_domain(
     tmp_path: Path, repo: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
 ) -> None:

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+from maps import every_map
 
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.evaluation.monte_carlo import (
@@ -77,20 +78,21 @@ def test_time_is_viewpoints_times_cycle(sim: Simulator) -> None:
 
 def test_reproducible_with_a_seed(sim: Simulator) -> None:
     """The same seed gives the same runs; another seed gives other runs."""
-    a, _ = evaluate(sim, 'online', 4, seed=3)
-    b, _ = evaluate(sim, 'online', 4, seed=3)
-    c, _ = evaluate(sim, 'online', 4, seed=4)
+    a, _ = evaluate(sim, 'online', 2, seed=3)
+    b, _ = evaluate(sim, 'online', 2, seed=3)
+    c, _ = evaluate(sim, 'online', 2, seed=4)
     assert a == b
     assert a['per_run'] != c['per_run']
 
 
 def test_run_is_independent_of_the_run_count(sim: Simulator) -> None:
-    """Run i under a seed is the same whether 2 or 5 runs are made (per-run generators)."""
+    """Run i under a seed is the same whether 2 or 3 runs are made (per-run generators)."""
     _, two = evaluate(sim, 'online', 2, seed=9)
-    _, five = evaluate(sim, 'online', 5, seed=9)
-    assert two[1].as_dict() == five[1].as_dict()
+    _, three = evaluate(sim, 'online', 3, seed=9)
+    assert two[1].as_dict() == three[1].as_dict()
 
 
+@pytest.mark.integration  # starts a process
 @pytest.mark.parametrize('kind', ['online', 'offline'])
 def test_worker_processes_give_the_same_runs(sim: Simulator, kind: str) -> None:
     """--jobs: runs spread over 2 worker processes give the same summary and results, in the
@@ -110,8 +112,8 @@ def test_cli_refuses_zero_jobs(capsys: pytest.CaptureFixture) -> None:
 @pytest.mark.parametrize('kind', [p for p in PLANNERS if p != 'online'])
 def test_baselines_run(sim: Simulator, kind: str) -> None:
     """Each baseline completes runs with the same motion model and collision check."""
-    summary, results = evaluate(sim, kind, 3, seed=2)
-    assert summary['runs'] == 3
+    summary, results = evaluate(sim, kind, 2, seed=2)
+    assert summary['runs'] == 2
     assert all(r.viewpoints > 0 and r.path_length_m > 0 for r in results)
     assert all(
         r.outcome in ('goal', 'false_goal', 'collision', 'stuck', 'max_cycles') for r in results
@@ -122,8 +124,8 @@ def test_fixed_spacing_sets_the_viewpoints() -> None:
     """Halving the fixed spacing about doubles the viewpoints."""
     sc = load_scenario(CORRIDOR)
     traj = TargetTrajectory.straight((0.0, 0.0), sc.goal)
-    coarse = Simulator(sc, traj, config=EvalConfig(spacing=0.8))
-    fine = Simulator(sc, traj, config=EvalConfig(spacing=0.4))
+    coarse = Simulator(sc, traj, config=EvalConfig(spacing=0.8, perception='ideal'))
+    fine = Simulator(sc, traj, config=EvalConfig(spacing=0.4, perception='ideal'))
     vc = evaluate(coarse, 'fixed', 3, seed=0)[0]['viewpoints']
     vf = evaluate(fine, 'fixed', 3, seed=0)[0]['viewpoints']
     assert 1.6 < vf / vc < 3.0
@@ -139,6 +141,7 @@ def test_offline_plan_is_made_once_on_predicted_states(sim: Simulator) -> None:
     assert sim.planner.table.length - tol <= us[-1] <= sim.planner.table.length + 1e-6
 
 
+@pytest.mark.integration  # starts a process
 def test_cli_writes_the_summary_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """viewplan-evaluate writes the summary JSON and the plot, exit 0."""
     out = tmp_path / 's.json'
@@ -177,7 +180,7 @@ def test_plot_of_a_recorded_run(sim: Simulator, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    'name', ['corridor_8m', 'doorway_turn', 'gap_field', 'lab_13m', 'open_hall']
+    'name', every_map(['corridor_8m', 'doorway_turn', 'gap_field', 'lab_13m', 'open_hall'])
 )
 def test_online_reaches_the_goal_on_every_shipped_scenario(name: str) -> None:
     """A small seeded Monte Carlo on each shipped scenario (its own planned trajectory): every

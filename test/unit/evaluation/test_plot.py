@@ -214,6 +214,7 @@ def test_bringup_run_plot(room: Scenario, tmp_path: Path, saved_figures: list[Fi
     assert len(ellipses) == 9 + 8  # an estimate per viewpoint, a prediction from the second on
 
 
+@pytest.mark.integration  # starts a process
 def test_plotting_a_scenario_imports_no_rclpy(room_file: Path, tmp_path: Path) -> None:
     """Importing the plotter loads no matplotlib (it is imported when drawing); drawing and
     saving a scenario's map loads matplotlib but no rclpy."""

@@ -168,6 +168,7 @@ def test_plot_writes_png(corridor: Scenario, tmp_path: Path) -> None:
     assert empty.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
+@pytest.mark.integration  # starts a process
 def test_run_summary_imports_no_rclpy() -> None:
     """run_summary is library code: importing it does not load rclpy."""
     code = 'import sys, viewplan_ros.evaluation.run_summary; print("rclpy" in sys.modules)'

@@ -51,24 +51,41 @@ def test_pose_nees_is_chi_square_3_for_a_consistent_estimate() -> None:
     st.floats(-math.pi, math.pi),
     st.floats(-1.0, 1.0),
     st.floats(1.0, 7.0),
-    st.integers(0, 2**31 - 1),
 )
 def test_a_right_association_is_not_wrong_and_another_landmark_is(
-    y: float, theta: float, pan: float, rng_range: float, seed: int
+    y: float, theta: float, pan: float, rng_range: float
 ) -> None:
-    """A landmark observed from the truth (pixel noise, quantisation) is its own; the same
-    detection labelled as a landmark 0.6 m away is wrong."""
+    """A landmark observed from the truth without noise is its own, from any pose, pan and
+    range; the same detection labelled as a landmark 0.6 m away is wrong."""
     sc = load_scenario(SCENARIOS / 'corridor_8m.yaml')
     rig = sc.camera.rig
     x_true = np.array([0.0, y, theta, pan])
     bearing = theta + pan
     lm = x_true[:2] + rng_range * np.array([math.cos(bearing), math.sin(bearing)])
-    o = ekf.simulate_observation(x_true, lm, rig, 1.0, np.random.default_rng(seed))
+    o = ekf.simulate_observation(x_true, lm, rig, 0.0, np.random.default_rng(0), quantize=False)
     assert o is not None
     assert not truth.wrong_association(x_true, o.o, o.cov, lm)
     side = np.array([-math.sin(bearing), math.cos(bearing)])
     other = lm + 0.6 * side
     assert truth.wrong_association(x_true, o.o, o.cov, other)
+
+
+@pytest.mark.parametrize('rng_range', [1.5, 4.0, 7.0])
+def test_noisy_right_associations_are_called_wrong_at_the_chi2_rate(rng_range: float) -> None:
+    """With pixel noise and quantisation, a right association is flagged wrong about as often
+    as the chi-square tail beyond the threshold (0.1 %), not more: 4000 seeded draws."""
+    sc = load_scenario(SCENARIOS / 'corridor_8m.yaml')
+    rig = sc.camera.rig
+    rng = np.random.default_rng(11)
+    x_true = np.array([0.0, 0.3, 0.2, -0.4])
+    bearing = 0.2 - 0.4
+    lm = x_true[:2] + rng_range * np.array([math.cos(bearing), math.sin(bearing)])
+    flagged = 0
+    for _ in range(4000):
+        o = ekf.simulate_observation(x_true, lm, rig, 1.0, rng)
+        assert o is not None
+        flagged += truth.wrong_association(x_true, o.o, o.cov, lm)
+    assert flagged / 4000 < 0.005
 
 
 def test_wrong_association_uses_the_true_camera_heading() -> None:

@@ -133,7 +133,7 @@ def test_association_invariants(seed: int, n_landmarks: int, n_clutter: int) -> 
     * ``mode == 'pair'`` names a landmark pair that is associated, with a symmetric positive
       definite fused covariance; ``'none'`` associates nothing;
     * without clutter, from the true pose, every association is the true landmark, and the
-      pair is found."""
+      pair is found (landmarks on distinct bearings)."""
     rng = np.random.default_rng(seed)
     x = np.array([0.0, 0.0, 0.0, 0.0])  # camera along +x (rho = theta + phi - pi/2 = -pi/2)
     cov = np.diag([0.03**2, 0.03**2, math.radians(1.5) ** 2, 0.0])
@@ -143,7 +143,13 @@ def test_association_invariants(seed: int, n_landmarks: int, n_clutter: int) -> 
             [rng.uniform(1.5, 7.0, n_landmarks), rng.uniform(-2, 2, n_landmarks)]
         )
         gaps = np.hypot(*(world[:, None] - world[None]).transpose(2, 0, 1))
-        if (gaps[np.triu_indices(n_landmarks, 1)] > 0.5).all():
+        # bearings 3 heading sigmas apart: two landmarks on nearly one ray from the camera can
+        # be swapped by a pose inside the prior, and the association rightly refuses that
+        # (13 of 3000 seeded maps without this, 0 with it)
+        bearing = np.arctan2(world[:, 1], world[:, 0])
+        apart = np.abs(bearing[:, None] - bearing[None]) > 3 * math.radians(1.5)
+        upper = np.triu_indices(n_landmarks, 1)
+        if (gaps[upper] > 0.5).all() and apart[upper].all():
             break
     positions = {i + 1: world[i] for i in range(n_landmarks)}
     pairs: list[Triangulated] = []

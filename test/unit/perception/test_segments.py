@@ -55,6 +55,7 @@ def _edge_image(
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
+@pytest.mark.integration  # starts a process
 def test_library_imports_no_rclpy() -> None:
     """The detector modules are plain library code (STYLE.md rule 1)."""
     code = (
@@ -433,7 +434,9 @@ def test_disparity_interval_is_the_depth_interval(depth: float, depth_sd: float,
     lo, hi = segments.disparity_interval(d, sd, k)
     assert lo <= d <= hi
     assert lo == pytest.approx(two_af / (depth + k * depth_sd), rel=1e-9)
-    if depth - k * depth_sd > 0:
+    if abs(depth - k * depth_sd) < 1e-9 * depth:  # on the camera: rounding picks the side
+        assert hi > 1e6 * d
+    elif depth - k * depth_sd > 0:
         assert hi == pytest.approx(two_af / (depth - k * depth_sd), rel=1e-9)
     else:
         assert hi == math.inf

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from maps import every_map
 
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.evaluation.segment_evaluation import EvaluationReport, evaluate
@@ -37,7 +38,7 @@ def _report(path: Path) -> EvaluationReport:
 TRUTH_IN_REGION_FLOOR = {'wide_hall': 0.98}
 
 
-@pytest.mark.parametrize('path', SCENARIOS, ids=[p.stem for p in SCENARIOS])
+@pytest.mark.parametrize('path', every_map(SCENARIOS))
 def test_associations_inside_predicted_region(path: Path, record_property: object) -> None:
     """>= 99 % of associated observations lie in their 3-sigma region; the region holds the
     truth as often as a 3-sigma box should; enough associations and recall to mean something."""
@@ -51,7 +52,7 @@ def test_associations_inside_predicted_region(path: Path, record_property: objec
     assert report.recall >= 0.5, report.summary()
 
 
-@pytest.mark.parametrize('path', SCENARIOS, ids=[p.stem for p in SCENARIOS])
+@pytest.mark.parametrize('path', every_map(SCENARIOS))
 def test_false_associations_below_half_a_percent(path: Path) -> None:
     """False associations (wrong landmark or distractor edge) < 0.5 % of the associations."""
     report = _report(path)
@@ -74,7 +75,7 @@ IN_VIEW_FLOOR = {
 }
 
 
-@pytest.mark.parametrize('path', SCENARIOS, ids=[p.stem for p in SCENARIOS])
+@pytest.mark.parametrize('path', every_map(SCENARIOS))
 def test_in_view_recall(path: Path) -> None:
     """Landmarks plainly in view are associated, not only those whose predicted window lies
     wholly inside both images."""

@@ -316,6 +316,7 @@ def test_cli_bad_scenario(tmp_path: Path, capsys) -> None:
     assert plan_cli.main(['--scenario', str(tmp_path / 'missing.yaml')]) == 2
 
 
+@pytest.mark.integration  # starts a process
 def test_library_imports_no_rclpy() -> None:
     """trajectory, regions and plan_cli import no rclpy."""
     code = (

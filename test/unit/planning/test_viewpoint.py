@@ -52,6 +52,7 @@ def _regions(planner: ViewpointPlanner):  # noqa: ANN202
     return unary_union(planner.scenario.obstacle_regions())
 
 
+@pytest.mark.integration  # starts a process
 def test_library_imports_no_rclpy() -> None:
     """viewpoint, landmarks and evaluate import without pulling in rclpy."""
     code = (

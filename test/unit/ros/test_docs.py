@@ -181,6 +181,7 @@ def help_text(module: str) -> str:
     return result.stdout
 
 
+@pytest.mark.integration  # starts a process
 def test_readme_options_are_in_each_commands_help() -> None:
     """Each ``--option`` the README writes after a command is in that command's ``--help``."""
     scripts = console_scripts()

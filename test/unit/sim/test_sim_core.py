@@ -104,6 +104,7 @@ def test_skip_to_viewpoint_lands_where_advance_does() -> None:
     assert [type(e) for e in hit][:1] == [Collision] and wall.mode is Mode.STOPPED
 
 
+@pytest.mark.integration  # starts a process
 def test_library_imports_no_rclpy() -> None:
     """The simulator's library modules import no rclpy."""
     code = (
