@@ -20,9 +20,9 @@ EXECUTABLES = {
     'localizer': 'viewplan_ros.nodes.localizer_node:main',
     'planner': 'viewplan_ros.nodes.planner_node:main',
     'fault_relay': 'viewplan_ros.nodes.fault_relay_node:main',
-    'bringup': 'viewplan_ros.cli.bringup_cli:main',
+    'bringup': 'viewplan_ros.cli.bringup_cli:console',
     # command-line tools (also `ros2 run viewplan_ros viewplan-<name>`)
-    'viewplan-bringup': 'viewplan_ros.cli.bringup_cli:main',
+    'viewplan-bringup': 'viewplan_ros.cli.bringup_cli:console',
     'viewplan-evaluate': 'viewplan_ros.evaluation.monte_carlo:main',
     'viewplan-plan': 'viewplan_ros.cli.plan:main',
     'viewplan-replay': 'viewplan_ros.cli.replay:main',

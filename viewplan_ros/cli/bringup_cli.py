@@ -14,6 +14,7 @@ import sys
 import time
 from collections.abc import Sequence
 from types import FrameType
+from typing import NoReturn
 
 _T0 = time.monotonic()  # the start, for bringup's "viewpoint 0 at ... s wall"
 
@@ -36,5 +37,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     return bringup.main(argv, signals=early, t_start=_T0)
 
 
+def console() -> NoReturn:
+    """The console script: :func:`main`, then the process ends with its status. After a run
+    (rclpy imported) Python's teardown of every module is skipped, as the nodes skip it
+    (:func:`viewplan_ros.ros.node_common.exit_process`: the outputs are written and flushed,
+    the children gone); without one (a usage or scenario error) it exits as usual."""
+    status = main()
+    if 'rclpy' in sys.modules:
+        from viewplan_ros.ros.node_common import exit_process
+
+        exit_process(status)
+    sys.exit(status)
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    console()
