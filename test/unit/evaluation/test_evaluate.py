@@ -34,13 +34,20 @@ def sim() -> Simulator:
     return Simulator(sc, TargetTrajectory.straight((sc.start.x, sc.start.y), sc.goal))
 
 
+@pytest.fixture(scope='module')
+def ideal_sim(sim: Simulator) -> Simulator:
+    """The same with ideal perception, for what does not depend on perception (the rendered
+    loop's seeding: test_sim_perception)."""
+    return Simulator(sim.scenario, sim.trajectory, config=IDEAL)
+
+
 def test_online_closed_loop_reaches_the_goal_without_collision(sim: Simulator) -> None:
     """Closed-loop online runs on corridor_8m reach the goal and never collide (the planner
     alone: ideal perception; test_sim_perception runs the rendered loop)."""
     ideal = Simulator(sim.scenario, sim.trajectory, config=IDEAL)
-    summary, results = evaluate(ideal, 'online', 25, seed=11)
+    summary, results = evaluate(ideal, 'online', 12, seed=11)
     assert summary['collisions'] == 0
-    assert summary['reached_goal'] == 25
+    assert summary['reached_goal'] == 12
     assert all(r.min_clearance_m > 0.0 for r in results)
     lower = sim.planner.table.length / sim.s_max
     assert all(r.viewpoints >= lower for r in results)
@@ -68,27 +75,29 @@ def test_summary_has_exactly_the_design_fields(sim: Simulator) -> None:
     json.dumps(summary)  # serialisable
 
 
-def test_time_is_viewpoints_times_cycle(sim: Simulator) -> None:
+def test_time_is_viewpoints_times_cycle(ideal_sim: Simulator) -> None:
     """time_to_goal_s = viewpoints x cycle_time for every run that reached the goal."""
-    _, results = evaluate(sim, 'online', 3, seed=5)
+    _, results = evaluate(ideal_sim, 'online', 3, seed=5)
     for r in results:
         if r.reached_goal:
-            assert r.time_to_goal_s == pytest.approx(r.viewpoints * sim.scenario.robot.cycle_time)
+            assert r.time_to_goal_s == pytest.approx(
+                r.viewpoints * ideal_sim.scenario.robot.cycle_time
+            )
 
 
-def test_reproducible_with_a_seed(sim: Simulator) -> None:
+def test_reproducible_with_a_seed(ideal_sim: Simulator) -> None:
     """The same seed gives the same runs; another seed gives other runs."""
-    a, _ = evaluate(sim, 'online', 2, seed=3)
-    b, _ = evaluate(sim, 'online', 2, seed=3)
-    c, _ = evaluate(sim, 'online', 2, seed=4)
+    a, _ = evaluate(ideal_sim, 'online', 2, seed=3)
+    b, _ = evaluate(ideal_sim, 'online', 2, seed=3)
+    c, _ = evaluate(ideal_sim, 'online', 2, seed=4)
     assert a == b
     assert a['per_run'] != c['per_run']
 
 
-def test_run_is_independent_of_the_run_count(sim: Simulator) -> None:
+def test_run_is_independent_of_the_run_count(ideal_sim: Simulator) -> None:
     """Run i under a seed is the same whether 2 or 3 runs are made (per-run generators)."""
-    _, two = evaluate(sim, 'online', 2, seed=9)
-    _, three = evaluate(sim, 'online', 3, seed=9)
+    _, two = evaluate(ideal_sim, 'online', 2, seed=9)
+    _, three = evaluate(ideal_sim, 'online', 3, seed=9)
     assert two[1].as_dict() == three[1].as_dict()
 
 

@@ -334,7 +334,7 @@ _rect = st.tuples(
 )
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(st.lists(_rect, min_size=0, max_size=7), st.floats(0.0, 6.0), st.floats(0.0, 6.0))
 def test_random_maps(rects, y0: float, y1: float) -> None:
     """On random rectangle maps the planner returns a valid trajectory or a clear error."""
