@@ -25,13 +25,15 @@ starts from the start pose again. A state file that cannot be written is logged 
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+# ekf imports filterpy (and with it scipy.stats, 1.4 s) only when it first fuses, so that the
+# planner, which needs just LocalizerConfig, does not pay for it; this node fuses, and pays at
+# start-up rather than at the first detections.
+import filterpy.kalman  # noqa: F401
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
@@ -222,14 +224,6 @@ class LocalizerNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._tick, clock=steady)
         self.create_timer(p.diagnostics_period, self._diagnose, clock=steady)
-        # ekf imports filterpy (and with it scipy.stats, 0.9-1.4 s) only when it first fuses, so
-        # that the planner, which needs just LocalizerConfig, does not pay for it. This node
-        # fuses: it imports filterpy now, beside its spinning executor, instead of before its
-        # readers exist (base_sim holds the first viewpoint until they are matched); a fusion
-        # that comes first waits for the import to finish.
-        threading.Thread(
-            target=importlib.import_module, args=('filterpy.kalman',), daemon=True
-        ).start()
 
     def _on_params(self, changes) -> None:
         for change in changes:
