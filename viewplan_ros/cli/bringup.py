@@ -155,6 +155,7 @@ from viewplan_ros.evaluation.run_summary import (
     status_line,
     summarize,
 )
+from viewplan_ros.ros.contract import domain_id_problem
 
 EXIT_GOAL = 0
 EXIT_NOT_REACHED = 1
@@ -1179,6 +1180,9 @@ def validate(opts: argparse.Namespace, ros_args: Sequence[str] = ()) -> RunPlan:
         raise InvalidRun(str(exc)) from None
     if opts.only is not None and opts.nodes is not None:
         raise InvalidRun('--only and --nodes: give one of them')
+    domain_problem = domain_id_problem(os.environ.get('ROS_DOMAIN_ID'))
+    if domain_problem is not None:
+        raise InvalidRun(domain_problem)
     faults: FaultSpec | None = None
     if opts.faults is not None:
         try:

@@ -51,11 +51,11 @@ from viewplan_ros.cli.common import run_cli
 from viewplan_ros.core.errors import ScenarioError
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.evaluation.run_summary import RunEntry, summarize
+from viewplan_ros.ros.contract import MAX_DOMAIN_ID
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_INVALID = 2
-MAX_DOMAIN = 232  # the largest ROS_DOMAIN_ID Fast DDS maps to ports
 HARD_MARGIN_S = 120.0  # a child running this long past its own --timeout is terminated
 TABLE_COLUMNS = (
     'map',
@@ -106,8 +106,8 @@ def parse_domains(text: str) -> tuple[int, int]:
         lo, hi = _span(text)
     except ValueError:
         raise ValueError(f'{text!r} is not LO-HI') from None
-    if not 0 <= lo <= hi <= MAX_DOMAIN:
-        raise ValueError(f'{text!r}: need 0 <= LO <= HI <= {MAX_DOMAIN}')
+    if not 0 <= lo <= hi <= MAX_DOMAIN_ID:
+        raise ValueError(f'{text!r}: need 0 <= LO <= HI <= {MAX_DOMAIN_ID}')
     return lo, hi
 
 
@@ -115,8 +115,8 @@ def default_domains(env: dict[str, str], pid: int | None = None) -> tuple[int, i
     """``$ROS_DOMAIN_ID`` (else 1 + pid mod 100) to 19 above it, capped at 232."""
     text = env.get('ROS_DOMAIN_ID', '')
     lo = int(text) if text.isdigit() else 1 + (os.getpid() if pid is None else pid) % 100
-    lo = min(lo, MAX_DOMAIN)
-    return lo, min(lo + 19, MAX_DOMAIN)
+    lo = min(lo, MAX_DOMAIN_ID)
+    return lo, min(lo + 19, MAX_DOMAIN_ID)
 
 
 def default_scenarios() -> list[Path]:

@@ -58,6 +58,29 @@ CAMERA_FRAME = 'stereo_camera'
 
 COMMAND_JOINTS = ('travel', 'steering', 'pan')  # the order of U = [s, lambda, psi]
 
+# --- the DDS domain --------------------------------------------------------------------------
+
+MAX_DOMAIN_ID = 232
+"""The largest ``ROS_DOMAIN_ID`` Fast DDS maps to ports (7400 + 250 x domain plus offsets must
+stay below 65536). On a larger one, creating a node ends the process with status 1, no Python
+exception and only Fast DDS's log line on stdout (measured: 233 and 240)."""
+
+
+def domain_id_problem(value: str | None) -> str | None:
+    """What is wrong with a ``ROS_DOMAIN_ID`` value, in words; None when it is unset, empty, or
+    a whole number from 0 to :data:`MAX_DOMAIN_ID`."""
+    if value is None or not value.strip():
+        return None
+    text = value.strip()
+    if not text.isdigit():
+        return f'ROS_DOMAIN_ID={value!r} is not a whole number from 0 to {MAX_DOMAIN_ID}'
+    if int(text) > MAX_DOMAIN_ID:
+        return (
+            f'ROS_DOMAIN_ID={text} is above {MAX_DOMAIN_ID}, the largest domain Fast DDS has '
+            'ports for (a node on it would end without an error)'
+        )
+    return None
+
 
 def parse_command_fields(
     names: Sequence[str],

@@ -50,6 +50,7 @@ from rclpy.qos import (
 from rclpy.signals import SignalHandlerOptions
 
 from viewplan_ros.core.errors import ParameterError, ViewplanError
+from viewplan_ros.ros.contract import domain_id_problem
 
 # --- QoS profiles -----------------------------------------------------------------------------
 
@@ -383,7 +384,9 @@ def run_node(factory: Callable[[], Node], args: Iterable[str] | None = None) -> 
     """The canonical ``main``: init, construct, spin, and shut down cleanly.
 
     A :class:`~viewplan_ros.core.errors.ViewplanError` (bad scenario, bad parameter) raised while
-    the node starts is logged once, without a traceback, and the process exits with status 2.
+    the node starts is logged once, without a traceback, and the process exits with status 2;
+    so is a ``ROS_DOMAIN_ID`` the RMW cannot use (:func:`contract.domain_id_problem`), before
+    rclpy starts.
     SIGINT, SIGTERM and an external shutdown end the process with status 0, at any moment: the
     signals are caught (:func:`catch_stop_signals`) before ``rclpy.init``, rclpy installs none of
     its own, and a signal is checked for after init, after construction and at every spin step.
@@ -396,6 +399,10 @@ def run_node(factory: Callable[[], Node], args: Iterable[str] | None = None) -> 
 
 
 def _run_node(factory: Callable[[], Node], args: Iterable[str] | None) -> int:
+    problem = domain_id_problem(os.environ.get('ROS_DOMAIN_ID'))
+    if problem is not None:
+        print(f'error: {problem}', file=sys.stderr)
+        return 2
     rclpy.init(
         args=list(args) if args is not None else None,
         # outside the main thread nothing was caught: rclpy's handlers then, as before

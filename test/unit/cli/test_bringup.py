@@ -70,6 +70,22 @@ def test_bad_scenario_exits_2_with_one_line(
     assert no_children == []
 
 
+def test_unusable_domain_id_exits_2_before_anything_starts(
+    repo: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    no_children: list[object],
+) -> None:
+    """ROS_DOMAIN_ID=240: exit 2 with one line naming it, no child (Fast DDS has no ports for
+    it, and every node would end at its first participant, saying nothing)."""
+    monkeypatch.setenv('ROS_DOMAIN_ID', '240')
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    assert bringup.main(['--scenario', str(scenario)]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert 'ROS_DOMAIN_ID=240' in line and '232' in line
+    assert no_children == []
+
+
 def test_missing_scenario_file(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], no_children: list[object]
 ) -> None:

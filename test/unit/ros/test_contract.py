@@ -74,3 +74,27 @@ def test_every_reader_takes_the_contract() -> None:
         None,
         contract.parse_command_fields(['travel'], [0.5]),
     )
+
+
+@pytest.mark.parametrize(
+    ('value', 'needle'),
+    [
+        (None, None),
+        ('', None),
+        ('0', None),
+        ('232', None),
+        (' 17 ', None),
+        ('233', 'ROS_DOMAIN_ID=233 is above 232'),
+        ('240', 'ROS_DOMAIN_ID=240 is above 232'),
+        ('abc', "ROS_DOMAIN_ID='abc' is not a whole number from 0 to 232"),
+        ('-1', "ROS_DOMAIN_ID='-1' is not a whole number"),
+        ('5x', "ROS_DOMAIN_ID='5x' is not a whole number"),
+    ],
+)
+def test_domain_id_problem_names_the_value(value: str | None, needle: str | None) -> None:
+    """0..232 (Fast DDS's ports) and unset pass; anything else is named, with the range."""
+    problem = contract.domain_id_problem(value)
+    if needle is None:
+        assert problem is None
+    else:
+        assert problem is not None and needle in problem
