@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import pytest
 import rclpy
@@ -80,6 +81,39 @@ def spin_until(
         if time.monotonic() > end:
             pytest.fail(f'timed out after {timeout} s waiting for {what}\n{details()}')
         executor.spin_once(timeout_sec=0.05)
+
+
+# rmw_fastrtps drops a service response when the client's response reader has not matched the
+# server's writer within 100 ms of the request (ros2/rmw_fastrtps#390 and #467): the client then
+# waits for ever, though the server answered. Seen once in CI on a loaded machine (a parameter
+# get_parameters call, all five nodes running, their services ready).
+SERVICE_RETRY_S = 5.0
+
+
+def call_service(
+    node: Node,
+    send: Callable[[], Any],
+    timeout: float,
+    what: str,
+    details: Callable[[], str],
+) -> Any:
+    """The result of an idempotent service call made by ``send()`` (it returns the future) from
+    a :func:`probe_node`: sent again every :data:`SERVICE_RETRY_S` seconds without a response
+    (a lost response, see above), the test failed after ``timeout`` with ``what`` and
+    ``details()``. A server that never answers still fails the test."""
+    executor = node.executor_for_test  # type: ignore[attr-defined]
+    end = time.monotonic() + timeout
+    sent = 0
+    while time.monotonic() < end:
+        fut = send()
+        sent += 1
+        again = min(end, time.monotonic() + SERVICE_RETRY_S)
+        while not fut.done() and time.monotonic() < again:
+            executor.spin_once(timeout_sec=0.05)
+        if fut.done():
+            return fut.result()
+        fut.cancel()
+    pytest.fail(f'timed out after {timeout} s ({sent} requests) waiting for {what}\n{details()}')
 
 
 def spin_for(node: Node, seconds: float) -> None:

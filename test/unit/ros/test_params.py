@@ -20,7 +20,7 @@ import pytest
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
-from ros_harness import REPO, node_process, probe_node, spin_until
+from ros_harness import REPO, call_service, node_process, probe_node, spin_until
 
 SCENARIO = REPO / 'config' / 'scenarios' / 'corridor_8m.yaml'
 TIMEOUT = 30.0  # s real: process start-up and discovery on a loaded machine
@@ -169,9 +169,8 @@ def test_bad_parameter_at_run_time_is_refused_and_the_old_value_kept(
                              for n, p in procs.items())  # fmt: skip
 
         def call(future_fn: Any, *args: Any) -> Any:
-            fut = future_fn(*args)
-            spin_until(probe, fut.done, TIMEOUT, f'{future_fn.__name__}{args!r:.80}', logs)
-            return fut.result()
+            what = f'{future_fn.__name__}{args!r:.80}'
+            return call_service(probe, lambda: future_fn(*args), TIMEOUT, what, logs)
 
         clients = {n: AsyncParameterClient(probe, n) for n in procs}
         spin_until(
