@@ -13,7 +13,6 @@ from typing import Any
 
 import pytest
 
-SCENARIOS = Path(__file__).resolve().parents[1] / 'config' / 'scenarios'
 FAST_MAP = 'corridor_8m'
 
 

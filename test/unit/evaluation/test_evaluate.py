@@ -41,11 +41,12 @@ def ideal_sim(sim: Simulator) -> Simulator:
     return Simulator(sim.scenario, sim.trajectory, config=IDEAL)
 
 
-def test_online_closed_loop_reaches_the_goal_without_collision(sim: Simulator) -> None:
+def test_online_closed_loop_reaches_the_goal_without_collision(
+    sim: Simulator, ideal_sim: Simulator
+) -> None:
     """Closed-loop online runs on corridor_8m reach the goal and never collide (the planner
     alone: ideal perception; test_sim_perception runs the rendered loop)."""
-    ideal = Simulator(sim.scenario, sim.trajectory, config=IDEAL)
-    summary, results = evaluate(ideal, 'online', 12, seed=11)
+    summary, results = evaluate(ideal_sim, 'online', 12, seed=11)
     assert summary['collisions'] == 0
     assert summary['reached_goal'] == 12
     assert all(r.min_clearance_m > 0.0 for r in results)
