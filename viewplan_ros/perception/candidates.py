@@ -18,8 +18,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from viewplan_ros.core.stereo import StereoRig
+from viewplan_ros.core.types import FloatArray
 from viewplan_ros.perception.association import Triangulated
-from viewplan_ros.perception.segments import ImageGeometry, SearchRegion, row_of
+from viewplan_ros.perception.segments import (
+    ImageGeometry,
+    SearchRegion,
+    iterated_gate_d2,
+    row_of,
+)
 
 if TYPE_CHECKING:  # the detector module imports this one
     from viewplan_ros.perception.detector import DetectorConfig, MapLandmark
@@ -104,6 +110,8 @@ def extent_ok(
 
 
 def candidates(
+    x: FloatArray,
+    cov: FloatArray,
     pairs: list[Triangulated],
     cands: dict[int, list[int]],
     regions: list[tuple[MapLandmark, SearchRegion]],
@@ -111,8 +119,10 @@ def candidates(
     rig: StereoRig,
     config: DetectorConfig,
 ) -> Candidates:
-    """Step 5: candidates per landmark, gated in the image against Eq. (13), (14), and
-    checked against the landmark's extent. ``cands`` holds, per landmark id, the indices of the
+    """Step 5: candidates per landmark, gated in the image against Eq. (13), (14) at the final
+    linearisation of an iterated update from the prior ``(x, cov)``
+    (:func:`~viewplan_ros.perception.segments.iterated_gate_d2`), and checked against the
+    landmark's extent. ``cands`` holds, per landmark id, the indices of the
     pairs matched in its window. Returns, per landmark id with candidates, the gated ones
     ``(pair index, squared image distance)`` and every extent-checked pair of its window (the
     support of step 6: the right hypothesis moves the others' predicted columns, often out of
@@ -126,13 +136,9 @@ def candidates(
     if flat:
         rk = np.array([k for k, _ in flat], dtype=np.intp)
         pk = np.array([idx for _, idx in flat], dtype=np.intp)
-        inv = np.linalg.inv(np.array([r.cov for _, r in regions]))[rk]
-        image = np.array([r.image for _, r in regions])[rk]
+        lm_xy = np.array([lm.xy for lm, _ in regions], dtype=float).reshape(-1, 2)[rk]
         meas = np.array([[pr.xl, pr.xr] for pr in pairs])[pk]
-        e = meas - image
-        t0 = e[:, 0] * inv[:, 0, 0] + e[:, 1] * inv[:, 1, 0]
-        t1 = e[:, 0] * inv[:, 0, 1] + e[:, 1] * inv[:, 1, 1]
-        d2_all = t0 * e[:, 0] + t1 * e[:, 1]
+        d2_all = iterated_gate_d2(x, cov, lm_xy, meas, rig, config.sigma_pixel)
         passed = d2_all <= config.gate_chi2
         found.rejected_gate += int(np.count_nonzero(~passed))
         for j in np.flatnonzero(passed).tolist():

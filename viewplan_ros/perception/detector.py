@@ -414,7 +414,7 @@ class SegmentDetector:
             segs_l, segs_r, regions, geometry, self.rig, cfg.matching, cfg.sigma_pixel
         )  # 3, 4
         result.pairs = len(pairs)
-        found = candidates(pairs, cands, regions, geometry, self.rig, cfg)  # 5
+        found = candidates(x, cov, pairs, cands, regions, geometry, self.rig, cfg)  # 5
         result.candidates = found.count
         result.rejected_gate = found.rejected_gate
         result.rejected_extent = found.rejected_extent

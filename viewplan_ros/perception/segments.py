@@ -19,7 +19,6 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from viewplan_ros.core import stereo
 from viewplan_ros.core.stereo import StereoRig
 from viewplan_ros.core.types import FloatArray
 
@@ -181,6 +180,104 @@ def search_region(
     )[0]
 
 
+def camera_state(x: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The state as the image sees it: ``q = [x, y, rho]`` with ``rho = theta + phi - pi/2``
+    (Eq. 9), and its covariance ``T cov T^T`` (the columns of Eq. 13 depend on theta and phi
+    only through their sum). ``cov`` is the 4-state covariance, or its 3x3 pose block."""
+    x = np.asarray(x, dtype=float)
+    p4 = np.zeros((4, 4))
+    c4 = np.asarray(cov, dtype=float)
+    p4[: c4.shape[0], : c4.shape[1]] = c4
+    t = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])
+    q = np.array([x[0], x[1], x[2] + x[3] - 0.5 * np.pi])
+    return q, t @ p4 @ t.T
+
+
+def project_many(
+    q: FloatArray, landmarks_xy: FloatArray, rig: StereoRig, min_depth: float = 0.2
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Eq. (11)-(13) and the Jacobian of Eq. (14) for ``n`` landmarks: ``(image, jac, depth)``
+    with ``image`` ``(n, 2)`` the columns ``[x_l, x_r]`` [px], ``jac`` ``(n, 2, 3)`` their
+    derivatives by ``q = [x, y, rho]`` (:func:`camera_state`) and ``depth`` ``(n,)`` the
+    ``c_y`` [m]. ``q`` is one state ``(3,)`` or one per landmark ``(n, 3)``. A landmark not
+    more than ``min_depth`` in front gets the image and Jacobian of depth 1 m (its depth tells
+    it apart). With ``O = R^T[rho] (L - p)`` (Eq. 12)::
+
+        dO/dp = -R^T[rho],   dO/drho = [c_y, -c_x],   dI/dO = f / c_y^2 [[c_y, -(c_x + a)], ...]
+    """
+    qs = np.asarray(q, dtype=float).reshape(-1, 3)
+    c, s_ = np.cos(qs[:, 2]), np.sin(qs[:, 2])
+    lm = np.asarray(landmarks_xy, dtype=float).reshape(-1, 2)
+    dx, dy = lm[:, 0] - qs[:, 0], lm[:, 1] - qs[:, 1]
+    ox = c * dx + s_ * dy  # Eq. (12)
+    oy = -s_ * dx + c * dy
+    a, f = rig.half_baseline, rig.focal_length
+    inv_y = 1.0 / np.where(oy > min_depth, oy, 1.0)
+    hl, hr = f * (ox + a) * inv_y, f * (ox - a) * inv_y  # Eq. (11), (13)
+    jac = np.empty((len(ox), 2, 3))
+    jac[:, 0, 0] = (-f * c - hl * s_) * inv_y
+    jac[:, 0, 1] = (-f * s_ + hl * c) * inv_y
+    jac[:, 0, 2] = (f * oy + hl * ox) * inv_y
+    jac[:, 1, 0] = (-f * c - hr * s_) * inv_y
+    jac[:, 1, 1] = (-f * s_ + hr * c) * inv_y
+    jac[:, 1, 2] = (f * oy + hr * ox) * inv_y
+    return np.stack([hl, hr], axis=1), jac, oy
+
+
+def iterated_gate_d2(
+    x: FloatArray,
+    cov: FloatArray,
+    landmarks_xy: FloatArray,
+    measured: FloatArray,
+    rig: StereoRig,
+    sigma_pixel: float,
+    iterations: int = 3,
+) -> FloatArray:
+    """The chi-square distance of measured columns ``measured`` ``(n, 2)`` [px] from landmarks
+    ``landmarks_xy`` ``(n, 2)`` under the prior ``(x, cov)``, at the *final* linearisation of
+    an iterated update (Gauss-Newton on the prior plus pixel cost, as the localizer's
+    ``ekf.update`` iterates): ``v^T S^-1 v`` with ``v = z - J(X_i) - H_i (x - X_i)`` and
+    ``S = H_i cov H_i^T + sigma_pixel^2 I`` at the last iterate ``X_i``, which at the fixed
+    point is the cost of the best pose. With ``iterations = 0`` it is the Mahalanobis distance
+    at the prior (Eq. 13, 14). Why iterate: a landmark 1 m away whose depth the prior knows to
+    40 % moves its columns far from linearly across the prior (doorway_turn, rendered
+    perception, run 474: the true edge inside both windows, 127 px of disparity against 82 px
+    predicted, refused at the prior's linearisation, and the robot stood there until declared
+    stuck). An iterate that puts the landmark less than ``MIN_DEPTH`` in front keeps the one
+    before it. The iteration runs on :func:`camera_state`'s ``q``, and stops early once an
+    iteration changes no distance by more than 0.1 %."""
+    q0, cq = camera_state(x, cov)
+    z = np.asarray(measured, dtype=float).reshape(-1, 2)
+    n = len(z)
+    r2 = sigma_pixel**2
+    q = np.broadcast_to(q0, (n, 3)).copy()
+    d2 = np.full(n, np.inf)
+    for it in range(iterations + 1):
+        image, h, depth = project_many(q, landmarks_xy, rig, MIN_DEPTH)
+        ahead = depth > MIN_DEPTH
+        dq = q0 - q
+        vl = z[:, 0] - image[:, 0] - (h[:, 0] * dq).sum(axis=1)
+        vr = z[:, 1] - image[:, 1] - (h[:, 1] * dq).sum(axis=1)
+        hc = h @ cq  # (n, 2, 3)
+        s00 = (hc[:, 0] * h[:, 0]).sum(axis=1) + r2
+        s01 = (hc[:, 0] * h[:, 1]).sum(axis=1)
+        s11 = (hc[:, 1] * h[:, 1]).sum(axis=1) + r2
+        det = s00 * s11 - s01 * s01
+        wl = (s11 * vl - s01 * vr) / det  # S^-1 v
+        wr = (s00 * vr - s01 * vl) / det
+        new = np.where(ahead, vl * wl + vr * wr, d2)
+        # converged: the linearisation no longer moves the distance (the linear case at once)
+        done = it == iterations or (
+            it > 0 and bool(np.all(np.abs(new - d2) <= 1e-3 * (1.0 + new)))
+        )
+        d2 = new
+        if done:
+            break
+        step = q0 + hc[:, 0] * wl[:, None] + hc[:, 1] * wr[:, None]  # q0 + C H^T S^-1 v
+        q = np.where(ahead[:, None], step, q)
+    return d2
+
+
 def search_regions(
     x: FloatArray,
     cov: FloatArray,
@@ -197,33 +294,14 @@ def search_regions(
 ) -> list[SearchRegion | None]:
     """:func:`search_region` for ``n`` landmarks at once (``(n, 2)`` positions and z ranges).
 
-    Eq. (12)-(14) vectorised, with the Jacobian of :func:`stereo.projection_jacobian`::
-
-        dI/dO  = f / c_y^2 [[c_y, -(c_x + a)], [c_y, -(c_x - a)]]    [px/m]
-        dO/dp  = -R^T[rho],   dO/dtheta = dO/dphi = R'^T[rho] (L - p)
-    """
-    x = np.asarray(x, dtype=float)
-    rho = stereo.camera_angle(x)
-    c, s_ = np.cos(rho), np.sin(rho)
-    rel = np.asarray(landmarks_xy, dtype=float) - x[:2]
-    ox = c * rel[:, 0] + s_ * rel[:, 1]  # Eq. (12): O = R^T (L - p)
-    oy = -s_ * rel[:, 0] + c * rel[:, 1]
-    a, f = rig.half_baseline, rig.focal_length
-    n = len(rel)
+    Eq. (12)-(14) vectorised: :func:`project_many` on :func:`camera_state`'s ``q``, the
+    Jacobian of :func:`stereo.projection_jacobian` with theta and phi taken together."""
+    q, cq = camera_state(x, cov)
+    image, jac, oy = project_many(q, landmarks_xy, rig, min_depth)
+    n = len(oy)
     ok = oy > min_depth
-    safe = np.where(ok, oy, 1.0)
-    image = np.stack([f * (ox + a) / safe, f * (ox - a) / safe], axis=1)  # Eq. (11), (13)
-    di = np.empty((n, 2, 2))
-    di[:, 0, 0] = di[:, 1, 0] = f / safe
-    di[:, 0, 1] = -f * (ox + a) / safe**2
-    di[:, 1, 1] = -f * (ox - a) / safe**2
-    do = np.zeros((n, 2, 4))
-    do[:, 0, 0], do[:, 0, 1] = -c, -s_
-    do[:, 1, 0], do[:, 1, 1] = s_, -c
-    do[:, 0, 2] = do[:, 0, 3] = -s_ * rel[:, 0] + c * rel[:, 1]
-    do[:, 1, 2] = do[:, 1, 3] = -c * rel[:, 0] - s_ * rel[:, 1]
-    jac = np.einsum('nij,njk->nik', di, do)
-    cov_i = np.einsum('nij,jk,nlk->nil', jac, np.asarray(cov, dtype=float), jac)  # Eq. (14)
+    a, f = rig.half_baseline, rig.focal_length
+    cov_i = jac @ cq @ jac.transpose(0, 2, 1)  # Eq. (14)
     cov_i[:, 0, 0] += sigma_pixel**2  # Eq. (6)
     cov_i[:, 1, 1] += sigma_pixel**2
     w, h = geometry.width, geometry.height

@@ -100,7 +100,8 @@ def test_a_lone_landmark_that_could_be_another_edge_is_not_associated(
     x, p, c = np.array(x_true), np.array(prior), _cov(rows)
     result = _detect(sc, x, p, c, relocalise=None)
     assert result.associated == []
-    assert result.ambiguous >= 1
+    # refused as ambiguous, or (corridor_8m run 33) the other edge outside the candidate gate
+    assert result.ambiguous >= 1 or result.candidates == 0
     full = _detect(sc, x, p, c)
     assert full.associated == [] or full.mode == 'relocalised'
     assert not any(_wrong(sc, x, full))
@@ -185,3 +186,36 @@ def test_the_disparity_interval_reaches_a_landmark_nearer_than_predicted(
     monkeypatch.setattr(segments, 'disparity_interval', linearised)
     assert segments.disparity_interval is linearised
     assert 2 not in {d.landmark_id for d in _detect(sc, x_true, prior, cov).associated}
+
+
+def test_the_candidate_gate_holds_a_near_landmark_the_image_gate_refused() -> None:
+    """doorway_turn run 474, t = 51 s: after the second turn, 0.5 m and 16 deg off (inside the
+    prior's 3 sigma, d2 = 3.0), the head on landmark 12 about 1 m away. Its window holds the
+    true edge in both images, but the image columns of Eq. (13) are far from linear in a
+    depth uncertain by 40 %: the true disparity is 127 px against 82 px predicted, and the
+    chi-square gate on the columns (11.83) refused it. The robot stood there, nothing
+    associated, until declared stuck. The gate on the landmark's position in the map
+    (``ekf.innovation_nis_many``, the localizer's own innovation) passes it."""
+    from sim_nodes.render import landmark_views
+
+    sc = load_scenario(SCENARIOS / 'doorway_turn.yaml')
+    x_true = np.array([7.00217, 1.45392, -1.60024, -1.27488])
+    prior = np.array([7.40899, 1.77463, -1.31514, -1.27488])
+    cov = _cov(
+        [
+            [0.061238, 0.036392, 0.036527],
+            [0.036392, 0.043521, 0.030348],
+            [0.036527, 0.030348, 0.027712],
+        ]
+    )
+    found = _detect(sc, x_true, prior, cov)
+    assert [d.landmark_id for d in found.associated] == [12]
+    assert not any(_wrong(sc, x_true, found))
+    # the columns found, 3 px or less from the true ones, fail the gate on the columns
+    region = next(r for r in found.regions if r.landmark_id == 12)
+    view = next(v for v in landmark_views(sc, x_true) if v.id == 12)
+    cx = 0.5 * sc.camera.image_width  # the renderer's principal point
+    seen = np.array([found.associated[0].xl, found.associated[0].xr])
+    assert np.abs(seen - [view.u_left - cx, view.u_right - cx]).max() <= 3.0
+    e = seen - region.image
+    assert float(e @ np.linalg.solve(region.cov, e)) > detector_config(sc).gate_chi2

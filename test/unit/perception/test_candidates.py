@@ -65,10 +65,14 @@ def test_pieces_of_one_edge_count_together() -> None:
 
 
 def test_candidates_gate_and_count() -> None:
-    """Step 5: the pair at the predicted image position is a candidate; one 10 sigma off is
-    counted by the gate, a short one by the extent check; windowed keeps every extent-checked
-    pair of the window (the gated one among them)."""
+    """Step 5: the pair at the predicted position is a candidate; one 10 sigma off is counted
+    by the gate, a short one by the extent check; windowed keeps every extent-checked pair of
+    the window (the gated one among them). The gate is the landmark's position in the map
+    against the prior (``ekf.innovation_nis_many``): here a pose known to 1 cm and 0.2 deg,
+    looking along x at the landmark 4 m ahead, about 2 px in the image."""
     sigma = 2.0
+    x = np.zeros(4)
+    cov = np.diag([1e-4, 1e-4, 1e-5, 0.0])
     region = SearchRegion(
         1,
         np.array([XL, -XL]),
@@ -83,10 +87,10 @@ def test_candidates_gate_and_count() -> None:
     far = _pair(TOP, BOTTOM, XL + 10.0 * sigma, -XL + 10.0 * sigma)
     short = _pair(TOP, TOP + 10.0, XL + 1.5 * sigma)  # beyond PIECE_PX of good
     pairs = [good, far, short]
-    found = candidates(pairs, {1: [0, 1, 2]}, [(LM, region)], GEOM, RIG, CONFIG)
+    found = candidates(x, cov, pairs, {1: [0, 1, 2]}, [(LM, region)], GEOM, RIG, CONFIG)
     assert [idx for idx, _ in found.gated[1]] == [0]
     assert found.gated[1][0][1] < 1e-9
     assert (found.rejected_gate, found.rejected_extent, found.count) == (1, 1, 1)
     assert found.windowed == {1: [0, 1]}
-    empty = candidates(pairs, {1: []}, [(LM, region)], GEOM, RIG, CONFIG)
+    empty = candidates(x, cov, pairs, {1: []}, [(LM, region)], GEOM, RIG, CONFIG)
     assert (empty.gated, empty.windowed, empty.count) == ({}, {}, 0)

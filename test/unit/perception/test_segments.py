@@ -342,6 +342,77 @@ def test_region_contains_the_projection_and_rows(
     assert region.depth_range[0] <= depth <= region.depth_range[1]
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-math.pi, math.pi), st.floats(-1.5, 1.5)
+)
+def test_project_many_is_eq13_and_its_jacobian(px: float, py: float, th: float, ph: float) -> None:
+    """Per-landmark states at once, on ``q = [x, y, theta + phi - pi/2]``: the columns of
+    Eq. (13), and the Jacobian of Eq. (14) against central differences, for landmarks at
+    least 0.5 m in front; ``camera_state`` maps the 4-state covariance onto ``q``."""
+    x = np.array([px, py, th, ph])
+    ahead = np.array([math.cos(th + ph), math.sin(th + ph)])
+    side = np.array([-ahead[1], ahead[0]])
+    lms = np.array(
+        [x[:2] + d * ahead + w * side for d, w in ((0.5, 0.1), (2.0, -0.8), (6.0, 2.0))]
+    )
+    xs = np.stack([x, x + [0.1, 0.0, 0.01, 0.0], x])
+    qs = np.stack([segments.camera_state(xi, np.eye(4))[0] for xi in xs])
+    image, jac, depth = segments.project_many(qs, lms, RIG)
+    for i in range(3):
+        assert np.allclose(image[i], stereo.project(xs[i], lms[i], RIG))
+        num = np.column_stack(
+            [
+                (stereo.project(xs[i] + e, lms[i], RIG) - stereo.project(xs[i] - e, lms[i], RIG))
+                / 2e-6
+                for e in np.eye(4) * 1e-6
+            ]
+        )
+        assert np.allclose(jac[i], num[:, :3], rtol=1e-5, atol=1e-3)
+        assert np.allclose(num[:, 2], num[:, 3], rtol=1e-5, atol=1e-3)  # theta, phi as rho
+    assert np.allclose(depth[[0, 2]], [0.5, 6.0])
+    cov = np.diag([1.0, 2.0, 3.0, 4.0])
+    cov[2, 3] = cov[3, 2] = 0.5
+    assert np.allclose(segments.camera_state(x, cov)[1], np.diag([1.0, 2.0, 8.0]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(0.8, 6.0),
+    st.floats(-1.0, 1.0),
+    st.floats(0.02, 0.3),
+    st.floats(0.01, 0.2),
+    st.integers(0, 2**31 - 1),
+)
+def test_iterated_gate_is_the_prior_gate_linearised_and_no_more_than_the_truth(
+    depth: float, lateral: float, s_pos: float, s_ang: float, seed: int
+) -> None:
+    """``iterated_gate_d2``: with no iteration, the Mahalanobis distance of Eq. (13), (14) at
+    the prior; iterated, the cost of the best pose, so never more (to the convergence of three
+    Gauss-Newton steps) than the prior's chi-square distance of a pose that explains the
+    noise-free columns exactly."""
+    rng = np.random.default_rng(seed)
+    x = np.array([0.0, 0.0, 0.0, 0.3])
+    cov = np.diag([s_pos**2, s_pos**2, s_ang**2, 0.0])
+    lm = np.array([depth * math.cos(0.3) - lateral * math.sin(0.3),
+                   depth * math.sin(0.3) + lateral * math.cos(0.3)])  # fmt: skip
+    err = rng.normal(0.0, 1.0, 3) * np.array([s_pos, s_pos, s_ang])
+    x_true = x + np.append(err, 0.0)
+    if stereo.landmark_in_camera(x_true, lm)[1] < 0.3:
+        return
+    z = stereo.project(x_true, lm, RIG)
+    region = search_region(x, cov, lm, (0.2, 1.8), 7, RIG, GEOM, 1.0)
+    linear = segments.iterated_gate_d2(x, cov, lm[None], z[None], RIG, 1.0, iterations=0)
+    image = stereo.project(x, lm, RIG)
+    s = stereo.projection_covariance(x, cov, lm, RIG) + np.eye(2)
+    assert linear[0] == pytest.approx(float((z - image) @ np.linalg.solve(s, z - image)))
+    if region is not None:
+        assert np.allclose(region.cov, s)
+    pose_d2 = float(err @ (err / np.array([s_pos, s_pos, s_ang]) ** 2))
+    iterated = segments.iterated_gate_d2(x, cov, lm[None], z[None], RIG, 1.0)
+    assert iterated[0] <= pose_d2 * 1.05 + 1e-6
+
+
 def _pair_image(views: list[tuple[float, float]], camera_x: float) -> np.ndarray:
     """Landmark step edges at world points seen from the origin along +x (one camera)."""
     rng = np.random.default_rng(int(camera_x * 1000) % 2**31)
