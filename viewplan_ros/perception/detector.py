@@ -266,6 +266,26 @@ class DetectionResult:
         return [d for d in self.detections if d.landmark_id >= 0]
 
 
+def _unseen_in_view(
+    lid: int,
+    regions: list[tuple[MapLandmark, SearchRegion]],
+    gated: dict[int, list[tuple[int, float]]],
+) -> bool:
+    """Whether a landmark other than ``lid`` that the reporting rules let through at the
+    prediction (``inside``: whole window in both images, no occluder near its line of sight)
+    and that is not a corner has no candidate at all: the prediction says it is plainly in
+    view, and the image does not show it. A lone landmark is then not associated (step 8):
+    the prediction that put both in view is wrong, and the edge found in the one window may
+    be another landmark's. (open_hall, rendered perception, seed 0, run 505: 21 deg off after
+    a turn, 3.5 sigma; landmarks 3 and 4 predicted wholly in view, the truth seeing 2 and 3;
+    landmark 2's edge in 3's window was associated as 3 and fused, and the robot hit the
+    wall.) In 450 rendered runs on open_hall, lab_13m and doorway_turn, 2 of 1040 lone
+    landmarks associated met this rule."""
+    return any(
+        r.inside and not lm.corner and lm.id != lid and not gated.get(lm.id) for lm, r in regions
+    )
+
+
 class SegmentDetector:
     """Section 4's landmark detector for one map and one stereo rig (see the module docstring)."""
 
@@ -483,7 +503,7 @@ class SegmentDetector:
         if result.mode == 'single':
             (lid,) = set(assignment.values())
             lm, region = {lm.id: (lm, r) for lm, r in regions}[lid]
-            if self.aliased(x, lm, region):
+            if self.aliased(x, lm, region) or _unseen_in_view(lid, regions, gated):
                 result.ambiguous += 1
                 result.mode = 'none'
                 assignment = {}

@@ -85,6 +85,14 @@ def test_the_wide_search_finds_landmarks_beyond_the_3_sigma_windows() -> None:
             [[0.017772, 0.004181, 0.015914], [0.004181, 0.014388, 0.004443],
              [0.015914, 0.004443, 0.014987]],
         ),
+        (  # open_hall run 505, t = 24 s: landmark 2's edge for landmark 3, while landmark 4,
+            # predicted wholly in view, is not in the image (_unseen_in_view)
+            'open_hall',
+            [5.33095, 3.19905, -0.55254, -1.2238],
+            [5.3205, 3.57434, -0.18069, -1.2238],
+            [[0.009634, -0.000789, -0.000473], [-0.000789, 0.011622, 0.011632],
+             [-0.000473, 0.011632, 0.011703]],
+        ),
     ],
 )  # fmt: skip
 def test_a_lone_landmark_that_could_be_another_edge_is_not_associated(
