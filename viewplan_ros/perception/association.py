@@ -78,12 +78,6 @@ class Association:
     ambiguous_pairs: int = 0
 
 
-def heading_state(x: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``[x, y, rho]`` with ``rho = theta + phi - pi/2`` (Eq. 9) and its 3x3 covariance."""
-    t = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
-    return np.array([x[0], x[1], stereo.camera_angle(x)]), t @ cov @ t.T
-
-
 def camera_jacobian(p: FloatArray, landmark: FloatArray) -> FloatArray:
     """``dO/d[x, y, rho]`` of Eq. (12), ``O = R^T[rho] (L - p)``::
 
@@ -209,10 +203,10 @@ def associate(
 
     ``gated``: per landmark id, its candidates ``(index into pairs, squared image distance)``
     that passed the gate and the extent check at the predicted ``[x, y, rho]`` ``p_hat`` with
-    covariance ``cov3`` (:func:`heading_state`); ``windowed``: per landmark id, every
-    extent-checked candidate in its window (the support set; the gated ones by default);
-    ``positions``: the landmarks' map positions; ``single_given``: the paper's "single landmark
-    given".
+    covariance ``cov3`` (:func:`~viewplan_ros.perception.segments.heading_state`);
+    ``windowed``: per landmark id, every extent-checked candidate in its window (the support
+    set; the gated ones by default); ``positions``: the landmarks' map positions;
+    ``single_given``: the paper's "single landmark given".
 
     Every two candidates of two different landmarks imply a pose (:func:`implied_pose`);
     those outside the predicted uncertainty (chi-square on ``[x, y, rho]`` with the

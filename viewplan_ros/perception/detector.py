@@ -85,7 +85,6 @@ from viewplan_ros.perception.association import (
     Triangulated,
     associate,
     camera_jacobian,
-    heading_state,
     implied_cov,
     implied_pose,
     implied_poses,
@@ -95,7 +94,12 @@ from viewplan_ros.perception.matching import MatchParams
 from viewplan_ros.perception.pairs import extract_in_windows, window_pairs
 from viewplan_ros.perception.relocalise import RelocaliseParams, relocalise
 from viewplan_ros.perception.report import reported
-from viewplan_ros.perception.segments import ExtractionParams, ImageGeometry, SearchRegion
+from viewplan_ros.perception.segments import (
+    ExtractionParams,
+    ImageGeometry,
+    SearchRegion,
+    heading_state,
+)
 from viewplan_ros.perception.windows import SearchWindows
 
 # Importable from here as before the steps moved out.

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from viewplan_ros.core import stereo
 from viewplan_ros.core.stereo import StereoRig
 from viewplan_ros.core.types import FloatArray
 
@@ -180,17 +181,12 @@ def search_region(
     )[0]
 
 
-def camera_state(x: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """The state as the image sees it: ``q = [x, y, rho]`` with ``rho = theta + phi - pi/2``
-    (Eq. 9), and its covariance ``T cov T^T`` (the columns of Eq. 13 depend on theta and phi
-    only through their sum). ``cov`` is the 4-state covariance, or its 3x3 pose block."""
-    x = np.asarray(x, dtype=float)
-    p4 = np.zeros((4, 4))
-    c4 = np.asarray(cov, dtype=float)
-    p4[: c4.shape[0], : c4.shape[1]] = c4
-    t = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])
-    q = np.array([x[0], x[1], x[2] + x[3] - 0.5 * np.pi])
-    return q, t @ p4 @ t.T
+def heading_state(x: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``[x, y, rho]`` with ``rho = theta + phi - pi/2`` (Eq. 9) and its 3x3 covariance: the
+    state as the image sees it (the columns of Eq. 13 depend on theta and phi only through
+    their sum)."""
+    t = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
+    return np.array([x[0], x[1], stereo.camera_angle(x)]), t @ cov @ t.T
 
 
 def project_many(
@@ -198,7 +194,7 @@ def project_many(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Eq. (11)-(13) and the Jacobian of Eq. (14) for ``n`` landmarks: ``(image, jac, depth)``
     with ``image`` ``(n, 2)`` the columns ``[x_l, x_r]`` [px], ``jac`` ``(n, 2, 3)`` their
-    derivatives by ``q = [x, y, rho]`` (:func:`camera_state`) and ``depth`` ``(n,)`` the
+    derivatives by ``q = [x, y, rho]`` (:func:`heading_state`) and ``depth`` ``(n,)`` the
     ``c_y`` [m]. ``q`` is one state ``(3,)`` or one per landmark ``(n, 3)``. A landmark not
     more than ``min_depth`` in front gets the image and Jacobian of depth 1 m (its depth tells
     it apart). With ``O = R^T[rho] (L - p)`` (Eq. 12)::
@@ -244,9 +240,9 @@ def iterated_gate_d2(
     perception, run 474: the true edge inside both windows, 127 px of disparity against 82 px
     predicted, refused at the prior's linearisation, and the robot stood there until declared
     stuck). An iterate that puts the landmark less than ``MIN_DEPTH`` in front keeps the one
-    before it. The iteration runs on :func:`camera_state`'s ``q``, and stops early once an
+    before it. The iteration runs on :func:`heading_state`'s ``q``, and stops early once an
     iteration changes no distance by more than 0.1 %."""
-    q0, cq = camera_state(x, cov)
+    q0, cq = heading_state(np.asarray(x, dtype=float), np.asarray(cov, dtype=float))
     z = np.asarray(measured, dtype=float).reshape(-1, 2)
     n = len(z)
     r2 = sigma_pixel**2
@@ -294,9 +290,9 @@ def search_regions(
 ) -> list[SearchRegion | None]:
     """:func:`search_region` for ``n`` landmarks at once (``(n, 2)`` positions and z ranges).
 
-    Eq. (12)-(14) vectorised: :func:`project_many` on :func:`camera_state`'s ``q``, the
+    Eq. (12)-(14) vectorised: :func:`project_many` on :func:`heading_state`'s ``q``, the
     Jacobian of :func:`stereo.projection_jacobian` with theta and phi taken together."""
-    q, cq = camera_state(x, cov)
+    q, cq = heading_state(np.asarray(x, dtype=float), np.asarray(cov, dtype=float))
     image, jac, oy = project_many(q, landmarks_xy, rig, min_depth)
     n = len(oy)
     ok = oy > min_depth

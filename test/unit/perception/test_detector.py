@@ -21,11 +21,10 @@ from viewplan_ros.perception.association import (
     AssociationParams,
     Triangulated,
     associate,
-    heading_state,
 )
 from viewplan_ros.perception.detector import DetectorConfig, MapLandmark, SegmentDetector
 from viewplan_ros.perception.matching import SegmentPair
-from viewplan_ros.perception.segments import ImageGeometry, Segment
+from viewplan_ros.perception.segments import ImageGeometry, Segment, heading_state
 
 SCENARIOS = Path(__file__).resolve().parents[3] / 'config' / 'scenarios'
 RIG = stereo.StereoRig(400.0, 0.15)

@@ -349,7 +349,7 @@ def test_region_contains_the_projection_and_rows(
 def test_project_many_is_eq13_and_its_jacobian(px: float, py: float, th: float, ph: float) -> None:
     """Per-landmark states at once, on ``q = [x, y, theta + phi - pi/2]``: the columns of
     Eq. (13), and the Jacobian of Eq. (14) against central differences, for landmarks at
-    least 0.5 m in front; ``camera_state`` maps the 4-state covariance onto ``q``."""
+    least 0.5 m in front; ``heading_state`` maps the 4-state covariance onto ``q``."""
     x = np.array([px, py, th, ph])
     ahead = np.array([math.cos(th + ph), math.sin(th + ph)])
     side = np.array([-ahead[1], ahead[0]])
@@ -357,7 +357,7 @@ def test_project_many_is_eq13_and_its_jacobian(px: float, py: float, th: float, 
         [x[:2] + d * ahead + w * side for d, w in ((0.5, 0.1), (2.0, -0.8), (6.0, 2.0))]
     )
     xs = np.stack([x, x + [0.1, 0.0, 0.01, 0.0], x])
-    qs = np.stack([segments.camera_state(xi, np.eye(4))[0] for xi in xs])
+    qs = np.stack([segments.heading_state(xi, np.eye(4))[0] for xi in xs])
     image, jac, depth = segments.project_many(qs, lms, RIG)
     for i in range(3):
         assert np.allclose(image[i], stereo.project(xs[i], lms[i], RIG))
@@ -373,7 +373,7 @@ def test_project_many_is_eq13_and_its_jacobian(px: float, py: float, th: float, 
     assert np.allclose(depth[[0, 2]], [0.5, 6.0])
     cov = np.diag([1.0, 2.0, 3.0, 4.0])
     cov[2, 3] = cov[3, 2] = 0.5
-    assert np.allclose(segments.camera_state(x, cov)[1], np.diag([1.0, 2.0, 8.0]))
+    assert np.allclose(segments.heading_state(x, cov)[1], np.diag([1.0, 2.0, 8.0]))
 
 
 @settings(max_examples=60, deadline=None)
