@@ -142,3 +142,6 @@ def test_respawned_node_lets_the_mission_complete(
         assert diag[node]['resumed'] == 1  # from the hand-over file, not the start pose
     if node == 'localizer':
         assert diag[node]['viewpoint'] >= KILL_AT  # it did not count from viewpoint 0 again
+        # every capture after the restart matched its viewpoint (a latched trigger of the next
+        # one taken for the resumed one's put each prediction a cycle late: the robot stood)
+        assert diag[node]['unmatched_captures'] == 0

@@ -164,18 +164,21 @@ class LocalizerCore:
         """An image pair was captured at ``stamp`` (the camera trigger): anchor its viewpoint.
 
         A capture after the newest viewpoint (its command has not come yet) is kept for that
-        viewpoint and counted unmatched only if another capture replaces it."""
+        viewpoint and counted unmatched only if another capture replaces it. The resumed
+        viewpoint, if its stamp was a prediction, takes only a capture within the tolerance:
+        a later one is the latched trigger of the next viewpoint, which the base reached while
+        this node was down (anchoring the resumed one there would predict every later
+        viewpoint a cycle late)."""
         est = self._ensure(stamp)
-        if est.anchor(stamp):
-            return True
         latest = est.latest
-        if np.isfinite(stamp) and latest.anchored and stamp > latest.stamp + est.tolerance:
-            est.counters.unmatched_captures -= 1  # not (yet) unmatched: kept for the next one
+        later = bool(np.isfinite(stamp)) and stamp > latest.stamp + est.tolerance
+        resumed = self.resumed_stamp is not None and latest.index == 0
+        if later and (latest.anchored or resumed):
             if self._early_capture is not None:
-                est.counters.unmatched_captures += 1
+                est.counters.unmatched_captures += 1  # replaced: that one matched nothing
             self._early_capture = float(stamp)
             return True
-        return False
+        return est.anchor(stamp)
 
     def on_command(self, stamp: float, u: FloatArray, received: float | None = None) -> bool:
         """A command left the newest viewpoint at ``stamp`` (arrived at ``received``); False if

@@ -126,12 +126,16 @@ def test_resume_continues_from_the_last_published_estimate() -> None:
     assert np.trace(nxt.cov[:2, :2]) > np.trace(last.cov[:2, :2])
 
 
-def test_resume_keeps_a_capture_that_comes_before_its_command() -> None:
+@pytest.mark.parametrize('anchored', [True, False])
+def test_resume_keeps_a_capture_that_comes_before_its_command(anchored: bool) -> None:
     """After a restart the latched trigger of the next viewpoint may come before the command
-    leading there: it anchors that viewpoint when the command comes, not counted unmatched."""
+    leading there: it anchors that viewpoint when the command comes, not counted unmatched.
+    It does so also when the resumed stamp was a prediction (the previous instance published
+    it before its trigger came): anchoring the resumed viewpoint at the next one's capture put
+    every later prediction a cycle late (over DDS, the respawned localizer's run stood still)."""
     c = core()
     x = np.array([1.0, 0.0, 0.0, 0.0])
-    c.resume(2, 10.0, x, np.diag([1e-4, 1e-4, 1e-5, 0.0]), anchored=True)
+    c.resume(2, 10.0, x, np.diag([1e-4, 1e-4, 1e-5, 0.0]), anchored=anchored)
     assert c.on_capture(13.7)  # viewpoint 3 captured (the base waited 0.7 s for U_2)
     assert c.on_command(10.0, np.array([0.4, 0.0, 0.0]), received=50.0)
     e = c.due(50.0)
