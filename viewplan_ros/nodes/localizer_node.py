@@ -30,10 +30,6 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-# ekf imports filterpy (and with it scipy.stats, 1.4 s) only when it first fuses, so that the
-# planner, which needs just LocalizerConfig, does not pay for it; this node fuses, and pays at
-# start-up rather than at the first detections.
-import filterpy.kalman  # noqa: F401
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
@@ -224,6 +220,13 @@ class LocalizerNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._tick, clock=steady)
         self.create_timer(p.diagnostics_period, self._diagnose, clock=steady)
+        # ekf imports filterpy (and with it scipy.stats, 1 s of a loaded core) only when it first
+        # fuses, so that the planner, which needs just LocalizerConfig, does not pay for it. This
+        # node fuses, so it pays now, not at the first detections, but after its readers and
+        # writers exist: DDS matches them meanwhile, so base_sim's start-up viewpoint need not
+        # wait for the import, and what arrives during it waits in the readers' queues (measured
+        # on corridor_8m --rate max, interleaved: start -> viewpoint 0 lower in 8 of 9 pairs).
+        import filterpy.kalman  # noqa: F401
 
     def _on_params(self, changes) -> None:
         for change in changes:
