@@ -58,7 +58,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import String
 
-from viewplan_ros.ros.node_common import IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
+from viewplan_ros.ros.node_common import COMMAND_QOS, IMAGE_QOS, LATCHED_QOS, RELIABLE_QOS
 
 from ros_harness import private_context
 
@@ -542,8 +542,11 @@ def test_bringup_record_interrupted(
     cmd += ['--record', str(bag), '--seed', '0', '--timeout', '60']
     cmd += ['--log-dir', str(tmp_path / 'logs')]
     witnessed: dict[str, list[bytes]] = defaultdict(list)
+    # commands with the planner's own history (its last 10): the system does not wait for the
+    # witness, and with a volatile reader a witness the planner discovered late (a loaded
+    # machine, the run started sooner) saw 4 of 18 commands, the k-th never before the end
     topics = {
-        '/command': (JointState, RELIABLE_QOS),
+        '/command': (JointState, COMMAND_QOS),
         '/detections': (PointCloud2, RELIABLE_QOS),
         '/pose': (PoseWithCovarianceStamped, LATCHED_QOS),
         '/camera_trigger': (PoseStamped, IMAGE_QOS),
@@ -578,7 +581,10 @@ def test_bringup_record_interrupted(
             while time.monotonic() - start < delay and proc.poll() is None:
                 pub.step()
                 executor.spin_once(timeout_sec=TICK)
-            assert proc.poll() is None, 'bringup ended before the signal'
+            assert proc.poll() is None, (
+                f'bringup ended before the signal ({after_commands} commands +{delay:.2f} s; '
+                f'witnessed { {t: len(v) for t, v in witnessed.items()} })'
+            )
             before = {t: len(v) for t, v in witnessed.items()}
             pub.signalled = True
             proc.send_signal(sig)
