@@ -63,6 +63,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path as FilePath
+from typing import TYPE_CHECKING
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -77,15 +78,7 @@ from viewplan_ros.core.errors import ParameterError
 from viewplan_ros.core.regions import PlanningMap
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.estimation.localizer import LocalizerConfig
-from viewplan_ros.planning.command_policy import (
-    Command,
-    Decision,
-    LogLine,
-    PlannerCore,
-    PolicyConfig,
-)
-from viewplan_ros.planning.trajectory import plan_target_trajectory
-from viewplan_ros.planning.viewpoint import PlannerConfig, ViewpointPlanner
+from viewplan_ros.planning.config import PlannerConfig
 from viewplan_ros.ros import contract
 from viewplan_ros.ros import convert as ros_convert
 from viewplan_ros.ros import markers as ros_markers
@@ -101,6 +94,9 @@ from viewplan_ros.ros.node_common import (
     run_node,
     stamp_far_ahead,
 )
+
+if TYPE_CHECKING:
+    from viewplan_ros.planning.command_policy import Command, Decision, LogLine
 
 # The viewpoints and ellipses accumulate over a run: latched so RViz joining late sees them all.
 MARKER_QOS = LATCHED_QOS
@@ -265,31 +261,7 @@ class PlannerNode(Node):
         if not self.p.scenario:
             raise ParameterError('planner: parameter scenario: a scenario file is required')
         self.scenario = load_scenario(self.p.scenario)
-        self.map = PlanningMap.from_scenario(self.scenario)
-        self.trajectory = plan_target_trajectory(self.scenario, self.map)  # PlanningError exits
-        config = PlannerConfig(
-            s_min=self.p.s_min,
-            s_step=self.p.s_step,
-            k_sigma=self.p.k_sigma,
-            visibility_k_sigma=self.p.visibility_k_sigma,
-            goal_tolerance=self.p.goal_tolerance,
-            goal_settle=self.p.goal_settle,
-            goal_sigma=self.p.goal_sigma,
-        )
-        self.planner = ViewpointPlanner(self.scenario, self.trajectory, config, self.map)
         self.cycle_time = self.scenario.robot.cycle_time
-        policy = PolicyConfig(
-            cycle_time=self.cycle_time,
-            stale_age=self.p.stale_age,
-            stamp_tolerance=self.p.stamp_tolerance,
-            restamp_timeout=self.p.restamp_timeout,
-            max_consecutive_stops=self.p.max_consecutive_stops,
-        )
-        state_file = FilePath(self.p.state_file) if self.p.state_file else None
-        self.core = PlannerCore(self.planner, policy, state_file)
-        self.add_post_set_parameters_callback(self._on_params)
-        self._log(self.core.resume())
-
         self.awaited = [n for n in self.p.await_subscribers if n]
         self.viewpoints: list[np.ndarray] = []
         self.predicted: list[tuple[np.ndarray, np.ndarray]] = []
@@ -307,6 +279,37 @@ class PlannerNode(Node):
         self.create_timer(1.0, self._diagnose, clock=steady)
         if self.awaited:
             self.create_timer(0.01, self._release, clock=steady)
+        # The planning library (scipy, shapely: most of this node's start-up) after the readers
+        # and writers exist: DDS matches them meanwhile, so base_sim's start-up viewpoint need
+        # not wait for the import, and a pose that comes during it waits in the reader's queue.
+        from viewplan_ros.planning.command_policy import PlannerCore, PolicyConfig
+        from viewplan_ros.planning.trajectory import plan_target_trajectory
+        from viewplan_ros.planning.viewpoint import ViewpointPlanner
+
+        self.map = PlanningMap.from_scenario(self.scenario)
+        self.trajectory = plan_target_trajectory(self.scenario, self.map)  # PlanningError exits
+        config = PlannerConfig(
+            s_min=self.p.s_min,
+            s_step=self.p.s_step,
+            k_sigma=self.p.k_sigma,
+            visibility_k_sigma=self.p.visibility_k_sigma,
+            goal_tolerance=self.p.goal_tolerance,
+            goal_settle=self.p.goal_settle,
+            goal_sigma=self.p.goal_sigma,
+        )
+        self.planner = ViewpointPlanner(self.scenario, self.trajectory, config, self.map)
+        policy = PolicyConfig(
+            cycle_time=self.cycle_time,
+            stale_age=self.p.stale_age,
+            stamp_tolerance=self.p.stamp_tolerance,
+            restamp_timeout=self.p.restamp_timeout,
+            max_consecutive_stops=self.p.max_consecutive_stops,
+        )
+        state_file = FilePath(self.p.state_file) if self.p.state_file else None
+        self.core = PlannerCore(self.planner, policy, state_file)
+        self.add_post_set_parameters_callback(self._on_params)
+        self._log(self.core.resume())
+
         resend = self.core.take_resend()
         if resend is not None:
             self._publish(resend)

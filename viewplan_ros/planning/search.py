@@ -27,8 +27,9 @@ from viewplan_ros.planning.collision import ObstacleIndex
 from viewplan_ros.planning.reach import Reach, SingleArcs, Table
 
 if TYPE_CHECKING:
+    from viewplan_ros.planning.config import PlannerConfig
     from viewplan_ros.planning.plans import Plan
-    from viewplan_ros.planning.viewpoint import PlannerConfig, ViewpointPlanner
+    from viewplan_ros.planning.viewpoint import ViewpointPlanner
 
 
 # Failure codes of one candidate step, in the order the checks run.

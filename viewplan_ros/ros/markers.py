@@ -8,6 +8,7 @@ namespaces (``obstacle_regions``, ``enlarged_regions``, ``narrow_space``, ``view
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
@@ -19,8 +20,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from viewplan_ros.core.motion import ellipse_axes
 from viewplan_ros.core.types import FloatArray
-from viewplan_ros.planning.trajectory import TargetTrajectory
 from viewplan_ros.ros.convert import MAP_FRAME, header, yaw_quaternion
+
+if TYPE_CHECKING:  # annotations only: the planner node imports this before the planning library
+    from viewplan_ros.planning.trajectory import TargetTrajectory
 
 
 def path_message(trajectory: TargetTrajectory, stamp: float, step: float = 0.05) -> Path:
