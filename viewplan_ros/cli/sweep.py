@@ -13,8 +13,8 @@ child process, waits for it, and reads that run's summary JSON. ``--rate`` defau
 (simulated time as fast as the pipeline allows, see base_sim's ``skip_ahead``); a number runs the
 timed mode at that factor. Runs go one after another, each
 on its own ``ROS_DOMAIN_ID``: run i takes ``LO + i mod (HI - LO + 1)`` of ``--domains`` (default
-``LO`` = ``$ROS_DOMAIN_ID`` if set, else 1 + this process id mod 100, and ``HI = LO + 19``), so
-a late participant of one run never meets the next. Each run's progress goes to
+``LO`` = ``$ROS_DOMAIN_ID`` if set, else 1 + this process id mod 100, and ``HI = LO + 19``; a
+``$ROS_DOMAIN_ID`` no node could use is an error), so a late participant of one run never meets the next. Each run's progress goes to
 ``OUT/NAME_seedN.log``; one line per run goes to stderr.
 
 Then it prints a Markdown table, one row per map (:func:`format_table`): runs, runs that reached
@@ -51,7 +51,7 @@ from viewplan_ros.cli.common import run_cli
 from viewplan_ros.core.errors import ScenarioError
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.evaluation.run_summary import RunEntry, summarize
-from viewplan_ros.ros.contract import MAX_DOMAIN_ID
+from viewplan_ros.ros.contract import MAX_DOMAIN_ID, domain_id_problem
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -112,10 +112,17 @@ def parse_domains(text: str) -> tuple[int, int]:
 
 
 def default_domains(env: dict[str, str], pid: int | None = None) -> tuple[int, int]:
-    """``$ROS_DOMAIN_ID`` (else 1 + pid mod 100) to 19 above it, capped at 232."""
-    text = env.get('ROS_DOMAIN_ID', '')
-    lo = int(text) if text.isdigit() else 1 + (os.getpid() if pid is None else pid) % 100
-    lo = min(lo, MAX_DOMAIN_ID)
+    """``$ROS_DOMAIN_ID`` (else 1 + pid mod 100) to 19 above it, capped at 232. Raises
+    ValueError, in :func:`~viewplan_ros.ros.contract.domain_id_problem`'s words, for a value no
+    node could use (it was clamped or replaced without a word before)."""
+    text = env.get('ROS_DOMAIN_ID')
+    problem = domain_id_problem(text)
+    if problem is not None:
+        raise ValueError(problem)
+    if text is not None and text.strip():
+        lo = int(text.strip())
+    else:
+        lo = 1 + (os.getpid() if pid is None else pid) % 100
     return lo, min(lo + 19, MAX_DOMAIN_ID)
 
 
@@ -404,7 +411,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         lo, hi = parse_domains(opts.domains) if opts.domains else default_domains(env)
     except ValueError as exc:
-        print(f'viewplan-sweep: error: --domains: {exc}', file=err)
+        where = '--domains' if opts.domains else 'the environment'
+        print(f'viewplan-sweep: error: {where}: {exc}', file=err)
         return EXIT_INVALID
     if not (math.isfinite(opts.timeout) and opts.timeout > 0):
         print(f'viewplan-sweep: error: --timeout: must be positive, got {opts.timeout}', file=err)

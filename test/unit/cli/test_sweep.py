@@ -61,6 +61,11 @@ def test_parse_domains() -> None:
     assert sweep.default_domains({'ROS_DOMAIN_ID': '171'}) == (171, 190)
     assert sweep.default_domains({'ROS_DOMAIN_ID': '230'}) == (230, 232)
     assert sweep.default_domains({}, pid=250) == (51, 70)
+    assert sweep.default_domains({'ROS_DOMAIN_ID': ' '}, pid=250) == (51, 70)
+    # a value no node could use is an error, not clamped to 232 nor replaced by the pid's
+    for bad in ('300', 'abc', '-3'):
+        with pytest.raises(ValueError, match='ROS_DOMAIN_ID'):
+            sweep.default_domains({'ROS_DOMAIN_ID': bad})
 
 
 def _summary(reached: bool, viewpoints: int, **more: Any) -> dict[str, Any]:
@@ -202,6 +207,19 @@ def test_main_runs_every_seed_on_its_own_domain(
     assert sweep.main([str(scenario), '--seeds', '2-1']) == 2
     assert sweep.main([str(tmp_path / 'missing.yaml'), '--seeds', '0']) == 2
     assert 'error' in capsys.readouterr().err
+
+
+def test_main_refuses_an_unusable_domain_in_the_environment(
+    repo: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    """Without --domains the sweep takes $ROS_DOMAIN_ID; one no node could use ends it with
+    one error that names it, before any run starts."""
+    monkeypatch.setenv('ROS_DOMAIN_ID', '300')
+    scenario = repo / 'config' / 'scenarios' / 'corridor_8m.yaml'
+    assert sweep.main([str(scenario), '--seeds', '0']) == 2
+    err = capsys.readouterr().err
+    assert 'viewplan-sweep: error: the environment: ROS_DOMAIN_ID=300 is above 232' in err
+    assert '[1/1]' not in err  # no run started
 
 
 _MISSING = missing_modules(NODES)
