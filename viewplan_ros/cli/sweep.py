@@ -14,8 +14,9 @@ child process, waits for it, and reads that run's summary JSON. ``--rate`` defau
 timed mode at that factor. Runs go one after another, each
 on its own ``ROS_DOMAIN_ID``: run i takes ``LO + i mod (HI - LO + 1)`` of ``--domains`` (default
 ``LO`` = ``$ROS_DOMAIN_ID`` if set, else 1 + this process id mod 100, and ``HI = LO + 19``; a
-``$ROS_DOMAIN_ID`` no node could use is an error), so a late participant of one run never meets the next. Each run's progress goes to
-``OUT/NAME_seedN.log``; one line per run goes to stderr.
+``$ROS_DOMAIN_ID`` no node could use is an error), so a late participant of one run never
+meets the next. Each run's progress goes to ``OUT/NAME_seedN.log``; one line per run goes to
+stderr.
 
 Then it prints a Markdown table, one row per map (:func:`format_table`): runs, runs that reached
 the goal, collisions, false goals, wrong associations, mean viewpoints, the largest NEES, and
