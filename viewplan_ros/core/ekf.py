@@ -99,6 +99,7 @@ class UpdateResult:
     inflation: float = 1.0
     refused: str = ''  # why a batch that passed the gate was not fused ('' when it was)
     confirmed: bool = False  # fused under an inflated prior by CONFIRMED_LANDMARKS landmarks
+    boxed: bool = False  # fused under the prior widened by its prediction's input box
 
     @property
     def all_gated(self) -> bool:
@@ -138,6 +139,7 @@ def update(
     gate_chi2: float | None = GATE_CHI2_999,
     iterations: int = DEFAULT_ITERATIONS,
     inflate: Sequence[float] = (),
+    box: FloatArray | None = None,
 ) -> UpdateResult:
     """Eq. (A.5)-(A.7): fuse the observations made at one viewpoint into ``(x, cov)``.
 
@@ -170,10 +172,25 @@ def update(
 
     Each landmark alone passing at the prior's linearisation does not make the set compatible,
     and the iterated update can walk away from a prior it only touched at the first step.
+
+    ``box`` (beyond the paper): the prediction's
+    :func:`viewplan_ros.core.motion_batch.box_covariance`. A batch the gate or the checks
+    reject is first tried again under ``cov + box``, the prior widened just enough that every
+    point of the last command's input box lies in it no farther than the linearisation of Eq.
+    (3) puts the farthest, and fused there when :data:`INFLATED_MIN_LANDMARKS` landmarks pass
+    (``boxed``). The executed input lies anywhere in that box, and near its corners on a short
+    step Eq. (1) is far from linear, so the truth lies outside the prior's 99.9 % region more
+    often than the Gaussian says; those are the fusions the wider prior lets in. A batch that
+    passes at the prior is fused there, as before.
     """
     result = _update(x, cov, observations, gate_chi2, iterations)
     if not result.all_gated:
         return result
+    if box is not None and gate_chi2 is not None and np.any(box):
+        wide = np.asarray(cov, dtype=float) + np.asarray(box, dtype=float)
+        retry = _update(x, wide, observations, gate_chi2, iterations, INFLATED_MIN_LANDMARKS)
+        if retry.fused:
+            return dataclasses.replace(retry, boxed=True)
     if inflate:
         factors, need, confirmed = tuple(inflate), INFLATED_MIN_LANDMARKS, False
     elif gate_chi2 is not None and len(observations) >= CONFIRMED_LANDMARKS:

@@ -12,6 +12,8 @@ n x 4 x 4 products where a closed form is shorter):
 * :func:`predict_parts`, :func:`input_box`, :func:`arc_box`: Eq. (3)'s two sources of spread kept
   apart, the prior's ``F_X Sigma F_X^T`` and the exact Eq. (1) image of the truncated input box
   (docs/planning.md, "k");
+* :func:`box_covariance`, :func:`predict_with_box`: the localizer's use of that image, what
+  its prior needs beyond Eq. (3) to hold the whole box;
 * :func:`predict_checks` (:class:`CheckPrediction`): what the planner's checks need of
   :func:`predict_parts`, without the full covariance;
 * :func:`cov_one`, :class:`CovarianceAt`: Eq. (3) for one input in closed form, and lazily for
@@ -29,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from viewplan_ros.core.motion import MotionNoise, input_jacobian, sinc
+from viewplan_ros.core.motion import MotionNoise, input_jacobian, jacobians, predict, sinc
 from viewplan_ros.core.types import FloatArray
 
 _SERIES = 1e-3
@@ -230,6 +232,80 @@ def arc_box(
     px = x[0] + chord_c * cos_c
     py = x[1] + chord_c * sin_c
     return px, py, z_c, chord_c[:, -1], cos_c[:, -1], sin_c[:, -1]
+
+
+# the growths of box_covariance's residual covariance tried, smallest first
+_BOX_GROWTHS = np.concatenate([[0.0], np.logspace(-2.0, 4.0, 61)])
+
+
+def box_covariance(
+    x: FloatArray,
+    u: FloatArray,
+    d: float,
+    noise: MotionNoise,
+    cov_next: FloatArray,
+    t: float,
+) -> FloatArray:
+    """What to add to ``cov_next``, the prediction of Eq. (3) through ``u = [s, lambda, psi]``,
+    so that no point of the input box lies farther from the prediction, in its Mahalanobis
+    distance, than Eq. (3)'s linearisation puts the farthest (4x4, zero on the pan).
+
+    The points are :data:`BOX`, the corners and edge midpoints of the box ``|e| <= t`` sigmas
+    of the travel and steering errors (:func:`sample_input` truncates there, and the planner's
+    worst case is the same box, :func:`input_box`). Each is carried through Eq. (1), ``D``,
+    and through the linearisation ``dF/dU``, ``D_lin``; the addition is ``g R``, with ``R`` the
+    second moment of the residuals ``D - D_lin`` and ``g`` the smallest growth of a log grid at
+    which every point's squared distance is at most the largest linear one, or ``t^2`` (the
+    box's own sigmas: well inside the detector's and the filter's gates) if that is larger.
+    Zero where the motion is linear enough, or the prior wide enough.
+
+    Why: on a short step the travel error is a large part of the step (its sigma grows with
+    the square root of ``s``), and the product of travel and steering errors turns the body
+    and moves it sideways by as much as one sigma of Eq. (3) near the box's corners. With a
+    well-known state that put the truth at a squared distance of 22.6 where the linearisation
+    says 12.0 (lab_13m, rendered perception, seed 0, run 380: a 0.35 m step at 2.3 and -2.6
+    sigma), beyond the detector's 3-sigma windows and the localizer's gate.
+    """
+    out = np.zeros((4, 4))
+    s, lam = float(u[0]), float(u[1])
+    if s == 0.0:
+        return out
+    mean = arc_means(x, np.array([s]), np.array([lam]), d)[0]
+    moved = input_box(x, mean, np.array([s]), np.array([lam]), d, noise, t)[0]  # (8, 3)
+    std = np.array([noise.sigma_s * math.sqrt(abs(s) / noise.s_max), noise.sigma_lambda])
+    _, fu = jacobians(x, u, d)
+    lin = (t * BOX * std) @ fu[:3, :2].T
+    c3 = cov_next[:3, :3]
+    chol = np.linalg.cholesky(c3)
+    a = np.linalg.solve(chol, moved.T).T  # whitened
+    b = np.linalg.solve(chol, lin.T).T
+    target = max(float(np.max(np.einsum('ni,ni->n', b, b))), t * t)
+    lam_r, vec = np.linalg.eigh((a - b).T @ (a - b) / len(a))
+    proj2 = (a @ vec) ** 2
+    d2 = np.einsum('ni,gi->gn', proj2, 1.0 / (1.0 + _BOX_GROWTHS[:, None] * lam_r[None, :]))
+    ok = np.flatnonzero(np.all(d2 <= target, axis=1))
+    g = float(_BOX_GROWTHS[ok[0]] if len(ok) else _BOX_GROWTHS[-1])
+    if g > 0.0:
+        r = moved - lin
+        out[:3, :3] = g * (r.T @ r) / len(r)
+    return out
+
+
+def predict_with_box(
+    x: FloatArray,
+    cov: FloatArray,
+    u: FloatArray,
+    d: float,
+    noise: MotionNoise,
+    second_order: bool,
+    t: float | None,
+) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    """:func:`viewplan_ros.core.motion.predict` and the prediction's :func:`box_covariance`
+    (None without a box ``t``, or for a stop, which the input box does not move)."""
+    x_next, cov_next = predict(x, cov, u, d, noise, second_order)
+    if t is None or u[0] == 0.0:
+        return x_next, cov_next, None
+    return x_next, cov_next, box_covariance(x, u, d, noise, cov_next, t)
 
 
 @dataclass(frozen=True)

@@ -81,6 +81,17 @@ class LocalizerConfig:
     gate_chi2: float | None = CHI2_999_2DOF
     accept_out_of_order: bool = False
     second_order: bool = True
+    box_covariance: bool = True
+
+
+def prediction_box(scenario: Scenario, config: LocalizerConfig) -> float | None:
+    """The input box the localizer's prediction covers
+    (:func:`viewplan_ros.core.motion_batch.box_covariance`): the scenario's ``truncate_sigma``
+    (3, the paper's worst case, when untruncated), or None with ``box_covariance`` off."""
+    if not config.box_covariance:
+        return None
+    trunc = scenario.noise.truncate_sigma
+    return 3.0 if trunc is None else float(trunc)
 
 
 @dataclass
@@ -157,8 +168,14 @@ class LocalizerCore:
                 gate_chi2=self.config.gate_chi2,
                 accept_out_of_order=self.config.accept_out_of_order,
                 second_order=self.config.second_order,
+                box_sigma=self.box_sigma,
             )
         return self.estimator
+
+    @property
+    def box_sigma(self) -> float | None:
+        """The input box the prediction covers (:func:`prediction_box`)."""
+        return prediction_box(self.scenario, self.config)
 
     def on_capture(self, stamp: float) -> bool:
         """An image pair was captured at ``stamp`` (the camera trigger): anchor its viewpoint.

@@ -32,6 +32,11 @@ What is counted and ignored, never fused (:class:`Counters`):
   with the prior at the final linearisation, or moved the estimate beyond the prior's 99.9 %
   region (:func:`viewplan_ros.core.ekf.update`); nothing of them is fused.
 
+The input box (beyond the paper; ``box_sigma``): each prediction keeps what its prior needs
+beyond Eq. (3) to hold the last command's truncated input box
+(:func:`viewplan_ros.core.motion_batch.box_covariance`, ``Viewpoint.prior_box``), and a rejected
+batch is first tried again under the prior widened by it (``box_fusions``).
+
 Gate lock (beyond the paper): when the gate rejected every observation of a viewpoint and of the
 one before it, the estimate is taken to have drifted beyond its own covariance, and the update
 is retried with the pose covariance inflated (:data:`viewplan_ros.core.ekf.GATE_LOCK_INFLATION`,
@@ -60,7 +65,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from viewplan_ros.core import ekf, motion
+from viewplan_ros.core import ekf, motion, motion_batch
 from viewplan_ros.core.ekf import LandmarkObservation
 from viewplan_ros.core.motion import MotionNoise
 from viewplan_ros.core.types import FloatArray
@@ -82,6 +87,7 @@ class Viewpoint:
     anchored: bool = False  # the stamp is a real capture instant, not a prediction
     earliest: float | None = None  # predicted arrival had the base not waited (see anchor)
     all_gated: bool = False  # observations there, and the gate rejected every one
+    prior_box: FloatArray | None = None  # the prediction's input-box widening (ekf.update's box)
 
 
 @dataclass
@@ -100,6 +106,7 @@ class Counters:
     refused: int = 0
     gate_lock_inflations: int = 0
     confirmed_inflations: int = 0
+    box_fusions: int = 0
     commands: int = 0
     stale_commands: int = 0
     bad_commands: int = 0
@@ -118,7 +125,9 @@ class RetroactiveEstimator:
     viewpoints are kept (how late, in cycles, an observation may arrive and still be fused).
     ``second_order`` adds the second-order input-noise term to Eq. (3) (see
     :func:`viewplan_ros.core.motion.second_order_covariance`: without it the filter is
-    overconfident).
+    overconfident); ``box_sigma``: the input box of
+    :func:`viewplan_ros.core.motion_batch.box_covariance`, under which a rejected batch is tried
+    again (:func:`viewplan_ros.core.ekf.update`'s ``box``; None: never).
     """
 
     x0: FloatArray
@@ -132,6 +141,7 @@ class RetroactiveEstimator:
     gate_chi2: float | None = ekf.GATE_CHI2_999
     accept_out_of_order: bool = False
     second_order: bool = True
+    box_sigma: float | None = None
     counters: Counters = field(default_factory=Counters)
 
     def __post_init__(self) -> None:
@@ -188,12 +198,21 @@ class RetroactiveEstimator:
             return False
         last.command = u
         last.command_stamp = float(stamp)
-        x, cov = self._predict(last.x, last.cov, u)  # Eq. (1), (3)
+        x, cov, box = self._predict(last, u)  # Eq. (1), (3)
         start = max(float(stamp), last.stamp, -np.inf if received is None else float(received))
         arrival = start + self.cycle_time
         earliest = max(float(stamp), last.stamp) + self.cycle_time
         self._views.append(
-            Viewpoint(last.index + 1, arrival, x, cov, x.copy(), cov.copy(), earliest=earliest)
+            Viewpoint(
+                last.index + 1,
+                arrival,
+                x,
+                cov,
+                x.copy(),
+                cov.copy(),
+                earliest=earliest,
+                prior_box=box,
+            )
         )
         self.counters.commands += 1
         return True
@@ -255,9 +274,13 @@ class RetroactiveEstimator:
     # --- internals ---------------------------------------------------------------------------
 
     def _predict(
-        self, x: FloatArray, cov: FloatArray, u: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        return motion.predict(x, cov, u, self.wheelbase, self.noise, self.second_order)
+        self, view: Viewpoint, u: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """The prior of the viewpoint after ``view`` by command ``u`` and its input-box
+        widening (None for a stop)."""
+        return motion_batch.predict_with_box(
+            view.x, view.cov, u, self.wheelbase, self.noise, self.second_order, self.box_sigma
+        )
 
     def _fuse(self, view: Viewpoint, previous: Viewpoint | None, count: bool = True) -> None:
         """Posterior of ``view`` from its prior and its observations (Eq. A.5-A.7), with the
@@ -273,6 +296,7 @@ class RetroactiveEstimator:
                 view.observations,
                 self.gate_chi2,
                 inflate=ekf.GATE_LOCK_INFLATION if locked else (),
+                box=view.prior_box,
             )
             view.x, view.cov = result.x, result.cov
             view.all_gated = result.all_gated
@@ -282,6 +306,7 @@ class RetroactiveEstimator:
                 wide = result.inflation > 1.0
                 self.counters.gate_lock_inflations += wide and not result.confirmed
                 self.counters.confirmed_inflations += wide and result.confirmed
+                self.counters.box_fusions += result.boxed
         else:
             view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
 
@@ -291,7 +316,7 @@ class RetroactiveEstimator:
         self._fuse(views[position], views[position - 1] if position > 0 else None)
         for prev, view in zip(views[position:], views[position + 1 :], strict=False):
             assert prev.command is not None  # every viewpoint but the newest has left by command
-            view.prior_x, view.prior_cov = self._predict(prev.x, prev.cov, prev.command)
+            view.prior_x, view.prior_cov, view.prior_box = self._predict(prev, prev.command)
             # later observations are only there with accept_out_of_order
             self._fuse(view, prev, count=False)
 

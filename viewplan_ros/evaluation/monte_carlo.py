@@ -64,10 +64,11 @@ import shapely
 from shapely.geometry import LineString, Point
 
 from sim_nodes.render import StereoRenderer
-from viewplan_ros.core import ekf, motion, stereo
+from viewplan_ros.core import ekf, motion, motion_batch, stereo
 from viewplan_ros.core.errors import ViewplanError
 from viewplan_ros.core.scenario import Scenario, load_scenario
 from viewplan_ros.core.types import FloatArray
+from viewplan_ros.estimation.localizer import LocalizerConfig, prediction_box
 from viewplan_ros.evaluation import run_summary, sim_perception, truth
 from viewplan_ros.perception.detector import SegmentDetector
 from viewplan_ros.planning.trajectory import TargetTrajectory, plan_target_trajectory
@@ -190,6 +191,8 @@ class Simulator:
         self.map = self.planner.map
         self.noise = scenario.motion_noise
         self.d = scenario.robot.wheelbase
+        # the localizer's prediction (ideal perception predicts as the localizer does)
+        self.box_sigma = prediction_box(scenario, LocalizerConfig())
         self.rig = scenario.camera.rig
         self.s_max = scenario.robot.s_max
         self._offline: FloatArray | None = None
@@ -387,6 +390,7 @@ class Simulator:
         locked = False  # every observation of the previous viewpoint failed the gate
         stop_count = StopCounter()  # stops in a row without progress (stuck after max_stops)
         fr = np.linspace(0.0, 1.0, cfg.arc_samples)
+        box: FloatArray | None = None  # the prediction's input-box widening (ekf.update)
         for _ in range(cfg.max_cycles):
             if decision.status == 'goal' and prev_s == 0.0:
                 outcome = 'goal'
@@ -424,12 +428,14 @@ class Simulator:
             if eye is None:
                 # localizer: fuse at k (e3), predict through U_k (e4)
                 res = ekf.update(
-                    x_est, cov, obs, inflate=cfg.gate_lock_inflation if locked else ()
+                    x_est, cov, obs, inflate=cfg.gate_lock_inflation if locked else (), box=box
                 )
                 locked = res.all_gated
                 account(len(res.fused), 0, res.x, res.cov)
                 view = sim_perception.Fused(x_est, cov, res.x, res.cov, len(res.fused), 0)
-                x_est, cov = motion.predict(res.x, res.cov, u_cmd, self.d, self.noise, True)
+                x_est, cov, box = motion_batch.predict_with_box(
+                    res.x, res.cov, u_cmd, self.d, self.noise, True, self.box_sigma
+                )
             else:
                 # the localizer core: the command leaving k, then the detections of k fused at
                 # k while the robot moves, and the estimate it publishes for k+1

@@ -134,6 +134,13 @@ PARAMS = (
         read_only=True,
     ),
     Param(
+        'box_covariance',
+        True,
+        'Try a batch the gate rejects again under the prior widened to hold the last '
+        "command's truncated input box, which Eq. (3) does not (see docs/estimation.md).",
+        read_only=True,
+    ),
+    Param(
         'diagnostics_period',
         1.0,
         'Wall-clock period of diagnostics [s].',
@@ -164,6 +171,7 @@ class LocalizerParams:
     gate_chi2: float
     accept_out_of_order: bool
     second_order: bool
+    box_covariance: bool
     diagnostics_period: float
     state_file: str
 
@@ -185,6 +193,7 @@ class LocalizerNode(Node):
             gate_chi2=p.gate_chi2 or None,
             accept_out_of_order=p.accept_out_of_order,
             second_order=p.second_order,
+            box_covariance=p.box_covariance,
         )
         scenario = load_scenario(p.scenario)
         self.cycle_time = scenario.robot.cycle_time

@@ -261,3 +261,26 @@ def test_a_wrong_landmark_spoils_the_confirmed_retry() -> None:
     res = ekf.update(est, cov, [obs[0], wrong, obs[2]])
     assert res.fused == () and res.all_gated and not res.confirmed
     np.testing.assert_array_equal(res.x, est)
+
+
+def test_a_rejected_pair_is_fused_under_the_input_box() -> None:
+    """A batch the gate rejects at the prior is tried again under the prior plus its input
+    box, and fused there with two landmarks (``boxed``); one landmark is not enough, a box of
+    zeros changes nothing, and a batch that passes at the prior never sees the box."""
+    est, cov, obs = _locked_case()
+    box = np.zeros((4, 4))
+    box[:3, :3] = np.diag([0.1**2, 0.1**2, np.radians(1.0) ** 2])
+    plain = ekf.update(est, cov, obs)
+    assert plain.all_gated and not plain.boxed
+    boxed = ekf.update(est, cov, obs, box=box)
+    assert boxed.fused == (0, 1) and boxed.boxed and boxed.inflation == 1.0
+    assert abs(boxed.x[1] - 0.15) < abs(est[1] - 0.15) / 2  # pulled towards the truth
+    lone = ekf.update(est, cov, obs[:1], box=box)
+    assert lone.fused == () and lone.all_gated and not lone.boxed
+    np.testing.assert_array_equal(lone.x, est)
+    zero = ekf.update(est, cov, obs, box=np.zeros((4, 4)))
+    assert zero.all_gated and not zero.boxed
+    near = np.array([0.0, 0.15, 0.0, 0.0])
+    at_prior = ekf.update(near, cov, obs, box=box)
+    assert at_prior.fused == (0, 1) and not at_prior.boxed
+    np.testing.assert_array_equal(at_prior.x, ekf.update(near, cov, obs).x)

@@ -212,3 +212,30 @@ def test_gate_lock_inflates_at_the_second_gated_viewpoint() -> None:
     assert est.apply_observations(T, obs()) == 'fused'
     assert est.counters.gate_lock_inflations == 1
     assert est.latest.x[1] > 0.03  # pulled towards the truth (0 without the rule)
+
+
+def test_a_batch_rejected_after_a_box_corner_step_is_fused_under_the_box() -> None:
+    """A step executed near its input box's corner from a well-known state: its landmarks fail
+    the gate at Eq. (3)'s prior, and the estimator with ``box_sigma`` fuses them under the
+    prior widened by the box (counted ``box_fusions``); without it they stay rejected."""
+    p0 = np.diag([0.005**2, 0.003**2, 0.0015**2, 0.0])
+    u = np.array([0.6, 0.0, 0.0])
+    std = np.sqrt(np.diag(NOISE.input_covariance(0.6)))
+    # at 2.5 and -2.5 sigma: a squared distance of 35.6 from Eq. (3)'s prior, 11.6 with the box
+    truth = motion.motion_model(X0, u + np.array([2.5, -2.5, 0.0]) * std, D)
+    rng = np.random.default_rng(5)
+    near = sorted(LANDMARKS, key=lambda lm: np.linalg.norm(lm - truth[:2] - [2.0, 0.0]))[:2]
+    batch = [o for lm in near if (o := ekf.simulate_observation(truth, lm, RIG, 1.0, rng))]
+    assert len(batch) == 2
+    outcome = {}
+    for sigma in (None, 3.0):
+        est = RetroactiveEstimator(X0, p0, 0.0, D, NOISE, T, box_sigma=sigma)
+        est.apply_command(0.0, u)
+        view = est.latest
+        assert (view.prior_box is None) == (sigma is None)
+        est.apply_observations(T, batch)
+        e = (truth - est.latest.x)[:3]
+        outcome[sigma] = (est.counters.gated, est.counters.box_fusions, float(np.hypot(*e[:2])))
+    assert outcome[None][:2] == (2, 0)
+    assert outcome[3.0][:2] == (0, 1)
+    assert outcome[3.0][2] < 0.5 * outcome[None][2]  # the estimate moved towards the truth
