@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from viewplan_ros.core.motion import MotionNoise, input_jacobian, jacobians, predict, sinc
+from viewplan_ros.core.motion import MotionNoise, input_jacobian, predict, sinc
 from viewplan_ros.core.types import FloatArray
 
 _SERIES = 1e-3
@@ -272,8 +272,9 @@ def box_covariance(
         return out
     mean = arc_means(x, np.array([s]), np.array([lam]), d)[0]
     moved = input_box(x, mean, np.array([s]), np.array([lam]), d, noise, t)[0]  # (8, 3)
+    # the box's sigmas as arc_box draws its points
     std = np.array([noise.sigma_s * math.sqrt(abs(s) / noise.s_max), noise.sigma_lambda])
-    _, fu = jacobians(x, u, d)
+    fu = input_jacobian(float(x[2]), s, lam, d)
     lin = (t * BOX * std) @ fu[:3, :2].T
     c3 = cov_next[:3, :3]
     chol = np.linalg.cholesky(c3)
