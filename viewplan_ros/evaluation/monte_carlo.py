@@ -166,6 +166,19 @@ class RunResult:
 
 
 @dataclass(frozen=True)
+class _Executed:
+    """One command executed by the true base (:meth:`Simulator._execute`): the state it ends
+    in, the travel [m], the points of the true path after the start, the clearance of the arc
+    to the obstacle regions (inf without a check) and whether the arc touches one."""
+
+    x: FloatArray
+    travel: float
+    points: list[FloatArray]
+    clearance: float
+    hit: bool
+
+
+@dataclass(frozen=True)
 class _Decision:
     """A command for the next step and the landmarks to observe at the viewpoint it reaches."""
 
@@ -336,18 +349,13 @@ class Simulator:
         sc = self.scenario
         vp = self.planner
         vp.reset()  # the planner remembers the stops of a run (ViewpointPlanner.plan)
-        trunc = sc.noise.truncate_sigma
         eye: sim_perception.RenderedPerception | None = None
         if self._renderer is not None and self._detector is not None:
             eye = sim_perception.RenderedPerception(sc, self._renderer, self._detector)
             x_est, cov = eye.initial
         else:
             x_est, cov = self._initial()
-        x_true = x_est.copy()
-        e = rng.standard_normal(3)
-        if trunc is not None:
-            e = np.clip(e, -trunc, trunc)
-        x_true[:3] += e * np.sqrt(np.diag(cov)[:3])
+        x_true = self._true_start(x_est, cov, rng)
         period = float(sc.robot.cycle_time)
         stamp = 0.0  # capture instant of the current viewpoint (the base never waits here)
         fusions = empty = wrong = above = 0
@@ -376,7 +384,7 @@ class Simulator:
             selected = ()
         steps = 0
         decision = self.decide(kind, x_est, cov, steps)
-        tree, regions = self.map.tree, self.map.obstacle_regions
+        regions = self.map.obstacle_regions
         has_obstacles = len(self.map.components) > 0
         clearance = float(regions.distance(Point(x_true[:2]))) if has_obstacles else math.inf
         viewpoints = path = 0
@@ -408,23 +416,12 @@ class Simulator:
             else:
                 eye.capture(stamp, x_true, x_est, cov, rng)
             x_capture = x_true
-            # execute U_k on the truth
-            if u_cmd[0] != 0.0:  # a step (reverse: the planner's back-up manoeuvre)
-                u_exec = motion.sample_input(u_cmd, self.noise, rng, trunc)
-            else:
-                u_exec = np.array([0.0, 0.0, u_cmd[2]])
-            x_next = motion.motion_model(x_true, u_exec, self.d)
-            if u_exec[0] != 0.0 and has_obstacles:
-                pts = arc_points(x_true[:3][None], u_exec[1:2], u_exec[0:1], fr, self.d)[0]
-                line = LineString(pts)
-                if len(tree.query(line, predicate='intersects')):
-                    collision = True
-                clearance = min(clearance, float(shapely.distance(regions, line)))
-                path_length += abs(float(u_exec[0]))
-                true_path.extend(pts[1:])
-            elif u_exec[0] != 0.0:
-                path_length += abs(float(u_exec[0]))
-                true_path.append(x_next[:2].copy())
+            moved = self._execute(x_true, u_cmd, rng, fr)  # U_k on the truth
+            x_next = moved.x
+            collision |= moved.hit
+            clearance = min(clearance, moved.clearance)
+            path_length += moved.travel
+            true_path.extend(moved.points)
             if eye is None:
                 # localizer: fuse at k (e3), predict through U_k (e4)
                 res = ekf.update(
@@ -494,6 +491,43 @@ class Simulator:
             cycles=result_cycles,
             true_path=true_path,
         )
+
+    def _true_start(
+        self, x_est: FloatArray, cov: FloatArray, rng: np.random.Generator
+    ) -> FloatArray:
+        """The true start: the start estimate off by its sigmas times a standard normal draw
+        (clipped at the scenario's ``truncate_sigma``)."""
+        trunc = self.scenario.noise.truncate_sigma
+        x_true = x_est.copy()
+        e = rng.standard_normal(3)
+        if trunc is not None:
+            e = np.clip(e, -trunc, trunc)
+        x_true[:3] += e * np.sqrt(np.diag(cov)[:3])
+        return x_true
+
+    def _execute(
+        self, x_true: FloatArray, u_cmd: FloatArray, rng: np.random.Generator, fr: FloatArray
+    ) -> _Executed:
+        """The true base executes ``u_cmd`` from ``x_true``: the input drawn from Eq. (4)
+        (truncated at the scenario's ``truncate_sigma``; a stop does not slip), and the arc,
+        sampled at the fractions ``fr``, checked against the obstacle regions."""
+        if u_cmd[0] != 0.0:  # a step (reverse: the planner's back-up manoeuvre)
+            u_exec = motion.sample_input(
+                u_cmd, self.noise, rng, self.scenario.noise.truncate_sigma
+            )
+        else:
+            u_exec = np.array([0.0, 0.0, u_cmd[2]])
+        x_next = motion.motion_model(x_true, u_exec, self.d)
+        if u_exec[0] == 0.0:
+            return _Executed(x_next, 0.0, [], math.inf, False)
+        travel = abs(float(u_exec[0]))
+        if not len(self.map.components):
+            return _Executed(x_next, travel, [x_next[:2].copy()], math.inf, False)
+        pts = arc_points(x_true[:3][None], u_exec[1:2], u_exec[0:1], fr, self.d)[0]
+        line = LineString(pts)
+        hit = bool(len(self.map.tree.query(line, predicate='intersects')))
+        clearance = float(shapely.distance(self.map.obstacle_regions, line))
+        return _Executed(x_next, travel, list(pts[1:]), clearance, hit)
 
     def _observe(
         self, x_true: FloatArray, ids: Sequence[int], rng: np.random.Generator
