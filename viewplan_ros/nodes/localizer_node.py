@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -208,6 +209,7 @@ class LocalizerNode(Node):
         self.malformed = {'command': 0, 'detections': 0, 'non_finite': 0, 'future_stamps': 0}
         self.published = 0
         self.batches = 0  # detections messages received, whatever became of them
+        self.last_fuse_ms = 0.0  # the last batch: parsed, fused and its pose published
         self.started = False
         self.add_post_set_parameters_callback(self._on_params)
 
@@ -281,6 +283,7 @@ class LocalizerNode(Node):
         return False
 
     def _on_detections(self, msg: PointCloud2) -> None:
+        t0 = time.perf_counter()
         self.batches += 1
         try:
             stamp, rows = ros_detections.from_pointcloud2(msg)
@@ -296,6 +299,7 @@ class LocalizerNode(Node):
         if outcome not in ('fused', 'fused_late', 'empty'):
             self.get_logger().warning(f'detections stamped {stamp:.3f} s ignored: {outcome}')
         self._tick()
+        self.last_fuse_ms = round(1e3 * (time.perf_counter() - t0), 3)
         self._diagnose()  # at most one batch per cycle: the last diagnostics hold every batch
 
     def _tick(self) -> None:
@@ -347,6 +351,7 @@ class LocalizerNode(Node):
             'non_finite': core.get('non_finite', 0) + self.malformed['non_finite'],
             'published': self.published,
             'batches': self.batches,
+            'last_fuse_ms': self.last_fuse_ms,
             'resumed': self.resumed,
             'state_write_errors': self.state_write_errors,
             'malformed_command': self.malformed['command'],

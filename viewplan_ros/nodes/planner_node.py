@@ -61,11 +61,11 @@ setting); with a noisy pan the localizer's estimate would have to be carried too
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import TYPE_CHECKING
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Path
@@ -263,9 +263,8 @@ class PlannerNode(Node):
         self.scenario = load_scenario(self.p.scenario)
         self.cycle_time = self.scenario.robot.cycle_time
         self.awaited = [n for n in self.p.await_subscribers if n]
-        self.viewpoints: list[np.ndarray] = []
-        self.predicted: list[tuple[np.ndarray, np.ndarray]] = []
-        self.estimated: list[tuple[np.ndarray, np.ndarray]] = []
+        self.layers = ros_markers.ViewpointLayers()
+        self.last_plan_ms = 0.0  # the last pose planned from: parsed, planned, commanded
 
         self.command_pub = self.create_publisher(JointState, contract.COMMAND, COMMAND_QOS)
         self.path_pub = self.create_publisher(Path, contract.TARGET_TRAJECTORY, LATCHED_QOS)
@@ -337,6 +336,7 @@ class PlannerNode(Node):
             self.get_logger().error(error)
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        t0 = time.perf_counter()
         parsed = ros_convert.parse_pose(msg)
         if isinstance(parsed, str):
             self.core.counts.malformed_poses += 1
@@ -354,7 +354,7 @@ class PlannerNode(Node):
                 f'pose stamped {stamp:.3f} s ignored: {stamp - now:.1f} s ahead of the clock'
             )
             return
-        self._act(self.core.on_pose(stamp, xyt, cov3, now))
+        self._act(self.core.on_pose(stamp, xyt, cov3, now), t0)
 
     def _check_held(self) -> None:
         """Plan from a held re-stamped pose that no new viewpoint followed (see
@@ -363,25 +363,23 @@ class PlannerNode(Node):
         if decision is not None:
             self._act(decision)
 
-    def _act(self, decision: Decision) -> None:
-        """Log, publish the command, draw the plan and report what the core decided."""
+    def _act(self, decision: Decision, t0: float | None = None) -> None:
+        """Log, publish the command, draw the plan and report what the core decided; ``t0``:
+        when the pose decided on was received (``perf_counter``), for ``last_plan_ms``."""
         self._log(decision.logs)
         if decision.command is not None:
             self._publish(decision.command)
+        if t0 is not None and decision.plan is not None:
+            self.last_plan_ms = round(1e3 * (time.perf_counter() - t0), 3)
         if decision.plan is not None and decision.x is not None and decision.cov3 is not None:
             plan, x = decision.plan, decision.x
-            self.estimated.append((x[:2].copy(), decision.cov3[:2, :2].copy()))
+            self.layers.add_estimate(decision.stamp, x[:2], decision.cov3[:2, :2])
             if decision.kind == 'step':
-                self.viewpoints.append(plan.viewpoint[:2].copy())
-                self.predicted.append(
-                    (plan.viewpoint[:2].copy(), plan.predicted_cov[:2, :2].copy())
+                self.layers.add_viewpoint(
+                    decision.stamp, plan.viewpoint[:2], plan.predicted_cov[:2, :2]
                 )
             if self.p.publish_markers:
-                self.map_pub.publish(
-                    ros_markers.viewpoint_markers(
-                        decision.stamp, self.viewpoints, self.predicted, self.estimated
-                    )
-                )
+                self.map_pub.publish(self.layers.message(decision.stamp))
         if decision.changed:
             self._diagnose()
 
@@ -416,7 +414,8 @@ class PlannerNode(Node):
 
     def _diagnose(self) -> None:
         values, level = self.core.diagnostics()
-        self.diag_pub.publish(diagnostic_array(self, values, level, self.core.state))
+        values_ms = {**values, 'last_plan_ms': self.last_plan_ms}
+        self.diag_pub.publish(diagnostic_array(self, values_ms, level, self.core.state))
 
 
 def main(args=None) -> int:

@@ -105,34 +105,61 @@ def map_markers(planning_map, stamp: float) -> MarkerArray:
     return MarkerArray(markers=markers)
 
 
-def viewpoint_markers(
-    stamp: float,
-    viewpoints: Sequence[FloatArray],
-    predicted: Sequence[tuple[FloatArray, FloatArray]],
-    estimated: Sequence[tuple[FloatArray, FloatArray]],
-) -> MarkerArray:
-    """Viewpoints (spheres), predicted (outer) and estimated (inner) 3-sigma ellipses.
+class ViewpointLayers:
+    """The viewpoint layers of ``markers`` over a run, re-sent whole after every plan.
 
-    ``predicted`` and ``estimated`` hold ``(mean_xy, cov_xy)`` pairs, one per viewpoint.
-    """
-    out: list[Marker] = []
-    if viewpoints:
-        m = Marker(
-            header=header(stamp, MAP_FRAME),
-            ns='viewpoints',
-            id=0,
-            type=Marker.SPHERE_LIST,
-            action=Marker.ADD,
+    Each 3-sigma outline is built once, when its viewpoint is planned, and keeps the stamp of
+    the pose it was planned from; :meth:`message` rebuilds only the sphere list of the
+    viewpoints. (Rebuilding every outline after every plan cost the planner node 15 ms of CPU a
+    cycle by the end of a 28-viewpoint lab_13m run, growing with the run.)"""
+
+    def __init__(self) -> None:
+        self._viewpoints: list[Point] = []
+        self._predicted: list[Marker] = []
+        self._estimated: list[Marker] = []
+
+    def add_estimate(self, stamp: float, mean: FloatArray, cov_xy: FloatArray) -> None:
+        """The estimate a plan was made from (inner, green)."""
+        self._estimated.append(
+            _outline(
+                'estimated_3sigma',
+                len(self._estimated),
+                ellipse_points(mean, cov_xy),
+                _color(0.1, 0.7, 0.2),
+                stamp,
+                z=0.01,
+            )
         )
-        m.scale.x = m.scale.y = m.scale.z = 0.06
-        m.color = _color(0.1, 0.4, 1.0)
-        m.pose.orientation.w = 1.0
-        m.points = [Point(x=float(v[0]), y=float(v[1]), z=0.0) for v in viewpoints]
-        out.append(m)
-    for ns, pairs, color in (
-        ('predicted_3sigma', predicted, _color(0.9, 0.5, 0.1)),
-        ('estimated_3sigma', estimated, _color(0.1, 0.7, 0.2)),
-    ):
-        for i, (mean, cov) in enumerate(pairs):
-            out.append(_outline(ns, i, ellipse_points(mean, cov), color, stamp, z=0.01))
-    return MarkerArray(markers=out)
+
+    def add_viewpoint(self, stamp: float, viewpoint: FloatArray, cov_xy: FloatArray) -> None:
+        """A planned viewpoint (sphere) and its predicted 3-sigma ellipse about it (outer,
+        orange)."""
+        self._viewpoints.append(Point(x=float(viewpoint[0]), y=float(viewpoint[1]), z=0.0))
+        self._predicted.append(
+            _outline(
+                'predicted_3sigma',
+                len(self._predicted),
+                ellipse_points(viewpoint, cov_xy),
+                _color(0.9, 0.5, 0.1),
+                stamp,
+                z=0.01,
+            )
+        )
+
+    def message(self, stamp: float) -> MarkerArray:
+        """Every layer so far; the sphere list stamped ``stamp``."""
+        out: list[Marker] = []
+        if self._viewpoints:
+            m = Marker(
+                header=header(stamp, MAP_FRAME),
+                ns='viewpoints',
+                id=0,
+                type=Marker.SPHERE_LIST,
+                action=Marker.ADD,
+            )
+            m.scale.x = m.scale.y = m.scale.z = 0.06
+            m.color = _color(0.1, 0.4, 1.0)
+            m.pose.orientation.w = 1.0
+            m.points = list(self._viewpoints)
+            out.append(m)
+        return MarkerArray(markers=[*out, *self._predicted, *self._estimated])

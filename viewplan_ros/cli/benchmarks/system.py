@@ -10,6 +10,12 @@
   detections -> the next ``pose`` (fusion), that pose -> the next ``command`` (planning); with
   the transport between processes in each. The stages of one viewpoint add up to its trigger ->
   command time.
+* the work inside the chain, stage by stage (median over the viewpoints, from the nodes' own
+  diagnostics in the same bag, one sample per counted event): the camera's ``render_ms``, the
+  detector's ``last_detect_ms``, the localizer's ``last_fuse_ms`` (a batch from receipt to its
+  pose published) and the planner's ``last_plan_ms`` (a pose from receipt to its command
+  published), each wall time inside one node's callback; a stage of the chain less its work is
+  what the transport, the executors and the other processes on the same cores cost it.
 * speed-up: simulated seconds driven (first capture to the end of the run) per wall second
   over the same span.
 * ``--rate max`` (:func:`measure_max`): one corridor_8m ``viewplan-bringup --rate max`` run
@@ -44,6 +50,13 @@ STAGES = {
     'fuse': 'detections -> pose (fuse)',
     'plan': 'pose -> command (plan)',
 }
+# the work inside the chain: stage -> (the node's counter of events, its figure of the last one)
+WORK = {
+    'render': ('pairs', 'render_ms'),
+    'detect': ('pairs_processed', 'last_detect_ms'),
+    'fuse': ('batches', 'last_fuse_ms'),
+    'plan': ('plans', 'last_plan_ms'),
+}
 
 
 def _scenario(name: str) -> Path:
@@ -64,6 +77,7 @@ def measure(scenario: str = 'lab_13m', seed: int = 0, rate: float = 20.0) -> dic
 
     env = _env()
     stages: dict[str, list[int]] = {k: [] for k in STAGES}
+    work: dict[str, dict[str, float]] = {k: {} for k in WORK}  # stage -> {count: figure}
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / 'bag'
         cmd = [
@@ -108,6 +122,10 @@ def measure(scenario: str = 'lab_13m', seed: int = 0, rate: float = 20.0) -> dic
                     commands.append(log_ns)
                 elif conn.topic == '/pose':
                     poses.append(log_ns)
+                elif conn.topic == '/diagnostics':
+                    msg = typestore.deserialize_cdr(raw, conn.msgtype)
+                    for status in msg.status:  # type: ignore[attr-defined]  # rosbags: a message is object
+                        _work_sample(work, {kv.key: kv.value for kv in status.values})
                 elif conn.topic == '/clock':
                     c = typestore.deserialize_cdr(raw, conn.msgtype).clock  # type: ignore[attr-defined]  # rosbags: a message is object
                     clock.append((log_ns, c.sec + 1e-9 * c.nanosec))
@@ -153,12 +171,28 @@ def measure(scenario: str = 'lab_13m', seed: int = 0, rate: float = 20.0) -> dic
     )
     for name, values in stages.items():
         out[f'stage_{name}_ms'] = 1e-6 * float(np.median(values)) if values else float('nan')
+    for name, samples in work.items():
+        figures = list(samples.values())
+        out[f'work_{name}_ms'] = float(np.median(figures)) if figures else float('nan')
     span = [(t, s) for t, s in clock if captures and t >= min(captures)]
     if len(span) >= 2 and span[-1][0] > span[0][0]:
         out['speedup'] = (span[-1][1] - span[0][1]) / ((span[-1][0] - span[0][0]) * 1e-9)
     else:
         out['speedup'] = float('nan')
     return out
+
+
+def _work_sample(work: dict[str, dict[str, float]], values: dict[str, str]) -> None:
+    """Add one node's diagnostics ``values`` to ``work``: its figure of the last event, once
+    per value of its event counter (the nodes publish diagnostics on a timer too)."""
+    for stage, (count_key, figure_key) in WORK.items():
+        if count_key in values and figure_key in values:
+            try:
+                count, figure = int(values[count_key]), float(values[figure_key])
+            except ValueError:
+                continue
+            if count > 0:
+                work[stage].setdefault(str(count), figure)
 
 
 def _env() -> dict[str, str]:
@@ -216,6 +250,10 @@ def run(quick: bool = False) -> list[Row]:
     stages = [
         Row('system', f'{name}: chain, {label}, median', m[f'stage_{key}_ms'], 'ms')
         for key, label in STAGES.items()
+    ]
+    stages += [
+        Row('system', f'{name}: work inside, {key} ({figure}), median', m[f'work_{key}_ms'], 'ms')
+        for key, (_, figure) in WORK.items()
     ]
     return [
         Row('system', f'{name} over DDS: goal reached (1 = yes)', m['goal'], ''),
