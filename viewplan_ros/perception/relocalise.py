@@ -11,14 +11,23 @@ The prior is split along its heading (:func:`heading_slices`): the Gaussian cond
 heading ``k`` sigma from the predicted one, each slice with a small heading spread. Each slice
 is searched as a prior of its own, where its windows are narrow and the landmarks predicted in
 view are the right ones when the slice holds the truth. A slice whose search associates a
-landmark pair that ``min_support`` other landmarks confirm gives a pose hypothesis. The
-hypotheses of all slices must agree (chi-square on ``[x, y, rho]`` within ``agree_chi2``):
-two that disagree are two explanations of the same image, and nothing is associated. The
-agreed pose, with its covariance, is then searched once more as the prior, so that every
-landmark in view is searched and reported by the ordinary rules of steps 1-7.
+landmark pair gives a pose hypothesis (with ``min_support`` other landmarks confirming it;
+none by default). The hypotheses of all slices must agree (chi-square on ``[x, y, rho]``
+within ``agree_chi2``): two that disagree are two explanations of the same image, and nothing
+is associated. The agreed pose, with its covariance, is then searched once more as the prior,
+so that every landmark in view is searched and reported by the ordinary rules of steps 1-7.
 
-The localizer judges the result as any other batch: it fuses landmarks rejected against its
-prior only when three or more of them are jointly compatible (``ekf.CONFIRMED_LANDMARKS``).
+Why a pair alone: the views this step exists for are the ones after a turn, and there two
+landmarks in view at any pan are common (doorway_turn's second turn, the crates of
+gap_field). Asking for a third left them unassociated until the robot was declared stuck
+(rendered perception, seed 0: doorway_turn runs 33, 184, 263 and 286, gap_field run 284;
+each reaches the goal with a pair alone; docs/evaluation.md has the 1000-run table). Where
+some slice's pair has support, only the supported pairs count, so an unsupported pair in
+another slice (an edge taken for a landmark) does not make a supported hypothesis ambiguous.
+The slices' agreement is one check. The localizer is the other: it judges
+the result as any other batch, fusing landmarks its gate rejects only under the input-box prior
+(two landmarks, jointly compatible) or when three or more are jointly compatible
+(``ekf.CONFIRMED_LANDMARKS``).
 
 Plain numpy; imports no rclpy.
 """
@@ -58,12 +67,12 @@ class RelocaliseParams:
     it; ``spread``: each slice's heading standard deviation, as a fraction of the predicted
     one (with ``offsets`` 1.5 apart and ``spread`` 0.75 the 3-sigma windows of neighbouring
     slices overlap by half); ``min_support``: landmarks beyond the pair a slice's hypothesis
-    needs; ``agree_chi2``: how far two slices' hypotheses may be apart ([x, y, rho], their
-    covariances summed)."""
+    needs (0: the pair alone, see the module text); ``agree_chi2``: how far two slices'
+    hypotheses may be apart ([x, y, rho], their covariances summed)."""
 
     offsets: tuple[float, ...] = (-4.5, -3.0, -1.5, 0.0, 1.5, 3.0, 4.5)
     spread: float = 0.75
-    min_support: int = 1
+    min_support: int = 0
     agree_chi2: float = CHI2_3SIGMA_3DOF
 
 
@@ -131,6 +140,11 @@ def relocalise(
             found.append((k, r))
     if not found:
         return None, 0
+    # a pair alone counts only where no slice's pair has support: a supported hypothesis is
+    # not made ambiguous by an unsupported one (an edge taken for a landmark in another slice)
+    supported = [kr for kr in found if kr[1].support >= 1]
+    if supported:
+        found = supported
     # the most support, then the slice nearest the prediction
     best = max(found, key=lambda kr: (kr[1].support, -abs(kr[0])))[1]
     if any(_disagree(best, r, params.agree_chi2) for _, r in found):

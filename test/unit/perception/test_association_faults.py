@@ -183,7 +183,8 @@ def test_the_disparity_interval_reaches_a_landmark_nearer_than_predicted(
             [-0.001184888, 0.012021882, 0.012287954],
         ]
     )
-    found = _detect(sc, x_true, prior, cov)
+    # without step 10, whose heading slices find the view's landmarks either way
+    found = _detect(sc, x_true, prior, cov, relocalise=None)
     assert 2 in {d.landmark_id for d in found.associated}
     assert not any(_wrong(sc, x_true, found))
 
@@ -193,7 +194,8 @@ def test_the_disparity_interval_reaches_a_landmark_nearer_than_predicted(
     # the regions' depth interval, which is also the detector's disparity search range
     monkeypatch.setattr(segments, 'disparity_interval', linearised)
     assert segments.disparity_interval is linearised
-    assert 2 not in {d.landmark_id for d in _detect(sc, x_true, prior, cov).associated}
+    linear = _detect(sc, x_true, prior, cov, relocalise=None)
+    assert 2 not in {d.landmark_id for d in linear.associated}
 
 
 def test_the_candidate_gate_holds_a_near_landmark_the_image_gate_refused() -> None:

@@ -117,11 +117,41 @@ def test_disagreeing_slices_associate_nothing() -> None:
     assert len(calls) == len(RelocaliseParams().offsets)  # no search from a pose
 
 
-def test_a_pair_without_support_is_not_a_hypothesis() -> None:
+def test_a_pair_alone_is_a_hypothesis_unless_support_is_asked() -> None:
     cov = np.diag([1e-3, 1e-3, 1e-4])
-    found = {6: _Fake('pair', 0, np.array([3.7, 3.8, -1.9]), cov)}
-    result, disagreed = relocalise(_searcher(found, []), PRIOR_X, PRIOR_COV, RelocaliseParams())
+    pose = np.array([3.7, 3.8, -1.9])
+    found = {6: _Fake('pair', 0, pose, cov)}
+    calls: list[np.ndarray] = []
+    result, disagreed = relocalise(_searcher(found, calls), PRIOR_X, PRIOR_COV, RelocaliseParams())
+    assert disagreed == 0 and len(calls) == len(RelocaliseParams().offsets) + 1
+    np.testing.assert_allclose(calls[-1], state_from_camera(pose, cov, float(PRIOR_X[3]))[0])
+    # the pair's pose has slice 6's heading: the search from it finds the pair again
+    assert result is found[6]
+    calls.clear()
+    asked = RelocaliseParams(min_support=1)
+    result, disagreed = relocalise(_searcher(found, calls), PRIOR_X, PRIOR_COV, asked)
     assert result is None and disagreed == 0
+    assert len(calls) == len(asked.offsets)  # no hypothesis, no search from a pose
+
+
+def test_a_supported_pair_outweighs_an_unsupported_one() -> None:
+    cov = np.diag([1e-3, 1e-3, 1e-4])
+    a = np.array([3.7, 3.8, -1.9])
+    calls: list[np.ndarray] = []
+    found = {6: _Fake('pair', 2, a, cov), -6: _Fake('pair', 0, a + [0.5, 0.0, 0.0], cov)}
+    result, disagreed = relocalise(_searcher(found, calls), PRIOR_X, PRIOR_COV, RelocaliseParams())
+    assert disagreed == 0 and result is not None
+    np.testing.assert_allclose(calls[-1], state_from_camera(a, cov, float(PRIOR_X[3]))[0])
+
+
+def test_two_unsupported_pairs_that_disagree_are_ambiguous() -> None:
+    cov = np.diag([1e-3, 1e-3, 1e-4])
+    a = np.array([3.7, 3.8, -1.9])
+    found = {6: _Fake('pair', 0, a, cov), -6: _Fake('pair', 0, a + [0.5, 0.0, 0.0], cov)}
+    calls: list[np.ndarray] = []
+    result, disagreed = relocalise(_searcher(found, calls), PRIOR_X, PRIOR_COV, RelocaliseParams())
+    assert result is None and disagreed == 1
+    assert len(calls) == len(RelocaliseParams().offsets)
 
 
 def test_rendered_view_three_sigma_off_is_relocalised(repo) -> None:  # noqa: ANN001
