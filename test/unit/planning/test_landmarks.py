@@ -272,3 +272,54 @@ def test_planner_and_detector_share_one_line_of_sight_rule(name, repo) -> None:
         assert by_planner.tolist() == by_detector, (name, s)
         hidden += int(by_planner.sum())
     assert hidden > 0  # the maps have landmarks behind obstacles to judge
+
+
+def _in_view(lp: LandmarkPlanner, x: np.ndarray, pan: float) -> set[int]:
+    """The landmarks whose predicted columns lie inside both images with widest_view's margin,
+    seen from the mean ``x`` with the head at ``pan`` (occlusion aside)."""
+    cy, xl, xr, _, _ = image_columns_and_sigma(
+        x, np.zeros((4, 4)), lp.xy, np.full(len(lp.xy), pan), lp.rig
+    )
+    w = (1.0 - landmarks.WIDEST_VIEW_MARGIN) * lp.half_width_px
+    ok = (cy > 0.0) & (np.abs(xl) <= w) & (np.abs(xr) <= w)
+    return {int(i) for i in lp.ids[ok]}
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.floats(-6.0, 6.0), st.floats(-6.0, 6.0)).filter(
+            lambda p: math.hypot(*p) > 0.5
+        ),
+        min_size=2,
+        max_size=12,
+    ),
+    st.floats(-math.pi, math.pi),
+)
+def test_widest_view_holds_the_most_landmarks(points, theta) -> None:  # noqa: ANN001
+    """No pan of the grid holds more landmarks in view than the one chosen, which holds all it
+    names (at least two) and no others."""
+    lp = LandmarkPlanner(_scenario([], points))
+    x = np.array([0.0, 0.0, theta, 0.0])
+    choice = lp.widest_view(x)
+    step = landmarks.WIDEST_VIEW_STEP
+    grid = np.linspace(-lp.pan_limit, lp.pan_limit, int(round(2 * lp.pan_limit / step)) + 1)
+    most = max(len(_in_view(lp, x, float(p))) for p in grid)
+    if most < 2:
+        assert choice.ids == () and choice.pan is None
+        return
+    assert choice.pan is not None and abs(choice.pan) <= lp.pan_limit + 1e-12
+    assert set(choice.ids) == _in_view(lp, x, choice.pan)
+    assert len(choice.ids) == most and choice.reason == landmarks.WIDEST_VIEW
+    d = [math.hypot(*p) for p in lp.positions_of(choice.ids)]
+    assert d == sorted(d)
+
+
+def test_widest_view_skips_hidden_landmarks() -> None:
+    """A wall between the robot and two landmarks ahead: the view holds the two beside it."""
+    wall = [[2.0, -1.0], [2.2, -1.0], [2.2, 1.0], [2.0, 1.0]]
+    sc = _scenario([wall], [(4.0, 0.3), (4.0, -0.3), (1.0, 2.0), (1.4, 2.4)])
+    lp = LandmarkPlanner(sc)
+    choice = lp.widest_view(np.zeros(4))
+    assert set(choice.ids) == {3, 4}
+    assert choice.pan is not None and choice.pan > 0.5
