@@ -22,7 +22,9 @@ For every scenario (default: every ``config/scenarios/*.yaml``) it runs, with
   space as :class:`viewplan_ros.core.regions.PlanningMap` defines it).
 
 It prints the Markdown tables (or writes them to ``--out``) and, with ``--json``, every summary
-without ``per_run``.
+without ``per_run`` but with ``failed_runs``: ``[index, outcome]`` of each run that did not
+reach the goal (``stuck``, ``collision``, ``false_goal``, ...), to trace with
+``run_seed(seed, index)``.
 """
 
 from __future__ import annotations
@@ -59,6 +61,8 @@ def _brief(summary: dict[str, object], results: Sequence[RunResult]) -> dict[str
     out['goal_error_max_m'] = float(max(reached)) if reached else None
     fusions = sum(r.fusions for r in results)
     out['nees_above_share'] = sum(r.nees_above for r in results) / fusions if fusions else None
+    # the runs that did not reach the goal, to trace (run i is run_seed(seed, i))
+    out['failed_runs'] = [[i, r.outcome] for i, r in enumerate(results) if not r.reached_goal]
     return out
 
 
