@@ -63,11 +63,6 @@ PAIRS_FIRST = 12
 VISIBLE_PAIR = 'nearest visible pair'
 VISIBLE_SINGLE = 'nearest visible landmark'
 WHOLLY_VISIBLE = (VISIBLE_PAIR, VISIBLE_SINGLE)
-# LandmarkPlanner.widest_view: its reason, the pans' spacing [rad] and the image margin (a
-# fraction of the half width)
-WIDEST_VIEW = 'the most landmarks in view'
-WIDEST_VIEW_STEP = math.radians(2.0)
-WIDEST_VIEW_MARGIN = 0.1
 
 
 @dataclass(frozen=True)
@@ -367,54 +362,6 @@ class LandmarkPlanner:
                 'nearest partly visible landmark',
             ), [m]
         return LandmarkChoice((), empty, None, 'no landmark visible with its 3-sigma area'), []
-
-    def widest_view(
-        self, x: FloatArray, step: float = WIDEST_VIEW_STEP, margin: float = WIDEST_VIEW_MARGIN
-    ) -> LandmarkChoice:
-        """Beyond the paper: the pan whose view from the mean ``x`` holds the most landmarks,
-        for a stop after stops that observed nothing.
-
-        A landmark counts when the line of sight from the mean crosses no obstacle, it is not a
-        corner the cameras would see differently, and both its predicted columns lie inside
-        both images with ``margin`` (a fraction of the half width) to spare, whatever its
-        k-sigma area: after a sharp turn the truth can lie 3-4 sigma off in heading, the
-        windows of the landmarks chosen by section 3.3's rule (one, when no pair is visible
-        with its whole area) hold nothing, and the detector's re-localisation needs a pair in
-        the image. Pans from ``-pan_limit`` to ``pan_limit`` every ``step`` [rad]; ties go to
-        the view whose landmarks lie nearest the image centre. At least two landmarks, else
-        nothing (``ids`` empty)."""
-        empty = LandmarkChoice((), np.zeros((0, 2)), None, 'no view holds two landmarks')
-        if len(self.xy) < 2:
-            return empty
-        x = np.asarray(x, dtype=float)
-        idx = np.arange(len(self.xy))
-        clear = ~self.occluded(x, self.xy) & ~self.unreliable_corners(x, idx)
-        idx = idx[clear]
-        if len(idx) < 2:
-            return empty
-        pts = self.xy[idx]
-        lim = self.pan_limit
-        pans = np.linspace(-lim, lim, max(2, int(round(2.0 * lim / step)) + 1))
-        n, m = len(pans), len(idx)
-        cy, xl, xr, _, _ = image_columns_and_sigma(
-            x, np.zeros((4, 4)), np.tile(pts, (n, 1)), np.repeat(pans, m), self.rig
-        )
-        w = (1.0 - margin) * self.half_width_px
-        inside = ((cy > 0.0) & (np.abs(xl) <= w) & (np.abs(xr) <= w)).reshape(n, m)
-        count = inside.sum(axis=1)
-        spread = np.where(inside, np.abs(xl + xr).reshape(n, m), 0.0).sum(axis=1)
-        best = int(np.lexsort((spread, -count))[0])
-        if count[best] < 2:
-            return empty
-        chosen = np.flatnonzero(inside[best])
-        dist = np.hypot(pts[chosen, 0] - x[0], pts[chosen, 1] - x[1])
-        chosen = chosen[np.argsort(dist, kind='stable')]
-        return LandmarkChoice(
-            tuple(int(i) for i in self.ids[idx[chosen]]),
-            pts[chosen],
-            float(pans[best]),
-            WIDEST_VIEW,
-        )
 
     def _in_image(
         self, x: FloatArray, landmarks: FloatArray, pans: FloatArray

@@ -19,7 +19,7 @@ import numpy as np
 
 from viewplan_ros.core.motion import worst_positions
 from viewplan_ros.core.types import FloatArray
-from viewplan_ros.planning.landmarks import VISIBLE_PAIR, LandmarkChoice
+from viewplan_ros.planning.landmarks import LandmarkChoice
 
 if TYPE_CHECKING:
     from viewplan_ros.planning.search import Evaluation
@@ -138,21 +138,9 @@ def look_elsewhere(
 ) -> Plan | None:
     """The stop ``plan`` from the estimate ``(x, cov)`` with the head turned to landmarks other
     than ``tried`` (those the stops in a row so far looked at); None when no other landmark is
-    in view (see :meth:`~viewplan_ros.planning.viewpoint.ViewpointPlanner.plan`).
-
-    Where no pair of other landmarks is visible with its whole k-sigma area, the head turns
-    instead to the view that holds the most landmarks
-    (:meth:`~viewplan_ros.planning.landmarks.LandmarkPlanner.widest_view`), when it holds more
-    than that choice and not only landmarks already tried: the stops in a row observed nothing,
-    so the estimate may be several sigma off, and the detector's re-localisation needs a pair
-    in the image (measured: aliased_walls run 20 and open_hall run 87, rendered perception,
-    seed 0, stood after a sharp turn looking at one landmark at a time until declared stuck)."""
+    in view (see :meth:`~viewplan_ros.planning.viewpoint.ViewpointPlanner.plan`)."""
     x = np.asarray(x, dtype=float)
     choice = planner.landmarks.select(x, np.asarray(cov, dtype=float), tried)
-    if not choice.reason.startswith(VISIBLE_PAIR):
-        wide = planner.landmarks.widest_view(x)
-        if len(wide.ids) > len(choice.ids) and not set(wide.ids) <= tried:
-            choice = wide
     if not choice.ids:
         return None
     psi = pan_increment(choice, float(x[3]))

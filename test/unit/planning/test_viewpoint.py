@@ -703,29 +703,3 @@ def test_stops_that_barely_tighten_back_up_and_stops_that_see_nothing_stand() ->
     assert [p.status for p in plans[:-1]] == ['stop'] * (BACKUP_AFTER_STOPS - 1)
     assert plans[-1].status == 'step' and plans[-1].s < 0.0, plans[-1].reason
     assert 'stops without progress' in plans[-1].reason
-
-
-def test_a_stop_after_a_stop_turns_to_the_widest_view() -> None:
-    """open_hall, rendered perception, seed 0, run 87: after a sharp turn the truth lay 20 deg
-    off the estimate (2 sigma of heading) and the stops in a row looked at one landmark at a
-    time (20, then 10, then 19), nothing associated, until declared stuck. With landmark 20
-    tried and no other pair visible with its whole 3-sigma area, the head turns to the view
-    that holds the most landmarks in the image; the run then reaches the goal."""
-    from viewplan_ros.planning.landmarks import WIDEST_VIEW
-    from viewplan_ros.planning.plans import look_elsewhere
-    from viewplan_ros.planning.trajectory import plan_target_trajectory
-
-    sc = load_scenario(SCENARIOS / 'open_hall.yaml')
-    vp = ViewpointPlanner(sc, plan_target_trajectory(sc))
-    x = np.array([19.60, 3.00, math.radians(6.5), math.radians(75.9)])
-    cov = np.diag([0.15**2, 0.31**2, math.radians(9.7) ** 2, 0.0])
-    plan = vp.plan(x, cov)
-    assert plan.status == 'stop' and plan.landmarks == (20,)
-    assert vp.landmarks.select(x, cov, frozenset({20})).ids == (10,)  # one, partly visible
-    other = look_elsewhere(vp, plan, x, cov, frozenset({20}))
-    assert other is not None and len(other.landmarks) >= 2
-    assert other.landmark_choice is not None and other.landmark_choice.reason == WIDEST_VIEW
-    # a view of landmarks all tried already is not taken again
-    tried = frozenset(other.landmarks)
-    again = look_elsewhere(vp, plan, x, cov, tried)
-    assert again is None or not set(again.landmarks) <= tried
