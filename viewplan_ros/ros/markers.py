@@ -105,6 +105,18 @@ def map_markers(planning_map, stamp: float) -> MarkerArray:
     return MarkerArray(markers=markers)
 
 
+def _add_ellipse(
+    layer: list[Marker],
+    ns: str,
+    mean: FloatArray,
+    cov_xy: FloatArray,
+    color: ColorRGBA,
+    stamp: float,
+) -> None:
+    """Append the 3-sigma outline of ``(mean, cov_xy)`` to ``layer``, its id the next index."""
+    layer.append(_outline(ns, len(layer), ellipse_points(mean, cov_xy), color, stamp, z=0.01))
+
+
 class ViewpointLayers:
     """The viewpoint layers of ``markers`` over a run, re-sent whole after every plan.
 
@@ -120,30 +132,16 @@ class ViewpointLayers:
 
     def add_estimate(self, stamp: float, mean: FloatArray, cov_xy: FloatArray) -> None:
         """The estimate a plan was made from (inner, green)."""
-        self._estimated.append(
-            _outline(
-                'estimated_3sigma',
-                len(self._estimated),
-                ellipse_points(mean, cov_xy),
-                _color(0.1, 0.7, 0.2),
-                stamp,
-                z=0.01,
-            )
+        _add_ellipse(
+            self._estimated, 'estimated_3sigma', mean, cov_xy, _color(0.1, 0.7, 0.2), stamp
         )
 
     def add_viewpoint(self, stamp: float, viewpoint: FloatArray, cov_xy: FloatArray) -> None:
         """A planned viewpoint (sphere) and its predicted 3-sigma ellipse about it (outer,
         orange)."""
         self._viewpoints.append(Point(x=float(viewpoint[0]), y=float(viewpoint[1]), z=0.0))
-        self._predicted.append(
-            _outline(
-                'predicted_3sigma',
-                len(self._predicted),
-                ellipse_points(viewpoint, cov_xy),
-                _color(0.9, 0.5, 0.1),
-                stamp,
-                z=0.01,
-            )
+        _add_ellipse(
+            self._predicted, 'predicted_3sigma', viewpoint, cov_xy, _color(0.9, 0.5, 0.1), stamp
         )
 
     def message(self, stamp: float) -> MarkerArray:
