@@ -77,15 +77,21 @@ class LandmarkObservation:
     landmark_id: int = -1
 
     def is_finite(self) -> bool:
-        """All numbers finite and the covariance symmetric positive definite."""
-        arrays = (self.landmark, self.o, self.cov)
-        if not all(np.all(np.isfinite(a)) for a in arrays):
+        """All numbers finite and the covariance symmetric (within ``atol`` 1e-12, ``rtol``
+        1e-9, as :func:`numpy.allclose`) and positive definite. In plain floats: the localizer
+        checks every observation of every batch, and NumPy's per-call overhead made this a
+        tenth of a fusion."""
+        lm, o, c = self.landmark, self.o, self.cov
+        if np.shape(lm) != (2,) or np.shape(o) != (2,) or np.shape(c) != (2, 2):
             return False
-        if self.landmark.shape != (2,) or self.o.shape != (2,) or self.cov.shape != (2, 2):
+        a, b, b_t, d = (float(v) for v in np.asarray(c).ravel())
+        values = (float(lm[0]), float(lm[1]), float(o[0]), float(o[1]), a, b, b_t, d)
+        if not all(math.isfinite(v) for v in values):
             return False
-        if not np.allclose(self.cov, self.cov.T, atol=1e-12, rtol=1e-9):
+        if abs(b - b_t) > 1e-12 + 1e-9 * min(abs(b), abs(b_t)):
             return False
-        return bool(np.all(np.linalg.eigvalsh(self.cov) > 0.0))
+        # positive definite (the lower triangle, as numpy.linalg.eigvalsh reads it)
+        return a > 0.0 and d > 0.0 and a * d - b_t * b_t > 0.0
 
 
 @dataclass(frozen=True)

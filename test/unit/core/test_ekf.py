@@ -284,3 +284,39 @@ def test_a_rejected_pair_is_fused_under_the_input_box() -> None:
     at_prior = ekf.update(near, cov, obs, box=box)
     assert at_prior.fused == (0, 1) and not at_prior.boxed
     np.testing.assert_array_equal(at_prior.x, ekf.update(near, cov, obs).x)
+
+
+def _reference_is_finite(obs: ekf.LandmarkObservation) -> bool:
+    """The check :meth:`ekf.LandmarkObservation.is_finite` makes, in NumPy."""
+    arrays = (obs.landmark, obs.o, obs.cov)
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        return False
+    if obs.landmark.shape != (2,) or obs.o.shape != (2,) or obs.cov.shape != (2, 2):
+        return False
+    if not np.allclose(obs.cov, obs.cov.T, atol=1e-12, rtol=1e-9):
+        return False
+    return bool(np.all(np.linalg.eigvalsh(obs.cov) > 0.0))
+
+
+def test_is_finite_agrees_with_numpy() -> None:
+    """Finite, symmetric and positive definite, as NumPy judges it, over random covariances
+    (definite, indefinite, asymmetric within and beyond the tolerance) and bad entries."""
+    rng = np.random.default_rng(5)
+    cases = []
+    for _ in range(3000):
+        a, d = rng.uniform(-0.2, 1.0, 2) * 10.0 ** rng.integers(-6, 2)
+        b = rng.uniform(-1.5, 1.5) * np.sqrt(abs(a * d))
+        skew = rng.choice([0.0, 1e-13, 1e-10 * abs(b), 1e-7 * abs(b) + 1e-12])
+        cases.append(np.array([[a, b + skew], [b, d]]))
+    cases += [np.array([[np.nan, 0.0], [0.0, 1.0]]), np.array([[1.0, 0.0], [0.0, np.inf]])]
+    cases += [np.eye(2), np.zeros((2, 2)), np.diag([1.0, -1.0])]
+    verdicts = set()
+    for c in cases:
+        obs = ekf.LandmarkObservation(np.array([1.0, 2.0]), np.array([0.1, 3.0]), c)
+        verdicts.add(obs.is_finite())
+        assert obs.is_finite() == _reference_is_finite(obs), c
+    assert verdicts == {True, False}
+    bad = ekf.LandmarkObservation(np.array([np.nan, 2.0]), np.array([0.1, 3.0]), np.eye(2))
+    assert not bad.is_finite() and not _reference_is_finite(bad)
+    shaped = ekf.LandmarkObservation(np.zeros(3), np.array([0.1, 3.0]), np.eye(2))
+    assert not shaped.is_finite() and not _reference_is_finite(shaped)
