@@ -3,7 +3,9 @@
 * :func:`chi2_999`: the 99.9 % quantile by degrees of freedom (a correct observation fails it 1
   in 1000): the localizer's gates and joint checks, the truth checks of the evaluation;
 * :data:`CHI2_3SIGMA_2DOF`, :data:`CHI2_3SIGMA_3DOF`: the quantiles at the 3-sigma probability
-  0.9973, the detector's windows and pose hypotheses (section 4).
+  0.9973, the detector's windows and pose hypotheses (section 4);
+* :data:`CHI2_95_2DOF`: the 95 % quantile, 2 degrees of freedom, the localizer's gate on a
+  landmark fused alone (:data:`viewplan_ros.core.ekf.LONE_GATE_CHI2`).
 
 ``test_chi2`` checks every figure against ``scipy.stats.chi2.ppf``.
 """
@@ -27,6 +29,8 @@ CHI2_999_3DOF = _CHI2_999[3]
 # quantiles at the 3-sigma probability 0.9973 for 2 and 3 degrees of freedom
 CHI2_3SIGMA_2DOF = 11.829
 CHI2_3SIGMA_3DOF = 14.156
+# the 95 % quantile for 2 degrees of freedom (-2 ln 0.05)
+CHI2_95_2DOF = 5.991464547107979
 
 
 def chi2_999(dof: int) -> float:
@@ -39,4 +43,11 @@ def chi2_999(dof: int) -> float:
     return float(dof * (1.0 - h + _Z_999 * math.sqrt(h)) ** 3)
 
 
-__all__ = ['CHI2_3SIGMA_2DOF', 'CHI2_3SIGMA_3DOF', 'CHI2_999_2DOF', 'CHI2_999_3DOF', 'chi2_999']
+__all__ = [
+    'CHI2_3SIGMA_2DOF',
+    'CHI2_3SIGMA_3DOF',
+    'CHI2_95_2DOF',
+    'CHI2_999_2DOF',
+    'CHI2_999_3DOF',
+    'chi2_999',
+]

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from viewplan_ros.core import stereo
-from viewplan_ros.core.chi2 import CHI2_999_2DOF, chi2_999
+from viewplan_ros.core.chi2 import CHI2_95_2DOF, CHI2_999_2DOF, chi2_999
 from viewplan_ros.core.stereo import StereoRig
 from viewplan_ros.core.types import FloatArray
 
@@ -50,6 +50,16 @@ DEFAULT_ITERATIONS = 3
 # covariance is scaled by each factor in turn (standard deviations x2, x4, x8) until an
 # observation passes the gate.
 GATE_LOCK_INFLATION = (4.0, 16.0, 64.0)
+# The gate on a landmark fused alone (see :func:`update`, ``lone_gate_chi2``): 95 % where the
+# others pass 99.9 %. Beside a second landmark a wrong association shows itself in the joint
+# check; alone it cannot, and a lone landmark's window holds the edges of whatever stands near
+# it. When the prior is off beyond its 3 sigma (the truncated input box puts the truth there
+# more often than the Gaussian says), the wrong edge is the one the prior predicts, and its
+# innovation is in the tail of the correct ones. Measured, rendered perception, seed 0: every
+# collision of the 1000-run tables on doorway_turn (runs 651, 885) and lab_13m (run 622) began
+# with a lone wrong landmark fused at NIS 6.6-7.9 from a prior 3.4-3.9 sigma off. Of the 1684
+# lone landmarks fused correctly in 300 runs of each of those maps, 66 (4 %) lay above 95 %.
+LONE_GATE_CHI2 = CHI2_95_2DOF
 # Landmarks a fusion under an inflated prior needs, jointly compatible (see :func:`update`): a
 # wider prior asks for more evidence: under it a lone landmark's window holds more edges than
 # the landmark's own, and one landmark cannot show that its association is wrong. The one
@@ -92,6 +102,59 @@ class LandmarkObservation:
             return False
         # positive definite (the lower triangle, as numpy.linalg.eigvalsh reads it)
         return a > 0.0 and d > 0.0 and a * d - b_t * b_t > 0.0
+
+
+def turned(obs: LandmarkObservation, pan_from: float, pan_to: float) -> LandmarkObservation:
+    """``obs``, made with the head at ``pan_from``, in the camera frame at ``pan_to`` [rad]
+    from the same place: ``O' = R[pan_from - pan_to] O`` (Eq. 9; the head pans about the
+    camera's centre), its covariance turned with it."""
+    r = stereo.rotation(float(pan_from) - float(pan_to))
+    return dataclasses.replace(obs, o=r @ obs.o, cov=r @ obs.cov @ r.T)
+
+
+@dataclass(frozen=True)
+class Carried:
+    """Observations of a viewpoint that fused nothing, kept for the next one when the robot
+    stops there (see :func:`joined`), and the pan they were made at [rad]."""
+
+    observations: tuple[LandmarkObservation, ...] = ()
+    pan: float = 0.0
+
+
+def is_stop(command: FloatArray | None) -> bool:
+    """Whether ``command`` (``[s, steering, pan]``) leaves the base where it stands."""
+    return command is not None and float(command[0]) == 0.0
+
+
+def joined(
+    own: Sequence[LandmarkObservation], carried: Carried | None, pan: float
+) -> tuple[LandmarkObservation, ...]:
+    """A viewpoint's batch ``own`` and the observations ``carried`` from the viewpoint before
+    it, turned to ``pan``, of the landmarks ``own`` does not hold (``own`` first, so its
+    indices stay). Beyond the paper: a robot that stops and pans sees its landmarks one at a
+    time, and one alone cannot pass the lone gate (:data:`LONE_GATE_CHI2`) or a gate-lock
+    retry (:data:`INFLATED_MIN_LANDMARKS`); seen from the same place, two stops' landmarks are
+    one batch, and the joint check judges them together."""
+    if carried is None or not carried.observations:
+        return tuple(own)
+    ids = {o.landmark_id for o in own if o.landmark_id >= 0}
+    extra = [
+        turned(o, carried.pan, pan)
+        for o in carried.observations
+        if o.landmark_id < 0 or o.landmark_id not in ids
+    ]
+    return (*own, *extra)
+
+
+def seen_again(own: Sequence[LandmarkObservation], carried: Carried | None) -> frozenset[int]:
+    """The landmarks of ``own`` that ``carried`` holds too: the robot stood, and a landmark its
+    last batch could not fuse is seen again. Left alone, such a landmark is judged by the
+    99.9 % gate only (``update``'s ``lone_exempt``): one stop is the price of the lone gate,
+    not being stuck where one landmark at a time is in view."""
+    if carried is None:
+        return frozenset()
+    ids = {o.landmark_id for o in carried.observations if o.landmark_id >= 0}
+    return frozenset(o.landmark_id for o in own if o.landmark_id in ids)
 
 
 @dataclass(frozen=True)
@@ -146,11 +209,16 @@ def update(
     iterations: int = DEFAULT_ITERATIONS,
     inflate: Sequence[float] = (),
     box: FloatArray | None = None,
+    lone_gate_chi2: float | None = LONE_GATE_CHI2,
+    lone_exempt: frozenset[int] = frozenset(),
 ) -> UpdateResult:
     """Eq. (A.5)-(A.7): fuse the observations made at one viewpoint into ``(x, cov)``.
 
     Observations whose innovation fails the gate (``gate_chi2``; None disables it) are left out
-    and listed in ``gated`` by their index in ``observations``. ``iterations`` > 1 re-linearises
+    and listed in ``gated`` by their index in ``observations``. A landmark left to be fused
+    alone must also pass ``lone_gate_chi2`` (:data:`LONE_GATE_CHI2`; None: ``gate_chi2`` alone),
+    because nothing can show that its association is wrong; not the landmarks of
+    ``lone_exempt`` (see :func:`seen_again`). ``iterations`` > 1 re-linearises
     Eq. (A.2) at the updated state (the iterated EKF); 1 is the paper's single linearisation at
     the prediction. See :data:`DEFAULT_ITERATIONS` for why the default iterates.
 
@@ -189,7 +257,10 @@ def update(
     often than the Gaussian says; those are the fusions the wider prior lets in. A batch that
     passes at the prior is fused there, as before.
     """
-    result = _update(x, cov, observations, gate_chi2, iterations)
+    lone = lone_gate_chi2 if gate_chi2 is not None else None
+    result = _update(
+        x, cov, observations, gate_chi2, iterations, lone_gate_chi2=lone, lone_exempt=lone_exempt
+    )
     if not result.all_gated:
         return result
     if box is not None and gate_chi2 is not None and np.any(box):
@@ -220,17 +291,27 @@ def _update(
     gate_chi2: float | None,
     iterations: int,
     min_landmarks: int = 1,
+    lone_gate_chi2: float | None = None,
+    lone_exempt: frozenset[int] = frozenset(),
 ) -> UpdateResult:
     prior = np.array(x, dtype=float)
     fused = []
     gated = []
     # Eq. (A.2)-(A.4) at the prior: the gate's and the first iteration's linearisation
     at_prior = [linearize(prior, obs) for obs in observations]
-    for i, lin in enumerate(at_prior):
-        if gate_chi2 is not None and _nis(prior, cov, lin) > gate_chi2:
+    nis = [_nis(prior, cov, lin) for lin in at_prior] if gate_chi2 is not None else []
+    for i in range(len(at_prior)):
+        if gate_chi2 is not None and nis[i] > gate_chi2:
             gated.append(i)
         else:
             fused.append(i)
+    if (
+        len(fused) == 1
+        and lone_gate_chi2 is not None
+        and nis[fused[0]] > lone_gate_chi2
+        and observations[fused[0]].landmark_id not in lone_exempt
+    ):
+        gated = sorted([*gated, fused.pop()])  # alone, nothing can show the association wrong
     if not fused:
         return UpdateResult(prior, np.array(cov, dtype=float), (), tuple(gated))
     if len(fused) < min_landmarks:

@@ -41,7 +41,7 @@ import numpy as np
 
 from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_999_2DOF
-from viewplan_ros.core.ekf import LandmarkObservation
+from viewplan_ros.core.ekf import LONE_GATE_CHI2, LandmarkObservation
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.types import FloatArray
 from viewplan_ros.estimation.retroactive import RetroactiveEstimator
@@ -79,6 +79,7 @@ class LocalizerConfig:
     initial_sigma_xy: float = 0.01
     initial_sigma_theta: float = 0.0087
     gate_chi2: float | None = CHI2_999_2DOF
+    lone_gate_chi2: float | None = LONE_GATE_CHI2
     accept_out_of_order: bool = False
     second_order: bool = True
     box_covariance: bool = True
@@ -166,6 +167,7 @@ class LocalizerCore:
                 history=self.config.history,
                 stamp_tolerance=self.config.stamp_tolerance,
                 gate_chi2=self.config.gate_chi2,
+                lone_gate_chi2=self.config.lone_gate_chi2,
                 accept_out_of_order=self.config.accept_out_of_order,
                 second_order=self.config.second_order,
                 box_sigma=self.box_sigma,

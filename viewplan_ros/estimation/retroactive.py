@@ -27,10 +27,15 @@ What is counted and ignored, never fused (:class:`Counters`):
 * ``unmatched``: the stamp matches no viewpoint in the history (between viewpoints, or newer
   than the newest);
 * ``gated``: single landmarks rejected by the EKF's chi-square gate (the rest of the batch is
-  fused);
+  fused), or by the tighter gate on a landmark fused alone (``lone_gate_chi2``);
 * ``refused``: batches that passed the gate landmark by landmark but were not jointly compatible
   with the prior at the final linearisation, or moved the estimate beyond the prior's 99.9 %
   region (:func:`viewplan_ros.core.ekf.update`); nothing of them is fused.
+
+Stops (beyond the paper): a viewpoint whose batch fused nothing passes it on to the next one
+when the command leaving it is a stop, and the next batch is fused with it, turned to the new
+pan (:func:`viewplan_ros.core.ekf.joined`; counted as ``carried_fusions`` when a carried
+observation is fused): from the same place two stops' landmarks are one batch.
 
 The input box (beyond the paper; ``box_sigma``): each prediction keeps what its prior needs
 beyond Eq. (3) to hold the last command's truncated input box
@@ -88,6 +93,8 @@ class Viewpoint:
     earliest: float | None = None  # predicted arrival had the base not waited (see anchor)
     all_gated: bool = False  # observations there, and the gate rejected every one
     prior_box: FloatArray | None = None  # the prediction's input-box widening (ekf.update's box)
+    fused_count: int = 0  # observations the last fusion took (its own and those carried)
+    carry: ekf.Carried | None = None  # what it passes to the next viewpoint (ekf.joined)
 
 
 @dataclass
@@ -107,6 +114,7 @@ class Counters:
     gate_lock_inflations: int = 0
     confirmed_inflations: int = 0
     box_fusions: int = 0
+    carried_fusions: int = 0
     commands: int = 0
     stale_commands: int = 0
     bad_commands: int = 0
@@ -139,6 +147,7 @@ class RetroactiveEstimator:
     history: int = 8
     stamp_tolerance: float | None = None
     gate_chi2: float | None = ekf.GATE_CHI2_999
+    lone_gate_chi2: float | None = ekf.LONE_GATE_CHI2
     accept_out_of_order: bool = False
     second_order: bool = True
     box_sigma: float | None = None
@@ -267,6 +276,10 @@ class RetroactiveEstimator:
 
         view.observations = tuple(observations)
         if not observations:
+            # nothing to fuse; what the stop before passed on goes on to the next viewpoint
+            before = self._views[position - 1] if position > 0 else None
+            stood = before is not None and ekf.is_stop(before.command)
+            view.carry = before.carry if stood and before is not None else None
             return self._count('empty')
         self._replay(position)
         return self._count('fused_late' if newer else 'fused')
@@ -288,20 +301,31 @@ class RetroactiveEstimator:
         gated. ``count`` adds the gate's verdicts to the counters (a re-fusion during a replay
         does not count them again)."""
         view.all_gated = False
+        view.fused_count = 0
+        carried = (
+            previous.carry if previous is not None and ekf.is_stop(previous.command) else None
+        )
         if view.observations:
             locked = previous is not None and previous.all_gated
+            own = len(view.observations)
+            batch = ekf.joined(view.observations, carried, float(view.prior_x[3]))
             result = ekf.update(
                 view.prior_x,
                 view.prior_cov,
-                view.observations,
+                batch,
                 self.gate_chi2,
                 inflate=ekf.GATE_LOCK_INFLATION if locked else (),
                 box=view.prior_box,
+                lone_gate_chi2=self.lone_gate_chi2,
+                lone_exempt=ekf.seen_again(view.observations, carried),
             )
             view.x, view.cov = result.x, result.cov
             view.all_gated = result.all_gated
+            view.fused_count = len(result.fused)
+            view.carry = ekf.Carried(batch, float(view.prior_x[3])) if not result.fused else None
             if count:
-                self.counters.gated += len(result.gated)
+                self.counters.gated += sum(1 for i in result.gated if i < own)
+                self.counters.carried_fusions += any(i >= own for i in result.fused)
                 self.counters.refused += bool(result.refused)
                 wide = result.inflation > 1.0
                 self.counters.gate_lock_inflations += wide and not result.confirmed
@@ -309,6 +333,8 @@ class RetroactiveEstimator:
                 self.counters.box_fusions += result.boxed
         else:
             view.x, view.cov = view.prior_x.copy(), view.prior_cov.copy()
+            # an empty batch passes on what it was given; one not yet arrived passes nothing
+            view.carry = carried if view.observations is not None else None
 
     def _replay(self, position: int) -> None:
         """Re-fuse the viewpoint at ``position`` and re-predict every later one (Fig. 9, e4)."""

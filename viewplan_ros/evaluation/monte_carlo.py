@@ -399,6 +399,7 @@ class Simulator:
         stop_count = StopCounter()  # stops in a row without progress (stuck after max_stops)
         fr = np.linspace(0.0, 1.0, cfg.arc_samples)
         box: FloatArray | None = None  # the prediction's input-box widening (ekf.update)
+        carry: ekf.Carried | None = None  # a batch that fused nothing, for the next stop
         for _ in range(cfg.max_cycles):
             if decision.status == 'goal' and prev_s == 0.0:
                 outcome = 'goal'
@@ -423,11 +424,22 @@ class Simulator:
             path_length += moved.travel
             true_path.extend(moved.points)
             if eye is None:
-                # localizer: fuse at k (e3), predict through U_k (e4)
+                # localizer: fuse at k (e3), with what the stop before passed on (the
+                # retroactive estimator's rule), then predict through U_k (e4)
+                batch = ekf.joined(obs, carry, float(x_est[3])) if obs else ()
                 res = ekf.update(
-                    x_est, cov, obs, inflate=cfg.gate_lock_inflation if locked else (), box=box
+                    x_est,
+                    cov,
+                    batch,
+                    inflate=cfg.gate_lock_inflation if locked else (),
+                    box=box,
+                    lone_exempt=ekf.seen_again(obs, carry),
                 )
                 locked = res.all_gated
+                if obs:
+                    carry = None if res.fused else ekf.Carried(batch, float(x_est[3]))
+                if not ekf.is_stop(u_cmd):
+                    carry = None
                 account(len(res.fused), 0, res.x, res.cov)
                 view = sim_perception.Fused(x_est, cov, res.x, res.cov, len(res.fused), 0)
                 x_est, cov, box = motion_batch.predict_with_box(

@@ -127,11 +127,10 @@ class RenderedPerception:
         self._pending = None
         est = self.core.estimator
         assert est is not None
-        gated = est.counters.gated
         self.core.on_detections(stamp, dets)
         view = est.find(stamp)
         assert view is not None, 'the capture left the history'
-        fused = len(view.observations or ()) - (est.counters.gated - gated)
+        fused = view.fused_count if view.observations else 0
         return Fused(
             view.prior_x.copy(),
             view.prior_cov.copy(),

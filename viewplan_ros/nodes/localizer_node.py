@@ -39,6 +39,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 
 from viewplan_ros.core.chi2 import CHI2_999_2DOF
+from viewplan_ros.core.ekf import LONE_GATE_CHI2
 from viewplan_ros.core.errors import ParameterError
 from viewplan_ros.core.scenario import load_scenario
 from viewplan_ros.estimation.localizer import (
@@ -121,6 +122,15 @@ PARAMS = (
         read_only=True,
     ),
     Param(
+        'lone_gate_chi2',
+        LONE_GATE_CHI2,
+        'Chi-square gate on a landmark fused alone (2 dof, 95 %: nothing else in its batch '
+        'can show its association wrong); 0 leaves it to gate_chi2.',
+        0.0,
+        1e6,
+        read_only=True,
+    ),
+    Param(
         'accept_out_of_order',
         False,
         'Fuse a detection batch older than one already fused '
@@ -170,6 +180,7 @@ class LocalizerParams:
     initial_sigma_xy: float
     initial_sigma_theta_deg: float
     gate_chi2: float
+    lone_gate_chi2: float
     accept_out_of_order: bool
     second_order: bool
     box_covariance: bool
@@ -192,6 +203,7 @@ class LocalizerNode(Node):
             initial_sigma_xy=p.initial_sigma_xy,
             initial_sigma_theta=float(np.radians(p.initial_sigma_theta_deg)),
             gate_chi2=p.gate_chi2 or None,
+            lone_gate_chi2=p.lone_gate_chi2 or None,
             accept_out_of_order=p.accept_out_of_order,
             second_order=p.second_order,
             box_covariance=p.box_covariance,

@@ -27,5 +27,6 @@ def test_the_3_sigma_quantiles() -> None:
 
 def test_every_gate_takes_its_figure_from_here() -> None:
     assert ekf.GATE_CHI2_999 == chi2.CHI2_999_2DOF == chi2.chi2_999(2)
+    assert ekf.LONE_GATE_CHI2 == chi2.CHI2_95_2DOF == pytest.approx(scipy_chi2.ppf(0.95, 2))
     assert truth.NEES_CHI2_999_3DOF == chi2.CHI2_999_3DOF == chi2.chi2_999(3)
     assert truth.WRONG_ASSOCIATION_CHI2 == chi2.CHI2_999_2DOF

@@ -162,8 +162,10 @@ def test_gate_lock_inflation_lets_the_truth_back_in() -> None:
     lone = ekf.update(est, cov, obs[:1], inflate=ekf.GATE_LOCK_INFLATION)
     assert lone.fused == () and lone.all_gated and lone.inflation == 1.0
     np.testing.assert_array_equal(lone.x, est)
-    # a passing observation is never re-tried: inflation stays 1
-    ok = ekf.update(np.array([0.0, 0.15, 0.0, 0.0]), cov, obs[:1], inflate=ekf.GATE_LOCK_INFLATION)
+    # a passing observation is never re-tried: inflation stays 1 (this one's NIS, 1 px of
+    # noise on a 2 cm prior, is above the lone gate's 95 %: that gate is another test's)
+    at_truth = np.array([0.0, 0.15, 0.0, 0.0])
+    ok = ekf.update(at_truth, cov, obs[:1], inflate=ekf.GATE_LOCK_INFLATION, lone_gate_chi2=None)
     assert ok.fused == (0,) and ok.inflation == 1.0
 
 
@@ -286,6 +288,63 @@ def test_a_rejected_pair_is_fused_under_the_input_box() -> None:
     np.testing.assert_array_equal(at_prior.x, ekf.update(near, cov, obs).x)
 
 
+def _off_by(nis: float) -> tuple[np.ndarray, np.ndarray, list[ekf.LandmarkObservation]]:
+    """A prior at the origin and noise-free observations of two landmarks from a truth shifted
+    sideways so that the first landmark's innovation is ``nis`` at the prior."""
+    cov = np.diag([0.05**2, 0.05**2, np.radians(2.0) ** 2, 0.0])
+    lms = (np.array([3.0, 1.0]), np.array([3.5, -1.0]))
+
+    def observations(dy: float) -> list[ekf.LandmarkObservation]:
+        xt = np.array([0.0, dy, 0.0, 0.0])
+        out = []
+        for i, lm in enumerate(lms):
+            o = stereo.landmark_in_camera(xt, lm)
+            c = stereo.triangulation_covariance(stereo.project_camera(o, RIG), RIG, 1.0)
+            out.append(ekf.LandmarkObservation(lm, o, c, i))
+        return out
+
+    x = np.zeros(4)
+    unit = ekf.innovation_nis(x, cov, observations(0.01)[0])
+    return x, cov, observations(0.01 * np.sqrt(nis / unit))
+
+
+@pytest.mark.parametrize('nis', [3.0, 9.0])
+def test_a_landmark_alone_must_pass_the_lone_gate(nis: float) -> None:
+    """A landmark fused alone passes :data:`ekf.LONE_GATE_CHI2` (95 %) as well as the 99.9 %
+    gate; beside a second landmark, or with the lone gate off, the 99.9 % gate alone judges."""
+    x, cov, obs = _off_by(nis)
+    got = ekf.innovation_nis(x, cov, obs[0])
+    assert got == pytest.approx(nis, rel=0.1)  # noise-free, so only the linearisation differs
+    above = got > ekf.LONE_GATE_CHI2
+    assert above == (nis > ekf.LONE_GATE_CHI2) and got < ekf.GATE_CHI2_999
+    alone = ekf.update(x, cov, obs[:1])
+    if above:
+        assert alone.fused == () and alone.gated == (0,) and alone.all_gated
+        np.testing.assert_array_equal(alone.x, x)
+    else:
+        assert alone.fused == (0,)
+    assert ekf.update(x, cov, obs[:1], lone_gate_chi2=None).fused == (0,)
+    # a landmark seen again from a stop is exempt; another landmark's exemption is not its
+    assert ekf.update(x, cov, obs[:1], lone_exempt=frozenset({0})).fused == (0,)
+    other = ekf.update(x, cov, obs[:1], lone_exempt=frozenset({1}))
+    assert other.fused == ((0,) if not above else ())
+    assert ekf.update(x, cov, obs).fused == (0, 1)  # the pair: the joint check judges
+    assert ekf.update(x, cov, obs[:1], gate_chi2=None).fused == (0,)  # no gate at all
+
+
+def test_the_lone_gate_applies_to_the_landmark_left_alone() -> None:
+    """A batch of two whose other landmark fails the 99.9 % gate leaves one to be fused
+    alone: it must pass the lone gate, and the gated indices come back in order."""
+    x, cov, obs = _off_by(9.0)
+    far = dataclasses.replace(obs[1], landmark=obs[1].landmark + np.array([0.0, 1.0]))
+    res = ekf.update(x, cov, [obs[0], far])
+    assert res.fused == () and res.gated == (0, 1)
+    near_x, near_cov, near = _off_by(2.0)
+    far2 = dataclasses.replace(near[1], landmark=near[1].landmark + np.array([0.0, 1.0]))
+    ok = ekf.update(near_x, near_cov, [near[0], far2])
+    assert ok.fused == (0,) and ok.gated == (1,)
+
+
 def _reference_is_finite(obs: ekf.LandmarkObservation) -> bool:
     """The check :meth:`ekf.LandmarkObservation.is_finite` makes, in NumPy."""
     arrays = (obs.landmark, obs.o, obs.cov)
@@ -320,3 +379,49 @@ def test_is_finite_agrees_with_numpy() -> None:
     assert not bad.is_finite() and not _reference_is_finite(bad)
     shaped = ekf.LandmarkObservation(np.zeros(3), np.array([0.1, 3.0]), np.eye(2))
     assert not shaped.is_finite() and not _reference_is_finite(shaped)
+
+
+def test_a_turned_observation_is_the_same_constraint() -> None:
+    """An observation turned to another pan from the same place puts the landmark where it
+    was (Eq. 9), and its innovation and NIS at the turned state are the same."""
+    x = np.array([1.0, 2.0, 0.3, 0.4])
+    lm = np.array([4.0, 3.0])
+    o = stereo.landmark_in_camera(x, lm)
+    c = stereo.triangulation_covariance(stereo.project_camera(o, RIG), RIG, 1.0)
+    obs = ekf.LandmarkObservation(lm, o + np.array([0.03, -0.05]), c, 5)
+    y = x.copy()
+    y[3] = -0.6
+    t = ekf.turned(obs, x[3], y[3])
+    assert t.landmark_id == 5
+    np.testing.assert_allclose(
+        stereo.landmark_in_world(y, t.o), stereo.landmark_in_world(x, obs.o), atol=1e-12
+    )
+    np.testing.assert_allclose(np.linalg.eigvalsh(t.cov), np.linalg.eigvalsh(c), rtol=1e-12)
+    p = np.diag([0.05**2, 0.05**2, np.radians(2.0) ** 2, 0.0])
+    assert ekf.innovation_nis(y, p, t) == pytest.approx(ekf.innovation_nis(x, p, obs), rel=1e-9)
+
+
+def test_joined_keeps_the_own_batch_first_and_each_landmark_once() -> None:
+    """``joined``: the own batch first and unchanged, then the carried landmarks it does not
+    hold, turned to the new pan; ``seen_again`` says whether it holds one of them."""
+    x = np.array([0.0, 0.0, 0.0, 0.2])
+    lms = {1: np.array([3.0, 1.0]), 2: np.array([3.5, -1.0]), 3: np.array([2.0, 2.0])}
+
+    def seen(i: int, pan: float) -> ekf.LandmarkObservation:
+        at = x.copy()
+        at[3] = pan
+        o = stereo.landmark_in_camera(at, lms[i])
+        c = stereo.triangulation_covariance(stereo.project_camera(o, RIG), RIG, 1.0)
+        return ekf.LandmarkObservation(lms[i], o, c, i)
+
+    carried = ekf.Carried((seen(1, 0.2), seen(3, 0.2)), 0.2)
+    own = [seen(1, -0.3), seen(2, -0.3)]
+    batch = ekf.joined(own, carried, -0.3)
+    assert [o.landmark_id for o in batch] == [1, 2, 3]
+    assert batch[0] is own[0] and batch[1] is own[1]
+    np.testing.assert_allclose(batch[2].o, seen(3, -0.3).o, atol=1e-12)
+    assert ekf.joined(own, None, -0.3) == tuple(own)
+    assert ekf.seen_again(own, carried) == {1} and not ekf.seen_again(own[1:], carried)
+    assert not ekf.seen_again(own, None)
+    assert ekf.is_stop(np.array([0.0, 0.3, 1.0])) and not ekf.is_stop(np.array([0.1, 0.0, 0.0]))
+    assert not ekf.is_stop(None)

@@ -239,3 +239,82 @@ def test_a_batch_rejected_after_a_box_corner_step_is_fused_under_the_box() -> No
     assert outcome[None][:2] == (2, 0)
     assert outcome[3.0][:2] == (0, 1)
     assert outcome[3.0][2] < 0.5 * outcome[None][2]  # the estimate moved towards the truth
+
+
+def _lone_case(pans: tuple[float, float]):  # noqa: ANN202
+    """A prior at the origin and a truth beside it so that each of two landmarks, seen alone
+    and noise-free at its pan, has its NIS between the lone gate and the 99.9 % gate."""
+    cov = np.diag([0.05**2, 0.05**2, np.radians(2.0) ** 2, 0.0])
+    lms = (np.array([3.0, 0.8]), np.array([2.6, 2.2]))
+
+    def seen(dy: float) -> list[LandmarkObservation]:
+        out = []
+        for i, (lm, pan) in enumerate(zip(lms, pans, strict=True)):
+            xt = np.array([0.0, dy, 0.0, pan])
+            o = stereo.landmark_in_camera(xt, lm)
+            c = stereo.triangulation_covariance(stereo.project_camera(o, RIG), RIG, 1.0)
+            out.append(LandmarkObservation(lm, o, c, i))
+        return out
+
+    for dy in np.linspace(0.05, 0.6, 551):
+        obs = seen(float(dy))
+        nis = [
+            ekf.innovation_nis(np.array([0.0, 0.0, 0.0, pan]), cov, o)
+            for o, pan in zip(obs, pans, strict=True)
+        ]
+        if all(ekf.LONE_GATE_CHI2 + 1.0 < n < ekf.GATE_CHI2_999 - 2.0 for n in nis):
+            return cov, obs
+    raise AssertionError('no offset puts both landmarks between the gates')
+
+
+def test_a_stop_carries_a_batch_that_fused_nothing() -> None:
+    """A landmark alone above the lone gate is not fused; after a stop that pans the head, the
+    next lone landmark is fused together with it (``carried_fusions``), both jointly judged.
+    After a step that moves the base nothing is carried."""
+    pans = (0.0, 0.5)
+    cov, (first, second) = _lone_case(pans)
+    est = RetroactiveEstimator(X0, cov, 0.0, D, NOISE, T)
+    assert est.apply_observations(0.0, [first]) == 'fused'
+    assert est.counters.gated == 1 and est.latest.fused_count == 0
+    np.testing.assert_array_equal(est.latest.x, X0)
+    est.apply_command(0.0, np.array([0.0, 0.0, pans[1]]))  # a stop: the head pans
+    assert est.apply_observations(T, [second]) == 'fused'
+    assert est.latest.fused_count == 2 and est.counters.carried_fusions == 1
+    assert est.counters.gated == 1  # the carried landmark is not counted twice
+    assert est.latest.x[1] > 0.02  # towards the truth, beside the prior
+    moving = RetroactiveEstimator(X0, cov, 0.0, D, NOISE, T)
+    moving.apply_observations(0.0, [first])
+    moving.apply_command(0.0, np.array([0.2, 0.0, pans[1]]))
+    moving.apply_observations(T, [second])
+    assert moving.counters.carried_fusions == 0 and moving.latest.fused_count <= 1
+
+
+def test_a_lone_landmark_seen_again_from_a_stop_passes_the_wide_gate() -> None:
+    """The same landmark alone, refused by the lone gate, seen again from where the robot
+    stood: the 99.9 % gate judges it, and it is fused."""
+    cov, (first, _) = _lone_case((0.0, 0.5))
+    est = RetroactiveEstimator(X0, cov, 0.0, D, NOISE, T)
+    est.apply_observations(0.0, [first])
+    assert est.latest.fused_count == 0
+    est.apply_command(0.0, np.zeros(3))
+    est.apply_observations(T, [first])
+    assert est.latest.fused_count == 1 and est.counters.gated == 1
+
+
+def test_an_empty_batch_at_a_stop_passes_the_carried_batch_on() -> None:
+    """A stop whose image associated nothing: the batch carried to it goes on to the next
+    stop, where the same lone landmark, seen again, is judged by the 99.9 % gate."""
+    cov, (first, _) = _lone_case((0.0, 0.5))
+    est = RetroactiveEstimator(X0, cov, 0.0, D, NOISE, T)
+    est.apply_observations(0.0, [first])
+    est.apply_command(0.0, np.zeros(3))
+    assert est.apply_observations(T, []) == 'empty'
+    est.apply_command(T, np.zeros(3))
+    est.apply_observations(2 * T, [first])
+    assert est.latest.fused_count == 1
+    moved = RetroactiveEstimator(X0, cov, 0.0, D, NOISE, T)
+    moved.apply_observations(0.0, [first])
+    moved.apply_command(0.0, np.array([0.2, 0.0, 0.0]))
+    moved.apply_observations(T, [])
+    moved.apply_command(T, np.zeros(3))
+    assert moved.latest.carry is None or not moved.latest.carry.observations

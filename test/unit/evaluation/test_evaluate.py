@@ -220,7 +220,9 @@ def test_runs_that_collided_with_one_eq3_ellipse_reach_the_goal(name: str, runs:
 @pytest.mark.parametrize(
     ('name', 'runs'),
     [
-        ('gap_field', (6, 815)),
+        # gap_field 815 reaches the goal without backing up since the lone gate and the
+        # stops' carried batches (ekf.joined) changed where it stands
+        ('gap_field', (6,)),
         ('doorway_turn', (264,)),
         ('lab_13m', (312,)),
         ('open_hall', (853,)),
