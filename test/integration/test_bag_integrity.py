@@ -20,6 +20,9 @@ densely and, where it can be, without timing:
 
 * real signals from this process at fixed delays over the recorder's first 0.5 s (SIGINT every
   20 ms, SIGTERM every 50 ms) and over a node's (``base_sim``, every 100 ms);
+* real signals 4, 10 and 30 ms after this process's publisher first matched the recorder's
+  subscription, when the recorder's side of discovery may not have matched yet (the recorder
+  must then drain until it has);
 * a signal the child sends itself at an exact point: the first import of one of the modules its
   start-up imports (an audit hook; spread over all of them, and ruamel.yaml's C extension), or
   the first call or return of one function of rclpy or rosbags (a profile hook: rclpy's context
@@ -72,6 +75,11 @@ START_TIMEOUT = 60.0  # a child signalling itself at a point of its start-up rea
 STARTUP_DELAYS = [(int(signal.SIGINT), round(0.02 * i, 3)) for i in range(26)] + [
     (int(signal.SIGTERM), round(0.05 * i, 3)) for i in range(11)
 ]
+# just after the publisher first matched the recorder, before the recorder may have matched it:
+# (signal, delay after that match [s])
+MATCHED_DELAYS = [
+    (int(sig), d) for sig in (signal.SIGINT, signal.SIGTERM) for d in (0.004, 0.01, 0.03)
+]
 IMPORT_POINTS = 16  # first imports (spread over all the recorder imports) signalled at
 RECORDER = 'viewplan_ros.nodes.recorder_node'
 SCENARIO = Path(__file__).resolve().parents[2] / 'config' / 'scenarios' / 'corridor_8m.yaml'
@@ -84,7 +92,8 @@ def _plan() -> list[tuple[str, int, float]]:
 
     ``writing``: the delay counts from the moment every publisher matched, drawn once from
     :data:`SEED`; ``startup``: from the recorder's start (so the signal comes while Python starts,
-    the recorder imports, opens the bag or subscribes), :data:`STARTUP_DELAYS`.
+    the recorder imports, opens the bag or subscribes), :data:`STARTUP_DELAYS`; ``matched``: from
+    the moment the first publisher matched, :data:`MATCHED_DELAYS`.
     """
     rng = np.random.default_rng(SEED)
     runs = []
@@ -94,7 +103,11 @@ def _plan() -> list[tuple[str, int, float]]:
         delay = float(rng.uniform(0.0, 2.5) if phase == 'startup' else rng.uniform(0.0, 1.5))
         if phase == 'writing':  # (the same draws as before the start-up grid replaced the rest)
             runs.append((phase, int(sig), round(delay, 3)))
-    return runs + [('startup', sig, delay) for sig, delay in STARTUP_DELAYS]
+    return (
+        runs
+        + [('startup', sig, delay) for sig, delay in STARTUP_DELAYS]
+        + [('matched', sig, delay) for sig, delay in MATCHED_DELAYS]
+    )
 
 
 @dataclass
@@ -235,6 +248,15 @@ def test_recorder_interrupted(
                     pub.step()
                     executor.spin_once(timeout_sec=TICK)
                 start = time.monotonic()
+            elif phase == 'matched':
+                # the first publisher to match: the recorder's subscriptions exist, but
+                # discovery is two-sided and they may not have matched this publisher yet
+                while not any(pub._matched(t) for t in pub.pubs):
+                    assert time.monotonic() - start < START_TIMEOUT, 'recorder never matched'
+                    assert proc.poll() is None, proc.communicate()
+                    pub.step()
+                    executor.spin_once(timeout_sec=TICK)
+                start = time.monotonic()
             while time.monotonic() - start < delay:
                 pub.step()
                 executor.spin_once(timeout_sec=TICK)
@@ -281,7 +303,8 @@ def check_bag(bag: Path, record: Published) -> dict[str, int]:
     the publisher matching the recorder and the recorder matching the publisher, a volatile
     topic's messages are not delivered; ROS 2 promises nothing before both sides have matched.
     Every topic that had matched before the signal must have reached the bag, though: the
-    publishers go on after the signal, while the recorder drains.)
+    publishers go on after the signal, while the recorder drains, and the recorder drains until
+    its side of discovery has had its time.)
     """
     typestore = get_typestore(Stores.ROS2_JAZZY)
     content = read_bag(bag)

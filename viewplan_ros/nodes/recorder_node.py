@@ -26,18 +26,21 @@ oldest when the recorder falls behind, after the publisher had been told it was 
 
 Ending: SIGINT and SIGTERM are caught by ``main`` as its first step
 (:func:`viewplan_ros.ros.node_common.catch_stop_signals`; rclpy's handlers are disabled), and a
-signal only asks the spin loop to stop. The recorder then *drains*: it keeps
-writing until no message has arrived for :data:`QUIET_S`, at most :data:`DRAIN_S` (a second
-signal ends the drain at once), so what was published before the signal and is still queued or
-in flight reaches the bag. Then :class:`BagRecorder` writes the MCAP summary and
-``metadata.yaml`` (:meth:`BagRecorder.close`, also called from ``destroy_node`` and on any error),
-always from the main thread. A signal that arrives before the bag was opened ends the recorder
-without a bag directory (it had subscribed to nothing yet). One that arrives before ``main``
-runs ends the process at once, with no bag, by the signal's default action: run as
-``python -m``, the module sets SIGINT's action back to the default before its imports, as
-Python's ``KeyboardInterrupt`` can be lost there (ruamel.yaml, which rosbags imports, wraps the
-import of its C extension in a bare ``except:``; a SIGINT then left the recorder recording for
-ever). Only SIGKILL leaves a bag without metadata.
+signal only asks the spin loop to stop. The recorder then *drains*: it keeps writing until no
+message has arrived for :data:`QUIET_S`, at most :data:`DRAIN_S` (a second signal ends the drain at
+once), so what was published before the signal and is still queued or in flight reaches the bag.
+Quiet counts only once :data:`DISCOVERY_S` have passed since the last subscription was created:
+discovery is two-sided, and a publisher may have matched a new subscription (and sent to it) before
+the subscription has matched the publisher; a recorder stopped during start-up waits for that side
+too. Then :class:`BagRecorder` writes the MCAP summary and ``metadata.yaml``
+(:meth:`BagRecorder.close`, also called from ``destroy_node`` and on any error), always from the
+main thread. A signal that arrives before the bag was opened ends the recorder without a bag
+directory (it had subscribed to nothing yet). One that arrives before ``main`` runs ends the
+process at once, with no bag, by the signal's default action: run as ``python -m``, the module sets
+SIGINT's action back to the default before its imports, as Python's ``KeyboardInterrupt`` can be
+lost there (ruamel.yaml, which rosbags imports, wraps the import of its C extension in a bare
+``except:``; a SIGINT then left the recorder recording for ever). Only SIGKILL leaves a bag without
+metadata.
 
 ``python -m viewplan_ros.nodes.recorder_node --output DIR [--topics T ...] [--exclude T ...]
 [--ros-args ...]`` runs it alone; ``viewplan-bringup --record DIR`` runs it as a child process.
@@ -91,6 +94,10 @@ RECORD_DEPTH = 100
 QUIET_S = 0.3
 # ... but at most this long [s] (well inside viewplan-bringup's 5 s grace before SIGTERM).
 DRAIN_S = 3.0
+# Quiet does not count until this long [s] after the last subscription was created: the time a
+# subscription takes to match publishers that have matched it (up to 0.52 s seen on 2 cores
+# under 3 busy processes, 0.06-0.2 s idle).
+DISCOVERY_S = 1.5
 
 
 @dataclass(frozen=True)
@@ -249,6 +256,7 @@ class RecorderNode(Node):
     ) -> None:
         super().__init__(node_name, **kwargs)
         self.bag = BagRecorder(output)
+        self.subscribed_at = time.monotonic()  # when the last subscription was created
         try:
             self._exclude = {self.resolve_topic_name(t) for t in exclude}
             self._subs: dict[str, Any] = {}
@@ -295,6 +303,7 @@ class RecorderNode(Node):
             qos,
             raw=True,
         )
+        self.subscribed_at = time.monotonic()
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -353,15 +362,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def drained(now: float, start: float, last: float, subscribed_at: float) -> bool:
+    """Whether a drain that began at ``start`` ends at ``now``: quiet since ``last`` (the last
+    message) for :data:`QUIET_S`, and :data:`DISCOVERY_S` after ``subscribed_at`` (the last
+    subscription created); or :data:`DRAIN_S` after ``start`` in any case."""
+    if now - start >= DRAIN_S:
+        return True
+    return now - last >= QUIET_S and now - subscribed_at >= DISCOVERY_S
+
+
 def drain(node: RecorderNode, executor: Executor, signals: list[int]) -> None:
-    """After a stop signal: write until quiet for :data:`QUIET_S`, at most :data:`DRAIN_S`, or
-    until a second signal."""
+    """After a stop signal: write until :func:`drained` (quiet, discovery given its time, at most
+    :data:`DRAIN_S`), or until a second signal."""
     first = len(signals)
     start = last = time.monotonic()
     seen = node.bag.total
     while len(signals) <= first and rclpy.ok(context=executor.context):
-        now = time.monotonic()
-        if now - last >= QUIET_S or now - start >= DRAIN_S:
+        if drained(time.monotonic(), start, last, node.subscribed_at):
             return
         executor.spin_once(timeout_sec=0.02)
         if node.bag.total != seen:
