@@ -276,10 +276,8 @@ class RetroactiveEstimator:
 
         view.observations = tuple(observations)
         if not observations:
-            # nothing to fuse; what the stop before passed on goes on to the next viewpoint
-            before = self._views[position - 1] if position > 0 else None
-            stood = before is not None and ekf.is_stop(before.command)
-            view.carry = before.carry if stood and before is not None else None
+            # nothing to fuse; _fuse passes on what the stop before carried
+            self._fuse(view, self._views[position - 1] if position > 0 else None, count=False)
             return self._count('empty')
         self._replay(position)
         return self._count('fused_late' if newer else 'fused')
