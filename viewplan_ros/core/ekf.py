@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -208,7 +208,7 @@ def update(
     gate_chi2: float | None = GATE_CHI2_999,
     iterations: int = DEFAULT_ITERATIONS,
     inflate: Sequence[float] = (),
-    box: FloatArray | None = None,
+    box: FloatArray | Callable[[], FloatArray | None] | None = None,
     lone_gate_chi2: float | None = LONE_GATE_CHI2,
     lone_exempt: frozenset[int] = frozenset(),
 ) -> UpdateResult:
@@ -255,7 +255,8 @@ def update(
     (``boxed``). The executed input lies anywhere in that box, and near its corners on a short
     step Eq. (1) is far from linear, so the truth lies outside the prior's 99.9 % region more
     often than the Gaussian says; those are the fusions the wider prior lets in. A batch that
-    passes at the prior is fused there, as before.
+    passes at the prior is fused there, as before. ``box`` may be a function that returns it:
+    it is called only for a rejected batch.
     """
     lone = lone_gate_chi2 if gate_chi2 is not None else None
     result = _update(
@@ -263,8 +264,11 @@ def update(
     )
     if not result.all_gated:
         return result
-    if box is not None and gate_chi2 is not None and np.any(box):
-        wide = np.asarray(cov, dtype=float) + np.asarray(box, dtype=float)
+    widening = None
+    if box is not None and gate_chi2 is not None:
+        widening = box() if callable(box) else box
+    if widening is not None and np.any(widening):
+        wide = np.asarray(cov, dtype=float) + np.asarray(widening, dtype=float)
         retry = _update(x, wide, observations, gate_chi2, iterations, INFLATED_MIN_LANDMARKS)
         if retry.fused:
             return dataclasses.replace(retry, boxed=True)

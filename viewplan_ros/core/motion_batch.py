@@ -25,7 +25,9 @@ n x 4 x 4 products where a closed form is shorter):
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -303,10 +305,35 @@ def predict_with_box(
 ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
     """:func:`viewplan_ros.core.motion.predict` and the prediction's :func:`box_covariance`
     (None without a box ``t``, or for a stop, which the input box does not move)."""
+    x_next, cov_next, source = predict_with_box_source(x, cov, u, d, noise, second_order, t)
+    return x_next, cov_next, None if source is None else source()
+
+
+def predict_with_box_source(
+    x: FloatArray,
+    cov: FloatArray,
+    u: FloatArray,
+    d: float,
+    noise: MotionNoise,
+    second_order: bool,
+    t: float | None,
+) -> tuple[FloatArray, FloatArray, Callable[[], FloatArray] | None]:
+    """:func:`predict_with_box` with the :func:`box_covariance` left to compute: a function of
+    no arguments that returns it (on copies of the inputs), for a caller that needs it only
+    sometimes (the localizer: only for a batch the gate rejects)."""
     x_next, cov_next = predict(x, cov, u, d, noise, second_order)
     if t is None or u[0] == 0.0:
         return x_next, cov_next, None
-    return x_next, cov_next, box_covariance(x, u, d, noise, cov_next, t)
+    source = functools.partial(
+        box_covariance,
+        np.array(x, dtype=float),
+        np.array(u, dtype=float),
+        d,
+        noise,
+        np.array(cov_next, dtype=float),
+        float(t),
+    )
+    return x_next, cov_next, source
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ import numpy as np
 
 from viewplan_ros.core import stereo
 from viewplan_ros.core.chi2 import CHI2_999_2DOF
-from viewplan_ros.core.ekf import LONE_GATE_CHI2, LandmarkObservation
+from viewplan_ros.core.ekf import GATE_LOCK_INFLATION, LONE_GATE_CHI2, LandmarkObservation
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.types import FloatArray
 from viewplan_ros.estimation.retroactive import RetroactiveEstimator
@@ -83,6 +83,8 @@ class LocalizerConfig:
     accept_out_of_order: bool = False
     second_order: bool = True
     box_covariance: bool = True
+    # the library's only (not a node parameter): the ideal Monte Carlo can switch it off
+    gate_lock_inflation: tuple[float, ...] = GATE_LOCK_INFLATION
 
 
 def prediction_box(scenario: Scenario, config: LocalizerConfig) -> float | None:
@@ -168,6 +170,7 @@ class LocalizerCore:
                 stamp_tolerance=self.config.stamp_tolerance,
                 gate_chi2=self.config.gate_chi2,
                 lone_gate_chi2=self.config.lone_gate_chi2,
+                gate_lock_inflation=tuple(self.config.gate_lock_inflation),
                 accept_out_of_order=self.config.accept_out_of_order,
                 second_order=self.config.second_order,
                 box_sigma=self.box_sigma,

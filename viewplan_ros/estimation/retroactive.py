@@ -49,7 +49,8 @@ counted as ``gate_lock_inflations``); the retry must pass the same joint checks 
 see :func:`viewplan_ros.core.ekf.update`. A rejected batch of at least
 :data:`viewplan_ros.core.ekf.CONFIRMED_LANDMARKS` landmarks is retried that way at once, and is
 fused only if that many are jointly compatible under the inflated prior (``confirmed_inflations``).
-The evaluation (:mod:`viewplan_ros.evaluation.monte_carlo`) applies the same rule.
+The evaluation (:mod:`viewplan_ros.evaluation.monte_carlo`) fuses through this class with
+either perception.
 
 Commands: a command not stamped later than the previous one is a duplicate or out-of-order
 command and is ignored (``stale_commands``), as is a non-finite one (``bad_commands``).
@@ -65,7 +66,7 @@ detections then match their viewpoints exactly, however long the base waited.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,9 +93,27 @@ class Viewpoint:
     anchored: bool = False  # the stamp is a real capture instant, not a prediction
     earliest: float | None = None  # predicted arrival had the base not waited (see anchor)
     all_gated: bool = False  # observations there, and the gate rejected every one
-    prior_box: FloatArray | None = None  # the prediction's input-box widening (ekf.update's box)
+    # the prediction's input-box widening (ekf.update's box), computed when first asked for: a
+    # batch that passes at the prior never needs it
+    box_source: Callable[[], FloatArray] | None = None
     fused_count: int = 0  # observations the last fusion took (its own and those carried)
     carry: ekf.Carried | None = None  # what it passes to the next viewpoint (ekf.joined)
+    _box: FloatArray | None = field(default=None, init=False, repr=False)
+
+    @property
+    def prior_box(self) -> FloatArray | None:
+        """The prediction's :func:`viewplan_ros.core.motion_batch.box_covariance` (None for the
+        first viewpoint, after a stop, or without ``box_sigma``)."""
+        if self._box is None and self.box_source is not None:
+            self._box = self.box_source()
+        return self._box
+
+    def predicted(
+        self, x: FloatArray, cov: FloatArray, box_source: Callable[[], FloatArray] | None
+    ) -> None:
+        """Set the prior (a new prediction): the posterior is the prior until fused."""
+        self.prior_x, self.prior_cov = x, cov
+        self.box_source, self._box = box_source, None
 
 
 @dataclass
@@ -136,6 +155,8 @@ class RetroactiveEstimator:
     overconfident); ``box_sigma``: the input box of
     :func:`viewplan_ros.core.motion_batch.box_covariance`, under which a rejected batch is tried
     again (:func:`viewplan_ros.core.ekf.update`'s ``box``; None: never).
+    ``gate_lock_inflation``: the factors :func:`viewplan_ros.core.ekf.update` widens the prior by
+    after a gate lock (``()``: never).
     """
 
     x0: FloatArray
@@ -148,6 +169,7 @@ class RetroactiveEstimator:
     stamp_tolerance: float | None = None
     gate_chi2: float | None = ekf.GATE_CHI2_999
     lone_gate_chi2: float | None = ekf.LONE_GATE_CHI2
+    gate_lock_inflation: tuple[float, ...] = ekf.GATE_LOCK_INFLATION
     accept_out_of_order: bool = False
     second_order: bool = True
     box_sigma: float | None = None
@@ -220,7 +242,7 @@ class RetroactiveEstimator:
                 x.copy(),
                 cov.copy(),
                 earliest=earliest,
-                prior_box=box,
+                box_source=box,
             )
         )
         self.counters.commands += 1
@@ -286,10 +308,10 @@ class RetroactiveEstimator:
 
     def _predict(
         self, view: Viewpoint, u: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
-        """The prior of the viewpoint after ``view`` by command ``u`` and its input-box
-        widening (None for a stop)."""
-        return motion_batch.predict_with_box(
+    ) -> tuple[FloatArray, FloatArray, Callable[[], FloatArray] | None]:
+        """The prior of the viewpoint after ``view`` by command ``u`` (Eq. 1, 3) and what
+        computes its input-box widening (None for a stop, or without ``box_sigma``)."""
+        return motion_batch.predict_with_box_source(
             view.x, view.cov, u, self.wheelbase, self.noise, self.second_order, self.box_sigma
         )
 
@@ -312,8 +334,8 @@ class RetroactiveEstimator:
                 view.prior_cov,
                 batch,
                 self.gate_chi2,
-                inflate=ekf.GATE_LOCK_INFLATION if locked else (),
-                box=view.prior_box,
+                inflate=self.gate_lock_inflation if locked else (),
+                box=(lambda: view.prior_box) if view.box_source is not None else None,
                 lone_gate_chi2=self.lone_gate_chi2,
                 lone_exempt=ekf.seen_again(view.observations, carried),
             )
@@ -340,7 +362,7 @@ class RetroactiveEstimator:
         self._fuse(views[position], views[position - 1] if position > 0 else None)
         for prev, view in zip(views[position:], views[position + 1 :], strict=False):
             assert prev.command is not None  # every viewpoint but the newest has left by command
-            view.prior_x, view.prior_cov, view.prior_box = self._predict(prev, prev.command)
+            view.predicted(*self._predict(prev, prev.command))
             # later observations are only there with accept_out_of_order
             self._fuse(view, prev, count=False)
 

@@ -15,7 +15,8 @@ the nodes use:
   previous plan are observed from the *true* pose with their right ids
   (:func:`viewplan_ros.core.ekf.simulate_observation`: Eq. 11 columns, pixel noise, quantisation,
   Eq. 5 and 8), unless an obstacle hides them from the true pose or they fall out of the image,
-  and fused into the state held at k (:func:`viewplan_ros.core.ekf.update`, e3 of Fig. 9);
+  and fused at k by the same localizer core (:class:`viewplan_ros.evaluation.sim_perception.
+  IdealPerception`: the gates, stops and carried batches of the rendered runs, e3 of Fig. 9);
 * either way the estimate at k is predicted through the command already being executed
   (:func:`viewplan_ros.core.motion.predict` with the second-order input noise, e4), and the next
   command is planned from that (the non-stop scheme of 3.2.4);
@@ -64,11 +65,11 @@ import shapely
 from shapely.geometry import LineString, Point
 
 from sim_nodes.render import StereoRenderer
-from viewplan_ros.core import ekf, motion, motion_batch, stereo
+from viewplan_ros.core import ekf, motion, stereo
 from viewplan_ros.core.errors import ViewplanError
 from viewplan_ros.core.scenario import Scenario, load_scenario
 from viewplan_ros.core.types import FloatArray
-from viewplan_ros.estimation.localizer import LocalizerConfig, prediction_box
+from viewplan_ros.estimation.localizer import LocalizerConfig
 from viewplan_ros.evaluation import run_summary, sim_perception, truth
 from viewplan_ros.perception.detector import SegmentDetector
 from viewplan_ros.planning.trajectory import TargetTrajectory, plan_target_trajectory
@@ -204,8 +205,6 @@ class Simulator:
         self.map = self.planner.map
         self.noise = scenario.motion_noise
         self.d = scenario.robot.wheelbase
-        # the localizer's prediction (ideal perception predicts as the localizer does)
-        self.box_sigma = prediction_box(scenario, LocalizerConfig())
         self.rig = scenario.camera.rig
         self.s_max = scenario.robot.s_max
         self._offline: FloatArray | None = None
@@ -349,13 +348,24 @@ class Simulator:
         sc = self.scenario
         vp = self.planner
         vp.reset()  # the planner remembers the stops of a run (ViewpointPlanner.plan)
-        eye: sim_perception.RenderedPerception | None = None
+        eye: sim_perception.RenderedPerception | sim_perception.IdealPerception
         if self._renderer is not None and self._detector is not None:
             eye = sim_perception.RenderedPerception(sc, self._renderer, self._detector)
             x_est, cov = eye.initial
+            x_true = self._true_start(x_est, cov, rng)
+            # as over DDS: the head starts at pan 0, and the first command is planned from the
+            # start estimate (the detector waits for the localizer's pose of viewpoint 0, which
+            # comes after detection_timeout; its detections are fused at 0 later)
+            selected: tuple[int, ...] = ()
         else:
             x_est, cov = self._initial()
-        x_true = self._true_start(x_est, cov, rng)
+            x_true = self._true_start(x_est, cov, rng)
+            choice = vp.landmarks.select(x_est, cov)
+            if choice.pan is not None:
+                x_est[3] = x_true[3] = choice.pan
+            selected = tuple(choice.ids)
+            localizer = LocalizerConfig(gate_lock_inflation=tuple(cfg.gate_lock_inflation))
+            eye = sim_perception.IdealPerception(sc, x_est, cov, self._observe, localizer)
         period = float(sc.robot.cycle_time)
         stamp = 0.0  # capture instant of the current viewpoint (the base never waits here)
         fusions = empty = wrong = above = 0
@@ -372,16 +382,6 @@ class Simulator:
             else:
                 empty += 1
 
-        if eye is None:
-            choice = vp.landmarks.select(x_est, cov)
-            if choice.pan is not None:
-                x_est[3] = x_true[3] = choice.pan
-            selected = choice.ids
-        else:
-            # as over DDS: the head starts at pan 0, and the first command is planned from the
-            # start estimate (the detector waits for the localizer's pose of viewpoint 0, which
-            # comes after detection_timeout; its detections are fused at 0 later)
-            selected = ()
         steps = 0
         decision = self.decide(kind, x_est, cov, steps)
         regions = self.map.obstacle_regions
@@ -395,11 +395,8 @@ class Simulator:
         narrow = opened = 0
         result_cycles: list[Cycle] = []
         true_path: list[FloatArray] = [x_true[:2].copy()]
-        locked = False  # every observation of the previous viewpoint failed the gate
         stop_count = StopCounter()  # stops in a row without progress (stuck after max_stops)
         fr = np.linspace(0.0, 1.0, cfg.arc_samples)
-        box: FloatArray | None = None  # the prediction's input-box widening (ekf.update)
-        carry: ekf.Carried | None = None  # a batch that fused nothing, for the next stop
         for _ in range(cfg.max_cycles):
             if decision.status == 'goal' and prev_s == 0.0:
                 outcome = 'goal'
@@ -411,11 +408,7 @@ class Simulator:
             else:
                 opened += 1
             u_cmd = decision.command
-            obs: list[ekf.LandmarkObservation] = []
-            if eye is None:
-                obs = self._observe(x_true, selected, rng)
-            else:
-                eye.capture(stamp, x_true, x_est, cov, rng)
+            eye.capture(stamp, x_true, x_est, cov, rng, selected)
             x_capture = x_true
             moved = self._execute(x_true, u_cmd, rng, fr)  # U_k on the truth
             x_next = moved.x
@@ -423,36 +416,13 @@ class Simulator:
             clearance = min(clearance, moved.clearance)
             path_length += moved.travel
             true_path.extend(moved.points)
-            if eye is None:
-                # localizer: fuse at k (e3), with what the stop before passed on (the
-                # retroactive estimator's rule), then predict through U_k (e4)
-                batch = ekf.joined(obs, carry, float(x_est[3])) if obs else ()
-                res = ekf.update(
-                    x_est,
-                    cov,
-                    batch,
-                    inflate=cfg.gate_lock_inflation if locked else (),
-                    box=box,
-                    lone_exempt=ekf.seen_again(obs, carry),
-                )
-                locked = res.all_gated
-                if obs:
-                    carry = None if res.fused else ekf.Carried(batch, float(x_est[3]))
-                if not ekf.is_stop(u_cmd):
-                    carry = None
-                account(len(res.fused), 0, res.x, res.cov)
-                view = sim_perception.Fused(x_est, cov, res.x, res.cov, len(res.fused), 0)
-                x_est, cov, box = motion_batch.predict_with_box(
-                    res.x, res.cov, u_cmd, self.d, self.noise, True, self.box_sigma
-                )
-            else:
-                # the localizer core: the command leaving k, then the detections of k fused at
-                # k while the robot moves, and the estimate it publishes for k+1
-                eye.command(stamp, u_cmd)
-                view = eye.fuse()
-                account(view.fused, view.wrong, view.x, view.cov)
-                stamp += period
-                x_est, cov = eye.published(stamp)
+            # the localizer core: the command leaving k, then the observations of k fused at
+            # k while the robot moves, and the estimate it publishes for k+1
+            eye.command(stamp, u_cmd)
+            view = eye.fuse()
+            account(view.fused, view.wrong, view.x, view.cov)
+            stamp += period
+            x_est, cov = eye.published(stamp)
             if record:
                 result_cycles.append(
                     Cycle(
@@ -475,7 +445,7 @@ class Simulator:
             if stop_count.update(decision.status, cov) >= cfg.max_stops:
                 outcome = 'stuck'
                 break
-            selected = decision.landmarks
+            selected = tuple(decision.landmarks)
             steps += decision.status == 'step'
             decision = self.decide(kind, x_est, cov, steps)
         goal_error = float(np.hypot(*(x_true[:2] - np.asarray(sc.goal))))

@@ -21,6 +21,10 @@ over DDS the detector needs the localizer's pose of viewpoint 0, which comes aft
 ``detection_timeout`` without detections, so the first command is planned from the start
 estimate and the start image is fused at 0 afterwards. The head starts at pan 0.
 
+``viewplan-evaluate --perception ideal`` fuses through the same localizer core
+(:class:`IdealPerception`): only the observations differ, the landmarks the plan chose, seen from
+the truth with their right ids, and viewpoint 0's pan is the one chosen for them.
+
 The simulation knows which landmark each segment came from, so it counts associations that are
 wrong (:func:`viewplan_ros.evaluation.truth.wrong_association`) and the NEES of every fused
 estimate.
@@ -28,12 +32,14 @@ estimate.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from sim_nodes.render import StereoRenderer
 from viewplan_ros.core import stereo
+from viewplan_ros.core.ekf import LandmarkObservation
 from viewplan_ros.core.scenario import Scenario
 from viewplan_ros.core.types import FloatArray
 from viewplan_ros.estimation.localizer import LocalizerConfig, LocalizerCore, RosDetection
@@ -62,7 +68,98 @@ class Fused:
     wrong: int  # associations of a segment with a landmark it did not come from
 
 
-class RenderedPerception:
+# The observations of one viewpoint from the true state: (x_true, landmark ids, generator).
+Observe = Callable[[FloatArray, Sequence[int], np.random.Generator], list[LandmarkObservation]]
+
+
+class _Fusion:
+    """The localizer core of one run and what both perceptions do with it: the capture's
+    anchor, the command, the batch's outcome, the published estimate (build per run: the core
+    keeps state)."""
+
+    def __init__(self, scenario: Scenario, localizer: LocalizerConfig | None) -> None:
+        self.scenario = scenario
+        self.core = LocalizerCore(scenario, localizer or LocalizerConfig())
+
+    @property
+    def initial(self) -> tuple[FloatArray, FloatArray]:
+        """The localizer's start state and covariance (the scenario's start, its sigmas)."""
+        return self.core.x0.copy(), self.core.cov0.copy()
+
+    def command(self, stamp: float, u: FloatArray) -> None:
+        """The command leaving the viewpoint captured at ``stamp``."""
+        self.core.on_command(stamp, np.asarray(u, dtype=float))
+
+    def _fused(self, stamp: float, wrong: int) -> Fused:
+        est = self.core.estimator
+        assert est is not None
+        view = est.find(stamp)
+        assert view is not None, 'the capture left the history'
+        fused = view.fused_count if view.observations else 0
+        return Fused(
+            view.prior_x.copy(),
+            view.prior_cov.copy(),
+            view.x.copy(),
+            view.cov.copy(),
+            fused,
+            wrong,
+        )
+
+    def published(self, now: float) -> tuple[FloatArray, FloatArray]:
+        """The estimate the localizer publishes by ``now`` (the newest viewpoint's)."""
+        e = self.core.due(now)
+        if e is None:  # nothing new: the newest viewpoint as it stands
+            est = self.core.estimator
+            assert est is not None
+            return est.latest.x.copy(), est.latest.cov.copy()
+        return e.x, e.cov
+
+
+class IdealPerception(_Fusion):
+    """``ideal``: the landmarks the plan chose, observed from the truth with their right ids by
+    ``observe``, fused by the localizer core as the rendered detections are (the same gates,
+    stops and carried batches); the start state ``x0``/``cov0`` is the Monte Carlo's."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        x0: FloatArray,
+        cov0: FloatArray,
+        observe: Observe,
+        localizer: LocalizerConfig | None = None,
+    ) -> None:
+        super().__init__(scenario, localizer)
+        self.core.x0 = np.array(x0, dtype=float)
+        self.core.cov0 = np.array(cov0, dtype=float)
+        self.observe = observe
+        self._pending: tuple[float, list[LandmarkObservation]] | None = None
+
+    def capture(
+        self,
+        stamp: float,
+        x_true: FloatArray,
+        x_pred: FloatArray,
+        cov_pred: FloatArray,
+        rng: np.random.Generator,
+        landmarks: Sequence[int] = (),
+    ) -> None:
+        """The landmarks ``landmarks`` observed at ``stamp`` from the truth (the prediction is
+        not used: the association is perfect)."""
+        self.core.on_capture(stamp)
+        self._pending = (stamp, self.observe(x_true, landmarks, rng))
+
+    def fuse(self) -> Fused:
+        """The observations of the last capture fused at its viewpoint."""
+        assert self._pending is not None, 'fuse() before capture()'
+        stamp, observations = self._pending
+        self._pending = None
+        est = self.core.estimator
+        assert est is not None
+        est.apply_observations(stamp, observations)
+        return self._fused(stamp, 0)
+
+
+class RenderedPerception(_Fusion):
     """Renderer, detector and localizer core of one run (build per run: the core keeps state)."""
 
     def __init__(
@@ -72,18 +169,11 @@ class RenderedPerception:
         detector: SegmentDetector,
         localizer: LocalizerConfig | None = None,
     ) -> None:
-        self.scenario = scenario
+        super().__init__(scenario, localizer)
         self.renderer = renderer
         self.detector = detector
-        self.core = LocalizerCore(scenario, localizer or LocalizerConfig())
-        self.cycle = float(scenario.robot.cycle_time)
         self.landmarks = {lm.id: np.array([lm.x, lm.y]) for lm in scenario.landmarks}
         self._pending: tuple[float, list[RosDetection], int] | None = None
-
-    @property
-    def initial(self) -> tuple[FloatArray, FloatArray]:
-        """The localizer's start state and covariance (the scenario's start, its sigmas)."""
-        return self.core.x0.copy(), self.core.cov0.copy()
 
     def capture(
         self,
@@ -92,9 +182,11 @@ class RenderedPerception:
         x_pred: FloatArray,
         cov_pred: FloatArray,
         rng: np.random.Generator,
+        landmarks: Sequence[int] = (),
     ) -> None:
         """The camera captures at ``stamp`` from the truth; the detector searches with the
-        published prediction ``(x_pred, cov_pred)`` (4-state; its pan is the true one)."""
+        published prediction ``(x_pred, cov_pred)`` (4-state; its pan is the true one) for the
+        landmarks it finds in the map (not ``landmarks``, the plan's choice)."""
         self.core.on_capture(stamp)
         left, right = self.renderer.render(x_true, rng)
         prior = np.array([x_pred[0], x_pred[1], x_pred[2], x_true[3]], dtype=float)
@@ -116,35 +208,10 @@ class RenderedPerception:
             )
         self._pending = (stamp, dets, wrong)
 
-    def command(self, stamp: float, u: FloatArray) -> None:
-        """The command leaving the viewpoint captured at ``stamp``."""
-        self.core.on_command(stamp, np.asarray(u, dtype=float))
-
     def fuse(self) -> Fused:
         """The detections of the last capture reach the localizer and are fused there."""
         assert self._pending is not None, 'fuse() before capture()'
         stamp, dets, wrong = self._pending
         self._pending = None
-        est = self.core.estimator
-        assert est is not None
         self.core.on_detections(stamp, dets)
-        view = est.find(stamp)
-        assert view is not None, 'the capture left the history'
-        fused = view.fused_count if view.observations else 0
-        return Fused(
-            view.prior_x.copy(),
-            view.prior_cov.copy(),
-            view.x.copy(),
-            view.cov.copy(),
-            fused,
-            wrong,
-        )
-
-    def published(self, now: float) -> tuple[FloatArray, FloatArray]:
-        """The estimate the localizer publishes by ``now`` (the newest viewpoint's)."""
-        e = self.core.due(now)
-        if e is None:  # nothing new: the newest viewpoint as it stands
-            est = self.core.estimator
-            assert est is not None
-            return est.latest.x.copy(), est.latest.cov.copy()
-        return e.x, e.cov
+        return self._fused(stamp, wrong)

@@ -318,3 +318,35 @@ def test_an_empty_batch_at_a_stop_passes_the_carried_batch_on() -> None:
     moved.apply_observations(T, [])
     moved.apply_command(T, np.zeros(3))
     assert moved.latest.carry is None or not moved.latest.carry.observations
+
+
+def test_the_input_box_is_computed_only_for_a_rejected_batch() -> None:
+    """A batch that passes at the prior never computes the prediction's box; asked for, the box
+    is :func:`motion_batch.predict_with_box`'s, and a re-prediction replaces it."""
+    from viewplan_ros.core import motion_batch
+
+    calls = []
+    real = motion_batch.box_covariance
+
+    def counted(*args: object) -> np.ndarray:
+        calls.append(1)
+        return real(*args)  # type: ignore[arg-type]
+
+    commands, batches = scripted_run(4, seed=3)
+    mp = pytest.MonkeyPatch()
+    mp.setattr(motion_batch, 'box_covariance', counted)
+    try:
+        est = estimator(box_sigma=3.0)
+        for k, (u, batch) in enumerate(zip(commands, batches, strict=True)):
+            est.apply_command(k * T, u)
+            est.apply_observations(k * T, batch)
+        assert est.counters.fused_late == 4 and est.counters.gated == 0  # (the non-stop cycle)
+        assert not calls  # every batch passed at its prior
+        before, view = est.viewpoints[-2], est.latest
+        _, _, box = motion_batch.predict_with_box(
+            before.x, before.cov, commands[-1], D, NOISE, True, 3.0
+        )
+        assert box is not None and view.prior_box is not None
+        np.testing.assert_array_equal(view.prior_box, box)
+    finally:
+        mp.undo()

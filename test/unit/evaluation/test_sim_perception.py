@@ -139,3 +139,49 @@ def test_rendered_and_ideal_differ_only_in_perception(corridor: Simulator) -> No
 def test_unknown_perception_is_refused(corridor: Simulator) -> None:
     with pytest.raises(ValueError, match='unknown perception'):
         Simulator(corridor.scenario, corridor.trajectory, config=EvalConfig(perception='x'))
+
+
+def test_ideal_perception_fuses_at_the_viewpoint_and_predicts_through_the_command() -> None:
+    """Ideal perception fuses through the localizer core: the observations of viewpoint k,
+    arriving after the command leaving k, give ``ekf.update`` at k's prior, and the published
+    estimate for k+1 is that posterior predicted through the command (Fig. 9, e3 and e4)."""
+    from viewplan_ros.core import motion_batch
+    from viewplan_ros.estimation.localizer import LocalizerConfig, prediction_box
+    from viewplan_ros.evaluation.sim_perception import IdealPerception
+
+    sc = load_scenario(SCENARIOS / 'corridor_8m.yaml')
+    rng = np.random.default_rng(8)
+    x0 = np.array([sc.start.x, sc.start.y, sc.start.theta, 0.0])
+    cov0 = np.diag([0.05**2, 0.05**2, 0.02**2, 0.0])
+    x_true = x0 + np.array([0.03, -0.02, 0.01, 0.0])
+    seen = sorted(sc.landmarks, key=lambda lm: math.hypot(lm.x - x0[0], lm.y - x0[1]))[:3]
+    ids = [lm.id for lm in seen]
+    asked: list[list[int]] = []
+
+    def observe(x: np.ndarray, which, gen) -> list[ekf.LandmarkObservation]:
+        asked.append(list(which))
+        return [
+            o
+            for lm in seen
+            if lm.id in which
+            and (o := ekf.simulate_observation(x, np.array([lm.x, lm.y]), sc.camera.rig, 1.0, gen))
+        ]
+
+    eye = IdealPerception(sc, x0, cov0, observe)
+    u = np.array([0.8, 0.05, 0.0])
+    eye.capture(0.0, x_true, x0, cov0, np.random.default_rng(8), ids)
+    eye.command(0.0, u)
+    view = eye.fuse()
+    obs = observe(x_true, ids, rng)
+    assert asked[0] == ids and len(obs) >= 2
+    expected = ekf.update(x0, cov0, obs)
+    assert view.fused == len(expected.fused) >= 2 and view.wrong == 0
+    np.testing.assert_array_equal(view.prior_x, x0)
+    np.testing.assert_array_equal(view.x, expected.x)
+    np.testing.assert_array_equal(view.cov, expected.cov)
+    x1, cov1 = eye.published(float(sc.robot.cycle_time))
+    t = prediction_box(sc, LocalizerConfig())
+    want = motion_batch.predict_with_box(expected.x, expected.cov, u, sc.robot.wheelbase,
+                                         sc.motion_noise, True, t)  # fmt: skip
+    np.testing.assert_array_equal(x1, want[0])
+    np.testing.assert_array_equal(cov1, want[1])
