@@ -212,7 +212,10 @@ class Evaluator:
             )
             # rows: left and right worst positions, step arc, the two recoveries, end ring
             hit = self.obstacles.lines_collide(sides, lines, rings).reshape(6, n)
-            swept = hit[0] | hit[1] | hit[2] | hit[5]
+            # and no region wholly inside the band between the sides or inside the end ring
+            bands = np.concatenate([sides[:n], sides[n:, ::-1]], axis=1)
+            held = self.obstacles.areas_hold(bands, rings).reshape(2, n)
+            swept = hit[0] | hit[1] | hit[2] | hit[5] | held[0] | held[1]
             code[live[swept]] = SWEPT_COLLIDES
             if recovery:
                 code[live[~swept & (hit[3] | hit[4])]] = RECOVERY_COLLIDES

@@ -20,7 +20,10 @@ the input ``U = [s, lambda, psi]`` that reaches it (3.2.2):
    Reject if either lies in an obstacle region.
 3. Beyond the paper, the *swept* region is checked too: the mean arc and, on each side, the
    polyline through the worst positions at ``0, 1/3, 2/3, 1`` of the step (each predicted with
-   Eq. 3 for that fraction of the travel) must not touch an obstacle region.
+   Eq. 3 for that fraction of the travel) must not touch an obstacle region, and no region may
+   lie wholly inside the band between the two polylines or inside the end ring (an obstacle
+   there touches none of the lines: open_hall ideal run 325, seed 0, collided with a 1.1 m table
+   that lay wholly inside the end ring of its last step).
 4. The *recovery trajectory* (3.2.2 step 3) from each worst position ``P``: the robot is put at
    ``P`` with the *outmost 3-sigma heading* and must get back to the target trajectory by one
    constant-steering arc of length ``s_max`` within the steering limit, without touching an

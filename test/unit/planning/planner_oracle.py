@@ -17,8 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
-from shapely.geometry import LineString, Point
+from shapely.geometry import LineString, Point, Polygon
 
 from viewplan_ros.core.motion_batch import arc_points, predict_parts
 from viewplan_ros.planning.bounds import RING, ellipse_rings, lateral_3sigma
@@ -185,6 +186,10 @@ def check_step(
     ring = rings(vp, *parts)[0]
     for line in (left_line, right_line, arc, ring):
         if regions.intersects(LineString(line)):
+            return SWEPT_COLLIDES, info
+    # the areas: the band between the sides and the end ring, as polygons
+    for outline in (left_line + right_line[::-1], list(ring)):
+        if regions.intersects(shapely.make_valid(Polygon(outline))):
             return SWEPT_COLLIDES, info
     recoveries = []
     for p in (wl, wr):
