@@ -93,27 +93,24 @@ class Viewpoint:
     anchored: bool = False  # the stamp is a real capture instant, not a prediction
     earliest: float | None = None  # predicted arrival had the base not waited (see anchor)
     all_gated: bool = False  # observations there, and the gate rejected every one
-    # the prediction's input-box widening (ekf.update's box), computed when first asked for: a
-    # batch that passes at the prior never needs it
+    # what computes the prediction's input-box widening (ekf.update's box), called only for a
+    # batch the gate rejects at the prior
     box_source: Callable[[], FloatArray] | None = None
     fused_count: int = 0  # observations the last fusion took (its own and those carried)
     carry: ekf.Carried | None = None  # what it passes to the next viewpoint (ekf.joined)
-    _box: FloatArray | None = field(default=None, init=False, repr=False)
 
     @property
     def prior_box(self) -> FloatArray | None:
         """The prediction's :func:`viewplan_ros.core.motion_batch.box_covariance` (None for the
-        first viewpoint, after a stop, or without ``box_sigma``)."""
-        if self._box is None and self.box_source is not None:
-            self._box = self.box_source()
-        return self._box
+        first viewpoint, after a stop, or without ``box_sigma``), computed on each call."""
+        return None if self.box_source is None else self.box_source()
 
     def predicted(
         self, x: FloatArray, cov: FloatArray, box_source: Callable[[], FloatArray] | None
     ) -> None:
-        """Set the prior (a new prediction): the posterior is the prior until fused."""
+        """Set the prior of a new prediction (``_fuse`` then sets the posterior)."""
         self.prior_x, self.prior_cov = x, cov
-        self.box_source, self._box = box_source, None
+        self.box_source = box_source
 
 
 @dataclass
@@ -335,7 +332,7 @@ class RetroactiveEstimator:
                 batch,
                 self.gate_chi2,
                 inflate=self.gate_lock_inflation if locked else (),
-                box=(lambda: view.prior_box) if view.box_source is not None else None,
+                box=view.box_source,
                 lone_gate_chi2=self.lone_gate_chi2,
                 lone_exempt=ekf.seen_again(view.observations, carried),
             )
